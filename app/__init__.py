@@ -1,0 +1,1 @@
+"""The robocal workbench: viser scene and GUI, FastAPI routes, session state."""

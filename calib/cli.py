@@ -1,0 +1,55 @@
+"""The `robocal` command line: one sub-command per step of the calibration pipeline."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from collections.abc import Callable, Sequence
+
+from calib.errors import CalibrationError
+
+Command = Callable[[argparse.Namespace], int]
+_COMMANDS: dict[str, tuple[Command, Callable[[argparse.ArgumentParser], None], str]] = {}
+
+
+def command(name: str, help_text: str) -> Callable[[Callable[[argparse.ArgumentParser], None]],
+                                                    Callable[[Command], Command]]:
+    """Register a sub-command: decorate its argument builder, then its body."""
+    def with_args(add_args: Callable[[argparse.ArgumentParser], None]) -> Callable[[Command], Command]:
+        def with_body(body: Command) -> Command:
+            _COMMANDS[name] = (body, add_args, help_text)
+            return body
+        return with_body
+    return with_args
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from calib import cli_commands  # noqa: F401  (registers the sub-commands)
+
+    parser = argparse.ArgumentParser(prog="robocal", description="Camera-aided robot calibration workbench")
+    parser.add_argument("-v", "--verbose", action="store_true", help="log progress details")
+    sub = parser.add_subparsers(dest="command", required=True)
+    for name, (_, add_args, help_text) in _COMMANDS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        add_args(p)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(message)s")
+    body = _COMMANDS[args.command][0]
+    try:
+        return body(args)
+    except CalibrationError as exc:
+        print(f"robocal {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"robocal {args.command}: cancelled", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
