@@ -127,12 +127,20 @@ class DHModel(KinematicModel):
             out[f"{first}.theta"] = "the 6-parameter BASE already fixes the rotation about joint 1's axis"
             out[f"{first}.d"] = "the 6-parameter BASE already fixes the shift along joint 1's axis"
         for i in range(1, n):
-            if self.joints[i].kind == "prismatic":
-                # Link i locates axis i+1; where a prismatic axis lies does not matter (book 3.3.3).
-                for field in ("d", "a"):
-                    name = f"link{i}.{field}"
-                    if name in self.param_names:
-                        out.setdefault(name, f"joint {i + 1} is prismatic: the location of its axis is immaterial")
+            if self.joints[i].kind != "prismatic":
+                continue
+            # Link i locates axis i+1, and where a prismatic axis lies does not matter (book 3.3.3): two
+            # translations go. If link i's d already went to the BASE, the joint's own offset goes instead
+            # (book line 1773: least squares pushes a prismatic offset into the BASE translations).
+            why = f"joint {i + 1} is prismatic: the location of its axis is immaterial"
+            candidates = [f"link{i}.d", f"link{i}.a", f"{'link' + str(i + 1) if i + 1 < n else 'tool'}.d"]
+            added = 0
+            for name in candidates:
+                if added == 2:
+                    break
+                if name in self.param_names and name not in out:
+                    out[name] = why
+                    added += 1
         return out
 
     def singularities(self, params: npt.ArrayLike | None = None, *, tol: float = 1e-3) -> list[Singularity]:

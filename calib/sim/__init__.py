@@ -1,0 +1,11 @@
+"""Simulated cells with known kinematic errors, base, tool and noise: the digital twin for tests and demos."""
+
+from calib.sim._noise import NOISE_PRESETS as NOISE_PRESETS
+from calib.sim._noise import NoiseModel as NoiseModel
+from calib.sim._noise import noise_preset as noise_preset
+from calib.sim._simulate import SimulatedCell as SimulatedCell
+from calib.sim._simulate import grid_configurations as grid_configurations
+from calib.sim._simulate import perturb_parameters as perturb_parameters
+from calib.sim._simulate import random_placement as random_placement
+from calib.sim._simulate import random_tool as random_tool
+from calib.sim._simulate import simulate as simulate

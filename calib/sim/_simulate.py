@@ -1,0 +1,181 @@
+"""Simulated cells: a digital twin with known kinematic errors, base, tool and measurement noise.
+
+The true cell is
+
+    T_world_measured(q) = T_world_cell . T_model(p_true, q) . T_tool_marker
+
+where T_model is a library robot's model (its own convention) at perturbed parameters, T_world_cell the
+unknown placement of the measurement frame and T_tool_marker the unknown measured frame on the flange.
+The cell's robot.urdf holds the nominal robot with its base_link at the model's frame 0, so a cell
+carries no hint of the truth; truth.json records it, in the URDF structure the cell loads and in the
+robot's own convention.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+import numpy.typing as npt
+
+from calib import se3
+from calib.errors import CalibrationError
+from calib.models import KinematicModel, URDFModel, random_configurations, urdf_model_from_model
+from calib.models._urdf import pose_vector
+from calib.models.robots import robot
+from calib.sim._noise import NoiseModel
+
+Array = npt.NDArray[np.float64]
+
+
+def perturb_parameters(model: KinematicModel, rng: np.random.Generator, *, length_m: float = 0.002,
+                       angle_rad: float = 0.005) -> Array:
+    """Nominal parameters plus U[-size, size] on each independent parameter (book line 6389).
+
+    Lengths get `length_m`, angles and CPC direction components `angle_rad`; redundant parameters keep
+    their nominal values, so the truth stays in the model's canonical form.
+    """
+    if length_m < 0 or angle_rad < 0:
+        raise CalibrationError("perturbation sizes must be non-negative")
+    p = np.array(model.nominal)
+    for k, (unit, keep) in enumerate(zip(model.param_units, model.independent_mask(), strict=True)):
+        if keep:
+            p[k] += rng.uniform(-1.0, 1.0) * (length_m if unit == "m" else angle_rad)
+    return model.normalized(p)
+
+
+def random_placement(rng: np.random.Generator, *, translation_m: tuple[float, float, float] = (0.5, 0.5, 0.2),
+                     tilt_rad: float = 0.05) -> Array:
+    """A random world-to-cell placement: any heading, a small tilt, a translation within +-translation_m."""
+    T = se3.rot_z(rng.uniform(-np.pi, np.pi)) @ se3.rot_x(rng.uniform(-tilt_rad, tilt_rad)) \
+        @ se3.rot_y(rng.uniform(-tilt_rad, tilt_rad))
+    T[:3, 3] = rng.uniform(-1.0, 1.0, 3) * np.asarray(translation_m)
+    return T
+
+
+def random_tool(rng: np.random.Generator, *, offset_m: float = 0.1, angle_rad: float = 0.5) -> Array:
+    """A random measured frame on the flange: offset within +-offset_m per axis, rotation within angle_rad."""
+    from scipy.spatial.transform import Rotation
+
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_rotvec(rng.uniform(-angle_rad, angle_rad, 3)).as_matrix()
+    T[:3, 3] = rng.uniform(-offset_m, offset_m, 3)
+    return T
+
+
+def grid_configurations(model: KinematicModel, steps: int | npt.ArrayLike) -> Array:
+    """All combinations of `steps` evenly spaced readings per joint within the limits: (steps^n, n)."""
+    counts = np.broadcast_to(np.asarray(steps, dtype=int), (model.n_joints,))
+    if np.any(counts < 1):
+        raise CalibrationError("a grid needs at least one value per joint")
+    axes = [np.linspace(lo, hi, c) if c > 1 else np.array([(lo + hi) / 2])
+            for (lo, hi), c in zip(model.joint_limits, counts, strict=True)]
+    mesh = np.meshgrid(*axes, indexing="ij")
+    return np.stack([m.reshape(-1) for m in mesh], axis=-1)
+
+
+@dataclass(frozen=True, eq=False)
+class SimulatedCell:
+    """A simulated cell before it is written to disk.
+
+    Attributes:
+        name: the cell's display name.
+        robot_key: the robot library key.
+        model: the robot's nominal model, in its own convention.
+        true_params: (n_params,) the true parameters of `model`.
+        T_world_cell: (4, 4) placement of the model's world frame in the measurement frame.
+        T_tool_marker: (4, 4) the measured frame in the model's tool frame.
+        kind: "pose" or "position".
+        ids: row ids.
+        splits: "calibration", "verification" or "candidate" per row.
+        q: (N, n) joint readings, SI.
+        Ts_world_measured: (N, 4, 4) noisy measured poses (NaN for candidate rows).
+        noise: the noise model applied.
+        seed: the seed the cell was made with, for the manifest.
+    """
+
+    name: str
+    robot_key: str
+    model: KinematicModel
+    true_params: Array
+    T_world_cell: Array
+    T_tool_marker: Array
+    kind: Literal["pose", "position"]
+    ids: tuple[str, ...]
+    splits: tuple[str, ...]
+    q: Array
+    Ts_world_measured: Array
+    noise: NoiseModel
+    seed: int | None
+    perturbation: dict[str, float | str] = field(default_factory=dict)
+
+    def true_cell_model(self, cell_structure: URDFModel) -> Array:
+        """The true parameters in the URDF structure that the cell's robot.urdf loads as.
+
+        The cell's base_link sits at the model's frame 0, so its BASE is T_world_cell S_0(p_true); the
+        joints follow the true shapes and the TOOL absorbs the marker.
+        """
+        true_urdf = urdf_model_from_model(self.model, self.true_params)
+        S = self.model.shapes(self.true_params)
+        p = np.array(true_urdf.nominal)
+        p[0:6] = pose_vector(self.T_world_cell @ S[0])
+        p[-6:] = pose_vector(S[-1] @ self.T_tool_marker)
+        if p.shape != cell_structure.nominal.shape:
+            raise AssertionError("cell URDF structure does not match the simulated model")
+        return p
+
+
+def simulate(robot_key: str, *, n_calibration: int, n_verification: int, n_candidates: int,
+             noise: NoiseModel, rng: np.random.Generator, kind: Literal["pose", "position"] = "pose",
+             errors: Literal["random", "book"] = "random", length_m: float = 0.002, angle_rad: float = 0.005,
+             seed: int | None = None) -> SimulatedCell:
+    """Simulate a cell for a library robot.
+
+    Args:
+        robot_key: a key of `calib.models.robots.ROBOTS`.
+        n_calibration, n_verification, n_candidates: rows of each split; candidates carry no measurement.
+        noise: measurement noise.
+        rng: the random generator (configurations, errors, placement, noise).
+        kind: "pose" (full 6-D pose) or "position" (the measured point only).
+        errors: "random" perturbs the nominal by U[+-length_m] and U[+-angle_rad]; "book" uses the book's
+            "actual" table where the robot has one (PUMA 560: Table 6.6.2).
+    """
+    for label, count in (("calibration", n_calibration), ("verification", n_verification),
+                         ("candidate", n_candidates)):
+        if count < 0:
+            raise CalibrationError(f"the number of {label} rows must be non-negative, got {count}")
+    if n_calibration + n_verification + n_candidates == 0:
+        raise CalibrationError("a cell needs at least one row")
+    if kind not in ("pose", "position"):
+        raise CalibrationError(f"simulated measurements are 'pose' or 'position', got {kind!r}")
+    entry = robot(robot_key)
+    model = entry.nominal()
+    if errors == "book":
+        if entry.actual is None:
+            raise CalibrationError(f"robot {robot_key!r} has no 'actual' table in the book; use errors='random'")
+        true_params = entry.actual().nominal
+        perturbation: dict[str, float | str] = {"source": entry.source}
+    else:
+        true_params = perturb_parameters(model, rng, length_m=length_m, angle_rad=angle_rad)
+        perturbation = {"length_m": length_m, "angle_rad": angle_rad}
+    T_world_cell = random_placement(rng)
+    T_tool_marker = random_tool(rng)
+
+    n_total = n_calibration + n_verification + n_candidates
+    q = random_configurations(model, n_total, rng)
+    splits = ("calibration",) * n_calibration + ("verification",) * n_verification + ("candidate",) * n_candidates
+    ids = tuple(f"{s[:3]}{i:04d}" for i, s in enumerate(splits))
+    Ts = T_world_cell @ model.fk(true_params, q) @ T_tool_marker
+    measured = np.array(Ts)
+    rows = np.array([s != "candidate" for s in splits])
+    if rows.any() and kind == "pose":
+        measured[rows] = noise.apply_to_poses(Ts[rows], rng)
+    elif rows.any():
+        measured[rows, :3, 3] = noise.apply_to_points(Ts[rows, :3, 3], rng)
+    measured[~rows] = np.nan
+    name = f"{entry.title}, simulated ({kind}, noise {noise.name})"
+    return SimulatedCell(name=name, robot_key=robot_key, model=model, true_params=true_params,
+                         T_world_cell=T_world_cell, T_tool_marker=T_tool_marker, kind=kind, ids=ids,
+                         splits=splits, q=q, Ts_world_measured=measured, noise=noise, seed=seed,
+                         perturbation=perturbation)
