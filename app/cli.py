@@ -7,10 +7,8 @@ registry of :mod:`calib.cli`; `main` then hands over to calib's parser and error
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import sys
 import time
-import types
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -44,15 +42,7 @@ def serve(args: argparse.Namespace) -> int:
     return 0
 
 
-def _allow_missing_calib_commands() -> None:
-    # TEMPORARY, until calib/cli_commands.py lands: calib.cli.build_parser imports it to register calib's
-    # own sub-commands. While it does not exist, stand in an empty module so that `serve` still works.
-    if "calib.cli_commands" not in sys.modules and importlib.util.find_spec("calib.cli_commands") is None:
-        sys.modules["calib.cli_commands"] = types.ModuleType("calib.cli_commands")
-
-
 def main(argv: Sequence[str] | None = None) -> int:
-    _allow_missing_calib_commands()
     return calib_main(argv)
 
 

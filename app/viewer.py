@@ -111,10 +111,12 @@ def read_cell(cell_dir: str | Path) -> CellView:
             raise CellError(f'robot.{key} {link!r} is not a link of {urdf_name} '
                             f'(links: {", ".join(sorted(urdf.link_map))})', file="cell.json")
 
-    kind = str(meta.get("measurement", {}).get("kind", "pose"))
+    measurement, units = meta.get("measurement", {}), meta.get("units", {})
+    if not isinstance(measurement, dict) or not isinstance(units, dict):
+        raise CellError('"measurement" and "units" must be JSON objects', file="cell.json")
+    kind = str(measurement.get("kind", "pose"))
     if kind not in ("pose", "position", "image"):
         raise CellError(f'measurement.kind {kind!r} is not one of "pose", "position", "image"', file="cell.json")
-    units = meta.get("units", {})
     length_unit, angle_unit = str(units.get("length", "m")), str(units.get("angle", "rad"))
     if length_unit not in _LENGTH_TO_M:
         raise CellError(f'units.length {length_unit!r} is not "m" or "mm"', file="cell.json")
@@ -247,7 +249,7 @@ class _RobotPanel:
         self._robot = robot
         self._lock = threading.RLock()  # slider callbacks fire synchronously inside set_configuration
         limits = robot.get_actuated_joint_limits()
-        measured_q = np.array([row.q for row in cell.rows]).reshape(-1, len(cell.joint_names))
+        measured_q = np.array([row.q for row in cell.rows]).reshape(len(cell.rows), len(cell.joint_names))
         self._to_si: list[float] = []
         self._sliders: list[viser.GuiSliderHandle[float]] = []
         with server.gui.add_folder("Robot"):
@@ -300,12 +302,13 @@ class _MeasurementsPanel:
                 continue
             positions = np.array([r.position_m for r in rows])
             server.scene.add_point_cloud(f"/world/measured/{split}_points", positions, color,
-                                         point_size=axes_length * 0.35, point_shape="circle")
+                                         point_size=axes_length * 0.2, point_shape="circle")
             if rows[0].wxyz is not None:
                 server.scene.add_batched_axes(f"/world/measured/{split}", np.array([r.wxyz for r in rows]),
                                               positions, axes_length=axes_length, axes_radius=axes_length * 0.06)
         self._selected = server.scene.add_frame("/world/measured/selected", axes_length=axes_length * 1.8,
-                                                axes_radius=axes_length * 0.1, origin_color=(255, 0, 200),
+                                                axes_radius=axes_length * 0.1, origin_radius=axes_length * 0.3,
+                                                origin_color=(255, 0, 200),
                                                 visible=False)
         with server.gui.add_folder("Measurements"):
             server.gui.add_markdown("Origins: blue = calibration, green = verification; "
@@ -347,14 +350,15 @@ class Workbench:
             server = self._server
             server.gui.configure_theme(show_share_button=False)  # the share tunnel needs the internet
             extent = self._scene_extent(cell)
-            server.scene.add_frame("/world", axes_length=0.15 * extent, axes_radius=0.008 * extent)
+            size = self._robot_size(cell)  # markers scale with the robot, the grid with the whole scene
+            server.scene.add_frame("/world", axes_length=0.3 * size, axes_radius=0.012 * size)
             server.scene.add_grid("/world/grid", width=2 * extent, height=2 * extent,
                                   cell_size=extent / 10, section_size=extent / 2)
             robot = ViserUrdf(server, cell.urdf, root_node_name="/world/robot_nominal")
             _CellInfoPanel(server, cell)
             self._robot_panel = _RobotPanel(server, cell, robot)
             self._measurements_panel = _MeasurementsPanel(server, cell, self._robot_panel,
-                                                          axes_length=0.06 * extent)
+                                                          axes_length=0.1 * size)
             self._frame_camera(cell, extent)
         except BaseException:
             self._server.stop()
@@ -385,11 +389,17 @@ class Workbench:
 
     @staticmethod
     def _points_of_interest(cell: CellView) -> np.ndarray:
-        """Corners of the robot's bounding box at zero configuration, and the measured positions."""
+        """The world origin, the corners of the robot's bounding box at zero configuration, the measured positions."""
         lo, hi = np.asarray(cell.urdf.scene.bounds, dtype=float)
         corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
         measured = [row.position_m for row in cell.rows if row.position_m is not None]
-        return np.vstack([corners, *measured]) if measured else corners
+        return np.vstack([np.zeros(3), corners, *measured])
+
+    @staticmethod
+    def _robot_size(cell: CellView) -> float:
+        """Diagonal of the robot's bounding box at zero configuration (m)."""
+        lo, hi = np.asarray(cell.urdf.scene.bounds, dtype=float)
+        return max(float(np.linalg.norm(hi - lo)), 0.05)
 
     def _scene_extent(self, cell: CellView) -> float:
         points = self._points_of_interest(cell)
@@ -399,9 +409,9 @@ class Workbench:
         points = self._points_of_interest(cell)
         center = 0.5 * (points.min(axis=0) + points.max(axis=0))
         radius = max(float(np.linalg.norm(points - center, axis=1).max()), 0.05)
-        direction = np.array([1.0, 0.8, 0.6]) / np.linalg.norm([1.0, 0.8, 0.6])
+        direction = np.array([1.0, -0.8, 0.7]) / np.linalg.norm([1.0, -0.8, 0.7])  # from the front right, above
         self._server.initial_camera.look_at = tuple(center)
-        self._server.initial_camera.position = tuple(center + 2.6 * radius * direction)
+        self._server.initial_camera.position = tuple(center + 2.0 * radius * direction)
         self._server.initial_camera.near = 0.01 * extent
 
 

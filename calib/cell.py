@@ -133,19 +133,15 @@ def write_text_atomic(path: str | os.PathLike[str], text: str) -> None:
 
 
 def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray | np.generic):
+        obj = obj.tolist()
     if isinstance(obj, dict):
         return {str(k): _jsonable(v) for k, v in obj.items()}
     if isinstance(obj, list | tuple):
         return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
-    if isinstance(obj, np.generic):
-        return _jsonable(obj.item())
     if isinstance(obj, float) and not math.isfinite(obj):
         return None
-    if isinstance(obj, os.PathLike):
-        return os.fspath(obj)
-    return obj
+    return os.fspath(obj) if isinstance(obj, os.PathLike) else obj
 
 
 def save_json_atomic(path: str | os.PathLike[str], obj: Any) -> None:
@@ -166,10 +162,6 @@ def save_json_atomic(path: str | os.PathLike[str], obj: Any) -> None:
 # Unit conversion at the CSV boundary.
 
 
-def _length_factor(unit: str) -> float:
-    return 1000.0 if unit == "mm" else 1.0
-
-
 def _to_si(values: Array, unit: str) -> Array:
     if unit == "mm":
         return values / 1000.0
@@ -180,7 +172,7 @@ def _to_si(values: Array, unit: str) -> Array:
 
 def _from_si(values: Array, unit: str) -> Array:
     if unit == "mm":
-        return values * _length_factor(unit)
+        return values * 1000.0
     if unit == "deg":
         return np.rad2deg(values)
     return values
@@ -362,7 +354,7 @@ class Cell:
             raise CellError(f"split must be one of {', '.join(SPLITS)}, got {split!r}")
         return np.flatnonzero(self.splits_array == split)
 
-    def Ts_world_measured(self) -> Array:  # noqa: N802  (frame-named transform, DESIGN.md section 3)
+    def Ts_world_measured(self) -> Array:
         """(N, 4, 4) measured pose of the measured frame in the world frame, m; NaN where not measured.
 
         Raises:
@@ -402,7 +394,13 @@ class Cell:
 
     def with_rows(self, rows: npt.ArrayLike | slice) -> Cell:
         """A copy holding only `rows` (indices in the wanted order, a boolean (N,) mask, or a slice)."""
-        index = np.arange(len(self))[rows]
+        all_rows = np.arange(len(self))
+        if isinstance(rows, slice):
+            index = all_rows[rows]
+        else:
+            key = np.asarray(rows)
+            # An empty list arrives as float64, which numpy refuses as an index.
+            index = all_rows[key if key.dtype == bool else key.astype(np.intp)]
         pick = [int(i) for i in np.atleast_1d(index)]
         new = dataclasses.replace(
             self,
@@ -503,8 +501,9 @@ def new_cell(*, name: str, kind: Kind, q: npt.ArrayLike, positions: npt.ArrayLik
         joint_limits=nominal.joint_limits,
         ids=tuple(f"{i + 1:04d}" for i in range(N)) if ids is None else tuple(ids),
         splits=("calibration",) * N if splits is None else tuple(splits),
-        q=q_arr, positions=np.full((N, 3), np.nan) if positions is None else positions,
-        quaternions=quaternions, weights=np.ones(N) if weights is None else weights,
+        q=q_arr, positions=np.full((N, 3), np.nan) if positions is None else np.asarray(positions, dtype=np.float64),
+        quaternions=None if quaternions is None else np.asarray(quaternions, dtype=np.float64),
+        weights=np.ones(N) if weights is None else np.asarray(weights, dtype=np.float64),
         config=cfg, truth=copy.deepcopy(truth), joint_kinds=tuple(j.kind for j in nominal.joints),
         images=None if images is None else tuple(images), robot_text=text, camera=copy.deepcopy(camera))
     cell.__dict__["_model"] = nominal
@@ -918,9 +917,12 @@ def save_cell(cell: Cell, path: str | os.PathLike[str]) -> Cell:
     name, so the saved cell is self-contained.
 
     Raises:
-        CellError: a file cannot be written, or the cell lacks its robot file.
+        CellError: a file cannot be written, the cell has no rows, or it lacks its robot file.
     """
     directory = Path(path)
+    if len(cell) == 0:
+        # load_cell rejects a header-only measurements.csv, so refuse to write one.
+        raise CellError("the cell has no rows; add at least one configuration before saving", file=str(directory))
     if directory.exists() and not directory.is_dir():
         raise CellError("exists and is not a directory; choose another path for the cell", file=str(directory))
     try:
@@ -941,11 +943,13 @@ def save_cell(cell: Cell, path: str | os.PathLike[str]) -> Cell:
         robot[key] = robot_rel
 
     config = copy.deepcopy(cell.config)
-    measurement = config.get("measurement") if isinstance(config.get("measurement"), dict) else {}
+    old_measurement = config.get("measurement")
+    measurement: dict[str, Any] = dict(old_measurement) if isinstance(old_measurement, dict) else {}
     length_unit, angle_unit = _units(config)
+    units: dict[str, Any] = dict(config.get("units") or {})
+    units.update({"length": length_unit, "angle": angle_unit})
     config.update({"format": CELL_FORMAT, "name": cell.name, "robot": robot,
-                   "measurement": {**measurement, "kind": cell.kind},
-                   "units": {**config.get("units", {}), "length": length_unit, "angle": angle_unit}})
+                   "measurement": {**measurement, "kind": cell.kind}, "units": units})
     saved = dataclasses.replace(cell, path=directory, robot=robot, config=config, robot_text=robot_text)
     if "_model" in cell.__dict__:
         saved.__dict__["_model"] = cell.__dict__["_model"]

@@ -191,7 +191,7 @@ def test_page_draws_robot_and_pose_dropdown_moves_it(served_cell: str, chromium)
         # Pick row c2 (joint1 = 1.2 rad): the sliders follow and the arm swings round.
         page.get_by_role("combobox", name="Pose").click()
         page.get_by_role("option", name="c2 (calibration)").click()
-        page.get_by_role("textbox").and_(page.locator("[value='68.8']")).wait_for(timeout=5000)
+        page.locator("[role=slider][aria-valuenow^='68.75']").wait_for(timeout=5000)  # 1.2 rad in degrees
 
         def moved(png: bytes) -> bool:
             return (_orange_mask(png) ^ before).sum() > 1500

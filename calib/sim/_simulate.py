@@ -14,7 +14,8 @@ robot's own convention.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal
+from pathlib import Path
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -25,6 +26,9 @@ from calib.models import KinematicModel, URDFModel, random_configurations, urdf_
 from calib.models._urdf import pose_vector
 from calib.models.robots import robot
 from calib.sim._noise import NoiseModel
+
+if TYPE_CHECKING:
+    from calib.cell import Cell
 
 Array = npt.NDArray[np.float64]
 
@@ -179,3 +183,42 @@ def simulate(robot_key: str, *, n_calibration: int, n_verification: int, n_candi
                          T_world_cell=T_world_cell, T_tool_marker=T_tool_marker, kind=kind, ids=ids,
                          splits=splits, q=q, Ts_world_measured=measured, noise=noise, seed=seed,
                          perturbation=perturbation)
+
+
+def write_simulated_cell(sim: SimulatedCell, out_dir: str | Path, *, length_unit: str = "m",
+                         angle_unit: str = "rad") -> Cell:
+    """Write `sim` as a robocal-cell/1 directory with robot.urdf (primitive geometry) and truth.json.
+
+    truth.json holds the true parameters in the URDF joint-origin structure the cell loads as
+    (`model`), the robot's own convention (`robot_model`, with `nominal_robot_model` beside it), the
+    placement and tool, the perturbation and the noise, so later tests can score any identification.
+    """
+    from calib.cell import new_cell, save_cell
+    from calib.models import model_to_dict, urdf_from_model, urdf_model_from_urdf
+
+    urdf_text = urdf_from_model(sim.model, name=sim.robot_key)
+    structure = urdf_model_from_urdf(urdf_text, "base_link", "tool0")
+    truth = {
+        "format": "robocal-truth/1",
+        "robot": sim.robot_key,
+        "model": model_to_dict(structure, sim.true_cell_model(structure)),
+        "robot_model": model_to_dict(sim.model, sim.true_params),
+        "nominal_robot_model": model_to_dict(sim.model),
+        "T_world_cell": sim.T_world_cell.tolist(),
+        "T_tool_marker": sim.T_tool_marker.tolist(),
+        "perturbation": sim.perturbation,
+        "noise": {"preset": sim.noise.name, "position_m": sim.noise.position_m,
+                  "orientation_rad": sim.noise.orientation_rad, "distribution": sim.noise.distribution,
+                  "position_std_m": sim.noise.position_std_m, "orientation_std_rad": sim.noise.orientation_std_rad},
+        "seed": sim.seed,
+    }
+    Ts = sim.Ts_world_measured
+    quats = np.full((len(sim.ids), 4), np.nan)
+    measured = ~np.isnan(Ts[:, 0, 0])
+    if sim.kind == "pose" and measured.any():
+        quats[measured] = se3.quat_from_matrix(Ts[measured])
+    cell = new_cell(name=sim.name, kind=sim.kind, q=sim.q, positions=Ts[:, :3, 3],
+                    quaternions=quats if sim.kind == "pose" else None, ids=sim.ids, splits=sim.splits,
+                    urdf=urdf_text, length_unit=length_unit, angle_unit=angle_unit,  # type: ignore[arg-type]
+                    truth=truth)
+    return save_cell(cell, out_dir)

@@ -1,0 +1,155 @@
+"""The library's `robocal` sub-commands; importing this module registers them (see calib.cli).
+
+The workbench adds `serve` from app.cli, so that calib never imports app.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from calib.cli import command
+from calib.errors import CalibrationError
+
+
+def _simulate_args(p: argparse.ArgumentParser) -> None:
+    from calib.models.robots import ROBOTS
+    from calib.sim import NOISE_PRESETS
+
+    p.add_argument("--robot", default="puma560", choices=sorted(ROBOTS), help="robot library key")
+    p.add_argument("--poses", type=int, default=40, help="calibration rows (measured)")
+    p.add_argument("--verify", type=int, default=10, help="verification rows (measured, never fitted)")
+    p.add_argument("--candidates", type=int, default=200, help="candidate configurations (not measured)")
+    p.add_argument("--noise", default="II", choices=list(NOISE_PRESETS),
+                   help="measurement noise preset: I, II, III of Table 13.3.4, handeye-* of Table 8.5.1")
+    p.add_argument("--noise-mm", type=float, help="custom position noise half-width, mm (overrides --noise)")
+    p.add_argument("--noise-mrad", type=float, help="custom orientation noise half-width, mrad")
+    p.add_argument("--gaussian", action="store_true", help="gaussian noise with those standard deviations")
+    p.add_argument("--kind", default="pose", choices=["pose", "position"], help="what is measured per row")
+    p.add_argument("--errors", default="random", choices=["random", "book"],
+                   help="kinematic errors: random U[+-size], or the book's 'actual' table (puma560)")
+    p.add_argument("--error-mm", type=float, default=2.0, help="random length error half-width, mm")
+    p.add_argument("--error-mrad", type=float, default=5.0, help="random angle error half-width, mrad")
+    p.add_argument("--units", default="m", choices=["m", "mm"], help="length unit of measurements.csv")
+    p.add_argument("--angle-units", default="rad", choices=["rad", "deg"], help="angle unit of measurements.csv")
+    p.add_argument("--seed", type=int, default=0, help="random seed (the cell is reproducible)")
+    p.add_argument("--out", required=True, type=Path, help="cell directory to write")
+
+
+@command("simulate", "write a simulated cell (robocal-cell/1) with known errors, base, tool and noise")(_simulate_args)
+def simulate_cmd(args: argparse.Namespace) -> int:
+    from calib.sim import NoiseModel, noise_preset, simulate, write_simulated_cell
+
+    noise = noise_preset(args.noise)
+    if args.noise_mm is not None or args.noise_mrad is not None or args.gaussian:
+        noise = NoiseModel(
+            position_m=(args.noise_mm if args.noise_mm is not None else noise.position_m * 1e3) * 1e-3,
+            orientation_rad=(args.noise_mrad if args.noise_mrad is not None else noise.orientation_rad * 1e3) * 1e-3,
+            distribution="gaussian" if args.gaussian else "uniform", name="custom")
+    if args.out.exists() and any(args.out.iterdir()) and not (args.out / "cell.json").exists():
+        raise CalibrationError(f"{args.out} exists and is not a cell; choose an empty or new directory")
+    sim = simulate(args.robot, n_calibration=args.poses, n_verification=args.verify, n_candidates=args.candidates,
+                   noise=noise, rng=np.random.default_rng(args.seed), kind=args.kind, errors=args.errors,
+                   length_m=args.error_mm * 1e-3, angle_rad=args.error_mrad * 1e-3, seed=args.seed)
+    cell = write_simulated_cell(sim, args.out, length_unit=args.units, angle_unit=args.angle_units)
+    print(f"wrote {args.out}: {cell.name}; {args.poses} calibration, {args.verify} verification, "
+          f"{args.candidates} candidate rows; truth in truth.json")
+    return 0
+
+
+def _robots_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+
+
+@command("robots", "list the robot library")(_robots_args)
+def robots_cmd(args: argparse.Namespace) -> int:
+    from calib.models.robots import ROBOTS
+
+    rows = []
+    for key, entry in ROBOTS.items():
+        model = entry.nominal()
+        rows.append({"key": key, "title": entry.title, "source": entry.source, "convention": model.convention,
+                     "joints": "".join("R" if j.kind == "revolute" else "P" for j in model.joints),
+                     "complete_count": model.complete_count()})
+    if args.json:
+        print(json.dumps(rows, indent=2))
+    else:
+        for r in rows:
+            print(f"{r['key']:16s} {r['joints']:8s} {r['convention']:6s} {r['complete_count']:3d} params  "
+                  f"{r['title']} ({r['source']})")
+    return 0
+
+
+def _model_args(p: argparse.ArgumentParser) -> None:
+    from calib.models import CONVENTIONS
+
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--robot", help="robot library key")
+    src.add_argument("--cell", type=Path, help="a cell directory: its nominal robot")
+    src.add_argument("--model", type=Path, help="a model.json file")
+    p.add_argument("--to", choices=CONVENTIONS, help="convert to this convention (FK is checked)")
+    p.add_argument("--out", type=Path, help="write the model as model.json")
+    p.add_argument("--export-urdf", type=Path, help="write the model as a URDF with primitive geometry")
+
+
+@command("model", "show, check, convert and export a kinematic model")(_model_args)
+def model_cmd(args: argparse.Namespace) -> int:
+    from calib.cell import load_cell, save_json_atomic, write_text_atomic
+    from calib.models import convert, max_fk_difference, model_from_dict, model_to_dict, random_configurations, \
+        urdf_from_model
+    from calib.models.robots import robot
+
+    if args.robot:
+        model, name = robot(args.robot).nominal(), args.robot
+    elif args.cell:
+        cell = load_cell(args.cell)
+        model, name = cell.robot_model(), cell.name
+    else:
+        try:
+            data = json.loads(args.model.read_text())
+        except (OSError, ValueError) as exc:
+            raise CalibrationError(f"cannot read {args.model}: {exc}") from exc
+        model, name = model_from_dict(data, where=str(args.model)), data.get("name", args.model.stem)
+    if args.to:
+        converted = convert(model, args.to)
+        dp, dr = max_fk_difference(model, converted, random_configurations(model, 200, np.random.default_rng(0)))
+        print(f"converted {model.convention} -> {args.to}: FK agrees to {dp:.1e} m, {dr:.1e} rad on 200 "
+              "random configurations")
+        model = converted
+    print(f"{name}: {model.convention}, joints {''.join('R' if j.kind == 'revolute' else 'P' for j in model.joints)}"
+          f", {model.n_params} parameters, complete set {model.complete_count()}")
+    redundant = model.redundant()
+    for pname, unit, value in zip(model.param_names, model.param_units, model.nominal, strict=True):
+        role = f"  (fixed: {redundant[pname]})" if pname in redundant else ""
+        print(f"  {pname:24s} {value: .9g} {unit}{role}")
+    for s in model.singularities():
+        print(f"warning: {s.message}", file=sys.stderr)
+    if args.out:
+        save_json_atomic(args.out, model_to_dict(model, name=name))
+        print(f"wrote {args.out}")
+    if args.export_urdf:
+        write_text_atomic(args.export_urdf, urdf_from_model(model, name=str(name)))
+        print(f"wrote {args.export_urdf}")
+    return 0
+
+
+def _check_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("cell", type=Path, help="cell directory")
+
+
+@command("check", "validate a cell and summarise it")(_check_args)
+def check_cmd(args: argparse.Namespace) -> int:
+    from calib.cell import joints_outside_limits, load_cell
+
+    cell = load_cell(args.cell)
+    counts = {s: len(cell.indices(s)) for s in ("calibration", "verification", "candidate")}
+    print(f"{args.cell}: {cell.name}; kind {cell.kind}; {len(cell.joint_names)} joints; "
+          + ", ".join(f"{n} {s}" for s, n in counts.items()))
+    outside = joints_outside_limits(cell)
+    for row_id, joint, value in outside:
+        print(f"warning: row {row_id}: joint {joint} = {value:.6g} is outside its limits", file=sys.stderr)
+    return 0
