@@ -99,8 +99,14 @@ def _model_args(p: argparse.ArgumentParser) -> None:
 @command("model", "show, check, convert and export a kinematic model")(_model_args)
 def model_cmd(args: argparse.Namespace) -> int:
     from calib.cell import load_cell, save_json_atomic, write_text_atomic
-    from calib.models import convert, max_fk_difference, model_from_dict, model_to_dict, random_configurations, \
-        urdf_from_model
+    from calib.models import (
+        convert,
+        max_fk_difference,
+        model_from_dict,
+        model_to_dict,
+        random_configurations,
+        urdf_from_model,
+    )
     from calib.models.robots import robot
 
     if args.robot:

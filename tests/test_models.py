@@ -33,9 +33,9 @@ from calib.models import (
     model_to_dict,
     numerical_rank,
     pose_jacobian_fd,
+    robots,
     urdf_model_from_model,
 )
-from calib.models import robots
 from tests.helpers import assert_close, assert_poses_close, random_dh_model, random_qs
 
 # Exact conversions only reorder products of 4x4 matrices: 1e-10 m / rad leaves room for rounding on

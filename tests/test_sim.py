@@ -15,10 +15,16 @@ from calib import se3
 from calib.cell import load_cell
 from calib.cli import main
 from calib.errors import CalibrationError
-from calib.models import model_from_dict
-from calib.models import robots
-from calib.sim import NOISE_PRESETS, NoiseModel, grid_configurations, noise_preset, perturb_parameters, simulate, \
-    write_simulated_cell
+from calib.models import model_from_dict, robots
+from calib.sim import (
+    NOISE_PRESETS,
+    NoiseModel,
+    grid_configurations,
+    noise_preset,
+    perturb_parameters,
+    simulate,
+    write_simulated_cell,
+)
 from tests.helpers import assert_close
 
 ROOT = Path(__file__).resolve().parents[1]

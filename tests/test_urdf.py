@@ -10,8 +10,7 @@ import pytest
 import yourdfpy
 
 from calib.errors import ModelError
-from calib.models import CONVENTIONS, convert, max_fk_difference, urdf_from_model, urdf_model_from_urdf
-from calib.models import robots
+from calib.models import CONVENTIONS, convert, max_fk_difference, robots, urdf_from_model, urdf_model_from_urdf
 from tests.helpers import random_dh_model, random_qs
 
 SHARED_UR10 = Path(__file__).resolve().parents[2] / "shared" / "datasets" / "ur10-figaroh" / "urdf" / "ur10_robot.urdf"

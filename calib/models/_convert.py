@@ -22,8 +22,15 @@ import numpy.typing as npt
 from calib import se3
 from calib.errors import ConversionError, ModelError
 from calib.models._base import Array, KinematicModel
-from calib.models._cpc import CPCModel, MCPCModel, cpc_from_matrix, cpc_rotation, cpc_shape, mcpc_from_matrix, \
-    mcpc_shape
+from calib.models._cpc import (
+    CPCModel,
+    MCPCModel,
+    cpc_from_matrix,
+    cpc_rotation,
+    cpc_shape,
+    mcpc_from_matrix,
+    mcpc_shape,
+)
 from calib.models._dh import DHModel, HayatiModel, LinkForm, six_form_from_matrix
 from calib.models._urdf import URDFModel, pose_vector
 
@@ -82,7 +89,7 @@ def cpc_from_model(model: KinematicModel, params: npt.ArrayLike | None = None, *
             # V = R(b) Tr(Rz(beta) (lx, ly, 0)) . Rz(beta) Tz(lz), and the last factor commutes with Q_{i+1}.
             lxy = se3.rot_z(beta)[:3, :3] @ np.array([l[0], l[1], 0.0])
             carry = se3.rot_z(beta) @ se3.trans_z(l[2])
-            b, beta, l = b, 0.0, lxy
+            beta, l = 0.0, lxy
         rows.append([*b, beta, *l])
     return CPCModel(joints=model.joints, nominal=np.array(rows).reshape(-1))
 

@@ -36,11 +36,11 @@ def cpc_rotation(b: npt.ArrayLike) -> Array:
 
     Defined for b_z > -1; R(e_z) = I. `b` is normalised first.
     """
-    b = np.asarray(b, dtype=np.float64)
-    b = b / np.linalg.norm(b, axis=-1, keepdims=True)
-    bx, by, bz = b[..., 0], b[..., 1], b[..., 2]
+    v = np.asarray(b, dtype=np.float64)
+    v = v / np.linalg.norm(v, axis=-1, keepdims=True)
+    bx, by, bz = v[..., 0], v[..., 1], v[..., 2]
     k = 1.0 / (1.0 + bz)
-    R = np.empty((*b.shape[:-1], 3, 3))
+    R = np.empty((*v.shape[:-1], 3, 3))
     R[..., 0, 0] = 1.0 - bx * bx * k
     R[..., 0, 1] = -bx * by * k
     R[..., 0, 2] = bx
