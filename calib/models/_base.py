@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import abc
 import dataclasses
+import functools
 import warnings
 from dataclasses import dataclass
 from typing import Any, ClassVar, Literal
@@ -26,6 +27,7 @@ import numpy.typing as npt
 
 from calib import se3
 from calib.errors import ModelError, SingularityWarning
+from calib.models._program import Op, program_matrix, program_twists
 
 Array = npt.NDArray[np.float64]
 JointKind = Literal["revolute", "prismatic"]
@@ -121,8 +123,8 @@ class KinematicModel(abc.ABC):
         """The parameter blocks, base to tool, each with its (suffix, unit) pairs."""
 
     @abc.abstractmethod
-    def shapes(self, params: npt.ArrayLike) -> Array:
-        """The fixed factors S_0..S_n, shape (n_joints + 1, 4, 4), for the parameter vector `params`."""
+    def programs(self) -> tuple[tuple[Op, ...], ...]:
+        """For each shape S_0..S_n, the elementary factors it is the product of (see `_program`)."""
 
     @abc.abstractmethod
     def redundant(self) -> dict[str, str]:
@@ -131,6 +133,28 @@ class KinematicModel(abc.ABC):
         The remaining parameters are the model's independent set; their number equals
         `complete_count()` for the usual geometries, which the tests check by a Jacobian rank test.
         """
+
+    @abc.abstractmethod
+    def block_values(self, block: str, T: npt.ArrayLike) -> Array:
+        """The parameter values of the "base" or "tool" block that make its own transform equal T.
+
+        Raises:
+            ConversionError: where T has no representation in this block's form (a singularity).
+        """
+
+    def block_transform(self, params: npt.ArrayLike, block: str) -> Array:
+        """The transform of the "base" or "tool" block alone (for most conventions S_0 or S_n)."""
+        shapes = self.shapes(params)
+        return shapes[0] if block == "base" else shapes[-1]
+
+    def with_base_tool(self, params: npt.ArrayLike, T_world_model: npt.ArrayLike,
+                       T_tool_measured: npt.ArrayLike) -> Array:
+        """Parameters whose FK is T_world_model . FK(params) . T_tool_measured (BASE and TOOL re-set)."""
+        p = np.array(params, dtype=np.float64)
+        sl = self.block_slices()
+        p[sl["base"]] = self.block_values("base", np.asarray(T_world_model) @ self.block_transform(p, "base"))
+        p[sl["tool"]] = self.block_values("tool", self.block_transform(p, "tool") @ np.asarray(T_tool_measured))
+        return p
 
     def singularities(self, params: npt.ArrayLike | None = None, *, tol: float = 1e-3) -> list[Singularity]:
         """Singularities of the parameterisation at `params` (default: nominal) closer than `tol`."""
@@ -151,6 +175,23 @@ class KinematicModel(abc.ABC):
 
     # ----------------------------------------------------------------------------------------------
     # Derived quantities.
+
+    @functools.cached_property
+    def _programs(self) -> tuple[tuple[Op, ...], ...]:
+        return self.programs()
+
+    def shapes(self, params: npt.ArrayLike) -> Array:
+        """The fixed factors S_0..S_n, shape (n_joints + 1, 4, 4), for the parameter vector `params`."""
+        p = np.asarray(params, dtype=np.float64)
+        return np.stack([program_matrix(prog, p) for prog in self._programs])
+
+    def shape_twists(self, params: npt.ArrayLike) -> Array:
+        """(n_joints + 1, 6, n_params): column j of entry i is vee6(S_i^-1 dS_i/dp_j), translation first.
+
+        These are the book's per-link maps K_i (eq. 5.4.8) for every parameter at once.
+        """
+        p = np.asarray(params, dtype=np.float64)
+        return np.stack([program_twists(prog, p, self.n_params) for prog in self._programs])
 
     @property
     def n_joints(self) -> int:

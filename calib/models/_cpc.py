@@ -21,6 +21,7 @@ import numpy.typing as npt
 from calib import se3
 from calib.errors import ConversionError
 from calib.models._base import Array, Block, KinematicModel, Singularity, euler_gimbal_check
+from calib.models._program import Op
 
 CPC_FIELDS: tuple[tuple[str, str], ...] = (
     ("bx", "1"), ("by", "1"), ("bz", "1"), ("beta", "rad"), ("lx", "m"), ("ly", "m"), ("lz", "m"))
@@ -153,13 +154,14 @@ class CPCModel(KinematicModel):
     def blocks(self) -> tuple[Block, ...]:
         return tuple((name, CPC_FIELDS) for name in _shape_block_names(self.n_joints))
 
-    def shapes(self, params: npt.ArrayLike) -> Array:
-        p = np.asarray(params, dtype=np.float64).reshape(self.n_joints + 1, 7)
-        b = p[:, 0:3]
-        R = cpc_rotation(b)
-        S = se3.make_transform(R, np.zeros(3)) @ se3.rot_z(p[:, 3])
-        S[:, :3, 3] = np.einsum("nij,nj->ni", S[:, :3, :3], p[:, 4:7])
-        return S
+    def programs(self) -> tuple[tuple[Op, ...], ...]:
+        # V_i = R(b_i) Rz(beta_i) Tx(l_x) Ty(l_y) Tz(l_z), eq. 3.4.10.
+        return tuple((Op("rb", indices=(7 * i, 7 * i + 1, 7 * i + 2)), Op("rz", 7 * i + 3), Op("tx", 7 * i + 4),
+                      Op("ty", 7 * i + 5), Op("tz", 7 * i + 6)) for i in range(self.n_joints + 1))
+
+    def block_values(self, block: str, T: npt.ArrayLike) -> Array:
+        b, beta, l = cpc_from_matrix(T, kind=None, what=block)
+        return np.array([*b, beta, *l])
 
     def normalized(self, params: npt.ArrayLike) -> Array:
         p = np.array(params, dtype=np.float64).reshape(self.n_joints + 1, 7)
@@ -198,14 +200,17 @@ class MCPCModel(KinematicModel):
     def blocks(self) -> tuple[Block, ...]:
         return tuple((name, MCPC_FIELDS) for name in _shape_block_names(self.n_joints))
 
-    def shapes(self, params: npt.ArrayLike) -> Array:
-        p = np.asarray(params, dtype=np.float64).reshape(self.n_joints + 1, 6)
-        S = se3.rot_x(p[:, 0]) @ se3.rot_y(p[:, 1]) @ se3.rot_z(p[:, 2])
-        S[:, :3, 3] = np.einsum("nij,nj->ni", S[:, :3, :3], p[:, 3:6])
-        return S
+    def programs(self) -> tuple[tuple[Op, ...], ...]:
+        # V_i = Rx(alpha_i) Ry(beta_i) Rz(gamma_i) Tx(l_x) Ty(l_y) Tz(l_z), eq. 3.4.12.
+        kinds = ("rx", "ry", "rz", "tx", "ty", "tz")
+        return tuple(tuple(Op(k, 6 * i + j) for j, k in enumerate(kinds))  # type: ignore[arg-type]
+                     for i in range(self.n_joints + 1))
 
     def redundant(self) -> dict[str, str]:
         return _shape_redundancy(self, "gamma")
+
+    def block_values(self, block: str, T: npt.ArrayLike) -> Array:
+        return mcpc_from_matrix(T, what=block)
 
     def singularities(self, params: npt.ArrayLike | None = None, *, tol: float = 1e-3) -> list[Singularity]:
         p = self._params(params).reshape(self.n_joints + 1, 6)

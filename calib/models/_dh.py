@@ -24,6 +24,7 @@ import numpy.typing as npt
 from calib import se3
 from calib.errors import ConversionError, ModelError
 from calib.models._base import Array, Block, KinematicModel, Singularity, euler_gimbal_check
+from calib.models._program import Op
 
 LinkForm = Literal["dh", "hayati"]
 
@@ -93,27 +94,31 @@ class DHModel(KinematicModel):
         links = tuple((f"link{i}", self._link_fields(i)) for i in range(1, self.n_joints))
         return (("base", SIX_FORM), *links, ("tool", SIX_FORM))
 
-    def shapes(self, params: npt.ArrayLike) -> Array:
-        p = np.asarray(params, dtype=np.float64)
+    def programs(self) -> tuple[tuple[Op, ...], ...]:
         sl = self.block_slices()
-        S = np.empty((self.n_joints + 1, 4, 4))
-        S[0] = six_form_matrix(*p[sl["base"]])
+
+        def six(block: str) -> tuple[Op, ...]:
+            i = sl[block].start  # Rz(theta) Tz(d) Rx(alpha) Ry(beta) Tx(a) Ty(b)
+            return tuple(Op(k, i + j) for j, k in enumerate(("rz", "tz", "rx", "ry", "tx", "ty")))
+
+        progs = [six("base")]
         for i in range(1, self.n_joints):
-            v = p[sl[f"link{i}"]]
+            start = sl[f"link{i}"].start
             if self.forms[i - 1] == "dh":
-                theta, d, a, alpha = v
-                S[i] = se3.rot_z(theta) @ se3.trans_z(d) @ se3.trans_x(a) @ se3.rot_x(alpha)
+                kinds: tuple[str, ...] = ("rz", "tz", "tx", "rx")  # theta, d, a, alpha
             elif self.joints[i - 1].kind == "revolute":
-                theta, a, alpha, beta = v
-                S[i] = se3.rot_z(theta) @ se3.trans_x(a) @ se3.rot_x(alpha) @ se3.rot_y(beta)
+                kinds = ("rz", "tx", "rx", "ry")  # theta, a, alpha, beta
             else:
-                d, alpha, beta = v
-                S[i] = se3.trans_z(d) @ se3.rot_x(alpha) @ se3.rot_y(beta)
-        S[-1] = six_form_matrix(*p[sl["tool"]])
-        return S
+                kinds = ("tz", "rx", "ry")  # d, alpha, beta
+            progs.append(tuple(Op(k, start + j) for j, k in enumerate(kinds)))  # type: ignore[arg-type]
+        progs.append(six("tool"))
+        return tuple(progs)
 
     def structure(self) -> dict[str, Any]:
         return {"forms": list(self.forms)}
+
+    def block_values(self, block: str, T: npt.ArrayLike) -> Array:
+        return six_form_from_matrix(T, what=block)
 
     def redundant(self) -> dict[str, str]:
         out: dict[str, str] = {}

@@ -26,6 +26,7 @@ import numpy.typing as npt
 from calib import se3
 from calib.errors import ModelError
 from calib.models._base import Array, Block, Joint, KinematicModel, Singularity
+from calib.models._program import Op
 from calib.models._rank import greedy_independent, pose_jacobian_fd, random_configurations
 
 POSE_FIELDS: tuple[tuple[str, str], ...] = (
@@ -84,22 +85,33 @@ class URDFModel(KinematicModel):
             return se3.axis_angle_rotation(self.axes[i], offset)
         return se3.translation(offset * self.axes[i])
 
-    def shapes(self, params: npt.ArrayLike) -> Array:
-        p = np.asarray(params, dtype=np.float64)
+    def programs(self) -> tuple[tuple[Op, ...], ...]:
         n = self.n_joints
-        base = _pose_matrix(p[0:6])
-        joint_blocks = p[6:6 + 7 * n].reshape(n, 7)
-        origins = _pose_matrix(joint_blocks[:, :6])
-        tool = _pose_matrix(p[6 + 7 * n:])
-        S = np.empty((n + 1, 4, 4))
-        S[0] = base @ origins[0]
+
+        def pose_ops(start: int) -> tuple[Op, ...]:
+            # Tr(x, y, z) Rz(yaw) Ry(pitch) Rx(roll), the URDF origin.
+            return (Op("tx", start), Op("ty", start + 1), Op("tz", start + 2), Op("rz", start + 5),
+                    Op("ry", start + 4), Op("rx", start + 3))
+
+        def offset_op(i: int) -> Op:
+            kind = "raxis" if self.joints[i].kind == "revolute" else "taxis"
+            return Op(kind, 6 + 7 * i + 6, axis=tuple(float(v) for v in self.axes[i]))  # type: ignore[arg-type]
+
+        progs = [pose_ops(0) + pose_ops(6)]
         for i in range(n):
-            after = origins[i + 1] if i + 1 < n else tool
-            S[i + 1] = self._offset_motion(i, joint_blocks[i, 6]) @ after
-        return S
+            after = pose_ops(6 + 7 * (i + 1)) if i + 1 < n else pose_ops(6 + 7 * n)
+            progs.append((offset_op(i), *after))
+        return tuple(progs)
 
     def structure(self) -> dict[str, Any]:
         return {"axes": self.axes.tolist()}
+
+    def block_values(self, block: str, T: npt.ArrayLike) -> Array:
+        return pose_vector(T)
+
+    def block_transform(self, params: npt.ArrayLike, block: str) -> Array:
+        p = np.asarray(params, dtype=np.float64)
+        return _pose_matrix(p[0:6] if block == "base" else p[-6:])
 
     @functools.cached_property
     def _independent(self) -> npt.NDArray[np.bool_]:

@@ -1,0 +1,123 @@
+"""Closed-form initial BASE and TOOL from the data, so that no hand-entered guess is needed.
+
+With the nominal robot F(q) (base link to its tool link), measured poses satisfy, up to the kinematic
+errors, T_i = X F(q_i) Y with X = T_world_base and Y the measured frame on the tool link.
+
+- Poses: relative motions cancel Y: T_i T_j^-1 = X (F_i F_j^-1) X^-1, so the rotation axes of the
+  measured and the nominal relative motions are related by R_X (an AX = XB problem, solved for R_X by
+  the SVD point-set fit of the rotation vectors); R_Y is the projected mean of (R_X R_Fi)^T R_Ti, and
+  the translations of X and Y follow from one linear least-squares problem.
+- Positions: p_i = R_X (R_Fi y + p_Fi) + p_X. The point-set fit (Kabsch) of F's tool points to the
+  measured points gives X for a guessed y, the linear problem then gives y; a few alternations settle.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from calib import se3
+from calib.errors import CalibrationError
+
+Array = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class BaseToolGuess:
+    """Initial BASE and TOOL.
+
+    Attributes:
+        T_world_base: (4, 4) the robot base (the nominal model's world) in the measurement frame.
+        T_tool_measured: (4, 4) the measured frame in the nominal model's tool frame.
+        rms_m: position RMS of the fit over the rows used, m.
+        method: how it was found.
+    """
+
+    T_world_base: Array
+    T_tool_measured: Array
+    rms_m: float
+    method: str
+
+
+def kabsch(src: npt.ArrayLike, dst: npt.ArrayLike) -> tuple[Array, Array]:
+    """The rigid (R, t) minimising sum |R src_i + t - dst_i|^2 (SVD point-set fit)."""
+    src = np.asarray(src, dtype=np.float64)
+    dst = np.asarray(dst, dtype=np.float64)
+    cs, cd = src.mean(axis=0), dst.mean(axis=0)
+    H = (src - cs).T @ (dst - cd)
+    U, _, Vt = np.linalg.svd(H)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0])
+    R = Vt.T @ D @ U.T
+    return R, cd - R @ cs
+
+
+def _project_rotation(M: Array) -> Array:
+    U, _, Vt = np.linalg.svd(M)
+    return U @ np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt)) or 1.0]) @ Vt
+
+
+def _check_spread(points: Array, what: str) -> None:
+    s = np.linalg.svd(points - points.mean(axis=0), compute_uv=False)
+    if s.size < 2 or s[1] < 1e-6 * max(s[0], 1e-12) or s[0] < 1e-9:
+        raise CalibrationError(
+            f"the {what} are all (nearly) on one line or one point, so the base cannot be placed; measure "
+            "configurations that move the tool in at least two directions")
+
+
+def initial_from_positions(F: Array, p_meas: Array, *, iterations: int = 60) -> BaseToolGuess:
+    """BASE and a tool point from measured positions p_meas (N, 3) and nominal poses F (N, 4, 4)."""
+    if F.shape[0] < 3:
+        raise CalibrationError(f"at least 3 measured positions are needed to place the base, got {F.shape[0]}")
+    _check_spread(p_meas, "measured positions")
+    y = np.zeros(3)
+    R_X, t_X = np.eye(3), np.zeros(3)
+    for _ in range(iterations):
+        src = np.einsum("nij,j->ni", F[:, :3, :3], y) + F[:, :3, 3]
+        R_X, t_X = kabsch(src, p_meas)
+        # p_i - R_X p_Fi = t_X + R_X R_Fi y: linear in (t_X, y).
+        A = np.concatenate([np.tile(np.eye(3), (F.shape[0], 1)),
+                            (R_X @ F[:, :3, :3]).reshape(-1, 3)], axis=1)
+        b = (p_meas - F[:, :3, 3] @ R_X.T).reshape(-1)
+        sol = np.linalg.lstsq(A, b, rcond=None)[0]
+        if np.linalg.norm(sol[3:] - y) < 1e-12:
+            y = sol[3:]
+            break
+        y = sol[3:]
+    pred = (np.einsum("nij,j->ni", F[:, :3, :3], y) + F[:, :3, 3]) @ R_X.T + t_X
+    rms = float(np.sqrt(np.mean(np.sum((pred - p_meas) ** 2, axis=1))))
+    return BaseToolGuess(se3.make_transform(R_X, t_X), se3.make_transform(np.eye(3), y), rms,
+                         "point-set fit of the measured positions (Kabsch, alternating with the tool point)")
+
+
+def initial_from_poses(F: Array, T_meas: Array) -> BaseToolGuess:
+    """BASE and TOOL from measured poses T_meas (N, 4, 4) and nominal poses F (N, 4, 4)."""
+    n = F.shape[0]
+    if n < 2:
+        raise CalibrationError(f"at least 2 measured poses are needed to place the base and tool, got {n}")
+    # Rotation vectors of relative motions from the first pose (and between consecutive poses).
+    pairs = [(0, j) for j in range(1, n)] + [(j, j + 1) for j in range(1, n - 1)]
+    a = np.array([se3.rotation_log(T_meas[i, :3, :3] @ T_meas[j, :3, :3].T) for i, j in pairs])
+    b = np.array([se3.rotation_log(F[i, :3, :3] @ F[j, :3, :3].T) for i, j in pairs])
+    big = np.linalg.norm(b, axis=1) > 0.05
+    if big.sum() < 2 or np.linalg.svd(b[big], compute_uv=False)[1] < 0.05:
+        # Relative rotations too small or all about one axis: the rotation of X is not determined by them.
+        guess = initial_from_positions(F, T_meas[:, :3, 3])
+        R_X = guess.T_world_base[:3, :3]
+        method = "point-set fit of the measured positions (relative rotations too small for the axis fit)"
+    else:
+        H = b[big].T @ a[big]
+        U, _, Vt = np.linalg.svd(H)
+        R_X = Vt.T @ np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0]) @ U.T
+        method = "relative-motion rotation axes (AX = XB), then linear least squares for the translations"
+    R_Y = _project_rotation(np.sum(np.einsum("nji,jk->nik", F[:, :3, :3], R_X.T) @ T_meas[:, :3, :3], axis=0))
+    # p_Ti - R_X p_Fi = t_X + R_X R_Fi t_Y
+    A = np.concatenate([np.tile(np.eye(3), (n, 1)), (R_X @ F[:, :3, :3]).reshape(-1, 3)], axis=1)
+    rhs = (T_meas[:, :3, 3] - F[:, :3, 3] @ R_X.T).reshape(-1)
+    sol = np.linalg.lstsq(A, rhs, rcond=None)[0]
+    X = se3.make_transform(R_X, sol[:3])
+    Y = se3.make_transform(R_Y, sol[3:])
+    pred = X @ F @ Y
+    rms = float(np.sqrt(np.mean(np.sum((pred[:, :3, 3] - T_meas[:, :3, 3]) ** 2, axis=1))))
+    return BaseToolGuess(X, Y, rms, method)

@@ -1,0 +1,184 @@
+"""Measured rows, their noise model, and the whitened residuals and Jacobians of identification.
+
+Three measurement kinds (book section 4.I): the full pose of the measured frame, its position only,
+or several known points per pose (each a position). Each residual component is divided by its noise
+standard deviation and multiplied by the square root of the row weight, so that the least-squares
+cost is a chi-square and (J^T J)^-1 is the parameter covariance.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Literal
+
+import numpy as np
+import numpy.typing as npt
+
+from calib import se3
+from calib.errors import CalibrationError
+from calib.identify._jacobian import pose_jacobian, so3_left_jacobian_inverse
+from calib.models import KinematicModel
+
+if TYPE_CHECKING:
+    from calib.cell import Cell
+
+Array = npt.NDArray[np.float64]
+MeasurementKind = Literal["pose", "position", "points"]
+
+
+@dataclass(frozen=True)
+class MeasurementNoise:
+    """Standard deviations of one measured component.
+
+    Attributes:
+        position_m: per position component, m.
+        orientation_rad: per rotation-vector component, rad.
+        given: True when the user (or cell) stated them; False when they are a default, in which case the
+            covariance is scaled by the a-posteriori variance factor.
+    """
+
+    position_m: float = 1e-4
+    orientation_rad: float = 1e-3
+    given: bool = False
+
+    def __post_init__(self) -> None:
+        if not (self.position_m > 0 and self.orientation_rad > 0):
+            raise CalibrationError("measurement noise standard deviations must be positive")
+
+
+@dataclass(frozen=True, eq=False)
+class Observations:
+    """Rows of joint readings with what was measured at each.
+
+    Attributes:
+        kind: "pose", "position" or "points".
+        ids: (N,) row ids.
+        qs: (N, n) joint readings, SI.
+        T_meas: (N, 4, 4) measured poses of the measured frame in the world (pose kind).
+        p_meas: (N, 3) measured positions (position kind).
+        points_tool: (k, 3) the known points in the measured (tool) frame (points kind).
+        points_meas: (N, k, 3) their measured world positions (points kind).
+        weights: (N,) row weights.
+    """
+
+    kind: MeasurementKind
+    ids: tuple[str, ...]
+    qs: Array
+    T_meas: Array | None = None
+    p_meas: Array | None = None
+    points_tool: Array | None = None
+    points_meas: Array | None = None
+    weights: Array | None = None
+
+    def __post_init__(self) -> None:
+        n = len(self.ids)
+        qs = np.atleast_2d(np.asarray(self.qs, dtype=np.float64))
+        object.__setattr__(self, "qs", qs)
+        if qs.shape[0] != n:
+            raise CalibrationError(f"{n} ids but {qs.shape[0]} joint rows")
+        w = np.ones(n) if self.weights is None else np.asarray(self.weights, dtype=np.float64)
+        object.__setattr__(self, "weights", w)
+        needed = {"pose": ("T_meas",), "position": ("p_meas",), "points": ("points_tool", "points_meas")}
+        if self.kind not in needed:
+            raise CalibrationError(f"measurement kind must be pose, position or points, got {self.kind!r}")
+        for name in needed[self.kind]:
+            if getattr(self, name) is None:
+                raise CalibrationError(f"{self.kind} observations need {name}")
+        bad = ~np.isfinite(qs).all(axis=1)
+        for name in needed[self.kind]:
+            arr = np.asarray(getattr(self, name), dtype=np.float64)
+            if name != "points_tool":
+                bad |= ~np.isfinite(arr.reshape(n, -1)).all(axis=1)
+        if bad.any():
+            raise CalibrationError(f"rows {', '.join(np.asarray(self.ids)[bad][:5])} contain NaN or infinite values;"
+                                   " remove them or re-measure")
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    @property
+    def equations_per_row(self) -> int:
+        if self.kind == "pose":
+            return 6
+        if self.kind == "position":
+            return 3
+        return 3 * np.asarray(self.points_tool).shape[0]
+
+    def subset(self, rows: npt.ArrayLike) -> Observations:
+        """The observations of `rows` (indices or a boolean mask)."""
+        idx = np.arange(len(self))[np.asarray(rows)]
+        take = {f.name: (None if getattr(self, f.name) is None else np.asarray(getattr(self, f.name))[idx])
+                for f in dataclasses.fields(self) if f.name in ("qs", "T_meas", "p_meas", "points_meas", "weights")}
+        return dataclasses.replace(self, ids=tuple(np.asarray(self.ids)[idx]), **take)
+
+    def rotated(self, W: Array) -> Observations:
+        """The same observations expressed in a frame rotated by W (4x4, rotation only): W . T."""
+        change: dict[str, Array] = {}
+        if self.T_meas is not None:
+            change["T_meas"] = W @ self.T_meas
+        if self.p_meas is not None:
+            change["p_meas"] = self.p_meas @ W[:3, :3].T
+        if self.points_meas is not None:
+            change["points_meas"] = self.points_meas @ W[:3, :3].T
+        return dataclasses.replace(self, **change)
+
+    def measured_positions(self) -> Array:
+        """(N, 3) a representative measured point per row (the measured frame, or the first point)."""
+        if self.T_meas is not None:
+            return self.T_meas[:, :3, 3]
+        if self.p_meas is not None:
+            return self.p_meas
+        return np.asarray(self.points_meas)[:, 0, :]
+
+
+def observations_from_cell(cell: Cell, split: str) -> Observations:
+    """The measured rows of `split` ("calibration" or "verification") of a cell, SI units."""
+    rows = cell.indices(split)  # type: ignore[arg-type]
+    ids = tuple(cell.ids[i] for i in rows)
+    if cell.kind == "pose":
+        return Observations("pose", ids, cell.q[rows], T_meas=cell.Ts_world_measured()[rows],
+                            weights=cell.weights[rows])
+    if cell.kind == "position":
+        return Observations("position", ids, cell.q[rows], p_meas=cell.positions[rows], weights=cell.weights[rows])
+    raise CalibrationError(f"cell kind {cell.kind!r} has no direct pose or position measurements; calibrate its "
+                           "camera first (image cells are handled by the camera steps)")
+
+
+def noise_from_cell(cell: Cell) -> MeasurementNoise:
+    """The cell's stated noise (cell.json measurement.noise, standard deviations), else a default."""
+    spec = cell.config.get("measurement", {}).get("noise")
+    if isinstance(spec, dict) and "position_m" in spec:
+        return MeasurementNoise(float(spec["position_m"]), float(spec.get("orientation_rad", 1e-3)), given=True)
+    return MeasurementNoise()
+
+
+def residuals(model: KinematicModel, params: Array, obs: Observations, noise: MeasurementNoise) -> Array:
+    """Whitened residuals predicted - measured, (N, equations_per_row)."""
+    T = model.fk(params, obs.qs)
+    sw = np.sqrt(np.asarray(obs.weights))[:, None]
+    if obs.kind == "pose":
+        e = se3.pose_error(T, obs.T_meas)
+        return np.concatenate([e[:, :3] / noise.position_m, e[:, 3:] / noise.orientation_rad], axis=1) * sw
+    if obs.kind == "position":
+        return (T[:, :3, 3] - obs.p_meas) / noise.position_m * sw
+    pts = np.einsum("nij,kj->nki", T[:, :3, :3], obs.points_tool) + T[:, None, :3, 3]
+    return ((pts - obs.points_meas) / noise.position_m).reshape(len(obs), -1) * sw
+
+
+def residual_jacobian(model: KinematicModel, params: Array, obs: Observations, noise: MeasurementNoise) -> Array:
+    """d residuals / d params, whitened, (N, equations_per_row, n_params), analytic."""
+    J = pose_jacobian(model, params, obs.qs)
+    sw = np.sqrt(np.asarray(obs.weights))[:, None, None]
+    if obs.kind == "pose":
+        T = model.fk(params, obs.qs)
+        phi = se3.rotation_log(T[:, :3, :3] @ np.swapaxes(obs.T_meas[:, :3, :3], -1, -2))
+        Jr = so3_left_jacobian_inverse(phi) @ J[:, 3:]
+        return np.concatenate([J[:, :3] / noise.position_m, Jr / noise.orientation_rad], axis=1) * sw
+    if obs.kind == "position":
+        return J[:, :3] / noise.position_m * sw
+    T = model.fk(params, obs.qs)
+    Rx = np.einsum("nij,kj->nki", T[:, :3, :3], obs.points_tool)  # (N, k, 3)
+    # d(R x + p) = dp + w x (R x) = J_p - [R x]x J_w
+    Jp = J[:, None, :3, :] - np.einsum("nkij,njp->nkip", se3.skew(Rx), J[:, 3:, :])
+    return (Jp / noise.position_m).reshape(len(obs), -1, params.size) * sw
