@@ -143,6 +143,110 @@ def model_cmd(args: argparse.Namespace) -> int:
     return 0
 
 
+def _identify_args(p: argparse.ArgumentParser) -> None:
+    from calib.identify import LOSSES, SCALINGS, SUBSETS
+    from calib.models import CONVENTIONS
+
+    p.add_argument("cell", type=Path, help="cell directory")
+    p.add_argument("--model", default="auto", choices=["auto", *CONVENTIONS],
+                   help="kinematic convention to identify in (auto: CPC, or URDF where CPC is singular)")
+    p.add_argument("--params", default="complete",
+                   help=f"parameter subset: {', '.join(SUBSETS)}, or comma-separated parameter names")
+    p.add_argument("--loss", default="linear", choices=LOSSES, help="linear (Levenberg-Marquardt) or robust")
+    p.add_argument("--scaling", default="unit", choices=SCALINGS, help="Jacobian column scaling for observability")
+    p.add_argument("--noise-mm", type=float, help="position noise standard deviation, mm (default: from the cell)")
+    p.add_argument("--noise-mrad", type=float, help="orientation noise standard deviation, mrad")
+    p.add_argument("--cross-validation", default="auto", choices=["auto", "always", "never"],
+                   help="compare subsets on held-out rows (auto: for fewer than 40 calibration rows)")
+    p.add_argument("--folds", type=int, help="cross-validation folds (default: leave-one-out)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the cross-validation folds")
+    p.add_argument("--out", required=True, type=Path, help="result JSON to write")
+    p.add_argument("--export-urdf", type=Path, help="write the calibrated robot as a URDF")
+    p.add_argument("--no-record", action="store_true", help="do not record the result in the cell")
+
+
+@command("identify", "identify the robot's kinematic parameters from a cell and verify them on held-out rows"
+         )(_identify_args)
+def identify_cmd(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from calib.cell import load_cell, save_json_atomic, write_text_atomic
+    from calib.identify import MeasurementNoise, calibrate_cell, noise_from_cell, record_in_cell, run_to_json
+    from calib.models import urdf_from_model
+
+    cell = load_cell(args.cell)
+    noise = noise_from_cell(cell)
+    if args.noise_mm is not None or args.noise_mrad is not None:
+        noise = MeasurementNoise(
+            (args.noise_mm if args.noise_mm is not None else noise.position_m * 1e3) * 1e-3,
+            (args.noise_mrad if args.noise_mrad is not None else noise.orientation_rad * 1e3) * 1e-3, given=True)
+    bars: dict[str, tqdm] = {}
+
+    def progress(stage: str, p: object) -> None:
+        bar = bars.get(stage)
+        if bar is None:
+            for old in bars.values():
+                old.close()
+            bar = bars[stage] = tqdm(total=getattr(p, "max_iterations", 0), desc=f"identify {stage}", leave=False,
+                                     file=sys.stderr, disable=None)
+        bar.update(getattr(p, "iteration", 0) - bar.n)
+        if getattr(p, "cost", 0.0):
+            bar.set_postfix(cost=f"{getattr(p, 'cost', 0.0):.4g}")
+
+    try:
+        run = calibrate_cell(cell, convention=args.model, subset=args.params, loss=args.loss, scaling=args.scaling,
+                             noise=noise, cross_validation=args.cross_validation, folds=args.folds, seed=args.seed,
+                             progress=progress)
+    finally:
+        for bar in bars.values():
+            bar.close()
+    result = run_to_json(run, cell_path=str(args.cell))
+    save_json_atomic(args.out, result)
+    if not args.no_record:
+        record_in_cell(args.cell, result)
+    if args.export_urdf:
+        after = run.after
+        write_text_atomic(args.export_urdf, urdf_from_model(after.model, after.world_model_params(),
+                                                            name=f"{cell.name} (calibrated)"))
+    _print_result(result)
+    return 0
+
+
+def _print_result(r: dict) -> None:
+    obs = r["observability"]
+    cond = "inf" if obs["cond"] is None else f"{obs['cond']:.4g}"
+    print(f"{r['model']} model, {r['subset']} subset: {obs['n_parameters']} parameters identified "
+          f"(rank {obs['rank']}, cond {cond} with {obs['scaling']} scaling, O1 {obs['O1']:.4g}); "
+          f"{r['iterations']} iterations, {r['convergence']['reason']}")
+    c = r["calibration"]
+    orient = "" if c["orientation_rms_rad"] is None else f", {c['orientation_rms_rad'] * 1e3:.4f} mrad"
+    print(f"calibration ({c['n']} rows): {c['position_rms_m'] * 1e3:.4f} mm RMS{orient}")
+    v = r["verification"]
+    if v["n"]:
+        for label in ("before", "after"):
+            s = v[label]
+            o = "" if s["orientation_rms_rad"] is None else \
+                f", {s['orientation_rms_rad'] * 1e3:.4f} mrad RMS (max {s['orientation_max_rad'] * 1e3:.4f})"
+            print(f"verification {label:6s} ({v['n']} rows): {s['position_rms_m'] * 1e3:.4f} mm RMS "
+                  f"(max {s['position_max_m'] * 1e3:.4f}){o}")
+    cv = r.get("cross_validation")
+    if cv:
+        for res in cv["results"]:
+            h = res["held_out"]
+            o = "" if h["orientation_rms_rad"] is None else f", {h['orientation_rms_rad'] * 1e3:.4f} mrad"
+            print(f"cross-validation {res['subset']:16s} ({res['folds']} folds, {res['n_parameters']} params): "
+                  f"held-out {h['position_rms_m'] * 1e3:.4f} mm{o}; in-sample "
+                  f"{res['in_sample']['position_rms_m'] * 1e3:.4f} mm")
+        print(f"recommended subset: {cv['recommended']} ({cv['reason']})")
+        for flag in cv["overfitting"]:
+            print(f"warning: {flag}", file=sys.stderr)
+    for w in r["warnings"]:
+        print(f"warning: {w}", file=sys.stderr)
+    for o in r["outliers"]:
+        print(f"warning: row {o['id']} is an outlier (chi2 {o['chi2']:.1f} > {o['threshold']:.1f}); check it or "
+              "use --loss soft_l1", file=sys.stderr)
+
+
 def _check_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("cell", type=Path, help="cell directory")
 
@@ -159,3 +263,44 @@ def check_cmd(args: argparse.Namespace) -> int:
     for row_id, joint, value in outside:
         print(f"warning: row {row_id}: joint {joint} = {value:.6g} is outside its limits", file=sys.stderr)
     return 0
+
+
+# ---- import: FIGAROH CSV -> cell (calib.figaroh) ------------------------------------------------
+# Appended as one block; the importer itself lives in calib/figaroh.py.
+
+
+def _import_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("format", choices=["figaroh"], help="the source format: figaroh (x1,y1,z1,phix1,... CSV)")
+    p.add_argument("csv", type=Path, help="the calibration CSV file")
+    p.add_argument("--urdf", required=True, type=Path, help="the nominal robot URDF (copied into the cell with "
+                   "the meshes it references)")
+    p.add_argument("--base-link", required=True, help="URDF link the chain starts from")
+    p.add_argument("--tool-link", required=True, help="URDF link the measured marker is attached to")
+    p.add_argument("--out", required=True, type=Path, help="cell directory to write (new or empty, or an "
+                   "earlier import, which is replaced)")
+    p.add_argument("--verify-fraction", type=float, default=0.25,
+                   help="share of the rows held out as verification, 0 to 0.9 (default 0.25)")
+    p.add_argument("--seed", type=int, default=0, help="random seed of the verification split (default 0)")
+    p.add_argument("--name", help="cell name (default: robot and file name)")
+    p.add_argument("--marker", type=int, help="the marker to import when the file has several (x2, y2, ...)")
+
+
+@command("import", "import measurements from another tool's format as a cell (robocal-cell/1)")(_import_args)
+def import_cmd(args: argparse.Namespace) -> int:
+    from calib.figaroh import import_figaroh
+
+    cell = import_figaroh(args.csv, args.urdf, base_link=args.base_link, tool_link=args.tool_link,
+                          out_dir=args.out, verify_fraction=args.verify_fraction, rng=args.seed, name=args.name,
+                          marker=args.marker)
+    record = cell.config.get("import", {})
+    counts = {s: len(cell.indices(s)) for s in ("calibration", "verification")}
+    print(f"wrote {args.out}: {cell.name}; {cell.kind} measurements of marker {record.get('marker')}, "
+          f"{counts['calibration']} calibration, {counts['verification']} verification rows; "
+          f"{record.get('meshes_copied', 0)} mesh file(s) copied")
+    warnings = record.get("warnings", [])
+    if warnings:
+        print(f"{len(warnings)} warning(s), listed above and in cell.json under import.warnings", file=sys.stderr)
+    return 0
+
+
+# ---- end of the import block ------------------------------------------------------------------

@@ -27,6 +27,7 @@ and the column, and saying what to do; nothing is written before the whole input
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import io
@@ -324,10 +325,10 @@ class MeshBundle:
     searched: tuple[Path, ...]
 
     def warnings(self) -> list[str]:
-        folders = f"{self.searched[0]} and {len(self.searched) - 1} folder(s) above it" if self.searched else "-"
-        return [f"mesh {uri} not found (searched {folders}); its URI was kept, so a viewer draws that link "
-                "without it: copy the mesh into the cell's meshes/ folder and point the URDF at it"
-                for uri in self.missing]
+        above = max(len(self.searched) - 1, 0)
+        return [f"mesh {uri} not found next to the URDF or in the {above} folder(s) above it; its URI was kept, "
+                "so a viewer draws that link without it: copy the mesh into the cell's meshes/ folder and point "
+                "robot.urdf at it" for uri in self.missing]
 
 
 def _safe_parts(path: str) -> tuple[str, ...] | None:
@@ -337,44 +338,57 @@ def _safe_parts(path: str) -> tuple[str, ...] | None:
     return parts
 
 
-def _find_mesh(uri: str, roots: Sequence[Path]) -> tuple[Path, tuple[str, ...]] | None:
-    """The file `uri` refers to and its path below the folder it was found in (to name the copy)."""
+def _mesh_candidates(uri: str, roots: Sequence[Path]) -> list[tuple[Path, tuple[str, ...]]]:
+    """Where the file `uri` may be, most likely first, each with its path below the folder searched (to
+    name the copy); empty for a URI that is no local file (http://...)."""
     scheme = urlparse(uri).scheme if "://" in uri else ""
     if scheme in ("package", "model"):
         rest = unquote(uri.split("://", 1)[1])
-        package, _, tail = rest.partition("/")
-        tails = [t for t in (_safe_parts(tail), _safe_parts(rest)) if t]
-        for root in roots:
-            for t in tails:
-                candidate = root.joinpath(*t)
-                if candidate.is_file():
-                    return candidate, t
-        return None
+        package, _, tail_text = rest.partition("/")
+        tail, qualified = _safe_parts(tail_text), _safe_parts(rest)
+        if not tail or not qualified:
+            return []
+        # The package folder itself (the URDF lives inside it), then a package next to it (a ROS workspace),
+        # then the bare tail (a data set that ships the package's meshes/ without the package folder).
+        return ([(root.joinpath(*tail), tail) for root in roots if root.name == package]
+                + [(root.joinpath(*qualified), tail) for root in roots]
+                + [(root.joinpath(*tail), tail) for root in roots])
     if scheme == "file":
-        candidate = Path(unquote(urlparse(uri).path))
-        return (candidate, (candidate.name,)) if candidate.is_file() else None
+        path = Path(unquote(urlparse(uri).path))
+        return [(path, (path.name,))]
     if scheme:
-        return None  # http:// and the like: not a local file
+        return []
     path = Path(unquote(uri))
     if path.is_absolute():
-        return (path, (path.name,)) if path.is_file() else None
-    candidate = (roots[0] / path).resolve()
-    if not candidate.is_file():
-        return None
+        return [(path, (path.name,))]
     parts = tuple(p for p in PurePosixPath(uri.replace("\\", "/")).parts if p not in ("", ".", ".."))
-    return candidate, parts or (candidate.name,)
+    nearest = [((roots[0] / path).resolve(), parts or (path.name,))]
+    safe = _safe_parts(uri)  # a plain relative path is also looked up above the URDF, as package tails are
+    return nearest + ([(root.joinpath(*safe), safe) for root in roots[1:]] if safe else [])
+
+
+def _find_mesh(uri: str, roots: Sequence[Path]) -> tuple[Path, tuple[str, ...]] | None:
+    return next(((path, parts) for path, parts in _mesh_candidates(uri, roots) if path.is_file()), None)
+
+
+def _package(uri: str) -> str | None:
+    if uri.startswith(("package://", "model://")):
+        package = uri.split("://", 1)[1].partition("/")[0]
+        return package if _safe_parts(package) == (package,) else None
+    return None
 
 
 def bundle_meshes(urdf_text: str, urdf_dir: str | os.PathLike[str], *,
                   parents: int = MESH_SEARCH_PARENTS) -> MeshBundle:
     """Find the meshes (and textures) `urdf_text` references and plan their copy into a cell's meshes/.
 
-    A package://pkg/a/b.stl (or model://) URI is looked up as a/b.stl and as pkg/a/b.stl under the URDF's
-    folder and each of the `parents` folders above it, nearest first; a relative path is taken relative to
-    the URDF's folder; file:// URIs and absolute paths as they are. A found file is copied to
-    meshes/<its path below the folder it was found in, without a leading meshes/> (so package://ur_description/
-    meshes/ur10e/visual/base.dae becomes meshes/ur10e/visual/base.dae), and its URI in the URDF is rewritten
-    to that relative path. Nothing is written here.
+    A package://pkg/a/b.stl (or model://) URI is looked up among the URDF's folder and the `parents`
+    folders above it, nearest first: as a/b.stl in a folder named pkg, as pkg/a/b.stl, then as a/b.stl. A
+    relative path is taken relative to the URDF's folder, then (without "..") below the folders above it;
+    file:// URIs and absolute paths as they are. A found file is copied to meshes/<its path below the folder
+    it was found in, without a leading meshes/> (so package://ur_description/meshes/ur10e/visual/base.dae
+    becomes meshes/ur10e/visual/base.dae; a second file of that name goes to meshes/<pkg>/...), and its URI
+    in the URDF is rewritten to that path, relative to the cell directory. Nothing is written here.
 
     Raises:
         CellError: the URDF is not well-formed XML.
@@ -401,11 +415,11 @@ def bundle_meshes(urdf_text: str, urdf_dir: str | os.PathLike[str], *,
         source, parts = found
         source = source.resolve()
         tail = parts[1:] if len(parts) > 1 and parts[0] == MESH_DIR else parts
-        dest = "/".join((MESH_DIR, *tail))
-        counter = 1
-        while dest in taken and taken[dest] != source:  # two packages with a meshes/base.stl each
-            counter += 1
-            dest = "/".join((MESH_DIR, str(counter), *tail))
+        # Two packages may each have a meshes/base.stl: the second goes under meshes/<package>/ (or a number).
+        package = _package(uri)
+        names = ([(MESH_DIR, *tail)] + ([(MESH_DIR, package, *tail)] if package else [])
+                 + [(MESH_DIR, str(i), *tail) for i in range(2, len(uris) + 2)])
+        dest = next(d for d in map("/".join, names) if taken.get(d, source) == source)
         if dest not in taken:
             taken[dest] = source
             files.append((dest, source))
@@ -449,10 +463,8 @@ def _check_out_dir(out: Path) -> None:
     if not any(out.iterdir()):
         return
     previous: Any = None
-    try:
+    with contextlib.suppress(OSError, ValueError):
         previous = json.loads((out / CELL_JSON).read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        pass
     imported = isinstance(previous, dict) and isinstance(previous.get("import"), dict) \
         and previous["import"].get("format") == FORMAT
     if not imported:

@@ -185,6 +185,12 @@ def simulate(robot_key: str, *, n_calibration: int, n_verification: int, n_candi
                          perturbation=perturbation)
 
 
+def _stated_noise(sim: SimulatedCell) -> dict[str, float | str]:
+    """The measurement noise as a sensor data sheet would state it: standard deviations per component."""
+    return {"position_m": sim.noise.position_std_m or 1e-6, "orientation_rad": sim.noise.orientation_std_rad or 1e-6,
+            "note": f"standard deviations of the simulated noise ({sim.noise.name}); a noise-free cell states 1e-6"}
+
+
 def write_simulated_cell(sim: SimulatedCell, out_dir: str | Path, *, length_unit: str = "m",
                          angle_unit: str = "rad") -> Cell:
     """Write `sim` as a robocal-cell/1 directory with robot.urdf (primitive geometry) and truth.json.
@@ -220,5 +226,5 @@ def write_simulated_cell(sim: SimulatedCell, out_dir: str | Path, *, length_unit
     cell = new_cell(name=sim.name, kind=sim.kind, q=sim.q, positions=Ts[:, :3, 3],
                     quaternions=quats if sim.kind == "pose" else None, ids=sim.ids, splits=sim.splits,
                     urdf=urdf_text, length_unit=length_unit, angle_unit=angle_unit,  # type: ignore[arg-type]
-                    truth=truth)
+                    truth=truth, config={"measurement": {"noise": _stated_noise(sim)}})
     return save_cell(cell, out_dir)

@@ -1,0 +1,41 @@
+"""Kinematic identification (book chapters 5 and 13): error-model Jacobians, observability, solvers,
+uncertainty and held-out verification."""
+
+from calib.identify._calibrate import RESULT_FILE as RESULT_FILE
+from calib.identify._calibrate import CalibrationRun as CalibrationRun
+from calib.identify._calibrate import calibrate_cell as calibrate_cell
+from calib.identify._calibrate import nominal_model as nominal_model
+from calib.identify._calibrate import record_in_cell as record_in_cell
+from calib.identify._calibrate import run_to_json as run_to_json
+from calib.identify._initial import BaseToolGuess as BaseToolGuess
+from calib.identify._initial import initial_from_poses as initial_from_poses
+from calib.identify._initial import initial_from_positions as initial_from_positions
+from calib.identify._initial import kabsch as kabsch
+from calib.identify._jacobian import pose_jacobian as pose_jacobian
+from calib.identify._jacobian import pose_jacobian_central as pose_jacobian_central
+from calib.identify._observability import SCALINGS as SCALINGS
+from calib.identify._observability import Observability as Observability
+from calib.identify._observability import observability as observability
+from calib.identify._observability import spectrum_measures as spectrum_measures
+from calib.identify._observations import MeasurementNoise as MeasurementNoise
+from calib.identify._observations import Observations as Observations
+from calib.identify._observations import noise_from_cell as noise_from_cell
+from calib.identify._observations import observations_from_cell as observations_from_cell
+from calib.identify._observations import residual_jacobian as residual_jacobian
+from calib.identify._observations import residuals as residuals
+from calib.identify._solve import LOSSES as LOSSES
+from calib.identify._solve import Cancelled as Cancelled
+from calib.identify._solve import ConvergenceError as ConvergenceError
+from calib.identify._solve import Identification as Identification
+from calib.identify._solve import Progress as Progress
+from calib.identify._solve import identify as identify
+from calib.identify._subsets import SUBSETS as SUBSETS
+from calib.identify._subsets import ParameterSelection as ParameterSelection
+from calib.identify._subsets import select_parameters as select_parameters
+from calib.identify._verify import CrossValidation as CrossValidation
+from calib.identify._verify import ErrorStats as ErrorStats
+from calib.identify._verify import cross_validate as cross_validate
+from calib.identify._verify import error_versus_pose_count as error_versus_pose_count
+from calib.identify._verify import pose_error_stats as pose_error_stats
+from calib.identify._verify import recommend_subset as recommend_subset
+from calib.identify._verify import verify as verify

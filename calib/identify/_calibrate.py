@@ -1,0 +1,197 @@
+"""The identification pipeline on a cell, and its result JSON (DESIGN.md section 4).
+
+`calibrate_cell` runs what `robocal identify` promises: the nominal model in the chosen convention, the
+"before" fit (nominal with only BASE and TOOL identified) and the "after" fit (the chosen subset) on
+the calibration rows, forward verification of both on the verification rows, and for small data sets
+cross-validation of every subset with a recommendation.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from calib import __version__
+from calib.errors import CalibrationError, ConversionError
+from calib.identify._observations import MeasurementNoise, noise_from_cell, observations_from_cell
+from calib.identify._solve import Identification, Progress, identify
+from calib.identify._subsets import SUBSETS
+from calib.identify._verify import CrossValidation, cross_validate, recommend_subset, verify
+from calib.models import KinematicModel, convert
+
+if TYPE_CHECKING:
+    from calib.cell import Cell
+
+RESULT_FILE = "identification.json"
+
+
+@dataclass(frozen=True, eq=False)
+class CalibrationRun:
+    """Everything one identification of a cell produced."""
+
+    cell_name: str
+    model: KinematicModel
+    before: Identification
+    after: Identification
+    verification_before: Any
+    verification_after: Any
+    cross_validation: list[CrossValidation]
+    recommendation: dict[str, Any] | None
+    notes: list[str]
+
+
+def nominal_model(cell: Cell, convention: str) -> tuple[KinematicModel, list[str]]:
+    """The cell's nominal robot in `convention` ("auto": CPC, or the URDF model where CPC is singular)."""
+    base = cell.robot_model()
+    notes: list[str] = []
+    if convention == "auto":
+        try:
+            return convert(base, "cpc"), notes
+        except ConversionError as exc:
+            notes.append(f"CPC is singular for this robot ({exc}); using the URDF joint-origin model")
+            return convert(base, "urdf"), notes
+    try:
+        return convert(base, convention), notes
+    except ConversionError as exc:
+        raise CalibrationError(f"this robot cannot be written in the {convention} convention: {exc}") from exc
+
+
+def calibrate_cell(cell: Cell, *, convention: str = "auto", subset: str = "complete", loss: str = "linear",
+                   scaling: str = "unit", noise: MeasurementNoise | None = None, cross_validation: str = "auto",
+                   folds: int | None = None, seed: int = 0, progress: Callable[[str, Progress], None] | None = None,
+                   cancel: Any = None) -> CalibrationRun:
+    """Identify a cell's robot and verify it.
+
+    Args:
+        cell: the cell.
+        convention: "auto", "dh", "hayati", "cpc", "mcpc" or "urdf".
+        subset: "base-tool", "offsets-lengths", "complete", or comma-separated parameter names.
+        loss: "linear" or a robust loss.
+        scaling: column scaling for the observability figures.
+        noise: measurement noise; default from cell.json measurement.noise, else a default.
+        cross_validation: "auto" (when the cell has fewer than 40 calibration rows, or no verification
+            rows), "always" or "never".
+        folds: folds for cross-validation (None: leave-one-out).
+        seed: seeds the folds.
+        progress: called with a stage name ("before", "after", "cv:<subset>") and the solver progress.
+        cancel: an Event or callable that stops the run.
+    """
+    model, notes = nominal_model(cell, convention)
+    noise = noise or noise_from_cell(cell)
+    cal = observations_from_cell(cell, "calibration")
+    ver = observations_from_cell(cell, "verification")
+
+    def stage(name: str) -> Callable[[Progress], None] | None:
+        return None if progress is None else (lambda p: progress(name, p))
+
+    common = {"loss": loss, "noise": noise, "scaling": scaling, "cancel": cancel}
+    before = identify(model, cal, subset="base-tool", progress=stage("before"), **common)
+    after = identify(model, cal, subset=subset, progress=stage("after"), **common)
+    v_before = verify(before, ver) if len(ver) else None
+    v_after = verify(after, ver) if len(ver) else None
+    cv: list[CrossValidation] = []
+    recommendation = None
+    run_cv = cross_validation == "always" or (cross_validation == "auto" and (len(cal) < 40 or len(ver) == 0))
+    if run_cv:
+        rng = np.random.default_rng(seed)
+        wanted = list(dict.fromkeys([*SUBSETS, subset] if subset in SUBSETS else [*SUBSETS]))
+        for sub in wanted:
+            try:
+                cv.append(cross_validate(model, cal, subset=sub, rng=rng, folds=folds,
+                                         progress=None if progress is None else
+                                         (lambda k, n, s=sub: progress(f"cv:{s}", Progress(k, 0.0, n))),
+                                         **common))
+            except CalibrationError as exc:
+                notes.append(f"cross-validation of {sub} failed: {exc}")
+        if cv:
+            recommendation = recommend_subset(cv)
+    return CalibrationRun(cell.name, model, before, after, v_before, v_after, cv, recommendation, notes)
+
+
+def _stats_keys(summary: dict[str, Any]) -> dict[str, Any]:
+    keys = ("position_rms_m", "position_max_m", "position_mean_m", "position_std_m", "orientation_rms_rad",
+            "orientation_max_rad", "orientation_mean_rad", "orientation_std_rad", "per_axis")
+    return {k: summary[k] for k in keys}
+
+
+def _finite(x: float) -> float | None:
+    return float(x) if np.isfinite(x) else None
+
+
+def run_to_json(run: CalibrationRun, *, cell_path: str | None = None) -> dict[str, Any]:
+    """The result JSON: DESIGN.md section 4's keys, and more (SI units)."""
+    a = run.after
+    model = run.model
+    world_params = a.world_model_params()
+    nominal_world = run.before.world_model_params()
+    obs = a.observability
+    params = []
+    for k, (name, unit) in enumerate(zip(model.param_names, model.param_units, strict=True)):
+        entry = {"name": name, "unit": unit, "nominal": float(model.nominal[k]),
+                 "start": float(a.start[k]), "identified": float(a.params[k]),
+                 "delta": float(a.params[k] - a.start[k]), "std": _finite(a.std[k]),
+                 "identified_world": float(world_params[k]), "free": bool(a.selection.free[k])}
+        if name in a.selection.removed:
+            entry["held_because"] = a.selection.removed[name]
+        params.append(entry)
+    out: dict[str, Any] = {
+        "format": "robocal-result/1",
+        "software": {"robocal": __version__},
+        "cell": {"name": run.cell_name, "path": cell_path},
+        "model": model.convention,
+        "subset": a.selection.subset,
+        "loss": a.loss,
+        "converged": a.convergence.converged,
+        "iterations": a.convergence.iterations,
+        "convergence": {"reason": a.convergence.reason, "method": a.convergence.method,
+                        "cost_history": a.convergence.cost_history, "evaluations": a.convergence.evaluations},
+        "observability": {**obs.as_dict(), "cond": _finite(obs.cond), "log_det": _finite(obs.log_det)},
+        "parameters": params,
+        "held_parameters": a.selection.removed,
+        "noise": {"position_m": a.noise.position_m, "orientation_rad": a.noise.orientation_rad,
+                  "given": a.noise.given},
+        "variance_factor": a.variance_factor,
+        "correlation": {"names": a.free_names, "matrix": a.correlation.tolist()},
+        "warnings": a.warnings + run.notes,
+        "outliers": [{"id": o.id, "chi2": o.chi2, "threshold": o.threshold} for o in a.outliers],
+        "initial_base_tool": {"method": a.initial.method, "position_rms_m": _finite(a.initial.rms_m)},
+        "T_world_base": a.T_world_base().tolist(),
+        "measurement_frame_rotation": a.W[:3, :3].tolist(),
+        "calibration": {"n": len(a.calibration_ids), "position_rms_m": a.calibration_rms[0],
+                        "orientation_rms_rad": _finite(a.calibration_rms[1]),
+                        "before": {"position_rms_m": run.before.calibration_rms[0],
+                                   "orientation_rms_rad": _finite(run.before.calibration_rms[1])}},
+        "nominal_world_parameters": nominal_world.tolist(),
+    }
+    if run.verification_after is not None:
+        sb, sa = run.verification_before.summary(), run.verification_after.summary()
+        out["verification"] = {"n": sa["n"], "before": _stats_keys(sb), "after": _stats_keys(sa),
+                               "per_pose": {"before": run.verification_before.per_pose(),
+                                            "after": run.verification_after.per_pose()}}
+    else:
+        out["verification"] = {"n": 0, "before": None, "after": None}
+    if run.cross_validation:
+        out["cross_validation"] = {"results": [c.as_dict() for c in run.cross_validation],
+                                   **(run.recommendation or {})}
+    return out
+
+
+def record_in_cell(cell_dir: str | Path, result: dict[str, Any]) -> Path:
+    """Store `result` as the cell's latest identification (identification.json, atomically) and point
+    cell.json at it, so that the workbench and `robocal report` find it."""
+    from calib.cell import save_json_atomic
+
+    cell_dir = Path(cell_dir)
+    save_json_atomic(cell_dir / RESULT_FILE, result)
+    config_path = cell_dir / "cell.json"
+    config = json.loads(config_path.read_text())
+    if config.get("latest_identification") != RESULT_FILE:
+        config["latest_identification"] = RESULT_FILE
+        save_json_atomic(config_path, config)
+    return cell_dir / RESULT_FILE
+
