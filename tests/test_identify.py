@@ -68,7 +68,8 @@ def test_residual_jacobian_is_exact_away_from_zero_residual() -> None:
     for k in (0, 10, 30, 45):
         dp = np.zeros(model.n_params)
         dp[k] = h
-        fd = (residuals(model, model.nominal + dp, obs, noise) - residuals(model, model.nominal - dp, obs, noise)) / (2 * h)
+        fd = (residuals(model, model.nominal + dp, obs, noise)
+              - residuals(model, model.nominal - dp, obs, noise)) / (2 * h)
         assert np.abs(J[:, :, k] - fd).max() <= 1e-6 * max(1.0, np.abs(fd).max())
 
 

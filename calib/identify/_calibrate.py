@@ -87,7 +87,10 @@ def calibrate_cell(cell: Cell, *, convention: str = "auto", subset: str = "compl
     ver = observations_from_cell(cell, "verification")
 
     def stage(name: str) -> Callable[[Progress], None] | None:
-        return None if progress is None else (lambda p: progress(name, p))
+        if progress is None:
+            return None
+        report = progress  # narrowed to the callable, which the lambda below captures
+        return lambda p: report(name, p)
 
     common = {"loss": loss, "noise": noise, "scaling": scaling, "cancel": cancel}
     before = identify(model, cal, subset="base-tool", progress=stage("before"), **common)

@@ -105,13 +105,13 @@ def spectrum_measures(sigma: npt.ArrayLike, n_rows: int, *, rtol: float = 1e-9) 
 
 def describe_direction(v: npt.ArrayLike, names: Sequence[str], *, keep: float = 0.05) -> str:
     """A null direction as a readable combination: 'link2.d - link3.d'."""
-    v = np.asarray(v, dtype=np.float64)
-    v = v / v[np.argmax(np.abs(v))]
+    va = np.asarray(v, dtype=np.float64)
+    u = va / va[np.argmax(np.abs(va))]
     terms = []
-    for i in np.argsort(-np.abs(v)):
-        if abs(v[i]) < keep:
+    for i in np.argsort(-np.abs(u)):
+        if abs(u[i]) < keep:
             break
-        coef = v[i]
+        coef = float(u[i])
         sign = "-" if coef < 0 else "+"
         mag = "" if abs(abs(coef) - 1.0) < 1e-3 else f"{abs(coef):.3g} "
         terms.append((sign, f"{mag}{names[i]}"))
@@ -125,7 +125,8 @@ def observability(J: npt.ArrayLike, names: Sequence[str], units: Sequence[str] |
     Js, _ = scale_columns(J, scaling, units)
     if Js.shape[1] == 0:
         raise ValueError("no parameters to assess")
-    _, s, vt = np.linalg.svd(Js, full_matrices=True)
+    # Thin SVD unless there are fewer equations than parameters (the full U would be rows x rows).
+    _, s, vt = np.linalg.svd(Js, full_matrices=Js.shape[0] < Js.shape[1])
     s = np.concatenate([s, np.zeros(Js.shape[1] - s.size)])  # fewer equations than parameters
     rank = int(np.sum(s > rtol * s[0])) if s[0] > 0 else 0
     m = spectrum_measures(s, Js.shape[0], rtol=rtol)

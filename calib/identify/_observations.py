@@ -88,7 +88,7 @@ class Observations:
         bad = ~np.isfinite(qs).all(axis=1)
         for name in needed[self.kind]:
             arr = np.asarray(getattr(self, name), dtype=np.float64)
-            if name != "points_tool":
+            if name != "points_tool" and n:
                 bad |= ~np.isfinite(arr.reshape(n, -1)).all(axis=1)
         if bad.any():
             raise CalibrationError(f"rows {', '.join(np.asarray(self.ids)[bad][:5])} contain NaN or infinite values;"
@@ -132,6 +132,17 @@ class Observations:
         return np.asarray(self.points_meas)[:, 0, :]
 
 
+def require(value: Array | None, name: str) -> Array:
+    """`value`, an optional array of Observations, known to be present for the measurement kind.
+
+    Observations.__post_init__ checks that the arrays a kind needs are given, so this only fails when
+    an array is asked of the wrong kind.
+    """
+    if value is None:
+        raise CalibrationError(f"these observations have no {name}")
+    return value
+
+
 def observations_from_cell(cell: Cell, split: str) -> Observations:
     """The measured rows of `split` ("calibration" or "verification") of a cell, SI units."""
     rows = cell.indices(split)  # type: ignore[arg-type]
@@ -158,12 +169,12 @@ def residuals(model: KinematicModel, params: Array, obs: Observations, noise: Me
     T = model.fk(params, obs.qs)
     sw = np.sqrt(np.asarray(obs.weights))[:, None]
     if obs.kind == "pose":
-        e = se3.pose_error(T, obs.T_meas)
+        e = se3.pose_error(T, require(obs.T_meas, "T_meas"))
         return np.concatenate([e[:, :3] / noise.position_m, e[:, 3:] / noise.orientation_rad], axis=1) * sw
     if obs.kind == "position":
-        return (T[:, :3, 3] - obs.p_meas) / noise.position_m * sw
-    pts = np.einsum("nij,kj->nki", T[:, :3, :3], obs.points_tool) + T[:, None, :3, 3]
-    return ((pts - obs.points_meas) / noise.position_m).reshape(len(obs), -1) * sw
+        return (T[:, :3, 3] - require(obs.p_meas, "p_meas")) / noise.position_m * sw
+    pts = np.einsum("nij,kj->nki", T[:, :3, :3], require(obs.points_tool, "points_tool")) + T[:, None, :3, 3]
+    return ((pts - require(obs.points_meas, "points_meas")) / noise.position_m).reshape(len(obs), -1) * sw
 
 
 def residual_jacobian(model: KinematicModel, params: Array, obs: Observations, noise: MeasurementNoise) -> Array:
@@ -172,13 +183,13 @@ def residual_jacobian(model: KinematicModel, params: Array, obs: Observations, n
     sw = np.sqrt(np.asarray(obs.weights))[:, None, None]
     if obs.kind == "pose":
         T = model.fk(params, obs.qs)
-        phi = se3.rotation_log(T[:, :3, :3] @ np.swapaxes(obs.T_meas[:, :3, :3], -1, -2))
+        phi = se3.rotation_log(T[:, :3, :3] @ np.swapaxes(require(obs.T_meas, "T_meas")[:, :3, :3], -1, -2))
         Jr = so3_left_jacobian_inverse(phi) @ J[:, 3:]
         return np.concatenate([J[:, :3] / noise.position_m, Jr / noise.orientation_rad], axis=1) * sw
     if obs.kind == "position":
         return J[:, :3] / noise.position_m * sw
     T = model.fk(params, obs.qs)
-    Rx = np.einsum("nij,kj->nki", T[:, :3, :3], obs.points_tool)  # (N, k, 3)
+    Rx = np.einsum("nij,kj->nki", T[:, :3, :3], require(obs.points_tool, "points_tool"))  # (N, k, 3)
     # d(R x + p) = dp + w x (R x) = J_p - [R x]x J_w
     Jp = J[:, None, :3, :] - np.einsum("nkij,njp->nkip", se3.skew(Rx), J[:, 3:, :])
     return (Jp / noise.position_m).reshape(len(obs), -1, params.size) * sw

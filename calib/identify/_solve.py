@@ -13,7 +13,7 @@ from __future__ import annotations
 import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal, cast
 
 import numpy as np
 import numpy.typing as npt
@@ -23,7 +23,7 @@ from calib import se3
 from calib.errors import CalibrationError, ConversionError
 from calib.identify._initial import BaseToolGuess, initial_from_poses, initial_from_positions, kabsch
 from calib.identify._observability import Observability, observability
-from calib.identify._observations import MeasurementNoise, Observations, residual_jacobian, residuals
+from calib.identify._observations import MeasurementNoise, Observations, require, residual_jacobian, residuals
 from calib.identify._subsets import ParameterSelection, select_parameters
 from calib.models import KinematicModel
 
@@ -275,13 +275,13 @@ def identify(model: KinematicModel, obs: Observations, *, subset: str | Sequence
         return residual_jacobian(model, full(x), obs_a, noise).reshape(m_eq, -1)[:, free]
 
     method = "lm" if loss == "linear" else "trf"
-    kwargs: dict[str, object] = {"method": method, "x_scale": "jac", "ftol": 1e-12, "xtol": 1e-10, "gtol": 1e-12,
-                                 "max_nfev": 50 * max_iterations}
+    kwargs: dict[str, Any] = {"method": method, "x_scale": "jac", "ftol": 1e-12, "xtol": 1e-10, "gtol": 1e-12,
+                              "max_nfev": 50 * max_iterations}
     if loss != "linear":
         kwargs.update(loss=loss, f_scale=f_scale)
     try:
-        sol = optimize.least_squares(fun, p0[free], jac=jac if jacobian == "analytic" else "2-point",
-                                     **kwargs)  # type: ignore[arg-type]
+        sol = optimize.least_squares(fun, p0[free], jac=_jac_arg(jac if jacobian == "analytic" else "2-point"),
+                                     **kwargs)
     except _IterationLimit:
         raise ConvergenceError(
             f"identification did not converge in {max_iterations} iterations (cost {history[-1]:.4g}); try more "
@@ -333,6 +333,15 @@ class _IterationLimit(Exception):
     pass
 
 
+def _jac_arg(jac: Callable[[Array], Array] | str) -> Any:
+    """least_squares' `jac` as its signature should accept it.
+
+    scipy's least_squares is unannotated, so the type checker infers `jac: str` from the default
+    '2-point'; a callable returning the Jacobian is documented and accepted.
+    """
+    return cast(Any, jac)
+
+
 def _outliers(model: KinematicModel, params: Array, free: npt.NDArray[np.bool_], obs: Observations,
               noise: MeasurementNoise, r: Array, s0: float, threshold: float, loss: str) -> list[Outlier]:
     """Rows whose chi-square is beyond `threshold`, judged against a robust fit.
@@ -356,7 +365,7 @@ def _outliers(model: KinematicModel, params: Array, free: npt.NDArray[np.bool_],
             p[free] = x
             return residual_jacobian(model, p, obs, noise).reshape(r.size, -1)[:, free] / np.sqrt(scale)
 
-        robust = optimize.least_squares(fun, params[free], jac=jac, method="trf", loss="soft_l1", f_scale=3.0,
+        robust = optimize.least_squares(fun, params[free], jac=_jac_arg(jac), method="trf", loss="soft_l1", f_scale=3.0,
                                         x_scale="jac", max_nfev=200)
         chi2 = np.sum(robust.fun.reshape(r.shape) ** 2, axis=1)
     return [Outlier(obs.ids[i], float(chi2[i]), threshold) for i in np.flatnonzero(chi2 > threshold)]
@@ -371,6 +380,6 @@ def _rms_errors(obs: Observations, T_pred: Array) -> tuple[float, float]:
     if obs.kind == "position":
         d = np.asarray(obs.p_meas) - T_pred[:, :3, 3]
         return float(np.sqrt(np.mean(np.sum(d * d, axis=1)))), float("nan")
-    pts = np.einsum("nij,kj->nki", T_pred[:, :3, :3], obs.points_tool) + T_pred[:, None, :3, 3]
+    pts = np.einsum("nij,kj->nki", T_pred[:, :3, :3], require(obs.points_tool, "points_tool")) + T_pred[:, None, :3, 3]
     d = np.asarray(obs.points_meas) - pts
     return float(np.sqrt(np.mean(np.sum(d * d, axis=2)))), float("nan")

@@ -10,7 +10,7 @@ in the whitened Jacobian at the start point, named as a combination ("link3.d - 
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -18,7 +18,7 @@ import numpy.typing as npt
 
 from calib.errors import CalibrationError
 from calib.identify._observability import describe_direction
-from calib.models import KinematicModel, greedy_independent
+from calib.models import KinematicModel, Singularity, greedy_independent
 
 Array = npt.NDArray[np.float64]
 SUBSETS: tuple[str, ...] = ("base-tool", "offsets-lengths", "complete")
@@ -106,7 +106,8 @@ def select_parameters(model: KinematicModel, J: npt.ArrayLike, subset: str | Seq
     return ParameterSelection(label, free, removed, n_expected)
 
 
-def _dependency_reason(J: Array, k: int, kept: Array, names: list[str], singular: dict[str, object]) -> str:
+def _dependency_reason(J: Array, k: int, kept: npt.NDArray[np.intp], names: list[str],
+                       singular: Mapping[str, Singularity]) -> str:
     col = J[:, k]
     if np.linalg.norm(col) == 0:
         return "has no effect on the measurements (its Jacobian column is zero)"
@@ -120,7 +121,7 @@ def _dependency_reason(J: Array, k: int, kept: Array, names: list[str], singular
     blocks = {n.split(".")[0] for n in involved}
     for block in sorted(blocks):
         s = singular.get(block)
-        if s is not None and getattr(s, "kind", "") == "dh_parallel":
+        if s is not None and s.kind == "dh_parallel":
             i = int(block.removeprefix("link"))
             why = (f"{combo} is not observable: joints {i} and {i + 1} are parallel, so {names[k]} is held at its "
                    "start value (the Hayati or CPC model has no such dependency)")

@@ -16,7 +16,7 @@ import numpy.typing as npt
 
 from calib import se3
 from calib.errors import CalibrationError
-from calib.identify._observations import Observations
+from calib.identify._observations import Observations, require
 from calib.identify._solve import Identification, identify
 from calib.models import KinematicModel
 
@@ -103,7 +103,7 @@ def pose_error_stats(obs: Observations, T_pred: npt.ArrayLike) -> ErrorStats:
         return ErrorStats(obs.ids, e[:, :3], e[:, 3:], se3.zyx_euler_from_matrix(R_err))
     if obs.kind == "position":
         return ErrorStats(obs.ids, np.asarray(obs.p_meas) - T_pred[:, :3, 3], np.zeros((0, 3)), np.zeros((0, 3)))
-    pts = np.einsum("nij,kj->nki", T_pred[:, :3, :3], obs.points_tool) + T_pred[:, None, :3, 3]
+    pts = np.einsum("nij,kj->nki", T_pred[:, :3, :3], require(obs.points_tool, "points_tool")) + T_pred[:, None, :3, 3]
     d = (np.asarray(obs.points_meas) - pts).mean(axis=1)
     return ErrorStats(obs.ids, d, np.zeros((0, 3)), np.zeros((0, 3)))
 

@@ -1,0 +1,19 @@
+"""Run every benchmark and print its figures (each compares against a baseline measured in the same run)."""
+
+from __future__ import annotations
+
+import sys
+
+from tests.bench import bench_identify
+
+
+def main() -> int:
+    ok = True
+    for bench in (bench_identify,):
+        print(f"== {bench.__name__}")
+        ok &= bench.run()
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,81 @@
+"""Identification speed and memory (issue: identification and verification).
+
+- A 6-DOF robot (PUMA 560, CPC, 30 parameters), 50 poses with Type II noise: the same Levenberg-
+  Marquardt solve with the analytic Jacobian and with scipy's finite differences, timed in the same
+  run (best of 5); the analytic one must be at least 10 times faster.
+- 5,000 poses: the peak memory the identification allocates (tracemalloc) and the process's peak RSS,
+  which must stay under 200 MB.
+"""
+
+from __future__ import annotations
+
+import resource
+import subprocess
+import sys
+import time
+import tracemalloc
+
+import numpy as np
+
+from calib.identify import MeasurementNoise, Observations, identify
+from calib.models import robots
+from calib.sim import noise_preset
+
+
+def _problem(n_poses: int, seed: int) -> tuple[object, Observations, MeasurementNoise]:
+    rng = np.random.default_rng(seed)
+    model, truth = robots.puma560_cpc_nominal(), robots.puma560_cpc_actual()
+    lim = model.joint_limits
+    qs = rng.uniform(lim[:, 0], lim[:, 1], size=(n_poses, 6))
+    noise = noise_preset("II")
+    obs = Observations("pose", tuple(f"r{i}" for i in range(n_poses)), qs,
+                       T_meas=noise.apply_to_poses(truth.fk(None, qs), rng))
+    return model, obs, MeasurementNoise(noise.position_std_m, noise.orientation_std_rad, True)
+
+
+def _best_time(fn: object, repeats: int = 5) -> float:
+    best = float("inf")
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()  # type: ignore[operator]
+        best = min(best, time.perf_counter() - t)
+    return best
+
+
+def speed() -> bool:
+    model, obs, noise = _problem(50, 1)
+    a = identify(model, obs, noise=noise)  # type: ignore[arg-type]
+    f = identify(model, obs, noise=noise, jacobian="fd")  # type: ignore[arg-type]
+    t_a = _best_time(lambda: identify(model, obs, noise=noise))  # type: ignore[arg-type]
+    t_f = _best_time(lambda: identify(model, obs, noise=noise, jacobian="fd"))  # type: ignore[arg-type]
+    same = np.abs(a.params - f.params).max()
+    ratio = t_f / t_a
+    print(f"50 poses, 30 parameters: analytic {t_a * 1e3:.1f} ms ({a.convergence.iterations} iterations), "
+          f"finite differences {t_f * 1e3:.1f} ms; ratio {ratio:.1f}x (floor 10x); solutions differ by {same:.1e}")
+    return ratio >= 10.0
+
+
+def memory_child() -> None:
+    model, obs, noise = _problem(5000, 2)
+    tracemalloc.start()
+    res = identify(model, obs, noise=noise)  # type: ignore[arg-type]
+    _, peak = tracemalloc.get_traced_memory()
+    rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(f"{peak / 2**20:.1f} {rss_mb:.1f} {res.convergence.iterations}")
+
+
+def memory() -> bool:
+    out = subprocess.run([sys.executable, "-c", "from tests.bench.bench_identify import memory_child; memory_child()"],
+                         capture_output=True, text=True, check=True).stdout.split()
+    peak, rss, iters = float(out[0]), float(out[1]), int(out[2])
+    print(f"5,000 poses: identification allocates at most {peak:.1f} MB (tracemalloc peak), process peak RSS "
+          f"{rss:.1f} MB including numpy/scipy (floor 200 MB); {iters} iterations")
+    return rss < 200.0
+
+
+def run() -> bool:
+    return speed() & memory()
+
+
+if __name__ == "__main__":
+    sys.exit(0 if run() else 1)
