@@ -21,33 +21,43 @@ Array = npt.NDArray[np.float64]
 
 
 def pose_jacobian(model: KinematicModel, params: npt.ArrayLike, qs: npt.ArrayLike) -> Array:
+    """See `pose_jacobian_and_poses`; the Jacobian only."""
+    return pose_jacobian_and_poses(model, params, qs)[0]
+
+
+def pose_jacobian_and_poses(model: KinematicModel, params: npt.ArrayLike, qs: npt.ArrayLike, *,
+                            frames: Array | None = None) -> tuple[Array, Array]:
     """d[p; phi]/d(params) of the tool pose in the world frame, analytic: (N, 6, n_params).
+
+    Summed over the shapes b, with R_b, p_b the world pose of the frame after S_b and (v_b, w_b) the
+    local twists: J_w = sum R_b w_b and J_p = sum R_b v_b + sum [p_b - p_tool]x R_b w_b, each sum a single
+    matrix product over all shapes at once (the lever arm is formed first, so that a rotation about the
+    tool point gives an exact zero).
 
     Args:
         model: the kinematic model.
         params: (n_params,) parameter vector.
         qs: (N, n_joints) joint readings.
+        frames: `model.link_frames(params, qs)` when the caller has it already.
     Returns:
-        Rows 0-2 the position derivative (m per unit), rows 3-5 the rotation-vector derivative, both in
-        the world frame.
+        (N, 6, n_params): rows 0-2 the position derivative (m per unit), rows 3-5 the rotation-vector
+        derivative, both in the world frame; and the tool poses (N, 4, 4).
     """
     p = np.asarray(params, dtype=np.float64)
     qs = np.atleast_2d(np.asarray(qs, dtype=np.float64))
-    frames = model.link_frames(p, qs)  # (N, n+1, 4, 4): frame i is the pose after S_i
-    twists = model.shape_twists(p)  # (n+1, 6, P)
-    p_tool = frames[:, -1, :3, 3]
-    J = np.zeros((qs.shape[0], 6, p.size))
-    for i in range(model.n_joints + 1):
-        cols = np.flatnonzero(np.any(twists[i] != 0.0, axis=0))
-        if cols.size == 0:
-            continue
-        R = frames[:, i, :3, :3]
-        v = np.einsum("nij,jk->nik", R, twists[i, :3][:, cols])
-        w = np.einsum("nij,jk->nik", R, twists[i, 3:][:, cols])
-        arm = (p_tool - frames[:, i, :3, 3])[:, :, None]
-        J[:, :3, cols] += v + np.cross(w, arm, axisa=1, axisb=1, axisc=1)
-        J[:, 3:, cols] += w
-    return J
+    F = model.link_frames(p, qs) if frames is None else frames  # (N, B, 4, 4): after S_b
+    tw = model.shape_twists(p)  # (B, 6, P)
+    n, b = F.shape[0], F.shape[1]
+    R = F[:, :, :3, :3]
+    R_flat = np.swapaxes(R, 1, 2).reshape(n, 3, 3 * b)  # [R_0 R_1 ... R_B]
+    V = tw[:, :3, :].reshape(3 * b, -1)
+    W = tw[:, 3:, :].reshape(3 * b, -1)
+    arm = F[:, :, :3, 3] - F[:, -1:, :3, 3]
+    PR = np.swapaxes(se3.skew(arm) @ R, 1, 2).reshape(n, 3, 3 * b)
+    J = np.empty((n, 6, tw.shape[2]))
+    np.matmul(R_flat, W, out=J[:, 3:])
+    J[:, :3] = R_flat @ V + PR @ W
+    return J, F[:, -1]
 
 
 def pose_jacobian_central(model: KinematicModel, params: npt.ArrayLike, qs: npt.ArrayLike, *,

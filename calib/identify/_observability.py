@@ -125,8 +125,10 @@ def observability(J: npt.ArrayLike, names: Sequence[str], units: Sequence[str] |
     Js, _ = scale_columns(J, scaling, units)
     if Js.shape[1] == 0:
         raise ValueError("no parameters to assess")
-    # Thin SVD unless there are fewer equations than parameters (the full U would be rows x rows).
-    _, s, vt = np.linalg.svd(Js, full_matrices=Js.shape[0] < Js.shape[1])
+    # With at least as many equations as parameters, the SVD of the triangular factor R of J = QR has
+    # J's singular values and right vectors, and never forms a rows x rows (or rows x t) left factor.
+    small = np.linalg.qr(Js, mode="r") if Js.shape[0] >= Js.shape[1] else Js
+    _, s, vt = np.linalg.svd(small, full_matrices=True)
     s = np.concatenate([s, np.zeros(Js.shape[1] - s.size)])  # fewer equations than parameters
     rank = int(np.sum(s > rtol * s[0])) if s[0] > 0 else 0
     m = spectrum_measures(s, Js.shape[0], rtol=rtol)

@@ -17,7 +17,7 @@ import numpy.typing as npt
 
 from calib import se3
 from calib.errors import CalibrationError
-from calib.identify._jacobian import pose_jacobian, so3_left_jacobian_inverse
+from calib.identify._jacobian import pose_jacobian_and_poses, so3_left_jacobian_inverse
 from calib.models import KinematicModel
 
 if TYPE_CHECKING:
@@ -164,31 +164,63 @@ def noise_from_cell(cell: Cell) -> MeasurementNoise:
     return MeasurementNoise()
 
 
-def residuals(model: KinematicModel, params: Array, obs: Observations, noise: MeasurementNoise) -> Array:
-    """Whitened residuals predicted - measured, (N, equations_per_row)."""
-    T = model.fk(params, obs.qs)
+@dataclass(frozen=True, eq=False)
+class Evaluation:
+    """The model evaluated at one parameter vector: what residuals and Jacobians share.
+
+    Attributes:
+        params: (n_params,) the parameters.
+        frames: (N, n + 1, 4, 4) world poses of the frames after each shape (the last is the tool).
+        residuals: (N, equations_per_row) whitened residuals, predicted - measured.
+        phi: (N, 3) rotation vectors of R_pred R_meas^T (pose rows), else None.
+    """
+
+    params: Array
+    frames: Array
+    residuals: Array
+    phi: Array | None
+
+
+def evaluate(model: KinematicModel, params: Array, obs: Observations, noise: MeasurementNoise) -> Evaluation:
+    """Evaluate the whitened residuals, keeping the frames for the Jacobian at the same point."""
+    frames = model.link_frames(params, obs.qs)
+    T = frames[:, -1]
     sw = np.sqrt(np.asarray(obs.weights))[:, None]
+    phi = None
     if obs.kind == "pose":
         e = se3.pose_error(T, require(obs.T_meas, "T_meas"))
-        return np.concatenate([e[:, :3] / noise.position_m, e[:, 3:] / noise.orientation_rad], axis=1) * sw
-    if obs.kind == "position":
-        return (T[:, :3, 3] - require(obs.p_meas, "p_meas")) / noise.position_m * sw
-    pts = np.einsum("nij,kj->nki", T[:, :3, :3], require(obs.points_tool, "points_tool")) + T[:, None, :3, 3]
-    return ((pts - require(obs.points_meas, "points_meas")) / noise.position_m).reshape(len(obs), -1) * sw
+        phi = e[:, 3:]
+        r = np.concatenate([e[:, :3] / noise.position_m, phi / noise.orientation_rad], axis=1) * sw
+    elif obs.kind == "position":
+        r = (T[:, :3, 3] - require(obs.p_meas, "p_meas")) / noise.position_m * sw
+    else:
+        pts = np.einsum("nij,kj->nki", T[:, :3, :3], require(obs.points_tool, "points_tool")) + T[:, None, :3, 3]
+        r = ((pts - require(obs.points_meas, "points_meas")) / noise.position_m).reshape(len(obs), -1) * sw
+    return Evaluation(params, frames, r, phi)
 
 
-def residual_jacobian(model: KinematicModel, params: Array, obs: Observations, noise: MeasurementNoise) -> Array:
-    """d residuals / d params, whitened, (N, equations_per_row, n_params), analytic."""
-    J = pose_jacobian(model, params, obs.qs)
+def residuals(model: KinematicModel, params: Array, obs: Observations, noise: MeasurementNoise) -> Array:
+    """Whitened residuals predicted - measured, (N, equations_per_row)."""
+    return evaluate(model, params, obs, noise).residuals
+
+
+def residual_jacobian(model: KinematicModel, params: Array, obs: Observations, noise: MeasurementNoise, *,
+                      evaluation: Evaluation | None = None) -> Array:
+    """d residuals / d params, whitened, (N, equations_per_row, n_params), analytic.
+
+    Pass the `evaluation` at the same parameters to reuse its frames (the solver always has it).
+    """
+    ev = evaluation if evaluation is not None and evaluation.params is params else evaluate(model, params, obs, noise)
+    J, T = pose_jacobian_and_poses(model, params, obs.qs, frames=ev.frames)
     sw = np.sqrt(np.asarray(obs.weights))[:, None, None]
     if obs.kind == "pose":
-        T = model.fk(params, obs.qs)
-        phi = se3.rotation_log(T[:, :3, :3] @ np.swapaxes(require(obs.T_meas, "T_meas")[:, :3, :3], -1, -2))
-        Jr = so3_left_jacobian_inverse(phi) @ J[:, 3:]
-        return np.concatenate([J[:, :3] / noise.position_m, Jr / noise.orientation_rad], axis=1) * sw
+        assert ev.phi is not None
+        J[:, 3:] = so3_left_jacobian_inverse(ev.phi) @ J[:, 3:]
+        J[:, :3] *= sw / noise.position_m
+        J[:, 3:] *= sw / noise.orientation_rad
+        return J
     if obs.kind == "position":
         return J[:, :3] / noise.position_m * sw
-    T = model.fk(params, obs.qs)
     Rx = np.einsum("nij,kj->nki", T[:, :3, :3], require(obs.points_tool, "points_tool"))  # (N, k, 3)
     # d(R x + p) = dp + w x (R x) = J_p - [R x]x J_w
     Jp = J[:, None, :3, :] - np.einsum("nkij,njp->nkip", se3.skew(Rx), J[:, 3:, :])

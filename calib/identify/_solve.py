@@ -11,6 +11,7 @@ covariance, standard deviations and correlations come from the whitened Jacobian
 from __future__ import annotations
 
 import threading
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal, cast
@@ -23,7 +24,15 @@ from calib import se3
 from calib.errors import CalibrationError, ConversionError
 from calib.identify._initial import BaseToolGuess, initial_from_poses, initial_from_positions, kabsch
 from calib.identify._observability import Observability, observability
-from calib.identify._observations import MeasurementNoise, Observations, require, residual_jacobian, residuals
+from calib.identify._observations import (
+    Evaluation,
+    MeasurementNoise,
+    Observations,
+    evaluate,
+    require,
+    residual_jacobian,
+    residuals,
+)
 from calib.identify._subsets import ParameterSelection, select_parameters
 from calib.models import KinematicModel
 
@@ -60,6 +69,7 @@ class Convergence:
         cost_history: 0.5 * sum of squared whitened residuals at each iteration's start, and at the end.
         reason: the stopping reason in words.
         method: "lm" or "trf".
+        solve_seconds: wall time of the least-squares solve alone (start point to solution).
     """
 
     converged: bool
@@ -68,6 +78,7 @@ class Convergence:
     cost_history: list[float]
     reason: str
     method: str
+    solve_seconds: float = float("nan")
 
 
 @dataclass(frozen=True)
@@ -258,27 +269,37 @@ def identify(model: KinematicModel, obs: Observations, *, subset: str | Sequence
         p[free] = x
         return p
 
+    last: dict[str, object] = {}
+
     def fun(x: Array) -> Array:
         if _should_stop(cancel):
             raise Cancelled("identification cancelled")
         counters["fun"] += 1
-        return residuals(model, full(x), obs_a, noise).reshape(-1)
+        ev = evaluate(model, full(x), obs_a, noise)
+        last["x"], last["ev"] = x.copy(), ev
+        return ev.residuals.reshape(-1)
 
     def jac(x: Array) -> Array:
         counters["jac"] += 1
-        r = fun(x)
+        # The solver evaluates the residuals at x just before asking for the Jacobian there: reuse them.
+        if not ("x" in last and np.array_equal(last["x"], x)):  # type: ignore[arg-type]
+            fun(x)
+        ev = last["ev"]
+        assert isinstance(ev, Evaluation)
+        r = ev.residuals.reshape(-1)
         history.append(0.5 * float(r @ r))
         if progress is not None:
             progress(Progress(counters["jac"], history[-1], max_iterations))
         if counters["jac"] > max_iterations:
             raise _IterationLimit
-        return residual_jacobian(model, full(x), obs_a, noise).reshape(m_eq, -1)[:, free]
+        return residual_jacobian(model, ev.params, obs_a, noise, evaluation=ev).reshape(m_eq, -1)[:, free]
 
     method = "lm" if loss == "linear" else "trf"
     kwargs: dict[str, Any] = {"method": method, "x_scale": "jac", "ftol": 1e-12, "xtol": 1e-10, "gtol": 1e-12,
                               "max_nfev": 50 * max_iterations}
     if loss != "linear":
         kwargs.update(loss=loss, f_scale=f_scale)
+    t_solve = time.perf_counter()
     try:
         sol = optimize.least_squares(fun, p0[free], jac=_jac_arg(jac if jacobian == "analytic" else "2-point"),
                                      **kwargs)
@@ -287,19 +308,22 @@ def identify(model: KinematicModel, obs: Observations, *, subset: str | Sequence
             f"identification did not converge in {max_iterations} iterations (cost {history[-1]:.4g}); try more "
             "or better-spread configurations, a smaller parameter subset (offsets-lengths or base-tool), a robust "
             "loss (--loss soft_l1) if some rows are outliers, or check the joint order and units") from None
+    t_solve = time.perf_counter() - t_solve
     if sol.status <= 0:
         raise ConvergenceError(f"identification failed: {sol.message}; try a smaller parameter subset or more "
                                "configurations")
     params = model.normalized(full(sol.x))
     r = residuals(model, params, obs_a, noise)
     history.append(0.5 * float(np.sum(r * r)))
-    iterations = counters["jac"] if jacobian == "analytic" else int(sol.njev or 0)
-    convergence = Convergence(True, iterations, counters["fun"], history, str(sol.message), method)
+    iterations = counters["jac"] if jacobian == "analytic" else int(sol.nfev) // (t + 1)
+    convergence = Convergence(True, iterations, counters["fun"], history, str(sol.message), method, t_solve)
 
     Jw = residual_jacobian(model, params, obs_a, noise).reshape(m_eq, -1)[:, free]
     dof = m_eq - t
     s0 = float(np.sum(r * r) / dof)
-    U, s, Vt = np.linalg.svd(Jw, full_matrices=False)
+    # The SVD of the small triangular factor gives J's singular values and right vectors exactly,
+    # without forming the tall left factor.
+    _, s, Vt = np.linalg.svd(np.linalg.qr(Jw, mode="r"))
     inv_s2 = np.where(s > 1e-12 * s[0], 1.0 / (s * s), 0.0)
     cov = (Vt.T * inv_s2) @ Vt * (1.0 if noise.given else s0)
     std_free = np.sqrt(np.diag(cov))

@@ -27,7 +27,7 @@ import numpy.typing as npt
 
 from calib import se3
 from calib.errors import ModelError, SingularityWarning
-from calib.models._program import Op, program_matrix, program_twists
+from calib.models._program import CompiledPrograms, Op
 
 Array = npt.NDArray[np.float64]
 JointKind = Literal["revolute", "prismatic"]
@@ -177,13 +177,13 @@ class KinematicModel(abc.ABC):
     # Derived quantities.
 
     @functools.cached_property
-    def _programs(self) -> tuple[tuple[Op, ...], ...]:
-        return self.programs()
+    def _compiled(self) -> CompiledPrograms:
+        return CompiledPrograms(self.programs(), self.n_params)
 
     def shapes(self, params: npt.ArrayLike) -> Array:
         """The fixed factors S_0..S_n, shape (n_joints + 1, 4, 4), for the parameter vector `params`."""
         p = np.asarray(params, dtype=np.float64)
-        return np.stack([program_matrix(prog, p) for prog in self._programs])
+        return self._compiled.shapes(p)
 
     def shape_twists(self, params: npt.ArrayLike) -> Array:
         """(n_joints + 1, 6, n_params): column j of entry i is vee6(S_i^-1 dS_i/dp_j), translation first.
@@ -191,7 +191,7 @@ class KinematicModel(abc.ABC):
         These are the book's per-link maps K_i (eq. 5.4.8) for every parameter at once.
         """
         p = np.asarray(params, dtype=np.float64)
-        return np.stack([program_twists(prog, p, self.n_params) for prog in self._programs])
+        return self._compiled.twists(p)
 
     @property
     def n_joints(self) -> int:

@@ -52,73 +52,156 @@ class Op:
     indices: tuple[int, int, int] = (-1, -1, -1)
 
 
-def op_matrix(op: Op, p: Array) -> Array:
-    """The 4x4 matrix of one factor at parameters p."""
-    if op.kind == "rb":
-        from calib.models._cpc import cpc_rotation
-
-        return se3.make_transform(cpc_rotation(p[list(op.indices)]), np.zeros(3))
-    v = p[op.index] if op.index >= 0 else op.value
-    if op.kind == "raxis":
-        return se3.axis_angle_rotation(np.asarray(op.axis), v)
-    if op.kind == "taxis":
-        return se3.translation(v * np.asarray(op.axis))
-    return {"rx": se3.rot_x, "ry": se3.rot_y, "rz": se3.rot_z,
-            "tx": se3.trans_x, "ty": se3.trans_y, "tz": se3.trans_z}[op.kind](v)
+_KIND_CODE = {k: i for i, k in enumerate(("rx", "ry", "rz", "tx", "ty", "tz", "raxis", "taxis", "rb"))}
+_LOCAL_AXIS = {"rx": 0, "ry": 1, "rz": 2, "tx": 0, "ty": 1, "tz": 2}
 
 
-def program_matrix(program: tuple[Op, ...], p: Array) -> Array:
-    """The shape E_1 ... E_k of a program."""
-    T = np.eye(4)
-    for op in program:
-        T = T @ op_matrix(op, p)
-    return T
+def _rb_dR(b_raw: Array) -> tuple[Array, Array]:
+    """R(b^) and its derivatives with respect to the raw components, (m, 3, 3) and (m, 3, 3, 3).
 
-
-def _rb_local_twists(b_raw: Array) -> Array:
-    """vee(R(b^)^T dR(b^)/db_c) for each raw component c, with b^ = b / |b| (FK normalises b): (3, 3)."""
-    norm = np.linalg.norm(b_raw)
-    b = b_raw / norm
-    x, y, z = b
-    w = 1.0 / (1.0 + z)
-    dR_db = np.array([
-        [[-2 * x * w, -y * w, 1.0], [-y * w, 0.0, 0.0], [-1.0, 0.0, 0.0]],
-        [[0.0, -x * w, 0.0], [-x * w, -2 * y * w, 1.0], [0.0, -1.0, 0.0]],
-        [[x * x * w * w, x * y * w * w, 0.0], [x * y * w * w, y * y * w * w, 0.0], [0.0, 0.0, 1.0]],
-    ])
+    FK uses b^ = b / |b|, so dR/db_c = sum_k dR/db^_k (I - b^ b^^T)_kc / |b|.
+    """
     from calib.models._cpc import cpc_rotation
 
-    R = cpc_rotation(b)
-    dbhat_db = (np.eye(3) - np.outer(b, b)) / norm
-    out = np.empty((3, 3))
-    for c in range(3):
-        dR = np.einsum("kij,k->ij", dR_db, dbhat_db[:, c])
-        W = R.T @ dR
-        out[c] = [W[2, 1] - W[1, 2], W[0, 2] - W[2, 0], W[1, 0] - W[0, 1]]
-        out[c] *= 0.5
-    return out
+    norm = np.linalg.norm(b_raw, axis=-1)
+    b = b_raw / norm[:, None]
+    x, y, z = b[:, 0], b[:, 1], b[:, 2]
+    w = 1.0 / (1.0 + z)
+    d = np.zeros((b.shape[0], 3, 3, 3))  # d[m, k] = dR / db^_k of eq. 3.4.5, components independent
+    d[:, 0, 0, 0], d[:, 0, 0, 1], d[:, 0, 0, 2] = -2 * x * w, -y * w, 1.0
+    d[:, 0, 1, 0], d[:, 0, 2, 0] = -y * w, -1.0
+    d[:, 1, 0, 1], d[:, 1, 1, 0], d[:, 1, 1, 1], d[:, 1, 1, 2], d[:, 1, 2, 1] = -x * w, -x * w, -2 * y * w, 1.0, -1.0
+    w2 = w * w
+    d[:, 2, 0, 0], d[:, 2, 0, 1], d[:, 2, 1, 0], d[:, 2, 1, 1], d[:, 2, 2, 2] = x * x * w2, x * y * w2, x * y * w2, \
+        y * y * w2, 1.0
+    proj = (np.eye(3) - b[:, :, None] * b[:, None, :]) / norm[:, None, None]
+    dR = (proj.transpose(0, 2, 1) @ d.reshape(-1, 3, 9)).reshape(-1, 3, 3, 3)  # sum_k proj[k, c] d[k]
+    return cpc_rotation(b), dR
 
 
-def _adjoint_inverse(G: Array, twist: Array) -> Array:
-    """Ad(G^-1) applied to a twist (v, w): (R^T (v + w x p), R^T w)."""
-    R, p = G[:3, :3], G[:3, 3]
-    v, w = twist[:3], twist[3:]
-    return np.concatenate([R.T @ (v + np.cross(w, p)), R.T @ w])
+class CompiledPrograms:
+    """All shapes' factors, evaluated together: one vectorised pass per factor kind, then the products.
 
+    Args:
+        programs: the model's programs, one per shape S_0..S_n.
+        n_params: length of the parameter vector.
+    """
 
-def program_twists(program: tuple[Op, ...], p: Array, n_params: int) -> Array:
-    """Local twists of the shape's derivatives: (6, n_params), column j = vee6(S^-1 dS/dp_j)."""
-    mats = [op_matrix(op, p) for op in program]
-    out = np.zeros((6, n_params))
-    G = np.eye(4)  # product of the factors after the current one
-    for op, E in zip(reversed(program), reversed(mats), strict=True):
-        if op.kind == "rb":
-            local = _rb_local_twists(p[list(op.indices)])
-            for c, k in enumerate(op.indices):
-                out[:, k] += _adjoint_inverse(G, np.concatenate([np.zeros(3), local[c]]))
-        elif op.index >= 0:
-            unit = np.concatenate([np.asarray(op.axis), np.zeros(3)]) if op.kind == "taxis" else \
-                np.concatenate([np.zeros(3), np.asarray(op.axis)]) if op.kind == "raxis" else _UNIT_TWISTS[op.kind]
-            out[:, op.index] += _adjoint_inverse(G, unit)
-        G = E @ G
-    return out
+    def __init__(self, programs: tuple[tuple[Op, ...], ...], n_params: int) -> None:
+        self.programs = programs
+        self.n_params = n_params
+        ops = [op for prog in programs for op in prog]
+        self.n_ops = len(ops)
+        self.kind = np.array([_KIND_CODE[op.kind] for op in ops], dtype=int)
+        self.index = np.array([op.index for op in ops], dtype=int)
+        self.value = np.array([op.value for op in ops])
+        self.axis = np.array([op.axis for op in ops], dtype=np.float64)
+        self.rb = np.flatnonzero(self.kind == _KIND_CODE["rb"])
+        self.rb_indices = np.array([ops[i].indices for i in self.rb], dtype=int).reshape(-1, 3)
+        self.program_of = np.concatenate([np.full(len(prog), i, dtype=int) for i, prog in enumerate(programs)])
+        bounds = np.cumsum([0] + [len(prog) for prog in programs])
+        self.spans = [(int(bounds[i]), int(bounds[i + 1])) for i in range(len(programs))]
+        # Unit twists (v, w) of the single-parameter factors, in the factor's own frame.
+        self.unit = np.zeros((self.n_ops, 6))
+        for i, op in enumerate(ops):
+            if op.kind in ("tx", "ty", "tz"):
+                self.unit[i, _LOCAL_AXIS[op.kind]] = 1.0
+            elif op.kind in ("rx", "ry", "rz"):
+                self.unit[i, 3 + _LOCAL_AXIS[op.kind]] = 1.0
+            elif op.kind == "taxis":
+                self.unit[i, :3] = op.axis
+            elif op.kind == "raxis":
+                self.unit[i, 3:] = op.axis
+        self.scalar = np.flatnonzero((self.kind != _KIND_CODE["rb"]) & (self.index >= 0))
+        self._last: tuple[bytes, tuple[Array, Array, Array]] | None = None
+        self._rb_ops = np.repeat(self.rb, 3)
+        used = np.concatenate([self.index[self.scalar], self.rb_indices.reshape(-1)])
+        if np.unique(used).size != used.size:
+            raise ValueError("a parameter enters more than one factor; the twist assembly assumes one")
+
+    def _evaluated(self, p: Array) -> tuple[Array, Array, Array]:
+        """(factors, prefix products E_1..E_j per factor, shapes) at p; the last result is kept, since
+        the solver asks for the shapes and then the twists at the same parameters."""
+        key = p.tobytes()
+        last = self._last  # one tuple, read and written whole, so threads never see a torn result
+        if last is not None and last[0] == key:
+            return last[1]
+        M = self._factors(p)
+        prefix = np.empty_like(M)
+        shapes = np.empty((len(self.spans), 4, 4))
+        for k, (a, b) in enumerate(self.spans):
+            T = M[a]
+            prefix[a] = T
+            for i in range(a + 1, b):
+                T = T @ M[i]
+                prefix[i] = T
+            shapes[k] = T
+        out = (M, prefix, shapes)
+        self._last = (key, out)
+        return out
+
+    def _factors(self, p: Array) -> Array:
+        v = np.where(self.index >= 0, p[np.maximum(self.index, 0)], self.value)
+        M = np.broadcast_to(np.eye(4), (self.n_ops, 4, 4)).copy()
+        c, s = np.cos(v), np.sin(v)
+        for code, (i, j) in ((0, (1, 2)), (1, (2, 0)), (2, (0, 1))):  # rx, ry, rz
+            sel = self.kind == code
+            M[sel, i, i] = c[sel]
+            M[sel, j, j] = c[sel]
+            M[sel, i, j] = -s[sel]
+            M[sel, j, i] = s[sel]
+        for code in (3, 4, 5):  # tx, ty, tz
+            sel = self.kind == code
+            M[sel, code - 3, 3] = v[sel]
+        sel = self.kind == _KIND_CODE["raxis"]
+        if sel.any():
+            K = se3.skew(self.axis[sel])
+            a = v[sel][:, None, None]
+            M[sel, :3, :3] = np.eye(3) + np.sin(a) * K + (1.0 - np.cos(a)) * (K @ K)
+        sel = self.kind == _KIND_CODE["taxis"]
+        if sel.any():
+            M[sel, :3, 3] = v[sel][:, None] * self.axis[sel]
+        if self.rb.size:
+            from calib.models._cpc import cpc_rotation
+
+            M[self.rb, :3, :3] = cpc_rotation(p[self.rb_indices])
+        return M
+
+    def shapes(self, p: Array) -> Array:
+        """The products S_0..S_n, (n_shapes, 4, 4)."""
+        return self._evaluated(p)[2].copy()
+
+    def twists(self, p: Array) -> Array:
+        """(n_shapes, 6, n_params): column j of entry i is vee6(S_i^-1 dS_i/dp_j), translation first.
+
+        S^-1 dS/dp_j = Ad(G_j^-1) xi_j with G_j the product of the factors after factor j, and
+        U^-1 hat6(v, w) U = hat6(R^T (v + w x p), R^T w) for U = [R p].
+        """
+        _, prefix, shapes = self._evaluated(p)
+        # G_j = (E_1 ... E_j)^-1 S, all factors at once.
+        Pr_t = np.swapaxes(prefix[:, :3, :3], 1, 2)
+        S = shapes[self.program_of]
+        G = np.empty_like(prefix)
+        G[:, :3, :3] = Pr_t @ S[:, :3, :3]
+        G[:, :3, 3] = np.einsum("nij,nj->ni", Pr_t, S[:, :3, 3] - prefix[:, :3, 3])
+        Rt = np.swapaxes(G[:, :3, :3], 1, 2)
+        pos = G[:, :3, 3]
+        out = np.zeros((len(self.spans), 6, self.n_params))
+        ops, unit, cols = self.scalar, self.unit[self.scalar], self.index[self.scalar]
+        if self.rb.size:
+            R, dR = _rb_dR(p[self.rb_indices])
+            W = np.einsum("mji,mcjk->mcik", R, dR)  # R^T dR/db_c, skew for the normalised b
+            w_rb = 0.5 * np.stack([W[..., 2, 1] - W[..., 1, 2], W[..., 0, 2] - W[..., 2, 0],
+                                   W[..., 1, 0] - W[..., 0, 1]], axis=-1).reshape(-1, 3)
+            ops = np.concatenate([ops, self._rb_ops])
+            unit = np.concatenate([unit, np.concatenate([np.zeros_like(w_rb), w_rb], axis=1)])
+            cols = np.concatenate([cols, self.rb_indices.reshape(-1)])
+        v, w, q = unit[:, :3], unit[:, 3:], pos[ops]
+        wxp = np.stack([w[:, 1] * q[:, 2] - w[:, 2] * q[:, 1], w[:, 2] * q[:, 0] - w[:, 0] * q[:, 2],
+                        w[:, 0] * q[:, 1] - w[:, 1] * q[:, 0]], axis=1)
+        Rt_ops = Rt[ops]
+        tw = np.empty((ops.size, 6))
+        tw[:, :3] = (Rt_ops @ (v + wxp)[:, :, None])[:, :, 0]
+        tw[:, 3:] = (Rt_ops @ w[:, :, None])[:, :, 0]
+        out[self.program_of[ops], :, cols] = tw  # each parameter enters exactly one factor
+        return out

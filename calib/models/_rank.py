@@ -43,7 +43,8 @@ def numerical_rank(J: npt.ArrayLike, *, rtol: float = 1e-8) -> int:
     """Rank of J after scaling its columns to unit norm, counting singular values above rtol * the largest."""
     J = np.asarray(J, dtype=np.float64)
     norms = np.linalg.norm(J, axis=0)
-    Js = J[:, norms > 0] / norms[norms > 0]
+    live = norms > 1e-12 * max(float(norms.max(initial=0.0)), 1e-300)  # round-off columns are zero columns
+    Js = J[:, live] / norms[live]
     if Js.size == 0:
         return 0
     s = np.linalg.svd(Js, compute_uv=False)
@@ -61,19 +62,24 @@ def greedy_independent(J: npt.ArrayLike, order: npt.ArrayLike, *, rtol: float = 
     """
     J = np.asarray(J, dtype=np.float64)
     norms = np.linalg.norm(J, axis=0)
+    norms = np.where(norms > 1e-12 * max(float(norms.max(initial=0.0)), 1e-300), norms, 0.0)
     scale = np.where(norms > 0, norms, 1.0)
     Js = J / scale
-    smax = np.linalg.svd(Js, compute_uv=False)[0] if Js.size else 0.0
+    # The largest singular value from the small Gram matrix: an SVD of the tall J is far slower.
+    smax = float(np.sqrt(max(np.linalg.eigvalsh(Js.T @ Js)[-1], 0.0))) if Js.size else 0.0
     keep = np.zeros(J.shape[1], dtype=bool)
-    basis = np.zeros((J.shape[0], 0))
+    basis = np.empty((J.shape[0], J.shape[1]))
+    n_basis = 0
     for k in np.asarray(order, dtype=int):
         if norms[k] == 0:
             continue
         v = Js[:, k]
+        B = basis[:, :n_basis]
         # Residual of v after projecting out the kept columns (orthonormal basis, re-orthogonalised twice).
-        r = v - basis @ (basis.T @ v)
-        r = r - basis @ (basis.T @ r)
+        r = v - B @ (B.T @ v)
+        r = r - B @ (B.T @ r)
         if np.linalg.norm(r) > rtol * max(smax, 1.0) * 1e2:
             keep[k] = True
-            basis = np.column_stack([basis, r / np.linalg.norm(r)])
+            basis[:, n_basis] = r / np.linalg.norm(r)
+            n_basis += 1
     return keep
