@@ -163,6 +163,8 @@ def _identify_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, type=Path, help="result JSON to write")
     p.add_argument("--export-urdf", type=Path, help="write the calibrated robot as a URDF")
     p.add_argument("--no-record", action="store_true", help="do not record the result in the cell")
+    p.add_argument("--pose-study", action="store_true",
+                   help="also report verification error against the number of calibration poses (Fig. 13.3.2)")
 
 
 @command("identify", "identify the robot's kinematic parameters from a cell and verify them on held-out rows"
@@ -196,7 +198,7 @@ def identify_cmd(args: argparse.Namespace) -> int:
     try:
         run = calibrate_cell(cell, convention=args.model, subset=args.params, loss=args.loss, scaling=args.scaling,
                              noise=noise, cross_validation=args.cross_validation, folds=args.folds, seed=args.seed,
-                             progress=progress)
+                             progress=progress, pose_study=args.pose_study)
     finally:
         for bar in bars.values():
             bar.close()
@@ -240,6 +242,10 @@ def _print_result(r: dict) -> None:
         print(f"recommended subset: {cv['recommended']} ({cv['reason']})")
         for flag in cv["overfitting"]:
             print(f"warning: {flag}", file=sys.stderr)
+    for row in r.get("pose_study", []):
+        mean = row["position_mean_m"]
+        print(f"pose study: {row['n_poses']:3d} poses -> verification position error "
+              + ("failed" if mean is None else f"{mean * 1e3:.4f} +- {row['position_std_m'] * 1e3:.4f} mm"))
     for w in r["warnings"]:
         print(f"warning: {w}", file=sys.stderr)
     for o in r["outliers"]:

@@ -418,3 +418,23 @@ def test_identify_cli_writes_the_result_and_records_it(tmp_path: Path, capsys: p
     assert np.abs(u.get_transform("tool0", "world") - run.after.predict(q[None])[0]).max() < 1e-9
     assert "verification after" in capsys.readouterr().out
     assert main(["identify", str(tmp_path / "nope"), "--out", str(out)]) == 2
+
+
+def test_identify_cli_refuses_a_missing_base_link_and_runs_the_pose_study(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    cell_dir = tmp_path / "cell"
+    assert main(["simulate", "--robot", "puma560", "--poses", "14", "--verify", "4", "--candidates", "0",
+                 "--seed", "2", "--noise", "II", "--out", str(cell_dir)]) == 0
+    out = tmp_path / "r.json"
+    assert main(["identify", str(cell_dir), "--out", str(out), "--cross-validation", "never", "--pose-study",
+                 "--no-record"]) == 0
+    study = json.loads(out.read_text())["pose_study"]
+    assert study[0]["n_poses"] == 6 and study[-1]["n_poses"] == 14
+    assert study[-1]["position_mean_m"] < study[0]["position_mean_m"]
+    config = json.loads((cell_dir / "cell.json").read_text())
+    config["robot"]["base_link"] = "no_such_link"
+    (cell_dir / "cell.json").write_text(json.dumps(config))
+    capsys.readouterr()
+    assert main(["identify", str(cell_dir), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "no_such_link" in err and "Traceback" not in err

@@ -21,7 +21,7 @@ from calib.errors import CalibrationError, ConversionError
 from calib.identify._observations import MeasurementNoise, noise_from_cell, observations_from_cell
 from calib.identify._solve import Identification, Progress, identify
 from calib.identify._subsets import SUBSETS
-from calib.identify._verify import CrossValidation, cross_validate, recommend_subset, verify
+from calib.identify._verify import CrossValidation, cross_validate, error_versus_pose_count, recommend_subset, verify
 from calib.models import KinematicModel, convert
 
 if TYPE_CHECKING:
@@ -43,6 +43,7 @@ class CalibrationRun:
     cross_validation: list[CrossValidation]
     recommendation: dict[str, Any] | None
     notes: list[str]
+    pose_study: list[dict[str, Any]] | None = None
 
 
 def nominal_model(cell: Cell, convention: str) -> tuple[KinematicModel, list[str]]:
@@ -64,7 +65,7 @@ def nominal_model(cell: Cell, convention: str) -> tuple[KinematicModel, list[str
 def calibrate_cell(cell: Cell, *, convention: str = "auto", subset: str = "complete", loss: str = "linear",
                    scaling: str = "unit", noise: MeasurementNoise | None = None, cross_validation: str = "auto",
                    folds: int | None = None, seed: int = 0, progress: Callable[[str, Progress], None] | None = None,
-                   cancel: Any = None) -> CalibrationRun:
+                   cancel: Any = None, pose_study: bool = False, pose_study_repeats: int = 5) -> CalibrationRun:
     """Identify a cell's robot and verify it.
 
     Args:
@@ -80,6 +81,9 @@ def calibrate_cell(cell: Cell, *, convention: str = "auto", subset: str = "compl
         seed: seeds the folds.
         progress: called with a stage name ("before", "after", "cv:<subset>") and the solver progress.
         cancel: an Event or callable that stops the run.
+        pose_study: also fit random subsets of 2, 3, ... up to all calibration rows and verify each
+            (book Fig. 13.3.2: verification error against the number of calibration poses).
+        pose_study_repeats: random subsets per count.
     """
     model, notes = nominal_model(cell, convention)
     noise = noise or noise_from_cell(cell)
@@ -113,7 +117,16 @@ def calibrate_cell(cell: Cell, *, convention: str = "auto", subset: str = "compl
                 notes.append(f"cross-validation of {sub} failed: {exc}")
         if cv:
             recommendation = recommend_subset(cv)
-    return CalibrationRun(cell.name, model, before, after, v_before, v_after, cv, recommendation, notes)
+    study = None
+    if pose_study:
+        if not len(ver):
+            raise CalibrationError("the pose-count study needs verification rows; mark some rows as verification")
+        per = cal.equations_per_row
+        smallest = after.selection.n_expected // per + 1
+        counts = sorted({int(c) for c in np.linspace(smallest, len(cal), min(8, len(cal) - smallest + 1))})
+        study = error_versus_pose_count(model, cal, ver, counts=counts, repeats=pose_study_repeats,
+                                        rng=np.random.default_rng(seed + 1), subset=subset, **common)
+    return CalibrationRun(cell.name, model, before, after, v_before, v_after, cv, recommendation, notes, study)
 
 
 def _stats_keys(summary: dict[str, Any]) -> dict[str, Any]:
@@ -178,6 +191,8 @@ def run_to_json(run: CalibrationRun, *, cell_path: str | None = None) -> dict[st
                                             "after": run.verification_after.per_pose()}}
     else:
         out["verification"] = {"n": 0, "before": None, "after": None}
+    if run.pose_study is not None:
+        out["pose_study"] = run.pose_study
     if run.cross_validation:
         out["cross_validation"] = {"results": [c.as_dict() for c in run.cross_validation],
                                    **(run.recommendation or {})}
