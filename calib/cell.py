@@ -20,7 +20,6 @@ interrupted save never leaves a half-written cell behind.
 
 from __future__ import annotations
 
-import contextlib
 import copy
 import csv
 import dataclasses
@@ -29,9 +28,6 @@ import io
 import json
 import math
 import os
-import re
-import tempfile
-import xml.etree.ElementTree as ET
 from collections.abc import Collection, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -42,6 +38,7 @@ import numpy.typing as npt
 
 from calib import se3
 from calib.errors import CalibrationError, CellError
+from calib.io import jsonable, load_urdf_checked, parse_number, save_json_atomic, write_bytes_atomic, write_text_atomic
 from calib.models import Joint, KinematicModel, model_from_dict, model_to_dict, urdf_model_from_urdf
 
 Array = npt.NDArray[np.float64]
@@ -70,92 +67,6 @@ MEASUREMENT_COLUMNS: dict[str, tuple[str, ...]] = {
 #: How far a quaternion's norm may be from 1 before the row is rejected (the contract's tolerance).
 QUATERNION_NORM_TOL = 1e-6
 
-# A plain decimal number; float() alone would also take "1_000", "nan" and "infinity".
-_NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?")
-
-
-# --------------------------------------------------------------------------------------------------
-# Atomic writes.
-
-
-def write_bytes_atomic(path: str | os.PathLike[str], data: bytes) -> None:
-    """Write `data` to `path` atomically: a temporary file in the same directory, fsync, os.replace.
-
-    Readers see either the old file or the new one, never a partial write. An existing file keeps its
-    permission bits; a new one gets rw-r--r--.
-
-    Raises:
-        CellError: the file cannot be written (permissions, full disk, missing directory).
-    """
-    target = Path(path)
-    tmp_name: str | None = None
-    try:
-        mode = target.stat().st_mode & 0o7777 if target.exists() else 0o644
-        fd, tmp_name = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp_name, mode)
-        os.replace(tmp_name, target)
-        tmp_name = None
-        _fsync_directory(target.parent)
-    except OSError as exc:
-        raise CellError(f"cannot write the file ({exc.strerror or exc}); check that the directory exists, is "
-                        "writable and that the disk is not full", file=str(target)) from exc
-    finally:
-        if tmp_name is not None:
-            with contextlib.suppress(OSError):
-                os.unlink(tmp_name)
-
-
-def _fsync_directory(directory: Path) -> None:
-    # The rename itself is durable only once the directory entry is flushed; not every OS allows it.
-    try:
-        fd = os.open(directory, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
-def write_text_atomic(path: str | os.PathLike[str], text: str) -> None:
-    """Write `text` (UTF-8) to `path` atomically; see :func:`write_bytes_atomic`.
-
-    Raises:
-        CellError: the file cannot be written.
-    """
-    write_bytes_atomic(path, text.encode("utf-8"))
-
-
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, np.ndarray | np.generic):
-        obj = obj.tolist()
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return os.fspath(obj) if isinstance(obj, os.PathLike) else obj
-
-
-def save_json_atomic(path: str | os.PathLike[str], obj: Any) -> None:
-    """Write `obj` as indented JSON to `path` atomically.
-
-    numpy arrays and scalars are converted to lists and numbers, paths to strings; NaN and infinity
-    become null, since JSON has no such numbers and browsers reject the non-standard spellings.
-
-    Raises:
-        CellError: the file cannot be written.
-        TypeError: `obj` holds something JSON cannot represent (a programming error).
-    """
-    text = json.dumps(_jsonable(obj), indent=2, ensure_ascii=False, allow_nan=False)
-    write_text_atomic(path, text + "\n")
 
 
 # --------------------------------------------------------------------------------------------------
@@ -487,7 +398,7 @@ def new_cell(*, name: str, kind: Kind, q: npt.ArrayLike, positions: npt.ArrayLik
     else:
         assert model is not None
         robot = {"model": "model.json"}
-        text = json.dumps(_jsonable(model_to_dict(model, name=name)), indent=2) + "\n"
+        text = json.dumps(jsonable(model_to_dict(model, name=name)), indent=2) + "\n"
         nominal = model
     q_arr = np.atleast_2d(np.asarray(q, dtype=np.float64))
     N = q_arr.shape[0]
@@ -571,23 +482,6 @@ def _check_robot(robot: Any) -> dict[str, Any]:
     return robot
 
 
-def _load_urdf_bytes(data: bytes, label: str) -> Any:
-    import yourdfpy
-
-    # Check well-formedness first: yourdfpy reports broken XML through unrelated KeyError/TypeError.
-    try:
-        root = ET.fromstring(data)
-    except ET.ParseError as exc:
-        raise CellError(f"is not well-formed XML ({exc}); fix the URDF or export it again", file=label) from exc
-    if root.tag != "robot":
-        raise CellError(f"is not a URDF: its root element is <{root.tag}>, expected <robot>", file=label)
-    try:
-        return yourdfpy.URDF.load(io.BytesIO(data), load_meshes=False, build_scene_graph=False)
-    except Exception as exc:  # yourdfpy raises bare KeyError/ValueError/TypeError for malformed elements
-        raise CellError(f"cannot be read as a URDF ({type(exc).__name__}: {exc}); check that every link and "
-                        "joint has a name and every joint a parent, child and type", file=label) from exc
-
-
 def _model_from_text(robot: dict[str, Any], text: str, label: str) -> tuple[KinematicModel, tuple[str, ...]]:
     """The nominal model and the robot's other actuated joints (URDF joints outside the chain)."""
     if "urdf" not in robot:
@@ -602,7 +496,7 @@ def _model_from_text(robot: dict[str, Any], text: str, label: str) -> tuple[Kine
             return model_from_dict(data, where=label), ()
         except CalibrationError as exc:
             raise CellError(f"is not a usable kinematic model: {exc}", file=label) from exc
-    urdf = _load_urdf_bytes(text.encode("utf-8"), label)
+    urdf = load_urdf_checked(text.encode("utf-8"), label)
     links = sorted(urdf.link_map)
     for role in ("base_link", "tool_link"):
         if robot[role] not in urdf.link_map:
@@ -614,19 +508,6 @@ def _model_from_text(robot: dict[str, Any], text: str, label: str) -> tuple[Kine
         raise CellError(f"{exc}; fix the URDF or robot.base_link/robot.tool_link in cell.json", file=label) from exc
     others = tuple(j for j in urdf.actuated_joint_names if j not in model.joint_names)
     return model, others
-
-
-def _parse_number(text: str, label: str, row: int, column: str) -> float:
-    if _NUMBER.fullmatch(text):
-        value = float(text)
-        if math.isfinite(value):
-            return value
-        raise CellError(f"value {text!r} overflows a float; check the number", file=label, row=row, column=column)
-    if text.lower().lstrip("+-") in ("nan", "inf", "infinity"):
-        raise CellError(f"value {text!r} is NaN or infinite; enter the measured number, or set split to "
-                        "candidate if this configuration has not been measured", file=label, row=row, column=column)
-    raise CellError(f"value {text!r} is not a number; write a plain decimal number such as 0.125 or -1.5e-3 "
-                    "(a dot as decimal separator)", file=label, row=row, column=column)
 
 
 @dataclass(frozen=True, eq=False)
@@ -735,7 +616,7 @@ def read_measurements_csv(path: str | os.PathLike[str], *, joints: Sequence[Join
             if not fields[name]:
                 raise CellError("joint reading is empty; every row, candidates included, needs all joint "
                                 "readings", file=label, row=row, column=name)
-            qs.append(_parse_number(fields[name], label, row, name))
+            qs.append(parse_number(fields[name], label, row, name))
         values = [fields[c] for c in meas_cols]
         filled = [bool(v) for v in values]
         if split == "candidate" and not any(filled):
@@ -754,7 +635,7 @@ def read_measurements_csv(path: str | os.PathLike[str], *, joints: Sequence[Join
                 meas = []
             else:
                 image = ""
-                meas = [_parse_number(v, label, row, c) for v, c in zip(values, meas_cols, strict=True)]
+                meas = [parse_number(v, label, row, c) for v, c in zip(values, meas_cols, strict=True)]
                 if kind == "pose":
                     norm = math.sqrt(sum(v * v for v in meas[3:]))
                     if abs(norm - 1.0) > QUATERNION_NORM_TOL:
@@ -764,7 +645,7 @@ def read_measurements_csv(path: str | os.PathLike[str], *, joints: Sequence[Join
                             file=label, row=row, column="qw")
         weight = 1.0
         if fields.get("weight"):
-            weight = _parse_number(fields["weight"], label, row, "weight")
+            weight = parse_number(fields["weight"], label, row, "weight")
             if weight < 0:
                 raise CellError(f"weight {weight!r} is negative; use 0 to ignore the row, or a positive weight",
                                 file=label, row=row, column="weight")

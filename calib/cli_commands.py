@@ -98,7 +98,8 @@ def _model_args(p: argparse.ArgumentParser) -> None:
 
 @command("model", "show, check, convert and export a kinematic model")(_model_args)
 def model_cmd(args: argparse.Namespace) -> int:
-    from calib.cell import load_cell, save_json_atomic, write_text_atomic
+    from calib.cell import load_cell
+    from calib.io import save_json_atomic, write_text_atomic
     from calib.models import (
         convert,
         max_fk_difference,
@@ -172,8 +173,9 @@ def _identify_args(p: argparse.ArgumentParser) -> None:
 def identify_cmd(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from calib.cell import load_cell, save_json_atomic, write_text_atomic
+    from calib.cell import load_cell
     from calib.identify import MeasurementNoise, calibrate_cell, noise_from_cell, record_in_cell, run_to_json
+    from calib.io import save_json_atomic, write_text_atomic
     from calib.models import urdf_from_model
 
     cell = load_cell(args.cell)

@@ -48,8 +48,9 @@ import numpy as np
 import numpy.typing as npt
 
 from calib import se3
-from calib.cell import CELL_JSON, Cell, Kind, joints_outside_limits, new_cell, save_cell, write_bytes_atomic
+from calib.cell import CELL_JSON, Cell, Kind, joints_outside_limits, new_cell, save_cell
 from calib.errors import CellError, ModelError
+from calib.io import NUMBER, load_urdf_checked, parse_number, write_bytes_atomic
 from calib.models import urdf_model_from_urdf
 
 Array = npt.NDArray[np.float64]
@@ -68,7 +69,6 @@ MESH_DIR = "meshes"
 
 _MARKER_COLUMN = re.compile(r"(phix|phiy|phiz|x|y|z)(\d+)")
 # A plain decimal number; float() alone would also take "1_000", "nan" and "infinity".
-_NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?")
 _FILENAME_ATTRIBUTE = re.compile(r"""(\bfilename\s*=\s*)(["'])(.*?)\2""", re.DOTALL)
 
 
@@ -128,16 +128,8 @@ def _parse_number(text: str, label: str, row: int, column: str) -> float:
     if not text:
         raise CellError("value is empty; every row needs all marker and joint values (remove rows where the "
                         "marker was not detected)", file=label, row=row, column=column)
-    if _NUMBER.fullmatch(text):
-        value = float(text)
-        if math.isfinite(value):
-            return value
-        raise CellError(f"value {text!r} overflows a float; check the number", file=label, row=row, column=column)
-    if text.lower().lstrip("+-") in ("nan", "inf", "infinity"):
-        raise CellError(f"value {text!r} is NaN or infinite; FIGAROH leaves NaN where a marker was not detected: "
-                        "remove that row or enter the measured value", file=label, row=row, column=column)
-    raise CellError(f"value {text!r} is not a number; write a plain decimal number such as 0.125 or -1.5e-3 "
-                    "(a dot as decimal separator, commas between fields)", file=label, row=row, column=column)
+    return parse_number(text, label, row, column, nan_hint="FIGAROH leaves NaN where a marker was not detected: "
+                                                            "remove that row or enter the measured value")
 
 
 def _marker_columns(marker: int, kind: str) -> list[str]:
@@ -173,7 +165,7 @@ def read_figaroh_csv(path: str | os.PathLike[str], *, joint_names: Sequence[str]
     if len(header) == 1:
         raise CellError(f"the header has a single column ({header[0][:60]!r}); FIGAROH files are comma-separated: "
                         f"{example}", file=label, row=0)
-    if all(_NUMBER.fullmatch(h) for h in header):
+    if all(NUMBER.fullmatch(h) for h in header):
         raise CellError(f"has no header line (its first line is numbers); add the header {example}",
                         file=label, row=0)
     seen: set[str] = set()
@@ -439,22 +431,6 @@ def bundle_meshes(urdf_text: str, urdf_dir: str | os.PathLike[str], *,
 # The import.
 
 
-def _load_urdf_text(text: str, label: str) -> Any:
-    import yourdfpy
-
-    try:
-        root = ET.fromstring(text)
-    except ET.ParseError as exc:
-        raise CellError(f"is not well-formed XML ({exc}); fix the URDF or export it again", file=label) from exc
-    if root.tag != "robot":
-        raise CellError(f"is not a URDF: its root element is <{root.tag}>, expected <robot>", file=label)
-    try:
-        return yourdfpy.URDF.load(io.StringIO(text), load_meshes=False, build_scene_graph=False)
-    except Exception as exc:  # yourdfpy raises bare KeyError/ValueError/TypeError for malformed elements
-        raise CellError(f"cannot be read as a URDF ({type(exc).__name__}: {exc}); check that every link and joint "
-                        "has a name and every joint a parent, child and type", file=label) from exc
-
-
 def _check_out_dir(out: Path) -> None:
     if not out.exists():
         return
@@ -504,7 +480,7 @@ def import_figaroh(csv_path: str | os.PathLike[str], urdf_path: str | os.PathLik
 
     urdf_label = str(urdf_path)
     urdf_text = _read_source_text(urdf_file, urdf_label, "URDF file")
-    urdf = _load_urdf_text(urdf_text, urdf_label)
+    urdf = load_urdf_checked(urdf_text, urdf_label)
     try:
         model = urdf_model_from_urdf(urdf, base_link, tool_link)
     except ModelError as exc:

@@ -202,7 +202,7 @@ def run_to_json(run: CalibrationRun, *, cell_path: str | None = None) -> dict[st
 def record_in_cell(cell_dir: str | Path, result: dict[str, Any]) -> Path:
     """Store `result` as the cell's latest identification (identification.json, atomically) and point
     cell.json at it, so that the workbench and `robocal report` find it."""
-    from calib.cell import save_json_atomic
+    from calib.io import save_json_atomic
 
     cell_dir = Path(cell_dir)
     save_json_atomic(cell_dir / RESULT_FILE, result)

@@ -1,0 +1,89 @@
+"""Display formatting of a report: SI values in, mm and degrees out (DESIGN.md section 3).
+
+Each formatter takes an SI number (or None, shown as an en dash) and returns text; the templates use
+them as jinja2 filters (`{{ rms_m | mm }}`).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+MISSING = "\u2013"  # en dash: a value that does not exist (no verification rows, position-only cell)
+
+
+def _number(value: Any) -> float | None:
+    if value is None or isinstance(value, bool):
+        return None
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        return None
+    return x if math.isfinite(x) else None
+
+
+def fixed(value: Any, decimals: int = 3) -> str:
+    """`value` with `decimals` decimals; tiny non-zero values in scientific notation instead of 0.000."""
+    x = _number(value)
+    if x is None:
+        return MISSING
+    if x != 0.0 and abs(x) < 0.5 * 10.0**-decimals:
+        return f"{x:.2e}"
+    return f"{x:.{decimals}f}"
+
+
+def mm(value_m: Any, decimals: int = 3) -> str:
+    """A length in metres, shown in millimetres."""
+    x = _number(value_m)
+    return MISSING if x is None else fixed(x * 1e3, decimals)
+
+
+def deg(value_rad: Any, decimals: int = 4) -> str:
+    """An angle in radians, shown in degrees."""
+    x = _number(value_rad)
+    return MISSING if x is None else fixed(math.degrees(x), decimals)
+
+
+def sig(value: Any, digits: int = 4) -> str:
+    """A dimensionless number with `digits` significant digits (condition numbers, O1, costs)."""
+    x = _number(value)
+    return MISSING if x is None else f"{x:.{digits}g}"
+
+
+def percent(fraction: Any, decimals: int = 1) -> str:
+    x = _number(fraction)
+    return MISSING if x is None else f"{100.0 * x:.{decimals}f} %"
+
+
+#: SI unit of a parameter or error -> (display unit, factor, decimals).
+DISPLAY_UNITS: dict[str, tuple[str, float, int]] = {
+    "m": ("mm", 1e3, 4),
+    "rad": ("deg", math.degrees(1.0), 5),
+    "1": ("", 1.0, 6),
+}
+
+
+def display_unit(unit: str) -> str:
+    """The unit a value of SI unit `unit` is shown in."""
+    return DISPLAY_UNITS.get(unit, (unit, 1.0, 6))[0]
+
+
+def in_unit(value: Any, unit: str) -> str:
+    """A parameter value of SI unit `unit` ("m", "rad" or "1"), in its display unit."""
+    x = _number(value)
+    if x is None:
+        return MISSING
+    _, factor, decimals = DISPLAY_UNITS.get(unit, (unit, 1.0, 6))
+    return fixed(x * factor, decimals)
+
+
+def display_value(value: Any, unit: str) -> float | None:
+    """The number shown for an SI `value` of `unit` (for plots)."""
+    x = _number(value)
+    if x is None:
+        return None
+    return x * DISPLAY_UNITS.get(unit, (unit, 1.0, 6))[1]
+
+
+FILTERS = {"mm": mm, "deg": deg, "sig": sig, "fixed": fixed, "percent": percent, "in_unit": in_unit,
+           "display_unit": display_unit}

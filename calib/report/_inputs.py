@@ -1,0 +1,130 @@
+"""What a report is built from: a cell directory, its latest identification result and, when present,
+its configuration selection (book notes ch. 12-13, section 6).
+
+Everything is read once, here, with errors that name the file and say what to run; the rest of the
+package only formats what this module loaded.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from calib.cell import CELL_JSON, Cell, load_cell
+from calib.errors import CalibrationError, CellError
+
+RESULT_FILE = "identification.json"  # the name calib.identify.record_in_cell writes
+SELECTION_FILE = "selection.json"  # the name `robocal select` writes
+
+
+@dataclass(frozen=True, eq=False)
+class ReportInputs:
+    """The loaded inputs of one report.
+
+    Attributes:
+        cell: the validated cell (SI units).
+        cell_dir: the cell directory.
+        result: the identification result JSON (robocal-result/1, SI units).
+        result_path: where `result` was read from.
+        selection: the selection JSON written by `robocal select`, or None when the cell has none.
+            Every key is optional: the report renders what is there.
+        selection_path: where `selection` was read from, or None.
+    """
+
+    cell: Cell
+    cell_dir: Path
+    result: dict[str, Any]
+    result_path: Path
+    selection: dict[str, Any] | None
+    selection_path: Path | None
+
+
+def read_json_object(path: Path, label: str) -> dict[str, Any]:
+    """A JSON object from `path`; errors name `label` (the file as the user knows it).
+
+    Raises:
+        CellError: the file is missing, unreadable, not UTF-8, not JSON, or not an object.
+    """
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except FileNotFoundError as exc:
+        raise CellError(f"file not found at {path}", file=label) from exc
+    except OSError as exc:
+        raise CellError(f"cannot read the file ({exc.strerror or exc}); check its permissions", file=label) from exc
+    except UnicodeDecodeError as exc:
+        raise CellError(f"is not UTF-8 text (byte {exc.start}); it is not a robocal JSON file", file=label) from exc
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise CellError(f"is not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}; re-create it "
+                        "(robocal identify / robocal select write it) or fix the syntax", file=label) from exc
+    if not isinstance(data, dict):
+        raise CellError(f"must hold a JSON object, got a {type(data).__name__}", file=label)
+    return data
+
+
+def _inside(cell_dir: Path, rel: object, key: str) -> Path:
+    """The file a cell.json key points to, which must be a relative path inside the cell."""
+    if not isinstance(rel, str) or not rel:
+        raise CellError(f'"{key}" must be a file name relative to the cell directory, got {rel!r}', file=CELL_JSON)
+    p = Path(rel)
+    if p.is_absolute() or ".." in p.parts:
+        raise CellError(f'"{key}" must point inside the cell directory, got {rel!r}', file=CELL_JSON)
+    return cell_dir / p
+
+
+def _check_result(result: dict[str, Any], label: str) -> None:
+    """The keys the report cannot do without (DESIGN.md section 4); the rest is optional."""
+    missing = [k for k in ("model", "observability", "parameters", "calibration", "verification") if k not in result]
+    if missing:
+        raise CellError(f"is not an identification result: it lacks {', '.join(missing)}; re-run "
+                        "robocal identify CELL --out result.json", file=label)
+    if not isinstance(result["parameters"], list) or not all(isinstance(p, dict) for p in result["parameters"]):
+        raise CellError('"parameters" must be a list of objects {name, unit, nominal, identified, std}', file=label)
+    for key in ("observability", "calibration", "verification"):
+        if not isinstance(result[key], dict):
+            raise CellError(f'"{key}" must be an object', file=label)
+
+
+def load_inputs(cell_dir: str | Path, *, result: str | Path | None = None) -> ReportInputs:
+    """Load a cell, its identification result and its selection for a report.
+
+    Args:
+        cell_dir: the cell directory (or its cell.json).
+        result: an identification result file to report instead of the cell's latest one
+            (cell.json "latest_identification", else identification.json in the cell).
+
+    Raises:
+        CellError: the cell is invalid, or a JSON file is malformed (the message names the file).
+        CalibrationError: the cell has no identification result yet.
+    """
+    directory = Path(cell_dir)
+    if directory.name == CELL_JSON and directory.is_file():
+        directory = directory.parent
+    cell = load_cell(directory)
+    if result is not None:
+        result_path = Path(result)
+        label = str(result_path)
+        if not result_path.is_file():
+            raise CalibrationError(f"identification result {result_path} not found; run robocal identify "
+                                   f"{directory} --out {result_path} first")
+    else:
+        latest = cell.config.get("latest_identification", RESULT_FILE)
+        result_path = _inside(directory, latest, "latest_identification")
+        label = result_path.name
+        if not result_path.is_file():
+            raise CalibrationError(f"{directory} has no identification result ({label}); run robocal identify "
+                                   f"{directory} --out result.json first")
+    data = read_json_object(result_path, label)
+    _check_result(data, label)
+    selection_key = cell.config.get("latest_selection", SELECTION_FILE)
+    selection_path: Path | None = _inside(directory, selection_key, "latest_selection")
+    selection = None
+    if selection_path is not None and selection_path.is_file():
+        selection = read_json_object(selection_path, selection_path.name)
+    else:
+        selection_path = None
+    return ReportInputs(cell=cell, cell_dir=directory, result=data, result_path=result_path, selection=selection,
+                        selection_path=selection_path)
