@@ -95,7 +95,7 @@ class KinematicModel(abc.ABC):
     """
 
     joints: tuple[Joint, ...]
-    nominal: Array
+    nominal: Array = None  # type: ignore[assignment]  # None: all zeros, for building from names
 
     #: The convention tag used in model.json, results and the CLI ("dh", "hayati", "cpc", "mcpc", "urdf").
     convention: ClassVar[str]
@@ -107,7 +107,7 @@ class KinematicModel(abc.ABC):
         names = [j.name for j in self.joints]
         if len(set(names)) != len(names):
             raise ModelError(f"joint names must be unique, got {names}")
-        nominal = _frozen_array(self.nominal)
+        nominal = _frozen_array(np.zeros(self.n_params) if self.nominal is None else self.nominal)
         if nominal.shape != (self.n_params,):
             raise ModelError(
                 f"{type(self).__name__}: expected {self.n_params} nominal parameters, got shape {nominal.shape}")

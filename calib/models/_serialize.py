@@ -55,7 +55,7 @@ def model_from_dict(data: dict[str, Any], *, where: str = "model.json") -> Kinem
         if "axes" not in data:
             raise ModelError(f"{where}: a urdf-convention model needs 'axes'")
         extra["axes"] = np.asarray(data["axes"], dtype=np.float64)
-    skeleton = cls(joints=joints, nominal=np.zeros(_count(cls, joints, extra)), **extra)
+    skeleton = cls(joints=joints, **extra)
     missing = [nm for nm in skeleton.param_names if nm not in values]
     unknown = [nm for nm in values if nm not in skeleton.param_names]
     if missing or unknown:
@@ -63,11 +63,3 @@ def model_from_dict(data: dict[str, Any], *, where: str = "model.json") -> Kinem
     nominal = np.array([values[nm] for nm in skeleton.param_names])
     return skeleton.with_nominal(nominal)
 
-
-def _count(cls: type[KinematicModel], joints: tuple[Joint, ...], extra: dict[str, Any]) -> int:
-    # Build once with a throw-away vector of the right size: the count depends only on the structure.
-    probe = object.__new__(cls)
-    object.__setattr__(probe, "joints", joints)
-    for k, v in extra.items():
-        object.__setattr__(probe, k, v if k != "forms" or v else ("dh",) * (len(joints) - 1))
-    return probe.n_params
