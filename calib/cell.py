@@ -42,7 +42,7 @@ from calib.io import jsonable, load_urdf_checked, parse_number, save_json_atomic
 from calib.models import Joint, KinematicModel, model_from_dict, model_to_dict, urdf_model_from_urdf
 
 Array = npt.NDArray[np.float64]
-Kind = Literal["pose", "position", "image"]
+Kind = Literal["pose", "position", "points", "image"]
 Split = Literal["calibration", "verification", "candidate"]
 LengthUnit = Literal["m", "mm"]
 AngleUnit = Literal["rad", "deg"]
@@ -64,6 +64,31 @@ IMAGE_COLUMNS: tuple[str, ...] = ("image",)
 #: The measurement columns of each kind, in the order they are written.
 MEASUREMENT_COLUMNS: dict[str, tuple[str, ...]] = {
     "pose": POSITION_COLUMNS + QUATERNION_COLUMNS, "position": POSITION_COLUMNS, "image": IMAGE_COLUMNS}
+
+
+def measurement_columns(kind: str, n_points: int = 0) -> tuple[str, ...]:
+    """The measurement columns of a kind; a points cell has x1,y1,z1, ..., xk,yk,zk for its k points."""
+    if kind == "points":
+        return tuple(f"{axis}{i + 1}" for i in range(n_points) for axis in "xyz")
+    return MEASUREMENT_COLUMNS[kind]
+
+
+def tool_points_from_config(config: dict[str, Any]) -> Array:
+    """(k, 3) the known points on the measured frame of a points cell (cell.json measurement.points), m.
+
+    Raises:
+        CellError: the list is missing, empty or not numbers.
+    """
+    raw = (config.get("measurement") or {}).get("points")
+    try:
+        pts: Array = np.asarray(raw, dtype=np.float64)
+    except (TypeError, ValueError):
+        pts = np.zeros((0, 0))
+    if pts.ndim != 2 or pts.shape[0] < 1 or pts.shape[1] != 3 or not np.all(np.isfinite(pts)):
+        raise CellError('a points cell needs "measurement": {"kind": "points", "points": [[x, y, z], ...]}: the '
+                        "known points in the measured frame, in the cell's length unit, at least one",
+                        file=CELL_JSON)
+    return _to_si(pts, _units(config)[0])
 #: How far a quaternion's norm may be from 1 before the row is rejected (the contract's tolerance).
 QUATERNION_NORM_TOL = 1e-6
 
@@ -113,7 +138,8 @@ class Cell:
         name: a human-readable name (cell.json "name").
         robot: the cell.json "robot" object: {"urdf", "base_link", "tool_link"} or {"model": "model.json"}.
         kind: what each row measures: "pose" (6-D pose of the measured frame in the world frame),
-            "position" (a point in the world frame) or "image" (an image of a board).
+            "position" (a point in the world frame), "points" (several known points of the measured frame,
+            each in the world frame) or "image" (an image of a board).
         joint_names: the n actuated joints of the chain, base to tool (the CSV joint columns).
         joint_limits: (n, 2) lower and upper limit of each joint reading, rad or m.
         ids: (N,) unique row identifiers.
@@ -131,6 +157,8 @@ class Cell:
         extra_columns: CSV columns kept verbatim (notes, URDF joints outside the chain), each (N,) text.
         robot_text: contents of the robot file (URDF or model.json), so that a cell saves anywhere.
         camera: camera.json contents, or None.
+        points: (N, k, 3) the measured world positions of the k known points (points cell; NaN rows where
+            nothing is measured; `positions` holds the first point), None for the other kinds.
     """
 
     path: Path | None
@@ -152,6 +180,7 @@ class Cell:
     extra_columns: dict[str, tuple[str, ...]] = field(default_factory=dict)
     robot_text: str | None = None
     camera: dict[str, Any] | None = None
+    points: Array | None = None
 
     def __post_init__(self) -> None:
         set_ = functools.partial(object.__setattr__, self)
@@ -181,6 +210,13 @@ class Cell:
             set_("images", images)
         elif self.images is not None:
             raise CellError(f"cell: a {self.kind} cell has no images; pass images=None")
+        if self.kind == "points":
+            pts = np.asarray(self.points if self.points is not None else np.zeros((N, 0, 3)), dtype=np.float64)
+            if pts.ndim != 3 or pts.shape[0] != N or pts.shape[1] < 1 or pts.shape[2] != 3:
+                raise CellError(f"cell points: a points cell needs points of shape (N, k, 3), got {pts.shape}")
+            set_("points", _frozen(pts, pts.shape, "points"))
+        elif self.points is not None:
+            raise CellError(f"cell: a {self.kind} cell has no points; pass points=None")
         set_("extra_columns", {str(k): tuple(str(v) for v in vals) for k, vals in self.extra_columns.items()})
         for col, vals in self.extra_columns.items():
             if len(vals) != N:
@@ -216,6 +252,8 @@ class Cell:
             norm_error = np.abs(np.linalg.norm(Q, axis=1) - 1.0)
             if np.any(norm_error > QUATERNION_NORM_TOL):
                 raise CellError(f"cell quaternions: norms are off 1 by up to {norm_error.max():.3g}; normalise them")
+        if self.points is not None and not np.all(np.isfinite(self.points[measured])):
+            raise CellError("cell points: every calibration and verification row needs all its points")
         if self.images is not None and any(not self.images[i] for i in np.flatnonzero(measured)):
             raise CellError("cell images: every calibration and verification row of an image cell needs an image")
 
@@ -241,6 +279,8 @@ class Cell:
             assert self.images is not None
             return np.array([bool(s) for s in self.images], dtype=bool)
         ok = np.all(np.isfinite(self.positions), axis=1)
+        if self.points is not None:
+            ok &= np.all(np.isfinite(self.points), axis=(1, 2))
         if self.quaternions is not None:
             ok &= np.all(np.isfinite(self.quaternions), axis=1)
         return ok
@@ -320,6 +360,7 @@ class Cell:
             q=self.q[pick], positions=self.positions[pick], weights=self.weights[pick],
             quaternions=None if self.quaternions is None else self.quaternions[pick],
             images=None if self.images is None else tuple(self.images[i] for i in pick),
+            points=None if self.points is None else self.points[pick],
             extra_columns={k: tuple(v[i] for i in pick) for k, v in self.extra_columns.items()})
         if "_model" in self.__dict__:  # the robot is unchanged: keep the parsed model
             new.__dict__["_model"] = self.__dict__["_model"]
@@ -359,7 +400,8 @@ def new_cell(*, name: str, kind: Kind, q: npt.ArrayLike, positions: npt.ArrayLik
              urdf: str | None = None, base_link: str = "base_link", tool_link: str = "tool0",
              model: KinematicModel | None = None, length_unit: LengthUnit = "m", angle_unit: AngleUnit = "rad",
              truth: dict[str, Any] | None = None, images: Sequence[str] | None = None,
-             camera: dict[str, Any] | None = None, config: dict[str, Any] | None = None) -> Cell:
+             camera: dict[str, Any] | None = None, config: dict[str, Any] | None = None,
+             points: npt.ArrayLike | None = None, tool_points: npt.ArrayLike | None = None) -> Cell:
     """Build a cell from arrays (for simulation and import), ready for :func:`save_cell`.
 
     Give the robot either as URDF text (`urdf`, with `base_link` and `tool_link`; saved as robot.urdf)
@@ -384,6 +426,9 @@ def new_cell(*, name: str, kind: Kind, q: npt.ArrayLike, positions: npt.ArrayLik
         truth: truth.json contents, for simulated cells.
         images: (N,) image paths relative to the cell directory, for an image cell.
         camera: camera.json contents.
+        points: (N, k, 3) measured world positions of the known points, m, for a points cell.
+        tool_points: (k, 3) those points in the measured frame, m (stored in cell.json, in the cell's
+            length unit).
         config: further cell.json keys (for example "base" or "tool" transforms).
 
     Raises:
@@ -407,6 +452,11 @@ def new_cell(*, name: str, kind: Kind, q: npt.ArrayLike, positions: npt.ArrayLik
                 "measurement": {**cfg.get("measurement", {}), "kind": kind},
                 "units": {"length": length_unit, "angle": angle_unit}})
     _units(cfg)  # validates the units
+    if kind == "points":
+        if tool_points is None or points is None:
+            raise CellError("new_cell: a points cell needs points (N, k, 3) and tool_points (k, 3)")
+        cfg["measurement"]["points"] = _from_si(np.asarray(tool_points, dtype=np.float64), length_unit).tolist()
+        positions = np.asarray(points, dtype=np.float64)[:, 0, :]
     cell = Cell(
         path=None, name=name, robot=robot, kind=kind, joint_names=nominal.joint_names,
         joint_limits=nominal.joint_limits,
@@ -416,7 +466,8 @@ def new_cell(*, name: str, kind: Kind, q: npt.ArrayLike, positions: npt.ArrayLik
         quaternions=None if quaternions is None else np.asarray(quaternions, dtype=np.float64),
         weights=np.ones(N) if weights is None else np.asarray(weights, dtype=np.float64),
         config=cfg, truth=copy.deepcopy(truth), joint_kinds=tuple(j.kind for j in nominal.joints),
-        images=None if images is None else tuple(images), robot_text=text, camera=copy.deepcopy(camera))
+        images=None if images is None else tuple(images), robot_text=text, camera=copy.deepcopy(camera),
+        points=None if points is None else np.asarray(points, dtype=np.float64))
     cell.__dict__["_model"] = nominal
     return cell
 
@@ -522,12 +573,13 @@ class Measurements:
     weights: Array
     images: tuple[str, ...] | None
     extra_columns: dict[str, tuple[str, ...]]
+    points: Array | None = None
 
 
 def read_measurements_csv(path: str | os.PathLike[str], *, joints: Sequence[Joint], kind: Kind,
                           length_unit: LengthUnit = "m", angle_unit: AngleUnit = "rad",
                           other_columns: Collection[str] = (), root: str | os.PathLike[str] | None = None,
-                          label: str | None = None) -> Measurements:
+                          label: str | None = None, n_points: int = 0) -> Measurements:
     """Read and validate a measurements CSV, converting to SI.
 
     Args:
@@ -554,7 +606,7 @@ def read_measurements_csv(path: str | os.PathLike[str], *, joints: Sequence[Join
                         "per configuration", file=label)
     header = [h.strip() for h in records[0]]
     joint_names = [j.name for j in joints]
-    meas_cols = MEASUREMENT_COLUMNS[kind]
+    meas_cols = measurement_columns(kind, n_points)
     expected = ",".join(["id", "split", *joint_names, *meas_cols])
     seen: set[str] = set()
     for name in header:
@@ -671,9 +723,11 @@ def read_measurements_csv(path: str | os.PathLike[str], *, joints: Sequence[Join
         M = np.array(meas_rows, dtype=np.float64).reshape(N, len(meas_cols))
         positions = _to_si(M[:, :3], length_unit)
         quaternions = M[:, 3:7] if kind == "pose" else None
+    points = _to_si(np.array(meas_rows, dtype=np.float64).reshape(N, n_points, 3), length_unit) \
+        if kind == "points" else None
     return Measurements(ids=tuple(ids), splits=tuple(splits), q=q, positions=positions, quaternions=quaternions,
                         weights=np.array(weights), images=tuple(images) if kind == "image" else None,
-                        extra_columns={k: tuple(v) for k, v in extras.items()})
+                        extra_columns={k: tuple(v) for k, v in extras.items()}, points=points)
 
 
 def _check_image(image: str, root: Path, label: str, row: int) -> None:
@@ -721,9 +775,10 @@ def load_cell(path: str | os.PathLike[str]) -> Cell:
     robot_text = _read_text(directory / robot_label, robot_label)
     model, other_joints = _model_from_text(robot, robot_text, robot_label)
 
+    n_points = tool_points_from_config(config).shape[0] if kind == "points" else 0
     m = read_measurements_csv(directory / MEASUREMENTS_CSV, joints=model.joints, kind=cast(Kind, kind),
                               length_unit=cast(LengthUnit, length_unit), angle_unit=cast(AngleUnit, angle_unit),
-                              other_columns=other_joints, root=directory, label=MEASUREMENTS_CSV)
+                              other_columns=other_joints, root=directory, label=MEASUREMENTS_CSV, n_points=n_points)
     truth = _read_json(directory / TRUTH_JSON, TRUTH_JSON) if (directory / TRUTH_JSON).exists() else None
     if truth is not None and not isinstance(truth, dict):
         raise CellError(f"must hold a JSON object, got a {type(truth).__name__}", file=TRUTH_JSON)
@@ -734,7 +789,7 @@ def load_cell(path: str | os.PathLike[str]) -> Cell:
                 joint_names=model.joint_names, joint_limits=model.joint_limits, ids=m.ids, splits=m.splits, q=m.q,
                 positions=m.positions, quaternions=m.quaternions, weights=m.weights, config=config, truth=truth,
                 joint_kinds=tuple(j.kind for j in model.joints), images=m.images, extra_columns=m.extra_columns,
-                robot_text=robot_text, camera=camera)
+                robot_text=robot_text, camera=camera, points=m.points)
     cell.__dict__["_model"] = model
     return cell
 
@@ -756,7 +811,8 @@ def measurements_csv_text(cell: Cell) -> str:
                          for i, k in enumerate(kinds)]) if kinds else cell.q
     positions = _from_si(cell.positions, length_unit)
     write_weight = bool(np.any(cell.weights != 1.0))
-    meas_cols = MEASUREMENT_COLUMNS[cell.kind]
+    n_points = 0 if cell.points is None else cell.points.shape[1]
+    meas_cols = measurement_columns(cell.kind, n_points)
     header = ["id", "split", *cell.joint_names, *meas_cols, *(["weight"] if write_weight else []),
               *cell.extra_columns]
     out = io.StringIO()
@@ -767,6 +823,8 @@ def measurements_csv_text(cell: Cell) -> str:
         if cell.kind == "image":
             assert cell.images is not None
             row.append(cell.images[r])
+        elif cell.points is not None:
+            row += [_fmt(v) for v in _from_si(cell.points[r], length_unit).reshape(-1)]
         else:
             row += [_fmt(v) for v in positions[r]]
             if cell.quaternions is not None:

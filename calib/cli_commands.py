@@ -29,7 +29,8 @@ def _simulate_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--noise-mm", type=float, help="custom position noise half-width, mm (overrides --noise)")
     p.add_argument("--noise-mrad", type=float, help="custom orientation noise half-width, mrad")
     p.add_argument("--gaussian", action="store_true", help="gaussian noise with those standard deviations")
-    p.add_argument("--kind", default="pose", choices=["pose", "position"], help="what is measured per row")
+    p.add_argument("--kind", default="pose", choices=["pose", "position", "points"],
+                   help="what is measured per row: the pose, a position, or three known points of the tool")
     p.add_argument("--errors", default="random", choices=["random", "book"],
                    help="kinematic errors: random U[+-size], or the book's 'actual' table (puma560)")
     p.add_argument("--error-mm", type=float, default=2.0, help="random length error half-width, mm")

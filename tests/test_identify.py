@@ -438,3 +438,23 @@ def test_identify_cli_refuses_a_missing_base_link_and_runs_the_pose_study(
     assert main(["identify", str(cell_dir), "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert "no_such_link" in err and "Traceback" not in err
+
+
+def test_points_cells_round_trip_and_identify(tmp_path: Path) -> None:
+    # A cell of kind "points": three known points per pose, each measured; noise-free, the truth is recovered.
+    sim = simulate("puma560", n_calibration=12, n_verification=4, n_candidates=2, noise=noise_preset("none"),
+                   rng=np.random.default_rng(21), kind="points")
+    write_simulated_cell(sim, tmp_path / "c", length_unit="mm")
+    cell = load_cell(tmp_path / "c")
+    assert cell.kind == "points" and cell.points is not None and cell.points.shape == (18, 3, 3)
+    assert_close(cell.points[:16], sim.points_measured[:16], atol=1e-12)
+    assert np.isnan(cell.points[16:]).all()
+    res = identify(convert(cell.robot_model(), "cpc"), observations_from_cell(cell, "calibration"),
+                   noise=MeasurementNoise(1e-6, 1e-6, True))
+    assert res.selection.n_free == 30
+    assert _truth_chain_error(cell.truth, res) < 1e-9
+    config = json.loads((tmp_path / "c" / "cell.json").read_text())
+    del config["measurement"]["points"]
+    (tmp_path / "c" / "cell.json").write_text(json.dumps(config))
+    with pytest.raises(CalibrationError, match=r"cell.json: a points cell needs .*measurement.*points"):
+        load_cell(tmp_path / "c")

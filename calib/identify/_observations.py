@@ -152,6 +152,12 @@ def observations_from_cell(cell: Cell, split: str) -> Observations:
                             weights=cell.weights[rows])
     if cell.kind == "position":
         return Observations("position", ids, cell.q[rows], p_meas=cell.positions[rows], weights=cell.weights[rows])
+    if cell.kind == "points":
+        from calib.cell import tool_points_from_config
+
+        assert cell.points is not None
+        return Observations("points", ids, cell.q[rows], points_tool=tool_points_from_config(cell.config),
+                            points_meas=cell.points[rows], weights=cell.weights[rows])
     raise CalibrationError(f"cell kind {cell.kind!r} has no direct pose or position measurements; calibrate its "
                            "camera first (image cells are handled by the camera steps)")
 

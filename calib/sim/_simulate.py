@@ -90,7 +90,7 @@ class SimulatedCell:
         true_params: (n_params,) the true parameters of `model`.
         T_world_cell: (4, 4) placement of the model's world frame in the measurement frame.
         T_tool_marker: (4, 4) the measured frame in the model's tool frame.
-        kind: "pose" or "position".
+        kind: "pose", "position" or "points".
         ids: row ids.
         splits: "calibration", "verification" or "candidate" per row.
         q: (N, n) joint readings, SI.
@@ -105,7 +105,7 @@ class SimulatedCell:
     true_params: Array
     T_world_cell: Array
     T_tool_marker: Array
-    kind: Literal["pose", "position"]
+    kind: Literal["pose", "position", "points"]
     ids: tuple[str, ...]
     splits: tuple[str, ...]
     q: Array
@@ -113,6 +113,8 @@ class SimulatedCell:
     noise: NoiseModel
     seed: int | None
     perturbation: dict[str, float | str] = field(default_factory=dict)
+    tool_points: Array | None = None
+    points_measured: Array | None = None
 
     def true_cell_model(self, cell_structure: URDFModel) -> Array:
         """The true parameters in the URDF structure that the cell's robot.urdf loads as.
@@ -130,8 +132,12 @@ class SimulatedCell:
         return p
 
 
+#: The known points of a simulated "points" measurement: a marker plate of three non-collinear dots, m.
+DEFAULT_TOOL_POINTS = np.array([[0.0, 0.0, 0.0], [0.06, 0.0, 0.0], [0.0, 0.04, 0.02]])
+
+
 def simulate(robot_key: str, *, n_calibration: int, n_verification: int, n_candidates: int,
-             noise: NoiseModel, rng: np.random.Generator, kind: Literal["pose", "position"] = "pose",
+             noise: NoiseModel, rng: np.random.Generator, kind: Literal["pose", "position", "points"] = "pose",
              errors: Literal["random", "book"] = "random", length_m: float = 0.002, angle_rad: float = 0.005,
              seed: int | None = None) -> SimulatedCell:
     """Simulate a cell for a library robot.
@@ -141,7 +147,8 @@ def simulate(robot_key: str, *, n_calibration: int, n_verification: int, n_candi
         n_calibration, n_verification, n_candidates: rows of each split; candidates carry no measurement.
         noise: measurement noise.
         rng: the random generator (configurations, errors, placement, noise).
-        kind: "pose" (full 6-D pose) or "position" (the measured point only).
+        kind: "pose" (full 6-D pose), "position" (the measured point only) or "points" (the three known
+            points of DEFAULT_TOOL_POINTS on the measured frame, each measured with position noise).
         errors: "random" perturbs the nominal by U[+-length_m] and U[+-angle_rad]; "book" uses the book's
             "actual" table where the robot has one (PUMA 560: Table 6.6.2).
     """
@@ -151,8 +158,8 @@ def simulate(robot_key: str, *, n_calibration: int, n_verification: int, n_candi
             raise CalibrationError(f"the number of {label} rows must be non-negative, got {count}")
     if n_calibration + n_verification + n_candidates == 0:
         raise CalibrationError("a cell needs at least one row")
-    if kind not in ("pose", "position"):
-        raise CalibrationError(f"simulated measurements are 'pose' or 'position', got {kind!r}")
+    if kind not in ("pose", "position", "points"):
+        raise CalibrationError(f"simulated measurements are 'pose', 'position' or 'points', got {kind!r}")
     entry = robot(robot_key)
     model = entry.nominal()
     if errors == "book":
@@ -175,14 +182,21 @@ def simulate(robot_key: str, *, n_calibration: int, n_verification: int, n_candi
     rows = np.array([s != "candidate" for s in splits])
     if rows.any() and kind == "pose":
         measured[rows] = noise.apply_to_poses(Ts[rows], rng)
-    elif rows.any():
+    elif rows.any() and kind == "position":
         measured[rows, :3, 3] = noise.apply_to_points(Ts[rows, :3, 3], rng)
     measured[~rows] = np.nan
+    tool_points = points = None
+    if kind == "points":
+        tool_points = DEFAULT_TOOL_POINTS
+        points = np.full((n_total, len(tool_points), 3), np.nan)
+        exact = np.einsum("nij,kj->nki", Ts[rows, :3, :3], tool_points) + Ts[rows, None, :3, 3]
+        points[rows] = noise.apply_to_points(exact.reshape(-1, 3), rng).reshape(exact.shape)
+        measured[rows, :3, 3] = points[rows, 0]
     name = f"{entry.title}, simulated ({kind}, noise {noise.name})"
     return SimulatedCell(name=name, robot_key=robot_key, model=model, true_params=true_params,
                          T_world_cell=T_world_cell, T_tool_marker=T_tool_marker, kind=kind, ids=ids,
                          splits=splits, q=q, Ts_world_measured=measured, noise=noise, seed=seed,
-                         perturbation=perturbation)
+                         perturbation=perturbation, tool_points=tool_points, points_measured=points)
 
 
 def _stated_noise(sim: SimulatedCell) -> dict[str, float | str]:
@@ -226,5 +240,6 @@ def write_simulated_cell(sim: SimulatedCell, out_dir: str | Path, *, length_unit
     cell = new_cell(name=sim.name, kind=sim.kind, q=sim.q, positions=Ts[:, :3, 3],
                     quaternions=quats if sim.kind == "pose" else None, ids=sim.ids, splits=sim.splits,
                     urdf=urdf_text, length_unit=length_unit, angle_unit=angle_unit,  # type: ignore[arg-type]
-                    truth=truth, config={"measurement": {"noise": _stated_noise(sim)}})
+                    truth=truth, config={"measurement": {"noise": _stated_noise(sim)}},
+                    points=sim.points_measured, tool_points=sim.tool_points)
     return save_cell(cell, out_dir)

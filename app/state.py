@@ -1,0 +1,469 @@
+"""The workbench session: one cell directory, what the technician chose and what the jobs produced.
+
+A :class:`Session` is the single shared state of the workbench. Every connected browser (and the HTTP
+API) reads and changes the same session, so several tabs or technicians see the same thing. All access
+goes through its methods, which hold one re-entrant lock; observers (the panels, the 3-D scene) are
+called after each change, outside the lock, with the names of what changed.
+
+Persistence: every change is written at once, atomically (:func:`calib.io.save_json_atomic`), into the
+cell directory: `session.json` (step, settings, identifiability check, measure log, job log),
+`selection.json` (the configuration selection, in the form `robocal select` writes and `robocal report`
+reads; cell.json `latest_selection` points at it), `identification.json` (written by
+:func:`calib.identify.record_in_cell`) and the cell files themselves (:func:`calib.cell.save_cell`
+after a measurement). A server killed at any moment loses nothing that was saved; a job that was
+running is reported as interrupted when the session is restored.
+
+Units: SI in everything stored here, as in calib.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import datetime as _dt
+import json
+import logging
+import threading
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from calib.cell import CELL_JSON, Cell, load_cell, save_cell
+from calib.errors import CellError
+from calib.io import save_json_atomic
+
+log = logging.getLogger(__name__)
+
+SESSION_FILE = "session.json"
+SESSION_FORMAT = "robocal-session/1"
+SELECTION_FILE = "selection.json"
+RESULT_FILE = "identification.json"
+
+STEPS: tuple[str, ...] = ("Cell", "Model", "Plan poses", "Measure", "Identify", "Verify", "Report and export")
+
+Observer = Callable[[frozenset[str]], None]
+
+
+def _now() -> str:
+    return _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
+
+
+def default_settings() -> dict[str, Any]:
+    """What a new session starts with (every key a panel reads)."""
+    return {
+        "model": {"convention": "auto", "subset": "complete"},
+        "plan": {"pool": "candidate", "margin_deg": 0.0, "method": "sa", "m": 12, "measure": "cond",
+                 "iterations": 3000, "seed": 1},
+        "identify": {"data": "auto", "loss": "linear"},
+        "view": {"residual_scale": 100.0},
+    }
+
+
+@dataclass
+class JobStatus:
+    """The last (or current) long job.
+
+    Attributes:
+        name: "select", "identify", ... ("" when none ran yet).
+        state: "idle", "running", "done", "failed", "cancelled" or "interrupted" (the server stopped
+            while it ran).
+        fraction: progress in [0, 1].
+        message: what it is doing, or how it ended, in words.
+        started, finished: ISO times.
+    """
+
+    name: str = ""
+    state: str = "idle"
+    fraction: float = 0.0
+    message: str = ""
+    started: str = ""
+    finished: str = ""
+
+    @property
+    def running(self) -> bool:
+        return self.state == "running"
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"name": self.name, "state": self.state, "fraction": self.fraction, "message": self.message,
+                "started": self.started, "finished": self.finished}
+
+
+@dataclass
+class Message:
+    """The last thing a step told the technician: level "info", "warning" or "error", and the text."""
+
+    level: str
+    text: str
+
+
+@dataclass
+class _Data:
+    """Everything the session holds; only :class:`Session` touches it, under its lock."""
+
+    cell: Cell
+    step: int = 1
+    settings: dict[str, Any] = field(default_factory=default_settings)
+    identifiability: dict[str, Any] | None = None
+    selection: dict[str, Any] | None = None
+    measure: dict[str, Any] = field(default_factory=dict)
+    result: dict[str, Any] | None = None
+    result_stale: bool = False
+    job: JobStatus = field(default_factory=JobStatus)
+    messages: dict[int, Message] = field(default_factory=dict)
+    restored: bool = False
+
+
+class Session:
+    """The shared, persisted state of one workbench (see the module docstring).
+
+    Args:
+        cell_dir: the cell directory to work in (it must hold a valid cell).
+        workspace: where new cells (uploads, imports, simulations, copies of shipped cells) are created.
+
+    Raises:
+        CellError: the cell cannot be loaded.
+    """
+
+    def __init__(self, cell_dir: str | Path, *, workspace: str | Path) -> None:
+        self.workspace = Path(workspace)
+        self._lock = threading.RLock()
+        self._observers: list[Observer] = []
+        self._version = 0
+        cell = load_cell(cell_dir)
+        self._d = _Data(cell=cell)
+        self._restore()
+
+    # ------------------------------------------------------------------------------------------
+    # Observers and locking.
+
+    def subscribe(self, observer: Observer) -> None:
+        """Call `observer(topics)` after every change; topics name what changed ("cell", "step", ...)."""
+        with self._lock:
+            self._observers.append(observer)
+
+    @contextmanager
+    def _changing(self, *topics: str, persist: bool = True) -> Iterator[_Data]:
+        """Mutate the data under the lock, save the session, then tell the observers (outside the lock)."""
+        with self._lock:
+            yield self._d
+            self._version += 1
+            if persist:
+                self._save()
+            observers = list(self._observers)
+        self._notify(observers, frozenset(topics))
+
+    @staticmethod
+    def _notify(observers: Iterable[Observer], topics: frozenset[str]) -> None:
+        for observer in observers:
+            try:
+                observer(topics)
+            except Exception:  # one broken panel must not stop the others (nor the job that changed state)
+                log.exception("session observer failed for %s", sorted(topics))
+
+    @property
+    def version(self) -> int:
+        """Increases with every change (for caches)."""
+        return self._version
+
+    # ------------------------------------------------------------------------------------------
+    # Reading (copies, so that callers never hold references into the locked state).
+
+    @property
+    def cell(self) -> Cell:
+        with self._lock:
+            return self._d.cell  # immutable
+
+    @property
+    def cell_dir(self) -> Path:
+        with self._lock:
+            assert self._d.cell.path is not None
+            return self._d.cell.path
+
+    @property
+    def step(self) -> int:
+        with self._lock:
+            return self._d.step
+
+    def settings(self, group: str) -> dict[str, Any]:
+        with self._lock:
+            return copy.deepcopy(self._d.settings[group])
+
+    @property
+    def identifiability(self) -> dict[str, Any] | None:
+        with self._lock:
+            return copy.deepcopy(self._d.identifiability)
+
+    @property
+    def selection(self) -> dict[str, Any] | None:
+        with self._lock:
+            return copy.deepcopy(self._d.selection)
+
+    @property
+    def measure(self) -> dict[str, Any]:
+        with self._lock:
+            return copy.deepcopy(self._d.measure)
+
+    @property
+    def result(self) -> dict[str, Any] | None:
+        """The latest identification result (robocal-result/1), shared read-only: do not modify it."""
+        with self._lock:
+            return self._d.result
+
+    @property
+    def result_stale(self) -> bool:
+        with self._lock:
+            return self._d.result_stale
+
+    @property
+    def job(self) -> JobStatus:
+        with self._lock:
+            return copy.copy(self._d.job)
+
+    def message(self, step: int) -> Message | None:
+        with self._lock:
+            return self._d.messages.get(step)
+
+    @property
+    def restored(self) -> bool:
+        """True when this session was found in the cell directory at start (a restart)."""
+        with self._lock:
+            return self._d.restored
+
+    def snapshot(self) -> dict[str, Any]:
+        """A JSON-ready picture of the session (what GET /api/state returns, before the step statuses)."""
+        with self._lock:
+            d = self._d
+            cell = d.cell
+            counts = {s: int(sum(1 for x in cell.splits if x == s)) for s in ("calibration", "verification",
+                                                                               "candidate")}
+            result = None
+            if d.result is not None:
+                ver = d.result.get("verification") or {}
+                result = {"model": d.result.get("model"), "subset": d.result.get("subset"),
+                          "converged": d.result.get("converged"), "iterations": d.result.get("iterations"),
+                          "calibration": d.result.get("calibration"),
+                          "verification": {"n": ver.get("n"), "before": ver.get("before"), "after": ver.get("after")},
+                          "stale": d.result_stale}
+            return {
+                "format": SESSION_FORMAT,
+                "cell": {"name": cell.name, "path": str(cell.path), "kind": cell.kind, "rows": counts,
+                         "joints": list(cell.joint_names), "simulated": cell.truth is not None},
+                "step": d.step, "step_name": STEPS[d.step - 1],
+                "settings": copy.deepcopy(d.settings),
+                "identifiability": copy.deepcopy(d.identifiability),
+                "selection": _selection_summary(d.selection),
+                "measure": copy.deepcopy(d.measure),
+                "result": result,
+                "job": d.job.as_dict(),
+                "messages": {str(k): {"level": m.level, "text": m.text} for k, m in d.messages.items()},
+                "restored": d.restored,
+            }
+
+    # ------------------------------------------------------------------------------------------
+    # Changing.
+
+    def set_step(self, step: int) -> None:
+        if not 1 <= step <= len(STEPS):
+            raise ValueError(f"step must be 1..{len(STEPS)}, got {step}")
+        with self._lock:
+            if self._d.step == step:
+                return
+        with self._changing("step") as d:
+            d.step = step
+
+    def update_settings(self, group: str, **values: Any) -> None:
+        """Change settings of a group ("model", "plan", "identify", "view"); unknown keys are refused."""
+        with self._lock:
+            current = self._d.settings[group]
+            unknown = set(values) - set(current)
+            if unknown:
+                raise KeyError(f"unknown {group} settings: {sorted(unknown)}")
+            if all(current[k] == v for k, v in values.items()):
+                return
+        topics = {"settings", f"settings.{group}"}
+        with self._changing(*topics) as d:
+            d.settings[group].update(values)
+            if group == "model":  # the check was for the old model
+                d.identifiability = None
+
+    def set_message(self, step: int, level: str, text: str) -> None:
+        """What a step tells the technician (shown in its panel); level "info", "warning" or "error"."""
+        with self._changing("message") as d:
+            d.messages[step] = Message(level, text)
+
+    def clear_message(self, step: int) -> None:
+        with self._lock:
+            if step not in self._d.messages:
+                return
+        with self._changing("message") as d:
+            d.messages.pop(step, None)
+
+    def set_identifiability(self, check: dict[str, Any] | None) -> None:
+        with self._changing("identifiability") as d:
+            d.identifiability = copy.deepcopy(check)
+
+    def set_selection(self, selection: dict[str, Any] | None) -> None:
+        """Store the configuration selection, and write it to selection.json (cell.json points at it)."""
+        with self._changing("selection") as d:
+            d.selection = copy.deepcopy(selection)
+            if selection is not None:
+                save_json_atomic(self._path(SELECTION_FILE), selection)
+                self._point_cell_json("latest_selection", SELECTION_FILE)
+
+    def set_cell_measured(self, cell: Cell, measure: dict[str, Any]) -> None:
+        """Save a cell with new measurements (atomically, in its own directory) and the measure log."""
+        with self._changing("cell-data", "measure") as d:
+            assert cell.path is not None and d.cell.path is not None
+            assert cell.path.resolve() == d.cell.path.resolve(), "measurements go into the session's own cell"
+            pointers = {k: d.cell.config[k] for k in ("latest_selection", "latest_identification")
+                        if k in d.cell.config}
+            d.cell = save_cell(dataclasses.replace(cell, config={**cell.config, **pointers}), cell.path)
+            d.measure = copy.deepcopy(measure)
+            d.result_stale = d.result is not None
+
+    def set_result(self, result: dict[str, Any]) -> None:
+        """Store an identification result (identification.json via calib.identify.record_in_cell)."""
+        from calib.identify import record_in_cell
+
+        with self._changing("result") as d:
+            record_in_cell(self.cell_dir, result)
+            d.cell = _with_config(d.cell, self.cell_dir)
+            d.result = result
+            d.result_stale = False
+
+    def set_job(self, job: JobStatus, *, persist: bool = True) -> None:
+        """Replace the job status; progress ticks pass persist=False (only start and end are saved)."""
+        with self._changing("job", persist=persist) as d:
+            d.job = copy.copy(job)
+
+    def open_cell(self, cell_dir: str | Path) -> None:
+        """Switch the session to another cell directory (restoring that cell's own saved session).
+
+        Raises:
+            CellError: the cell cannot be loaded (the session stays on the current cell).
+        """
+        cell = load_cell(cell_dir)
+        with self._changing("cell", "cell-data", "step", "settings", "identifiability", "selection", "measure",
+                            "result", "job", "message", persist=False) as d:
+            job = d.job
+            self._d = _Data(cell=cell)
+            self._restore()
+            if job.running:  # the worker thread still reports into the session
+                self._d.job = job
+            self._save()
+            del d
+
+    # ------------------------------------------------------------------------------------------
+    # Persistence.
+
+    def _path(self, name: str) -> Path:
+        return self.cell_dir / name
+
+    def _point_cell_json(self, key: str, value: str) -> None:
+        config_path = self._path(CELL_JSON)
+        config = json.loads(config_path.read_text(encoding="utf-8"))
+        if config.get(key) != value:
+            config[key] = value
+            save_json_atomic(config_path, config)
+        self._d.cell = _with_config(self._d.cell, self.cell_dir)
+
+    def _save(self) -> None:
+        d = self._d
+        data = {
+            "format": SESSION_FORMAT,
+            "saved": _now(),
+            "cell": d.cell.name,
+            "step": d.step,
+            "settings": d.settings,
+            "identifiability": d.identifiability,
+            "measure": d.measure,
+            "result_stale": d.result_stale,
+            "job": d.job.as_dict(),
+            "messages": {str(k): {"level": m.level, "text": m.text} for k, m in d.messages.items()},
+        }
+        save_json_atomic(self._path(SESSION_FILE), data)
+
+    def _restore(self) -> None:
+        """Read session.json, selection.json and the latest identification of the cell, when present.
+
+        A malformed session file is set aside (renamed) rather than trusted; the cell itself is never
+        touched here.
+        """
+        d = self._d
+        path = self._path(SESSION_FILE)
+        saved = _read_json(path)
+        if saved is not None and saved.get("format") == SESSION_FORMAT:
+            d.restored = True
+            step = saved.get("step")
+            d.step = step if isinstance(step, int) and 1 <= step <= len(STEPS) else 1
+            stored = saved.get("settings")
+            if isinstance(stored, dict):
+                for group, values in stored.items():
+                    if group in d.settings and isinstance(values, dict):
+                        d.settings[group].update({k: v for k, v in values.items() if k in d.settings[group]})
+            ident = saved.get("identifiability")
+            d.identifiability = ident if isinstance(ident, dict) else None
+            measure = saved.get("measure")
+            d.measure = measure if isinstance(measure, dict) else {}
+            d.result_stale = bool(saved.get("result_stale", False))
+            job = saved.get("job")
+            if isinstance(job, dict):
+                d.job = JobStatus(**{k: job[k] for k in ("name", "state", "fraction", "message", "started",
+                                                         "finished") if k in job})
+                if d.job.state == "running":
+                    d.job.state = "interrupted"
+                    d.job.message = (f"the server stopped while '{d.job.name}' was running; what it had not "
+                                     "saved is lost: run it again")
+            messages = saved.get("messages")
+            if isinstance(messages, dict):
+                for k, m in messages.items():
+                    if isinstance(m, dict) and str(k).isdigit():
+                        d.messages[int(k)] = Message(str(m.get("level", "info")), str(m.get("text", "")))
+        elif saved is not None:
+            log.warning("%s is not a robocal session; ignoring it", path)
+        selection_name = d.cell.config.get("latest_selection", SELECTION_FILE)
+        if isinstance(selection_name, str) and "/" not in selection_name and ".." not in selection_name:
+            d.selection = _read_json(self._path(selection_name))
+        result_name = d.cell.config.get("latest_identification")
+        if isinstance(result_name, str) and "/" not in result_name and ".." not in result_name:
+            result = _read_json(self._path(result_name))
+            if result is not None and result.get("format") == "robocal-result/1":
+                d.result = result
+
+
+def _with_config(cell: Cell, cell_dir: Path) -> Cell:
+    """`cell` with cell.json re-read (after a key such as latest_identification was added)."""
+    config = json.loads((cell_dir / CELL_JSON).read_text(encoding="utf-8"))
+    new = dataclasses.replace(cell, config=config)
+    if "_model" in cell.__dict__:
+        new.__dict__["_model"] = cell.__dict__["_model"]
+    return new
+
+
+def _read_json(path: Path) -> dict[str, Any] | None:
+    """A JSON object from `path`, or None when absent; a malformed file is renamed aside and logged."""
+    if not path.is_file():
+        return None
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        aside = path.with_name(path.name + ".bad")
+        log.warning("%s is unreadable (%s); moved to %s", path, exc, aside.name)
+        try:
+            path.replace(aside)
+        except OSError:
+            pass
+        return None
+    return data if isinstance(data, dict) else None
+
+
+def _selection_summary(selection: dict[str, Any] | None) -> dict[str, Any] | None:
+    if selection is None:
+        return None
+    keys = ("method", "measure", "m", "ids", "before", "after", "iterations", "seed", "pool_size")
+    return {k: copy.deepcopy(selection[k]) for k in keys if k in selection}
+
+
+__all__ = ["STEPS", "CellError", "JobStatus", "Message", "Session"]

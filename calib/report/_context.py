@@ -1,0 +1,411 @@
+"""The report's content, section by section (book notes ch. 12-13, section 6), as plain data for the
+template: numbers stay SI here and are formatted to mm and degrees by the template's filters.
+
+Nothing here flatters a result: the verdict compares the held-out verification error with the error
+the measurement noise alone would give, and a simulated cell's truth.json is mentioned, never used.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from calib.report import _plots
+from calib.report._format import deg, mm, sig
+from calib.report._inputs import ReportInputs
+
+#: |r| above which two identified parameters are listed as strongly correlated (as calib.identify warns).
+CORRELATION_LIMIT = 0.9
+#: A parameter change this large is flagged: it often means a rough base/tool was absorbed (notes 6.8).
+LARGE_DELTA = {"m": 5e-3, "rad": math.radians(1.0), "1": math.radians(1.0)}
+#: Verification RMS within this many times the noise-only RMS counts as "at the noise level".
+GOOD_RATIO, FAIR_RATIO = 2.0, 5.0
+#: Per-pose tables longer than this show only the worst poses.
+MAX_POSE_ROWS = 40
+
+AXIS_LABELS = {"x": ("x", "m"), "y": ("y", "m"), "z": ("z", "m"),
+               "alpha": ("\u03b1 (about z)", "rad"), "beta": ("\u03b2 (about y)", "rad"),
+               "gamma": ("\u03b3 (about x)", "rad")}
+
+
+def _get(d: Any, *keys: str, default: Any = None) -> Any:
+    for k in keys:
+        if not isinstance(d, dict) or k not in d:
+            return default
+        d = d[k]
+    return d
+
+
+def _float(x: Any) -> float | None:
+    if x is None or isinstance(x, bool):
+        return None
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        return None
+    return v if math.isfinite(v) else None
+
+
+# --------------------------------------------------------------------------------------------------
+# Cell and model.
+
+
+def _robot_title(inputs: ReportInputs) -> str:
+    key = _get(inputs.cell.truth, "robot")
+    if isinstance(key, str):
+        from calib.models.robots import ROBOTS
+
+        entry = ROBOTS.get(key)
+        if entry is not None:
+            return f"{entry.title} ({entry.source})"
+        return key
+    text = inputs.cell.robot_text or ""
+    import re
+
+    m = re.search(r"<robot\s[^>]*name\s*=\s*[\"']([^\"']*)[\"']", text)
+    return m.group(1) if m and m.group(1) else "(unnamed robot)"
+
+
+def cell_section(inputs: ReportInputs) -> dict[str, Any]:
+    cell, result = inputs.cell, inputs.result
+    model = cell.robot_model()
+    kinds = cell.resolved_joint_kinds()
+    n_joints = len(kinds)
+    n_prismatic = sum(1 for k in kinds if k == "prismatic")
+    cal = cell.indices("calibration")
+    joints = []
+    for j, (name, kind) in enumerate(zip(cell.joint_names, kinds, strict=True)):
+        unit = "m" if kind == "prismatic" else "rad"
+        covered = cell.q[cal, j] if len(cal) else np.zeros(0)
+        lo, hi = (float(v) for v in cell.joint_limits[j])
+        entry = {"name": name, "kind": kind, "unit": unit, "lower": lo, "upper": hi,
+                 "covered_min": float(covered.min()) if covered.size else None,
+                 "covered_max": float(covered.max()) if covered.size else None}
+        span = hi - lo
+        entry["coverage"] = ((entry["covered_max"] - entry["covered_min"]) / span
+                             if covered.size and math.isfinite(span) and span > 0 else None)
+        joints.append(entry)
+    noise = result.get("noise") or {}
+    length_unit, angle_unit = cell.length_unit, cell.angle_unit
+    camera = None
+    if cell.camera is not None:
+        camera = [(k, _short(v)) for k, v in cell.camera.items()]
+    return {
+        "name": cell.name, "path": str(inputs.cell_dir), "robot_title": _robot_title(inputs),
+        "robot": dict(cell.robot), "nominal_convention": model.convention, "model": result.get("model"),
+        "subset": result.get("subset"), "loss": result.get("loss"), "n_joints": n_joints,
+        "n_prismatic": n_prismatic, "joint_string": "".join("P" if k == "prismatic" else "R" for k in kinds),
+        "bound": 4 * n_joints - 2 * n_prismatic + 6, "joints": joints, "kind": cell.kind,
+        "csv_units": f"{length_unit}, {angle_unit}", "noise_position_m": _float(noise.get("position_m")),
+        "noise_orientation_rad": _float(noise.get("orientation_rad")), "noise_given": bool(noise.get("given")),
+        "noise_note": _get(cell.config, "measurement", "noise", "note"),
+        "simulated": cell.truth is not None, "camera": camera,
+        "initial": result.get("initial_base_tool") or {},
+        "operator": cell.config.get("operator"), "world_frame": _get(cell.config, "measurement", "world_frame"),
+    }
+
+
+def _short(v: Any, limit: int = 120) -> str:
+    text = v if isinstance(v, str) else repr(v)
+    return text if len(text) <= limit else text[: limit - 1] + "\u2026"
+
+
+# --------------------------------------------------------------------------------------------------
+# Identifiability and identification.
+
+
+def identifiability_section(result: dict[str, Any]) -> dict[str, Any]:
+    obs = result["observability"]
+    params = result["parameters"]
+    held = result.get("held_parameters") or {}
+    if not held:
+        held = {p["name"]: p["held_because"] for p in params if p.get("held_because")}
+    n_free = sum(1 for p in params if p.get("free"))
+    rank, n_par = obs.get("rank"), obs.get("n_parameters", n_free)
+    sv = obs.get("singular_values") or []
+    return {
+        "rank": rank, "n_parameters": n_par, "n_equations": obs.get("n_equations"), "cond": obs.get("cond"),
+        "measures": [(k, obs.get(k)) for k in ("O1", "O2", "O3", "O4", "O5") if k in obs],
+        "log_det": obs.get("log_det"), "scaling": obs.get("scaling", "unit"),
+        "full_rank": rank is not None and n_par is not None and rank >= n_par,
+        "unobservable": list(obs.get("unobservable") or []), "held": sorted(held.items()),
+        "n_model_parameters": len(params), "n_free": n_free,
+        "smallest_sv": min(sv) if sv else None, "largest_sv": max(sv) if sv else None,
+        "spectrum_plot": _plots.spectrum_figure(sv, scaling=obs.get("scaling", "unit"), rank=rank),
+    }
+
+
+def identification_section(result: dict[str, Any]) -> dict[str, Any]:
+    conv = result.get("convergence") or {}
+    history = conv.get("cost_history") or []
+    rows = []
+    large = []
+    for p in result["parameters"]:
+        unit = str(p.get("unit", ""))
+        delta = _float(p.get("delta"))
+        is_large = bool(p.get("free")) and delta is not None and abs(delta) > LARGE_DELTA.get(unit, math.inf)
+        rows.append({**p, "unit": unit, "large": is_large})
+        if is_large:
+            large.append(p["name"])
+    corr = result.get("correlation") or {}
+    names, matrix = list(corr.get("names") or []), corr.get("matrix") or []
+    pairs = []
+    if names and len(matrix) == len(names):
+        z = np.array(matrix, dtype=np.float64)
+        iu = np.triu_indices(len(names), k=1)
+        for a, b in zip(*iu, strict=True):
+            if np.isfinite(z[a, b]) and abs(z[a, b]) > CORRELATION_LIMIT:
+                pairs.append((names[a], names[b], float(z[a, b])))
+        pairs.sort(key=lambda t: -abs(t[2]))
+    return {
+        "method": conv.get("method"), "reason": conv.get("reason"), "evaluations": conv.get("evaluations"),
+        "converged": result.get("converged"), "iterations": result.get("iterations"), "loss": result.get("loss"),
+        "final_cost": history[-1] if history else None, "variance_factor": result.get("variance_factor"),
+        "cost_plot": _plots.cost_figure(history), "parameters": rows, "large_deltas": large,
+        "correlated": pairs, "correlation_limit": CORRELATION_LIMIT,
+        "correlation_plot": _plots.correlation_figure(names, matrix),
+        "warnings": list(result.get("warnings") or []),
+    }
+
+
+# --------------------------------------------------------------------------------------------------
+# Data, verification, cross-validation.
+
+
+def data_section(inputs: ReportInputs) -> dict[str, Any]:
+    cell, result = inputs.cell, inputs.result
+    counts = {s: len(cell.indices(s)) for s in ("calibration", "verification", "candidate")}
+    weights = cell.weights
+    measured = cell.measured
+    non_unit = int(np.sum(measured & (weights != 1.0)))
+    zero = int(np.sum(measured & (weights == 0.0)))
+    cal = result.get("calibration") or {}
+    ver = result.get("verification") or {}
+    return {
+        "counts": counts, "total": len(cell), "kind": cell.kind, "outliers": list(result.get("outliers") or []),
+        "non_unit_weights": non_unit, "zero_weights": zero, "calibration_n": cal.get("n"),
+        "verification_n": ver.get("n", 0),
+        "calibration_rms": {"after": (cal.get("position_rms_m"), cal.get("orientation_rms_rad")),
+                            "before": (_get(cal, "before", "position_rms_m"),
+                                       _get(cal, "before", "orientation_rms_rad"))},
+    }
+
+
+def _norm_rows(stats: dict[str, Any] | None) -> dict[str, Any]:
+    s = stats or {}
+    return {"position": [s.get(f"position_{k}_m") for k in ("mean", "std", "rms", "max")],
+            "orientation": [s.get(f"orientation_{k}_rad") for k in ("mean", "std", "rms", "max")]}
+
+
+def verification_section(result: dict[str, Any]) -> dict[str, Any]:
+    v = result.get("verification") or {}
+    n = int(v.get("n") or 0)
+    if not n:
+        return {"n": 0}
+    before, after = v.get("before") or {}, v.get("after") or {}
+    axes = []
+    for key, (label, unit) in AXIS_LABELS.items():
+        b, a = _get(before, "per_axis", key), _get(after, "per_axis", key)
+        if a is None and b is None:
+            continue
+        axes.append({"label": label, "unit": unit,
+                     "before": [_get(b, k) for k in ("mean_abs", "max_abs", "rms", "std")],
+                     "after": [_get(a, k) for k in ("mean_abs", "max_abs", "rms", "std")]})
+    per_pose = v.get("per_pose") or {}
+    pb, pa = list(per_pose.get("before") or []), list(per_pose.get("after") or [])
+    by_id = {str(r.get("id")): r for r in pb}
+    pose_rows = [{"id": str(r.get("id")), "after": r, "before": by_id.get(str(r.get("id")), {})} for r in pa]
+    shown = pose_rows
+    if len(pose_rows) > MAX_POSE_ROWS:
+        shown = sorted(pose_rows, key=lambda r: -(r["after"].get("position_m") or 0.0))[:MAX_POSE_ROWS]
+    has_orientation = after.get("orientation_rms_rad") is not None
+    return {
+        "n": n, "before": before, "after": after, "norms_before": _norm_rows(before),
+        "norms_after": _norm_rows(after), "axes": axes, "has_orientation": has_orientation,
+        "pose_rows": shown, "pose_rows_total": len(pose_rows), "pose_rows_truncated": len(shown) < len(pose_rows),
+        "per_pose_plot": _plots.per_pose_figure(pb, pa), "histogram_plot": _plots.histogram_figure(pb, pa),
+    }
+
+
+def cross_validation_section(result: dict[str, Any]) -> dict[str, Any] | None:
+    cv = result.get("cross_validation")
+    if not isinstance(cv, dict) or not cv.get("results"):
+        return None
+    return {"results": list(cv["results"]), "recommended": cv.get("recommended"), "reason": cv.get("reason"),
+            "overfitting": list(cv.get("overfitting") or []), "used": result.get("subset")}
+
+
+# --------------------------------------------------------------------------------------------------
+# Configuration selection (selection.json, every key optional).
+
+_SELECTION_KNOWN = {"method", "measure", "settings", "chosen", "chosen_ids", "selected", "ids", "trace", "before",
+                    "after", "measure_before", "measure_after", "format", "seed"}
+
+
+def _trace_columns(trace: Any) -> dict[str, list[Any]]:
+    """A trace given as {column: [values]} or as [{column: value}, ...], as columns."""
+    if isinstance(trace, dict):
+        return {str(k): list(v) for k, v in trace.items() if isinstance(v, list)}
+    if isinstance(trace, list) and trace and all(isinstance(r, dict) for r in trace):
+        keys = list(dict.fromkeys(k for r in trace for k in r))
+        return {str(k): [r.get(k) for r in trace] for k in keys}
+    return {}
+
+
+def _scalar_rows(obj: Any) -> list[tuple[str, str]]:
+    if isinstance(obj, dict):
+        return [(str(k), _short(v) if not isinstance(v, float) else sig(v, 6)) for k, v in obj.items()]
+    if obj is None:
+        return []
+    return [("value", sig(obj, 6) if isinstance(obj, float) else _short(obj))]
+
+
+def selection_section(inputs: ReportInputs) -> dict[str, Any] | None:
+    sel = inputs.selection
+    if sel is None:
+        return None
+    measure = str(sel.get("measure") or "measure")
+    chosen = next((sel[k] for k in ("chosen", "chosen_ids", "selected", "ids") if isinstance(sel.get(k), list)), None)
+    chosen_ids = [str(c) for c in chosen] if chosen is not None else []
+    ids = set(inputs.cell.ids)
+    cal_ids = {inputs.cell.ids[i] for i in inputs.cell.indices("calibration")}
+    comparison = []
+    for label, keys in (("before", ("measure_before", "before")), ("after", ("measure_after", "after"))):
+        value = next((sel[k] for k in keys if k in sel), None)
+        if isinstance(value, dict):
+            comparison.extend((f"{label}: {k}", _fmt_any(v)) for k, v in value.items())
+        elif value is not None:
+            comparison.append((f"{measure} {label}", _fmt_any(value)))
+    trace = _trace_columns(sel.get("trace"))
+    others = [(k, _fmt_any(v)) for k, v in sel.items() if k not in _SELECTION_KNOWN]
+    return {
+        "file": inputs.selection_path.name if inputs.selection_path else None,
+        "method": sel.get("method"), "measure": measure, "settings": _scalar_rows(sel.get("settings")),
+        "chosen": chosen_ids, "n_chosen": len(chosen_ids),
+        "n_unknown": sum(1 for c in chosen_ids if c not in ids),
+        "n_calibration": sum(1 for c in chosen_ids if c in cal_ids), "comparison": comparison, "others": others,
+        "trace_length": max((len(v) for v in trace.values()), default=0),
+        "plot": _plots.selection_figure(trace, measure=measure) if trace else None,
+    }
+
+
+def _fmt_any(v: Any) -> str:
+    if isinstance(v, float):
+        return sig(v, 6)
+    if isinstance(v, list):
+        return f"list of {len(v)}" if len(v) > 8 else _short(v)
+    if isinstance(v, dict):
+        return _short(v)
+    return _short(v)
+
+
+# --------------------------------------------------------------------------------------------------
+# Summary and verdict.
+
+
+def consistency_warnings(inputs: ReportInputs) -> list[str]:
+    """Does the result belong to this cell as it is now?"""
+    out = []
+    cell, result = inputs.cell, inputs.result
+    name = _get(result, "cell", "name")
+    if isinstance(name, str) and name != cell.name:
+        out.append(f"the identification result was computed for a cell named {name!r}, not {cell.name!r}")
+    ver_ids = {cell.ids[i] for i in cell.indices("verification")}
+    reported = {str(r.get("id")) for r in _get(result, "verification", "per_pose", "after", default=[]) or []}
+    if reported and reported != ver_ids:
+        out.append(f"the result's verification rows ({len(reported)}) are not the cell's current verification rows "
+                   f"({len(ver_ids)}): measurements.csv changed after identification; re-run robocal identify")
+    n_cal = _get(result, "calibration", "n")
+    if isinstance(n_cal, int) and n_cal != len(cell.indices("calibration")):
+        out.append(f"the result used {n_cal} calibration rows, the cell now has {len(cell.indices('calibration'))}:"
+                   " measurements.csv changed after identification; re-run robocal identify")
+    return out
+
+
+def summary_section(inputs: ReportInputs, ident: dict[str, Any], ident_ok: dict[str, Any],
+                    cv: dict[str, Any] | None) -> dict[str, Any]:
+    result = inputs.result
+    v = result.get("verification") or {}
+    n = int(v.get("n") or 0)
+    noise = result.get("noise") or {}
+    sigma_p, sigma_r = _float(noise.get("position_m")), _float(noise.get("orientation_rad"))
+    # Noise alone gives a position-error norm of RMS sigma*sqrt(3) (isotropic, per-axis std sigma).
+    floor_p = sigma_p * math.sqrt(3.0) if sigma_p else None
+    floor_r = sigma_r * math.sqrt(3.0) if sigma_r and inputs.cell.kind == "pose" else None
+    notes: list[str] = []
+    warnings = consistency_warnings(inputs)
+    if not ident_ok["full_rank"]:
+        warnings.append(f"the Jacobian has rank {ident_ok['rank']} for {ident_ok['n_parameters']} parameters: "
+                        "some parameter combinations are not observable from these poses")
+    if result.get("outliers"):
+        warnings.append(f"{len(result['outliers'])} calibration row(s) flagged as outliers (see Data summary)")
+    if cv and cv.get("recommended") and cv["recommended"] != result.get("subset"):
+        warnings.append(f"cross-validation recommends the {cv['recommended']} subset, the result used "
+                        f"{result.get('subset')}")
+    warnings.extend(ident["warnings"])
+    figures = []
+    if n:
+        b, a = v.get("before") or {}, v.get("after") or {}
+        for label, key, fmt, unit in (("position RMS", "position_rms_m", mm, "mm"),
+                                      ("position max", "position_max_m", mm, "mm"),
+                                      ("orientation RMS", "orientation_rms_rad", deg, "deg"),
+                                      ("orientation max", "orientation_max_rad", deg, "deg")):
+            bv, av = _float(b.get(key)), _float(a.get(key))
+            if bv is None and av is None:
+                continue
+            change = (av - bv) / bv if bv and av is not None else None
+            figures.append({"label": label, "before": fmt(bv), "after": fmt(av), "unit": unit, "change": change})
+        level, headline = _verdict(result, b, a, floor_p, floor_r, notes)
+    else:
+        level = "unverified"
+        headline = ("Not verified: the cell has no verification rows, so the identified model was not checked on "
+                    "poses it was not fitted to. The figures below are in-sample; see the cross-validation "
+                    "section for an estimate of the held-out error." if cv else
+                    "Not verified: the cell has no verification rows, so the identified model was not checked "
+                    "on poses it was not fitted to. Add verification rows (split = verification) and re-run.")
+    if inputs.cell.truth is not None:
+        notes.append("This is a simulated cell: truth.json holds the true parameters. This report does not use "
+                     "them; every figure comes from the measured rows, as for a real cell.")
+    return {"level": level, "headline": headline, "notes": notes, "figures": figures, "warnings": warnings,
+            "floor_position_m": floor_p, "floor_orientation_rad": floor_r,
+            "noise_given": bool(noise.get("given"))}
+
+
+def _verdict(result: dict[str, Any], b: dict[str, Any], a: dict[str, Any], floor_p: float | None,
+             floor_r: float | None, notes: list[str]) -> tuple[str, str]:
+    before_p, after_p = _float(b.get("position_rms_m")), _float(a.get("position_rms_m"))
+    n = _get(result, "verification", "n")
+    if after_p is None:
+        return "unverified", "No verification figures in the result."
+    if not result.get("converged", True):
+        return "poor", (f"Not usable: the identification did not converge ({_get(result, 'convergence', 'reason')})."
+                        " Check the data and the parameter subset, then re-run.")
+    change = f"from {mm(before_p)} mm to {mm(after_p)} mm" if before_p is not None else f"{mm(after_p)} mm"
+    if before_p is not None and after_p >= before_p:
+        return "poor", (f"Calibration did not help: on {n} verification poses the position RMS error went {change}."
+                        " Do not deploy this model; check the measurements and the parameter subset.")
+    ratio_text = ""
+    level = "fair"
+    if floor_p:
+        ratio = after_p / floor_p
+        ratio_text = (f" That is {ratio:.1f} times the {mm(floor_p)} mm that the measurement noise alone would give"
+                      f"{'' if result.get('noise', {}).get('given') else ' (assumed noise level)'}")
+        if ratio <= GOOD_RATIO:
+            level = "good"
+            ratio_text += ": the identified model explains the held-out poses to within the measurement noise."
+        elif ratio <= FAIR_RATIO:
+            ratio_text += ": some error remains that the model or the noise level does not explain."
+        else:
+            ratio_text += (": much of the remaining error is not noise. Unmodelled effects (joint compliance, gear "
+                           "errors, a thermal drift) or bad rows are likely; see the verification section.")
+    words = {"good": "Good calibration.", "fair": "Calibration improved the robot, with reservations."}[level]
+    headline = f"{words} On {n} verification poses the position RMS error fell {change}.{ratio_text}"
+    before_r, after_r = _float(b.get("orientation_rms_rad")), _float(a.get("orientation_rms_rad"))
+    if after_r is not None:
+        text = f"Orientation RMS error: {deg(before_r)}\u00b0 before, {deg(after_r)}\u00b0 after"
+        if floor_r:
+            text += f" ({after_r / floor_r:.1f} times the noise-only {deg(floor_r)}\u00b0)"
+        notes.append(text + ".")
+    return level, headline
