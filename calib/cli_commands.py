@@ -211,7 +211,7 @@ def identify_cmd(args: argparse.Namespace) -> int:
         record_in_cell(args.cell, result)
     if args.export_urdf:
         after = run.after
-        write_text_atomic(args.export_urdf, urdf_from_model(after.model, after.world_model_params(),
+        write_text_atomic(args.export_urdf, urdf_from_model(after.world_urdf_model(),
                                                             name=f"{cell.name} (calibrated)"))
     _print_result(result)
     return 0

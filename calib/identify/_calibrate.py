@@ -151,7 +151,8 @@ def run_to_json(run: CalibrationRun, *, cell_path: str | None = None) -> dict[st
         entry = {"name": name, "unit": unit, "nominal": float(model.nominal[k]),
                  "start": float(a.start[k]), "identified": float(a.params[k]),
                  "delta": float(a.params[k] - a.start[k]), "std": _finite(a.std[k]),
-                 "identified_world": float(world_params[k]), "free": bool(a.selection.free[k])}
+                 "identified_world": None if world_params is None else float(world_params[k]),
+                 "free": bool(a.selection.free[k])}
         if name in a.selection.removed:
             entry["held_because"] = a.selection.removed[name]
         params.append(entry)
@@ -182,7 +183,7 @@ def run_to_json(run: CalibrationRun, *, cell_path: str | None = None) -> dict[st
                         "orientation_rms_rad": _finite(a.calibration_rms[1]),
                         "before": {"position_rms_m": run.before.calibration_rms[0],
                                    "orientation_rms_rad": _finite(run.before.calibration_rms[1])}},
-        "nominal_world_parameters": nominal_world.tolist(),
+        "nominal_world_parameters": None if nominal_world is None else nominal_world.tolist(),
     }
     if run.verification_after is not None:
         sb, sa = run.verification_before.summary(), run.verification_after.summary()

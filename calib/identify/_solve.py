@@ -145,9 +145,21 @@ class Identification:
         """The identified BASE transform in the original measurement frame."""
         return se3.inverse(self.W) @ self.model.block_transform(self.params, "base")
 
-    def world_model_params(self) -> Array:
-        """The identified parameters with the frame rotation folded back into BASE (original world)."""
-        return self.model.with_base_tool(self.params, se3.inverse(self.W), np.eye(4))
+    def world_model_params(self) -> Array | None:
+        """The identified parameters with the frame rotation folded back into BASE (original world), or
+        None where this convention's BASE cannot express that placement (its singularity); the
+        URDF form (`world_urdf_model`) always can."""
+        try:
+            return self.model.with_base_tool(self.params, se3.inverse(self.W), np.eye(4))
+        except ConversionError:
+            return None
+
+    def world_urdf_model(self) -> KinematicModel:
+        """The identified robot as a URDF joint-origin model in the original measurement frame (exact)."""
+        from calib.models import urdf_model_from_model
+
+        um = urdf_model_from_model(self.model, self.params)
+        return um.with_nominal(um.with_base_tool(um.nominal, se3.inverse(self.W), np.eye(4)))
 
 
 def check_rows(model: KinematicModel, obs: Observations, n_free_hint: int | None = None) -> None:
