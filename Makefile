@@ -33,7 +33,7 @@ test: $(BIN)/.installed chromium
 
 lint: $(BIN)/.installed
 	$(BIN)/ruff check calib app tests
-	$(BIN)/pyright calib
+	$(BIN)/pyright calib app
 
 bench: $(BIN)/.installed
 	$(BIN)/python -m tests.bench

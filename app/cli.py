@@ -12,27 +12,40 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
+from app.cellio import DEFAULT_CELL
 from calib.cli import command
 from calib.cli import main as calib_main
-
-DEFAULT_CELL = Path(__file__).resolve().parents[1] / "datasets" / "puma560-sim"
 
 
 def _serve_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("cell", nargs="?", type=Path, default=DEFAULT_CELL,
-                   help=f"cell directory (default: the embedded example, {DEFAULT_CELL.name})")
-    p.add_argument("--host", default="127.0.0.1", help="address to bind (default: 127.0.0.1, this machine only)")
+                   help=f"cell directory (default: the embedded example, {DEFAULT_CELL.name}; a shipped cell is "
+                        "opened as a working copy in the workspace, $ROBOCAL_WORKSPACE or ~/.robocal/cells)")
+    p.add_argument("--host", default="127.0.0.1",
+                   help="address to bind (default: 127.0.0.1, this machine only; any other address requires an "
+                        "access token)")
     p.add_argument("--port", type=int, default=8080,
-                   help="port to serve on (default: 8080; the next free port if it is busy)")
+                   help="port of the view (default: 8080, or the next free one); the HTTP API takes the next port")
+    p.add_argument("--token", default=None,
+                   help="access token to require (default: none on 127.0.0.1, a generated one elsewhere)")
 
 
 @command("serve", "serve the workbench for a cell in the browser (until Ctrl-C)")(_serve_args)
 def serve(args: argparse.Namespace) -> int:
-    from app.viewer import start_viewer
+    from app.server import start_workbench
 
-    workbench = start_viewer(args.cell, host=args.host, port=args.port)
+    workbench = start_workbench(args.cell, host=args.host, port=args.port, token=args.token)
     try:
-        print(f"robocal workbench for {workbench.cell.name!r}: {workbench.url}  (Ctrl-C to stop)", flush=True)
+        session = workbench.session
+        print(f"robocal workbench for {session.cell.name!r} (cell directory {session.cell_dir})", flush=True)
+        if session.restored:
+            print(f"  restored the saved session: step {session.step}", flush=True)
+        print(f"  open {workbench.view_url}", flush=True)
+        print(f"  api  {workbench.api_url}", flush=True)
+        if workbench.token:
+            print("  an access token is required (it is in the URLs above); Ctrl-C to stop", flush=True)
+        else:
+            print("  Ctrl-C to stop", flush=True)
         while True:
             time.sleep(3600)
     except KeyboardInterrupt:

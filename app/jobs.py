@@ -20,10 +20,9 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+from app.state import JobStatus, Session, now_iso
 from calib.errors import CalibrationError
 from calib.identify import Cancelled
-
-from app.state import JobStatus, Session, _now
 
 log = logging.getLogger(__name__)
 
@@ -76,6 +75,7 @@ class JobRunner:
         self._lock = threading.Lock()
         self._thread: threading.Thread | None = None
         self._context: JobContext | None = None
+        self._active = False
         self._listeners: list[Callable[[Outcome], None]] = []
 
     def on_finish(self, listener: Callable[[Outcome], None]) -> None:
@@ -85,7 +85,7 @@ class JobRunner:
     @property
     def busy(self) -> bool:
         with self._lock:
-            return self._thread is not None and self._thread.is_alive()
+            return self._active
 
     def start(self, name: str, work: Callable[[JobContext], Any], *, step: int,
               on_done: Callable[[Any], str] | None = None, label: str | None = None) -> JobContext:
@@ -102,22 +102,23 @@ class JobRunner:
             JobBusy: another job is running.
         """
         label = label or name
-        with self._lock:
-            if self._thread is not None and self._thread.is_alive():
+        with self._lock:  # never held while the session notifies (observers ask `busy`)
+            if self._active:
                 assert self._context is not None
                 raise JobBusy(f"'{self._context.name}' is still running; wait for it or cancel it first")
             ctx = JobContext(name, threading.Event(), self)
             self._context = ctx
-            self._session.set_job(JobStatus(name, "running", 0.0, f"{label}: starting", _now(), ""))
-            self._thread = threading.Thread(target=self._run, args=(ctx, work, step, on_done, label),
-                                            name=f"robocal-job-{name}", daemon=True)
-            self._thread.start()
+            self._active = True
+            thread = self._thread = threading.Thread(target=self._run, args=(ctx, work, step, on_done, label),
+                                                     name=f"robocal-job-{name}", daemon=True)
+        self._session.set_job(JobStatus(name, "running", 0.0, f"{label}: starting", now_iso(), ""))
+        thread.start()
         return ctx
 
     def cancel(self) -> bool:
         """Ask the running job to stop; False when nothing runs."""
         with self._lock:
-            if self._context is None or self._thread is None or not self._thread.is_alive():
+            if self._context is None or not self._active:
                 return False
             self._context.cancel.set()
             return True
@@ -157,9 +158,11 @@ class JobRunner:
             message = (f"{label} failed with an internal error ({type(exc).__name__}: {exc}); the session is "
                        "unchanged. Please report this with the server log.")
         job = self._session.job
-        job.state, job.message, job.finished = state, message, _now()
+        job.state, job.message, job.finished = state, message, now_iso()
         if state == "done":
             job.fraction = 1.0
+        with self._lock:
+            self._active = False
         self._session.set_job(job)
         self._session.set_message(step, level, message)
         outcome = Outcome(ctx.name, state, message, step)

@@ -18,6 +18,7 @@ Units: SI in everything stored here, as in calib.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import dataclasses
 import datetime as _dt
@@ -28,11 +29,14 @@ from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from calib.cell import CELL_JSON, Cell, load_cell, save_cell
 from calib.errors import CellError
 from calib.io import save_json_atomic
+
+if TYPE_CHECKING:
+    from calib.select import CellSelection
 
 log = logging.getLogger(__name__)
 
@@ -46,7 +50,7 @@ STEPS: tuple[str, ...] = ("Cell", "Model", "Plan poses", "Measure", "Identify", 
 Observer = Callable[[frozenset[str]], None]
 
 
-def _now() -> str:
+def now_iso() -> str:
     return _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
 
 
@@ -57,7 +61,7 @@ def default_settings() -> dict[str, Any]:
         "plan": {"pool": "candidate", "margin_deg": 0.0, "method": "sa", "m": 12, "measure": "cond",
                  "iterations": 3000, "seed": 1},
         "identify": {"data": "auto", "loss": "linear"},
-        "view": {"residual_scale": 100.0},
+        "view": {"residual_scale": 20.0},
     }
 
 
@@ -128,6 +132,7 @@ class Session:
 
     def __init__(self, cell_dir: str | Path, *, workspace: str | Path) -> None:
         self.workspace = Path(workspace)
+        self.workspace.mkdir(parents=True, exist_ok=True)
         self._lock = threading.RLock()
         self._observers: list[Observer] = []
         self._version = 0
@@ -304,13 +309,14 @@ class Session:
         with self._changing("identifiability") as d:
             d.identifiability = copy.deepcopy(check)
 
-    def set_selection(self, selection: dict[str, Any] | None) -> None:
-        """Store the configuration selection, and write it to selection.json (cell.json points at it)."""
-        with self._changing("selection") as d:
-            d.selection = copy.deepcopy(selection)
-            if selection is not None:
-                save_json_atomic(self._path(SELECTION_FILE), selection)
-                self._point_cell_json("latest_selection", SELECTION_FILE)
+    def set_selection(self, record: dict[str, Any], selection: CellSelection) -> None:
+        """Store a configuration selection as `robocal select` does (calib.select.write_selection_to_cell:
+        selection.json, cell.json latest_selection and planning.selection, chosen rows marked in the cell)."""
+        from calib.select import write_selection_to_cell
+
+        with self._changing("selection", "cell-data") as d:
+            d.cell, _ = write_selection_to_cell(d.cell, selection, record=record)
+            d.selection = copy.deepcopy(record)
 
     def set_cell_measured(self, cell: Cell, measure: dict[str, Any]) -> None:
         """Save a cell with new measurements (atomically, in its own directory) and the measure log."""
@@ -335,7 +341,7 @@ class Session:
 
     def set_job(self, job: JobStatus, *, persist: bool = True) -> None:
         """Replace the job status; progress ticks pass persist=False (only start and end are saved)."""
-        with self._changing("job", persist=persist) as d:
+        with self._changing("job" if persist else "job-progress", persist=persist) as d:
             d.job = copy.copy(job)
 
     def open_cell(self, cell_dir: str | Path) -> None:
@@ -361,19 +367,11 @@ class Session:
     def _path(self, name: str) -> Path:
         return self.cell_dir / name
 
-    def _point_cell_json(self, key: str, value: str) -> None:
-        config_path = self._path(CELL_JSON)
-        config = json.loads(config_path.read_text(encoding="utf-8"))
-        if config.get(key) != value:
-            config[key] = value
-            save_json_atomic(config_path, config)
-        self._d.cell = _with_config(self._d.cell, self.cell_dir)
-
     def _save(self) -> None:
         d = self._d
         data = {
             "format": SESSION_FORMAT,
-            "saved": _now(),
+            "saved": now_iso(),
             "cell": d.cell.name,
             "step": d.step,
             "settings": d.settings,
@@ -451,10 +449,8 @@ def _read_json(path: Path) -> dict[str, Any] | None:
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         aside = path.with_name(path.name + ".bad")
         log.warning("%s is unreadable (%s); moved to %s", path, exc, aside.name)
-        try:
+        with contextlib.suppress(OSError):
             path.replace(aside)
-        except OSError:
-            pass
         return None
     return data if isinstance(data, dict) else None
 
@@ -462,8 +458,11 @@ def _read_json(path: Path) -> dict[str, Any] | None:
 def _selection_summary(selection: dict[str, Any] | None) -> dict[str, Any] | None:
     if selection is None:
         return None
-    keys = ("method", "measure", "m", "ids", "before", "after", "iterations", "seed", "pool_size")
-    return {k: copy.deepcopy(selection[k]) for k in keys if k in selection}
+    keys = ("method", "measure", "m", "chosen_ids", "iterations", "seed", "pool", "stop_reason")
+    out = {k: copy.deepcopy(selection[k]) for k in keys if k in selection}
+    out["before"] = (selection.get("before") or {}).get("value")
+    out["after"] = (selection.get("after") or {}).get("value")
+    return out
 
 
 __all__ = ["STEPS", "CellError", "JobStatus", "Message", "Session"]

@@ -274,6 +274,113 @@ def check_cmd(args: argparse.Namespace) -> int:
     return 0
 
 
+# ---- select: measurement configuration selection (calib.select, book chapter 12) ------------------
+# One block; the searches live in calib/select/.
+
+
+def _select_args(p: argparse.ArgumentParser) -> None:
+    from calib.identify import SCALINGS, SUBSETS
+    from calib.models import CONVENTIONS
+    from calib.select import FILTERS, MEASURES, METHODS
+
+    p.add_argument("cell", type=Path, help="cell directory (its candidate rows are the pool)")
+    p.add_argument("--measure", default="O1", choices=list(MEASURES),
+                   help="observability measure to optimise: O1 (Borm-Menq), cond, O2..O5, D (log det)")
+    p.add_argument("--method", default="sa", choices=list(METHODS),
+                   help="sa (simulated annealing), pairwise (variant 1), pairwise-systematic (variant 2), random, "
+                        "detmax, exhaustive (small pools)")
+    p.add_argument("--m", type=int, default=12, help="configurations to choose (default 12)")
+    p.add_argument("--model", default="auto", choices=["auto", *CONVENTIONS],
+                   help="kinematic convention of the identification (auto: CPC, or URDF where CPC is singular)")
+    p.add_argument("--params", default="complete",
+                   help=f"parameter subset: {', '.join(SUBSETS)}, or comma-separated parameter names")
+    p.add_argument("--scaling", default="unit", choices=SCALINGS, help="Jacobian column scaling of the measures")
+    p.add_argument("--verify", type=int, default=0, help="candidates set aside for verification (default 0)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--filters", default="auto",
+                   help=f"feasibility filters: auto, none, or a comma-separated list of {', '.join(FILTERS)}")
+    p.add_argument("--restarts", type=int, default=1, help="simulated annealing restarts (run together)")
+    p.add_argument("--chains", type=int, default=100, help="simulated annealing chains before the greedy finish")
+    p.add_argument("--chi0", type=float, default=0.9, help="target initial acceptance ratio, in (0.5, 1)")
+    p.add_argument("--G", type=float, help="schedule constant G of T_l = G / ln(l k_s + 2) (default: from chi0)")
+    p.add_argument("--ks", type=float, default=1.0, help="cooling speed k_s (default 1)")
+    p.add_argument("--subsets", type=int, default=1000, help="subsets tried by random search (default 1000)")
+    p.add_argument("--noise-mm", type=float, help="position noise standard deviation, mm (default: from the cell)")
+    p.add_argument("--noise-mrad", type=float, help="orientation noise standard deviation, mrad")
+    p.add_argument("--out", required=True, type=Path, help="selection JSON to write")
+    p.add_argument("--write-cell", action="store_true",
+                   help="record the choice in the cell: measured picks become calibration/verification rows, the "
+                        "others are marked in its note_plan column")
+    p.add_argument("--plan-csv", type=Path, help="write the joint configurations to drive to, in drive order")
+
+
+@command("select", "choose measurement configurations from a cell's candidates (observability, simulated annealing)"
+         )(_select_args)
+def select_cmd(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from calib.cell import load_cell
+    from calib.identify import MeasurementNoise, noise_from_cell
+    from calib.io import save_json_atomic, write_text_atomic
+    from calib.select import AnnealSettings, plan_csv_text, select_for_cell, selection_to_json, write_selection_to_cell
+
+    cell = load_cell(args.cell)
+    noise = noise_from_cell(cell)
+    if args.noise_mm is not None or args.noise_mrad is not None:
+        noise = MeasurementNoise(
+            (args.noise_mm if args.noise_mm is not None else noise.position_m * 1e3) * 1e-3,
+            (args.noise_mrad if args.noise_mrad is not None else noise.orientation_rad * 1e3) * 1e-3, given=True)
+    settings = AnnealSettings(G=args.G, chi0=args.chi0, k_s=args.ks, max_chains=args.chains, restarts=args.restarts)
+    sign = 1.0 if args.measure == "cond" else -1.0  # the trace holds costs: cond, or minus the measure
+    bar = tqdm(desc=f"select {args.method}", unit=" moves", leave=False, file=sys.stderr, disable=None)
+    moves: dict[int, int] = {}
+
+    def progress(point: object) -> None:
+        moves[getattr(point, "restart", 0)] = getattr(point, "iteration", 0)
+        bar.update(max(0, sum(moves.values()) - bar.n))
+        bar.set_postfix(T=f"{getattr(point, 'temperature', 0.0):.3g}", best=f"{sign * getattr(point, 'best', 0.0):.5g}",
+                        acc=f"{getattr(point, 'acceptance', 0.0):.2f}")
+
+    try:
+        sel = select_for_cell(cell, m=args.m, measure=args.measure, method=args.method, convention=args.model,
+                              subset=args.params, n_verify=args.verify, scaling=args.scaling, noise=noise,
+                              rng=np.random.default_rng(args.seed), seed=args.seed, settings=settings,
+                              n_subsets=args.subsets, filters=args.filters, progress=progress)
+    finally:
+        bar.close()
+    data = selection_to_json(sel, cell_path=str(args.cell))
+    save_json_atomic(args.out, data)
+    r = sel.result
+    for step in sel.pool.steps:
+        why = f" ({', '.join(f'{k}: {v}' for k, v in step.reasons.items())})" if step.reasons else ""
+        note = f"; {step.note}" if step.note else ""
+        print(f"filter {step.name}: removed {step.removed} of {step.before}{why}{note}")
+    print(f"{r.method} on {sel.problem.g} candidates, {sel.problem.t} parameters ({sel.problem.model.convention}, "
+          f"{sel.problem.kind}, {sel.problem.scaling} scaling): {r.iterations} moves in {r.seconds:.2f} s; "
+          f"{r.stop_reason}")
+    print(f"chosen ({len(r.ids)}): {' '.join(r.ids)}")
+    if sel.verification.ids:
+        print(f"verification ({len(sel.verification.ids)}): {' '.join(sel.verification.ids)}")
+    print(f"{args.measure} before (a random set of {len(r.ids)}): {sel.before.value(args.measure):.6g}; "
+          f"after: {r.value:.6g}")
+    for note in sel.notes:
+        print(f"note: {note}", file=sys.stderr)
+    if args.plan_csv:
+        write_text_atomic(args.plan_csv, plan_csv_text(cell, sel))
+        print(f"wrote {args.plan_csv}")
+    if args.write_cell:
+        saved, counts = write_selection_to_cell(cell, sel, record=data)
+        planned = counts["planned_calibration"] + counts["planned_verification"]
+        print(f"updated {args.cell} ({len(saved)} rows, measurements unchanged): {counts['calibration']} calibration "
+              f"and {counts['verification']} verification rows (already measured); {planned} rows marked in the "
+              "note_plan column, to be measured; the selection is the cell's selection.json")
+    print(f"wrote {args.out}")
+    return 0
+
+
+# ---- end of the select block ------------------------------------------------------------------
+
+
 # ---- import: FIGAROH CSV -> cell (calib.figaroh) ------------------------------------------------
 # Appended as one block; the importer itself lives in calib/figaroh.py.
 
@@ -313,3 +420,49 @@ def import_cmd(args: argparse.Namespace) -> int:
 
 
 # ---- end of the import block ------------------------------------------------------------------
+
+
+# ---- report: a cell's identification as one HTML file, and a PDF (calib.report) ------------------
+# Appended as one block; the report itself lives in calib/report/ and static/report/.
+
+
+def _report_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("cell", type=Path, help="cell directory (with an identification: robocal identify CELL first)")
+    p.add_argument("--out", required=True, type=Path, help="the HTML report to write (one self-contained file)")
+    p.add_argument("--pdf", type=Path, help="also print the report to this PDF file (needs chromium)")
+    p.add_argument("--result", type=Path, help="report this identification result file instead of the cell's "
+                   "latest one (for a run made with --no-record)")
+    p.add_argument("--scene-html", type=Path, help="embed this 3D view: a whole HTML document such as viser's "
+                   "static scene export (without it the report says that no 3D view is embedded)")
+    p.add_argument("--scene-image", type=Path, help="a PNG still of that view, shown in the PDF (a WebGL view "
+                   "does not print)")
+
+
+@command("report", "write the calibration report of a cell: HTML, and optionally PDF")(_report_args)
+def report_cmd(args: argparse.Namespace) -> int:
+    from calib.io import write_text_atomic
+    from calib.report import build_pdf, build_report
+
+    scene = None
+    if args.scene_html is not None:
+        try:
+            scene = args.scene_html.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as exc:
+            raise CalibrationError(f"cannot read the 3D view {args.scene_html}: {exc}; give an HTML file "
+                                   "(UTF-8) such as viser's scene export") from exc
+    image = None
+    if args.scene_image is not None:
+        try:
+            image = args.scene_image.read_bytes()
+        except OSError as exc:
+            raise CalibrationError(f"cannot read the 3D view image {args.scene_image}: {exc}") from exc
+    html = build_report(args.cell, scene_html=scene, scene_image=image, result=args.result)
+    write_text_atomic(args.out, html)
+    print(f"wrote {args.out} ({len(html.encode('utf-8')) / 1e6:.1f} MB, self-contained)")
+    if args.pdf is not None:
+        build_pdf(html, args.pdf)
+        print(f"wrote {args.pdf}")
+    return 0
+
+
+# ---- end of the report block ------------------------------------------------------------------

@@ -17,6 +17,7 @@ from calib.identify._observability import SCALINGS as SCALINGS
 from calib.identify._observability import Observability as Observability
 from calib.identify._observability import observability as observability
 from calib.identify._observability import spectrum_measures as spectrum_measures
+from calib.identify._observability import spectrum_measures_batched as spectrum_measures_batched
 from calib.identify._observations import MeasurementNoise as MeasurementNoise
 from calib.identify._observations import Observations as Observations
 from calib.identify._observations import noise_from_cell as noise_from_cell

@@ -44,6 +44,7 @@ class CalibrationRun:
     recommendation: dict[str, Any] | None
     notes: list[str]
     pose_study: list[dict[str, Any]] | None = None
+    seed: int = 0
 
 
 def nominal_model(cell: Cell, convention: str) -> tuple[KinematicModel, list[str]]:
@@ -126,7 +127,7 @@ def calibrate_cell(cell: Cell, *, convention: str = "auto", subset: str = "compl
         counts = sorted({int(c) for c in np.linspace(smallest, len(cal), min(8, len(cal) - smallest + 1))})
         study = error_versus_pose_count(model, cal, ver, counts=counts, repeats=pose_study_repeats,
                                         rng=np.random.default_rng(seed + 1), subset=subset, **common)
-    return CalibrationRun(cell.name, model, before, after, v_before, v_after, cv, recommendation, notes, study)
+    return CalibrationRun(cell.name, model, before, after, v_before, v_after, cv, recommendation, notes, study, seed)
 
 
 def _stats_keys(summary: dict[str, Any]) -> dict[str, Any]:
@@ -163,6 +164,7 @@ def run_to_json(run: CalibrationRun, *, cell_path: str | None = None) -> dict[st
         "model": model.convention,
         "subset": a.selection.subset,
         "loss": a.loss,
+        "seeds": {"cross_validation": run.seed},
         "converged": a.convergence.converged,
         "iterations": a.convergence.iterations,
         "convergence": {"reason": a.convergence.reason, "method": a.convergence.method,

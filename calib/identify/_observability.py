@@ -103,6 +103,28 @@ def spectrum_measures(sigma: npt.ArrayLike, n_rows: int, *, rtol: float = 1e-9) 
     }
 
 
+def spectrum_measures_batched(sigma: npt.ArrayLike, n_rows: int, *, rtol: float = 1e-9) -> dict[str, Array]:
+    """`spectrum_measures` of many spectra at once: sigma (..., t), each measure an array (...,).
+
+    The same formulas, vectorised (the scalar form above stays, being twice as fast for one spectrum);
+    configuration selection (calib.select) evaluates thousands of candidate sets per second with it.
+    """
+    s = -np.sort(-np.asarray(sigma, dtype=np.float64), axis=-1)
+    smax, smin = s[..., 0], s[..., -1]
+    deficient = (smin <= rtol * smax) | (smin == 0.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        logs = np.log(s)
+        return {
+            "cond": np.where(deficient, np.inf, smax / smin),
+            "O1": np.where(deficient, 0.0, np.exp(np.mean(logs, axis=-1)) / np.sqrt(n_rows)),
+            "O2": np.where(deficient, 0.0, smin / smax),
+            "O3": smin,
+            "O4": np.where(smax > 0, smin * smin / np.where(smax > 0, smax, 1.0), 0.0),
+            "O5": np.where(deficient, 0.0, 1.0 / np.sum(1.0 / s, axis=-1)),
+            "log_det": np.where(deficient, -np.inf, 2.0 * np.sum(logs, axis=-1)),
+        }
+
+
 def describe_direction(v: npt.ArrayLike, names: Sequence[str], *, keep: float = 0.05) -> str:
     """A null direction as a readable combination: 'link2.d - link3.d'."""
     va = np.asarray(v, dtype=np.float64)

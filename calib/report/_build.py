@@ -107,7 +107,19 @@ def _manifest(inputs: ReportInputs) -> dict[str, Any]:
             "selection_file": inputs.selection_path.name if inputs.selection_path else None}
 
 
-def report_context(inputs: ReportInputs, *, scene_html: str | None = None) -> dict[str, Any]:
+def _png_data_uri(png: bytes | None) -> str | None:
+    """A PNG as a data: URI (the still image of the 3D view for print), checked to be a PNG."""
+    if png is None:
+        return None
+    if not png.startswith(b"\x89PNG\r\n\x1a\n"):
+        raise CalibrationError("the 3D view image must be a PNG file")
+    import base64
+
+    return "data:image/png;base64," + base64.b64encode(png).decode("ascii")
+
+
+def report_context(inputs: ReportInputs, *, scene_html: str | None = None,
+                   scene_image: bytes | None = None) -> dict[str, Any]:
     """Everything the template shows, sections in the order of the book notes' section 6."""
     result = inputs.result
     ident_ok = _context.identifiability_section(result)
@@ -121,7 +133,7 @@ def report_context(inputs: ReportInputs, *, scene_html: str | None = None) -> di
         "summary": summary, "cell": _context.cell_section(inputs), "identifiability": ident_ok,
         "selection": _context.selection_section(inputs), "data": _context.data_section(inputs),
         "identification": ident, "verification": _context.verification_section(result), "cross_validation": cv,
-        "manifest": _manifest(inputs), "scene_html": scene_html,
+        "manifest": _manifest(inputs), "scene_html": scene_html, "scene_image": _png_data_uri(scene_image),
     }
     ctx = plots.wrap(ctx)
     ctx["n_plots"] = plots.count
@@ -139,7 +151,8 @@ def _environment() -> Any:
     return env
 
 
-def build_report(cell_dir: str | Path, *, scene_html: str | None = None, result: str | Path | None = None) -> str:
+def build_report(cell_dir: str | Path, *, scene_html: str | None = None, scene_image: bytes | None = None,
+                 result: str | Path | None = None) -> str:
     """The calibration report of a cell, as one self-contained HTML document.
 
     Args:
@@ -147,6 +160,8 @@ def build_report(cell_dir: str | Path, *, scene_html: str | None = None, result:
             written by `robocal identify`) is reported, with selection.json when present.
         scene_html: a 3D view of the cell as a whole HTML document (viser's `server.scene.as_html()`),
             embedded in an iframe; None leaves the 3D section with a note that it is absent.
+        scene_image: a PNG still of that view (viser's `client.get_render`), shown where the page is
+            printed, since a WebGL canvas does not print; optional.
         result: an identification result file to report instead of the cell's latest one.
 
     Returns:
@@ -160,7 +175,7 @@ def build_report(cell_dir: str | Path, *, scene_html: str | None = None, result:
     import plotly.offline
 
     inputs = load_inputs(cell_dir, result=result)
-    ctx = report_context(inputs, scene_html=scene_html)
+    ctx = report_context(inputs, scene_html=scene_html, scene_image=scene_image)
     from markupsafe import Markup
 
     plotly_js = plotly.offline.get_plotlyjs()

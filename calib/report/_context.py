@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from calib.errors import CalibrationError
 from calib.report import _plots
 from calib.report._format import deg, mm, sig
 from calib.report._inputs import ReportInputs
@@ -102,7 +103,9 @@ def cell_section(inputs: ReportInputs) -> dict[str, Any]:
         "noise_orientation_rad": _float(noise.get("orientation_rad")), "noise_given": bool(noise.get("given")),
         "noise_note": _get(cell.config, "measurement", "noise", "note"),
         "simulated": cell.truth is not None, "camera": camera,
-        "initial": result.get("initial_base_tool") or {},
+        "initial": {"method": _get(result, "initial_base_tool", "method"),
+                    "position_rms_m": _float(_get(result, "initial_base_tool", "position_rms_m"))},
+        "n_points": _points_per_pose(inputs),
         "operator": cell.config.get("operator"), "world_frame": _get(cell.config, "measurement", "world_frame"),
     }
 
@@ -119,10 +122,10 @@ def _short(v: Any, limit: int = 120) -> str:
 def identifiability_section(result: dict[str, Any]) -> dict[str, Any]:
     obs = result["observability"]
     params = result["parameters"]
-    held = result.get("held_parameters") or {}
-    if not held:
-        held = {p["name"]: p["held_because"] for p in params if p.get("held_because")}
-    n_free = sum(1 for p in params if p.get("free"))
+    held = dict(result.get("held_parameters") or {})
+    held.update({p["name"]: p["held_because"] for p in params if p.get("held_because") and p["name"] not in held})
+    order = {p.get("name"): k for k, p in enumerate(params)}
+    n_free = sum(1 for p in params if p.get("free", p.get("std") is not None))
     rank, n_par = obs.get("rank"), obs.get("n_parameters", n_free)
     sv = obs.get("singular_values") or []
     return {
@@ -130,7 +133,8 @@ def identifiability_section(result: dict[str, Any]) -> dict[str, Any]:
         "measures": [(k, obs.get(k)) for k in ("O1", "O2", "O3", "O4", "O5") if k in obs],
         "log_det": obs.get("log_det"), "scaling": obs.get("scaling", "unit"),
         "full_rank": rank is not None and n_par is not None and rank >= n_par,
-        "unobservable": list(obs.get("unobservable") or []), "held": sorted(held.items()),
+        "unobservable": list(obs.get("unobservable") or []),
+        "held": sorted(held.items(), key=lambda kv: (order.get(kv[0], len(order)), kv[0])),
         "n_model_parameters": len(params), "n_free": n_free,
         "smallest_sv": min(sv) if sv else None, "largest_sv": max(sv) if sv else None,
         "spectrum_plot": _plots.spectrum_figure(sv, scaling=obs.get("scaling", "unit"), rank=rank),
@@ -145,8 +149,11 @@ def identification_section(result: dict[str, Any]) -> dict[str, Any]:
     for p in result["parameters"]:
         unit = str(p.get("unit", ""))
         delta = _float(p.get("delta"))
-        is_large = bool(p.get("free")) and delta is not None and abs(delta) > LARGE_DELTA.get(unit, math.inf)
-        rows.append({**p, "unit": unit, "large": is_large})
+        free = bool(p.get("free", p.get("std") is not None))  # results without "free": identified ones have a std
+        is_large = free and delta is not None and abs(delta) > LARGE_DELTA.get(unit, math.inf)
+        rows.append({"name": str(p.get("name", "?")), "unit": unit, "nominal": p.get("nominal"),
+                     "start": p.get("start"), "identified": p.get("identified"), "delta": delta, "std": p.get("std"),
+                     "free": free, "large": is_large})
         if is_large:
             large.append(p["name"])
     corr = result.get("correlation") or {}
@@ -160,7 +167,8 @@ def identification_section(result: dict[str, Any]) -> dict[str, Any]:
                 pairs.append((names[a], names[b], float(z[a, b])))
         pairs.sort(key=lambda t: -abs(t[2]))
     return {
-        "method": conv.get("method"), "reason": conv.get("reason"), "evaluations": conv.get("evaluations"),
+        "method": conv.get("method"), "reason": str(conv.get("reason") or "no reason recorded").rstrip("."),
+        "evaluations": conv.get("evaluations"),
         "converged": result.get("converged"), "iterations": result.get("iterations"), "loss": result.get("loss"),
         "final_cost": history[-1] if history else None, "variance_factor": result.get("variance_factor"),
         "cost_plot": _plots.cost_figure(history), "parameters": rows, "large_deltas": large,
@@ -184,7 +192,9 @@ def data_section(inputs: ReportInputs) -> dict[str, Any]:
     cal = result.get("calibration") or {}
     ver = result.get("verification") or {}
     return {
-        "counts": counts, "total": len(cell), "kind": cell.kind, "outliers": list(result.get("outliers") or []),
+        "counts": counts, "total": len(cell), "kind": cell.kind,
+        "outliers": [{"id": o.get("id"), "chi2": o.get("chi2"), "threshold": o.get("threshold")}
+                     for o in result.get("outliers") or [] if isinstance(o, dict)],
         "non_unit_weights": non_unit, "zero_weights": zero, "calibration_n": cal.get("n"),
         "verification_n": ver.get("n", 0),
         "calibration_rms": {"after": (cal.get("position_rms_m"), cal.get("orientation_rms_rad")),
@@ -226,6 +236,7 @@ def verification_section(result: dict[str, Any]) -> dict[str, Any]:
         "norms_after": _norm_rows(after), "axes": axes, "has_orientation": has_orientation,
         "pose_rows": shown, "pose_rows_total": len(pose_rows), "pose_rows_truncated": len(shown) < len(pose_rows),
         "per_pose_plot": _plots.per_pose_figure(pb, pa), "histogram_plot": _plots.histogram_figure(pb, pa),
+        "pose_study_plot": _plots.pose_study_figure(result.get("pose_study") or []),
     }
 
 
@@ -233,7 +244,12 @@ def cross_validation_section(result: dict[str, Any]) -> dict[str, Any] | None:
     cv = result.get("cross_validation")
     if not isinstance(cv, dict) or not cv.get("results"):
         return None
-    return {"results": list(cv["results"]), "recommended": cv.get("recommended"), "reason": cv.get("reason"),
+    rows = [{"subset": r.get("subset"), "n_parameters": r.get("n_parameters"), "folds": r.get("folds"),
+             "held_out": {k: _get(r, "held_out", k)
+                          for k in ("position_rms_m", "position_max_m", "orientation_rms_rad")},
+             "in_sample": {"position_rms_m": _get(r, "in_sample", "position_rms_m")},
+             "failed_folds": list(r.get("failed_folds") or [])} for r in cv["results"] if isinstance(r, dict)]
+    return {"results": rows, "recommended": cv.get("recommended"), "reason": cv.get("reason"),
             "overfitting": list(cv.get("overfitting") or []), "used": result.get("subset")}
 
 
@@ -305,6 +321,17 @@ def _fmt_any(v: Any) -> str:
 # Summary and verdict.
 
 
+def _points_per_pose(inputs: ReportInputs) -> int:
+    if inputs.cell.kind != "points":
+        return 1
+    from calib.cell import tool_points_from_config
+
+    try:
+        return int(tool_points_from_config(inputs.cell.config).shape[0])
+    except CalibrationError:
+        return 1
+
+
 def consistency_warnings(inputs: ReportInputs) -> list[str]:
     """Does the result belong to this cell as it is now?"""
     out = []
@@ -333,6 +360,9 @@ def summary_section(inputs: ReportInputs, ident: dict[str, Any], ident_ok: dict[
     sigma_p, sigma_r = _float(noise.get("position_m")), _float(noise.get("orientation_rad"))
     # Noise alone gives a position-error norm of RMS sigma*sqrt(3) (isotropic, per-axis std sigma).
     floor_p = sigma_p * math.sqrt(3.0) if sigma_p else None
+    n_points = _points_per_pose(inputs)
+    if floor_p and n_points > 1:  # a points cell's position error is the mean over its k points
+        floor_p /= math.sqrt(n_points)
     floor_r = sigma_r * math.sqrt(3.0) if sigma_r and inputs.cell.kind == "pose" else None
     notes: list[str] = []
     warnings = consistency_warnings(inputs)
@@ -358,17 +388,30 @@ def summary_section(inputs: ReportInputs, ident: dict[str, Any], ident_ok: dict[
             change = (av - bv) / bv if bv and av is not None else None
             figures.append({"label": label, "before": fmt(bv), "after": fmt(av), "unit": unit, "change": change})
         level, headline = _verdict(result, b, a, floor_p, floor_r, notes)
+        figures_title = f"verification ({n} poses)"
     else:
         level = "unverified"
+        figures_title = f"calibration rows, in-sample ({_get(result, 'calibration', 'n')} poses)"
+        cal = result.get("calibration") or {}
+        for label, key, fmt, unit in (("position RMS", "position_rms_m", mm, "mm"),
+                                      ("orientation RMS", "orientation_rms_rad", deg, "deg")):
+            bv, av = _float(_get(cal, "before", key)), _float(cal.get(key))
+            if bv is None and av is None:
+                continue
+            change = (av - bv) / bv if bv and av is not None else None
+            figures.append({"label": label, "before": fmt(bv), "after": fmt(av), "unit": unit, "change": change})
         headline = ("Not verified: the cell has no verification rows, so the identified model was not checked on "
-                    "poses it was not fitted to. The figures below are in-sample; see the cross-validation "
-                    "section for an estimate of the held-out error." if cv else
-                    "Not verified: the cell has no verification rows, so the identified model was not checked "
-                    "on poses it was not fitted to. Add verification rows (split = verification) and re-run.")
+                    "poses it was not fitted to. The figures below are in-sample residuals, which flatter the "
+                    "model; add verification rows (split = verification) and re-run robocal identify.")
+        used = next((r for r in (cv or {}).get("results", []) if r.get("subset") == result.get("subset")), None)
+        if used is not None:
+            notes.append(f"Cross-validation estimates the held-out position RMS of the {used['subset']} subset at "
+                         f"{mm(_get(used, 'held_out', 'position_rms_m'))} mm ({used.get('folds')} folds; section 8).")
     if inputs.cell.truth is not None:
         notes.append("This is a simulated cell: truth.json holds the true parameters. This report does not use "
                      "them; every figure comes from the measured rows, as for a real cell.")
     return {"level": level, "headline": headline, "notes": notes, "figures": figures, "warnings": warnings,
+            "figures_title": figures_title,
             "floor_position_m": floor_p, "floor_orientation_rad": floor_r,
             "noise_given": bool(noise.get("given"))}
 

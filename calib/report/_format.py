@@ -22,26 +22,27 @@ def _number(value: Any) -> float | None:
     return x if math.isfinite(x) else None
 
 
-def fixed(value: Any, decimals: int = 3) -> str:
-    """`value` with `decimals` decimals; tiny non-zero values in scientific notation instead of 0.000."""
+def fixed(value: Any, decimals: int = 3, sci: bool = True) -> str:
+    """`value` with `decimals` decimals; with `sci`, tiny non-zero values in scientific notation instead
+    of 0.000 (a noise-free result's errors are real numbers, not zero)."""
     x = _number(value)
     if x is None:
         return MISSING
-    if x != 0.0 and abs(x) < 0.5 * 10.0**-decimals:
+    if sci and x != 0.0 and abs(x) < 0.5 * 10.0**-decimals:
         return f"{x:.2e}"
     return f"{x:.{decimals}f}"
 
 
-def mm(value_m: Any, decimals: int = 3) -> str:
+def mm(value_m: Any, decimals: int = 3, sci: bool = True) -> str:
     """A length in metres, shown in millimetres."""
     x = _number(value_m)
-    return MISSING if x is None else fixed(x * 1e3, decimals)
+    return MISSING if x is None else fixed(x * 1e3, decimals, sci)
 
 
-def deg(value_rad: Any, decimals: int = 4) -> str:
+def deg(value_rad: Any, decimals: int = 4, sci: bool = True) -> str:
     """An angle in radians, shown in degrees."""
     x = _number(value_rad)
-    return MISSING if x is None else fixed(math.degrees(x), decimals)
+    return MISSING if x is None else fixed(math.degrees(x), decimals, sci)
 
 
 def sig(value: Any, digits: int = 4) -> str:
@@ -68,13 +69,14 @@ def display_unit(unit: str) -> str:
     return DISPLAY_UNITS.get(unit, (unit, 1.0, 6))[0]
 
 
-def in_unit(value: Any, unit: str) -> str:
-    """A parameter value of SI unit `unit` ("m", "rad" or "1"), in its display unit."""
+def in_unit(value: Any, unit: str, decimals: int | None = None, sci: bool = False) -> str:
+    """A value of SI unit `unit` ("m", "rad" or "1") in its display unit, with the unit's default
+    decimals unless given; without `sci`, rounding noise such as 6e-17 shows as 0.000000."""
     x = _number(value)
     if x is None:
         return MISSING
-    _, factor, decimals = DISPLAY_UNITS.get(unit, (unit, 1.0, 6))
-    return fixed(x * factor, decimals)
+    _, factor, default = DISPLAY_UNITS.get(unit, (unit, 1.0, 6))
+    return fixed(x * factor, default if decimals is None else decimals, sci)
 
 
 def display_value(value: Any, unit: str) -> float | None:

@@ -44,6 +44,14 @@ def _figure(fig: Any) -> dict[str, Any]:
     return fig.to_plotly_json()
 
 
+def _log_axis(title: str, values: Sequence[float | None]) -> dict[str, Any]:
+    """A log axis whose labels read as numbers: 1-2-5 ticks over a short range, decades over a long one."""
+    v = [x for x in values if x is not None and x > 0 and math.isfinite(x)]
+    decades = math.log10(max(v) / min(v)) if v else 0.0
+    ticks: dict[str, Any] = {"dtick": "D2", "tickformat": "~g"} if decades < 2.5 else {"exponentformat": "power"}
+    return _axis(title, type="log", **ticks)
+
+
 def _positive(values: Sequence[float | None]) -> list[float | None]:
     """Values for a log axis: non-positive and missing values become gaps."""
     return [v if v is not None and math.isfinite(v) and v > 0 else None for v in values]
@@ -63,8 +71,9 @@ def spectrum_figure(singular_values: Sequence[float], *, scaling: str, rank: int
                                hovertemplate="sigma_%{x}: %{y:.4g}<extra></extra>"))
     fig.update_layout(**_layout(f"Singular values of the identification Jacobian ({scaling} column scaling)",
                                 showlegend=False),
-                      xaxis=_axis("index", dtick=1 if len(s) <= 40 else None),
-                      yaxis=_axis("singular value", type="log", exponentformat="power"))
+                      xaxis=_axis("index (largest first)", dtick=1 if len(s) <= 32 else None,
+                                  range=[0.5, len(s) + 0.5]),
+                      yaxis=_log_axis("singular value", s))
     return _figure(fig)
 
 
@@ -81,7 +90,7 @@ def cost_figure(cost_history: Sequence[float]) -> dict[str, Any] | None:
     fig.update_layout(**_layout("Convergence of the identification (weighted least-squares cost)", height=260,
                                 showlegend=False),
                       xaxis=_axis("iteration", dtick=1 if len(cost) <= 30 else None),
-                      yaxis=_axis("cost", type="log", exponentformat="power"))
+                      yaxis=_log_axis("cost", cost))
     return _figure(fig)
 
 
@@ -96,11 +105,11 @@ def correlation_figure(names: Sequence[str], matrix: Sequence[Sequence[float]]) 
     fig = go.Figure(go.Heatmap(z=z.tolist(), x=list(names), y=list(names), zmin=-1.0, zmax=1.0,
                                colorscale="RdBu", reversescale=True, colorbar={"title": {"text": "r"}, "len": 0.8},
                                hovertemplate="%{y} / %{x}: %{z:.3f}<extra></extra>"))
-    size = max(360, min(WIDTH, 140 + 14 * n))
+    size = max(360, min(WIDTH - 60, 130 + 15 * n))
     fig.update_layout(**_layout("Correlation of the identified parameters", height=size,
                                 margin={"l": 90, "r": 20, "t": 40, "b": 90}),
                       xaxis={"tickfont": {"size": 8}, "tickangle": -90},
-                      yaxis={"tickfont": {"size": 8}, "autorange": "reversed", "scaleanchor": "x"})
+                      yaxis={"tickfont": {"size": 8}, "autorange": "reversed"})
     return _figure(fig)
 
 
@@ -116,23 +125,26 @@ def per_pose_figure(before: Sequence[dict[str, Any]], after: Sequence[dict[str, 
     has_orientation = any(r.get("orientation_rad") is not None for r in after)
     rows = 2 if has_orientation else 1
     fig = make_subplots(rows=rows, cols=1, shared_xaxes=True, vertical_spacing=0.08)
+    all_pos: list[float | None] = []
+    all_ori: list[float | None] = []
     for label, color, series in (("before", BEFORE_COLOR, [by_id.get(i, {}) for i in ids]),
                                  ("after", AFTER_COLOR, list(after))):
         pos = [None if r.get("position_m") is None else 1e3 * r["position_m"] for r in series]
+        all_pos += pos
         fig.add_trace(go.Bar(x=ids, y=_positive(pos), name=f"{label} calibration", marker_color=color,
                              legendgroup=label, hovertemplate="%{x}: %{y:.4g} mm<extra>" + label + "</extra>"),
                       row=1, col=1)
         if has_orientation:
             ori = [None if r.get("orientation_rad") is None else math.degrees(r["orientation_rad"]) for r in series]
+            all_ori += ori
             fig.add_trace(go.Bar(x=ids, y=_positive(ori), name=f"{label} calibration", marker_color=color,
                                  legendgroup=label, showlegend=False,
                                  hovertemplate="%{x}: %{y:.4g} deg<extra>" + label + "</extra>"), row=2, col=1)
     fig.update_layout(**_layout("Error of each verification pose (log scale)", height=200 + 140 * rows,
                                 barmode="group", bargap=0.25))
-    fig.update_yaxes(type="log", exponentformat="power", showline=True, linecolor="#444", gridcolor="#e5e5e5")
-    fig.update_yaxes(title_text="|d| position, mm", row=1, col=1)
+    fig.update_yaxes(_log_axis("|d| position, mm", all_pos), row=1, col=1)
     if has_orientation:
-        fig.update_yaxes(title_text="|\u03b4| orientation, deg", row=2, col=1)
+        fig.update_yaxes(_log_axis("|\u03b4| orientation, deg", all_ori), row=2, col=1)
     fig.update_xaxes(type="category", showline=True, linecolor="#444", tickangle=-45, tickfont={"size": 9})
     return _figure(fig)
 
@@ -151,10 +163,31 @@ def histogram_figure(before: Sequence[dict[str, Any]], after: Sequence[dict[str,
         fig.add_trace(go.Histogram(x=values, marker_color=color, nbinsx=max(5, min(30, len(values) // 2)),
                                    showlegend=False, hovertemplate="%{x} mm: %{y} poses<extra></extra>"),
                       row=1, col=col)
-    fig.update_layout(**_layout("Distribution of the verification position errors |d|", height=280, bargap=0.05))
+    fig.update_layout(**_layout("Distribution of the verification position errors |d|", height=300, bargap=0.05,
+                                margin={"l": 60, "r": 20, "t": 70, "b": 45}))
+    fig.update_annotations(font={"size": 11})
     fig.update_xaxes(title_text="|d|, mm", showline=True, linecolor="#444")
     fig.update_yaxes(title_text="poses", showline=True, linecolor="#444", gridcolor="#e5e5e5", row=1, col=1)
     fig.update_yaxes(showline=True, linecolor="#444", gridcolor="#e5e5e5", row=1, col=2)
+    return _figure(fig)
+
+
+def pose_study_figure(rows: Sequence[dict[str, Any]]) -> dict[str, Any] | None:
+    """Verification position error (mean and std over random subsets) against the number of calibration
+    poses, as the book's Fig. 13.3.2 plots it."""
+    import plotly.graph_objects as go
+
+    pts = [(r["n_poses"], 1e3 * r["position_mean_m"], 1e3 * (r.get("position_std_m") or 0.0)) for r in rows
+           if r.get("position_mean_m") is not None]
+    if len(pts) < 2:
+        return None
+    n, mean, std = zip(*pts, strict=True)
+    fig = go.Figure(go.Scatter(x=list(n), y=list(mean), mode="lines+markers", name="mean",
+                               error_y={"type": "data", "array": list(std), "visible": True},
+                               line={"color": AFTER_COLOR}, hovertemplate="%{x} poses: %{y:.4f} mm<extra></extra>"))
+    fig.update_layout(**_layout("Verification position error against the number of calibration poses",
+                                height=300, xaxis=_axis("calibration poses"),
+                                yaxis=_log_axis("mean |d|, mm", list(mean))))
     return _figure(fig)
 
 
@@ -193,7 +226,7 @@ def selection_figure(trace: dict[str, list[Any]], *, measure: str) -> dict[str, 
                                  yaxis="y2", line={"color": BEFORE_COLOR, "width": 1, "dash": "dot"}))
         extra["yaxis2"] = _axis("temperature", overlaying="y", side="right", showgrid=False)
     if acceptance:
-        fig.add_trace(go.Scatter(x=iteration[:len(acceptance)], y=acceptance, mode="lines", name="acceptance",
+        fig.add_trace(go.Scatter(x=iteration[:len(acceptance)], y=acceptance, mode="lines", name="acceptance (0 to 1)",
                                  yaxis="y3", line={"color": "#70ad47", "width": 1}))
         extra["yaxis3"] = {"overlaying": "y", "side": "right", "range": [0, 1], "visible": False}
     fig.update_layout(**_layout(f"Configuration selection: {measure} against iteration", height=300,

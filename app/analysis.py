@@ -1,0 +1,374 @@
+"""What the wizard computes, as plain functions of a cell and the session's settings (no GUI here).
+
+Each function composes the library (`calib.identify`, `calib.sim`, `calib.models`); the panels call
+them from job threads and only format their results. Units are SI throughout; the panels convert to
+mm and degrees for display.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from calib import se3
+from calib.cell import Cell, joints_outside_limits
+from calib.errors import CalibrationError
+from calib.identify import (
+    Observations,
+    initial_from_poses,
+    initial_from_positions,
+    noise_from_cell,
+    nominal_model,
+    observability,
+    residual_jacobian,
+    select_parameters,
+)
+from calib.models import KinematicModel, random_configurations, urdf_from_model
+
+Array = npt.NDArray[np.float64]
+
+#: Parameters held although the convention keeps them (a numerical dependency) make the model amber;
+#: so does a condition number above this (unit column scaling).
+COND_AMBER = 1e3
+#: A configuration this close to a joint limit is flagged (rad or m).
+NEAR_LIMIT = np.deg2rad(2.0)
+#: A measured row whose base/tool-fit residual exceeds this many times the median is flagged.
+RESIDUAL_FACTOR = 4.0
+
+
+# ----------------------------------------------------------------------------------------------
+# Step 2: the identifiability check, before anything is measured.
+
+
+def _perfect_observations(model: KinematicModel, cell: Cell, qs: Array) -> Observations:
+    """Observations at `qs` whose "measurements" are the nominal model's own poses: the Jacobian there
+    is the identification Jacobian at the nominal, whitened with the cell's stated noise."""
+    T = model.fk(None, qs)
+    ids = tuple(f"q{i}" for i in range(len(qs)))
+    if cell.kind == "pose":
+        return Observations("pose", ids, qs, T_meas=T)
+    if cell.kind == "position":
+        return Observations("position", ids, qs, p_meas=T[:, :3, 3])
+    if cell.kind == "points":
+        from calib.cell import tool_points_from_config
+
+        pts = tool_points_from_config(cell.config)
+        return Observations("points", ids, qs, points_tool=pts,
+                            points_meas=np.einsum("nij,kj->nki", T[:, :3, :3], pts) + T[:, None, :3, 3])
+    raise CalibrationError(f"this cell measures {cell.kind}s; the identifiability check needs pose or position "
+                           "measurements (image cells need the camera steps of a later version)")
+
+
+def parameter_bound(model: KinematicModel) -> int:
+    """The book's bound on the independent kinematic parameters, 4N - 2P + 6 (section 13.2, Q2)."""
+    n_prismatic = sum(1 for j in model.joints if j.kind == "prismatic")
+    return 4 * model.n_joints - 2 * n_prismatic + 6
+
+
+def identifiability_check(cell: Cell, convention: str, subset: str, *, seed: int = 0) -> dict[str, Any]:
+    """Rank, spectrum and the named unobservable combinations of a parameter subset (notes 5, step 3).
+
+    Uses every configuration of the cell (candidates included: nothing needs to be measured yet),
+    topped up with random configurations to the book's int(bound / 2 + 0.5).
+
+    Raises:
+        CalibrationError: the convention cannot represent the robot, or no parameter is observable.
+    """
+    model, notes = nominal_model(cell, convention)
+    bound = parameter_bound(model)
+    needed = int(bound / 2 + 0.5)
+    qs = np.asarray(cell.q, dtype=np.float64)
+    if len(qs) < needed:
+        qs = np.vstack([qs, random_configurations(model, needed - len(qs), np.random.default_rng(seed))])
+    obs = _perfect_observations(model, cell, qs)
+    J = residual_jacobian(model, model.nominal, obs, noise_from_cell(cell)).reshape(-1, model.n_params)
+    sel = select_parameters(model, J, subset)
+    names = [n for n, f in zip(model.param_names, sel.free, strict=True) if f]
+    units = [u for u, f in zip(model.param_units, sel.free, strict=True) if f]
+    obs_measures = observability(J[:, sel.free], names, units, scaling="unit")
+    rule = model.redundant()
+    by_rule = {n: why for n, why in sel.removed.items() if n in rule}
+    numerical = {n: why for n, why in sel.removed.items() if n not in rule}
+    problems = list(numerical.values()) + list(obs_measures.unobservable)
+    if obs_measures.rank < sel.n_free:
+        level = "red"
+        summary = (f"rank {obs_measures.rank} of {sel.n_free}: the chosen parameters cannot all be identified; "
+                   "choose a smaller subset or another convention")
+    elif numerical:
+        level = "amber"
+        summary = (f"{len(numerical)} parameter(s) of the subset cannot be separated from the others and are held "
+                   "at their nominal values (listed below); choose another convention (CPC/MCPC/Hayati) if they "
+                   "matter")
+    elif obs_measures.cond > COND_AMBER:
+        level = "amber"
+        summary = (f"identifiable but poorly conditioned (cond {obs_measures.cond:.3g}); select well-spread "
+                   "configurations in step 3")
+    else:
+        level = "green"
+        summary = (f"all {sel.n_free} parameters are identifiable (rank {obs_measures.rank}, "
+                   f"cond {obs_measures.cond:.3g})")
+    per_row = obs.equations_per_row
+    return {
+        "convention": model.convention, "subset": subset, "n_joints": model.n_joints,
+        "n_prismatic": sum(1 for j in model.joints if j.kind == "prismatic"),
+        "bound": bound, "configurations": len(qs), "equations_per_row": per_row,
+        "min_poses": sel.n_free // per_row + 1,
+        "n_parameters": model.n_params, "n_free": sel.n_free, "free": names,
+        "rank": obs_measures.rank, "cond": obs_measures.cond, "O1": obs_measures.O1,
+        "singular_values": obs_measures.singular_values.tolist(),
+        "held_by_rule": by_rule, "held_numerically": numerical, "unobservable": problems,
+        "notes": notes, "level": level, "summary": summary,
+    }
+
+
+# ----------------------------------------------------------------------------------------------
+# Step 3: the candidate pool.
+
+
+def pool_rows(cell: Cell, pool: str, margin_deg: float) -> npt.NDArray[np.intp]:
+    """Row indices of the selection pool: "candidate" rows, or "all" (candidates and calibration rows),
+    without the configurations closer than `margin_deg` (mm for prismatic joints) to a joint limit."""
+    splits = cell.splits_array
+    mask = splits == "candidate"
+    if pool == "all":
+        mask |= splits == "calibration"
+    if margin_deg > 0:
+        kinds = cell.resolved_joint_kinds()
+        margin = np.array([margin_deg * (1e-3 if k == "prismatic" else np.pi / 180.0) for k in kinds])
+        lo, hi = cell.joint_limits[:, 0] + margin, cell.joint_limits[:, 1] - margin
+        mask &= np.all((cell.q >= lo) & (cell.q <= hi), axis=1)
+    return np.flatnonzero(mask)
+
+
+# ----------------------------------------------------------------------------------------------
+# Step 4: measuring (the digital twin) and per-pose quality flags.
+
+
+def acquire_from_twin(cell: Cell, ids: list[str], rng: np.random.Generator) -> tuple[Cell, list[str]]:
+    """The cell with rows `ids` measured by its digital twin (truth.json) and moved to "calibration".
+
+    Rows already measured keep their measurement. Returns the new cell and the ids measured now.
+
+    Raises:
+        CalibrationError: the cell is not simulated, or an id is unknown.
+    """
+    from calib.sim import measure_with_truth
+
+    if cell.truth is None:
+        raise CalibrationError("this cell has no digital twin (truth.json); import the measurements instead")
+    if cell.kind != "pose":
+        raise CalibrationError(f"the digital twin measures poses; this cell measures {cell.kind}s")
+    index = {rid: i for i, rid in enumerate(cell.ids)}
+    unknown = [i for i in ids if i not in index]
+    if unknown:
+        raise CalibrationError(f"rows {', '.join(unknown[:5])} are not in the cell; run the selection again")
+    rows = np.array([index[i] for i in ids], dtype=np.intp)
+    todo = rows[~cell.measured[rows]]
+    positions, quats = np.array(cell.positions), np.array(cell.quaternions)
+    splits = list(cell.splits)
+    if len(todo):
+        T = measure_with_truth(cell.truth, cell.q[todo], rng)
+        positions[todo] = T[:, :3, 3]
+        quats[todo] = se3.quat_from_matrix(T)
+    for r in rows:
+        if splits[r] == "candidate":
+            splits[r] = "calibration"
+    new = dataclasses.replace(cell, positions=positions, quaternions=quats, splits=tuple(splits))
+    if "_model" in cell.__dict__:
+        new.__dict__["_model"] = cell.__dict__["_model"]
+    return new, [cell.ids[r] for r in todo]
+
+
+def quality_flags(cell: Cell, ids: list[str]) -> dict[str, list[str]]:
+    """Per-pose flags of the rows `ids`, in words ([] where the pose is fine).
+
+    Flags: a joint outside its limits or within 2 degrees of one; a configuration repeated in the set;
+    not measured yet; and, among the measured rows, a residual of the nominal robot placed by a
+    closed-form base/tool fit more than 4 times the median (a bumped fixture, a wrong row, a blunder).
+    """
+    index = {rid: i for i, rid in enumerate(cell.ids)}
+    rows = [index[i] for i in ids if i in index]
+    flags: dict[str, list[str]] = {cell.ids[r]: [] for r in rows}
+    if not rows:
+        return flags
+    outside = {(rid, joint) for rid, joint, _ in joints_outside_limits(cell)}
+    lim = cell.joint_limits
+    for r in rows:
+        rid = cell.ids[r]
+        for j, name in enumerate(cell.joint_names):
+            if (rid, name) in outside:
+                flags[rid].append(f"{name} outside its limits")
+            elif min(cell.q[r, j] - lim[j, 0], lim[j, 1] - cell.q[r, j]) < NEAR_LIMIT:
+                flags[rid].append(f"{name} near its limit")
+        if not cell.measured[r]:
+            flags[rid].append("not measured yet")
+    q = cell.q[rows]
+    for a in range(len(rows)):
+        for b in range(a + 1, len(rows)):
+            if np.max(np.abs(q[a] - q[b])) < 1e-4:
+                flags[cell.ids[rows[b]]].append(f"same configuration as {cell.ids[rows[a]]}")
+    measured = [r for r in rows if cell.measured[r]]
+    if len(measured) >= 4 and cell.kind in ("pose", "position"):
+        model = cell.robot_model()
+        F = model.fk(None, cell.q[measured])
+        try:
+            if cell.kind == "pose":
+                Tm = cell.Ts_world_measured()[measured]
+                guess = initial_from_poses(F, Tm)
+                pred = guess.T_world_base @ F @ guess.T_tool_measured
+                err = np.linalg.norm(pred[:, :3, 3] - Tm[:, :3, 3], axis=1)
+            else:
+                guess = initial_from_positions(F, cell.positions[measured])
+                pred = guess.T_world_base @ F @ guess.T_tool_measured
+                err = np.linalg.norm(pred[:, :3, 3] - cell.positions[measured], axis=1)
+        except CalibrationError:
+            err = None
+        if err is not None:
+            median = float(np.median(err))
+            for r, e in zip(measured, err, strict=True):
+                if median > 0 and e > RESIDUAL_FACTOR * median and e > 1e-3:
+                    flags[cell.ids[r]].append(f"residual {1e3 * e:.2f} mm is {e / median:.1f}x the median: "
+                                              "check this measurement")
+    return flags
+
+
+# ----------------------------------------------------------------------------------------------
+# Step 5: which rows identify.
+
+
+def identification_cell(cell: Cell, selection: dict[str, Any] | None, data: str) -> tuple[Cell, str]:
+    """The cell to identify from, and the data set in words.
+
+    data: "selection" (the selected poses, which must be measured), "all" (every measured calibration
+    row) or "auto" (the selection when it is fully measured, else all).
+    """
+    ids = list((selection or {}).get("chosen_ids") or [])
+    index = {rid: i for i, rid in enumerate(cell.ids)}
+    rows = [index[i] for i in ids if i in index]
+    measured_selection = bool(rows) and all(cell.measured[r] and cell.splits[r] == "calibration" for r in rows)
+    if data == "auto":
+        data = "selection" if measured_selection else "all"
+    if data == "selection":
+        if not rows:
+            raise CalibrationError("there is no selection to identify from; run step 3 or choose 'all calibration "
+                                   "rows'")
+        if not measured_selection:
+            raise CalibrationError("the selected poses are not all measured yet; run step 4 (Measure) first")
+        keep = sorted(set(rows) | set(cell.indices("verification").tolist()))
+        return cell.with_rows(keep), f"the {len(rows)} selected poses"
+    n = int(np.sum((cell.splits_array == "calibration") & cell.measured))
+    return cell, f"all {n} measured calibration rows"
+
+
+# ----------------------------------------------------------------------------------------------
+# The scene: measured and predicted poses of every row.
+
+
+@dataclass(frozen=True)
+class ScenePoses:
+    """What the 3-D scene draws per row, in the world (measurement) frame.
+
+    Attributes:
+        ids, splits: per row.
+        q: (N, n) joint readings.
+        measured: (N,) True where the row holds a measurement.
+        T_meas: (N, 4, 4) measured poses (NaN where not measured; for position cells only the
+            translation is meaningful).
+        T_pred: (N, 4, 4) predicted poses of the measured frame: the calibrated model when there is a
+            result, else the nominal robot placed by a closed-form base/tool fit (identity if impossible).
+        error: (N, 6) [d; delta] measured minus predicted (NaN where not measured).
+        source: which prediction, in words.
+        T_world_model: (4, 4) pose of the cell robot's model frame (its URDF base_link) for drawing the
+            nominal robot.
+        T_tool_measured: (4, 4) the measured frame in the nominal robot's tool link (closed-form fit).
+    """
+
+    ids: tuple[str, ...]
+    splits: tuple[str, ...]
+    q: Array
+    measured: npt.NDArray[np.bool_]
+    T_meas: Array
+    T_pred: Array
+    error: Array
+    source: str
+    T_world_model: Array
+    T_tool_measured: Array
+
+
+def _placement(cell: Cell) -> tuple[Array, Array, bool]:
+    """Closed-form base and tool of the nominal robot from the measured calibration rows."""
+    model = cell.robot_model()
+    rows = np.flatnonzero(cell.measured & (cell.splits_array != "candidate"))
+    if len(rows) >= 3 and cell.kind in ("pose", "position"):
+        F = model.fk(None, cell.q[rows])
+        try:
+            if cell.kind == "pose":
+                g = initial_from_poses(F, cell.Ts_world_measured()[rows])
+            else:
+                g = initial_from_positions(F, cell.positions[rows])
+            return g.T_world_base, g.T_tool_measured, True
+        except CalibrationError:
+            pass
+    return np.eye(4), np.eye(4), False
+
+
+def identified_models(cell: Cell, result: dict[str, Any]) -> tuple[KinematicModel, Array, Array]:
+    """The result's model, its identified parameters and the nominal ("before") parameters, both with the
+    measurement frame folded into BASE (so that model.fk gives world poses directly).
+
+    Raises:
+        CalibrationError: the result does not belong to this cell's robot.
+    """
+    model, _ = nominal_model(cell, str(result.get("model", "auto")))
+    entries = result.get("parameters") or []
+    names = [p.get("name") for p in entries]
+    if names != list(model.param_names):
+        raise CalibrationError("the stored identification result does not match this cell's robot; identify again")
+    params = np.array([float(p["identified_world"]) for p in entries])
+    nominal = np.asarray(result.get("nominal_world_parameters") or model.nominal, dtype=np.float64)
+    return model, params, nominal
+
+
+def scene_poses(cell: Cell, result: dict[str, Any] | None) -> ScenePoses:
+    """Measured and predicted poses of every row (see :class:`ScenePoses`)."""
+    T_world_model, T_tool, placed = _placement(cell)
+    qs = np.asarray(cell.q, dtype=np.float64)
+    source = "nominal robot, base and tool from a closed-form fit" if placed else \
+        "nominal robot (too few measured rows to place it in the measurement frame)"
+    T_pred = None
+    if result is not None:
+        try:
+            model, params, _ = identified_models(cell, result)
+            T_pred = model.fk(params, qs)
+            source = "calibrated robot"
+        except (CalibrationError, KeyError, TypeError, ValueError):
+            T_pred = None
+    if T_pred is None:
+        T_pred = T_world_model @ cell.robot_model().fk(None, qs) @ T_tool
+    measured = cell.measured.copy()
+    if cell.kind not in ("pose", "position"):  # image and points rows are not drawn as frames
+        measured[:] = False
+    N = len(cell)
+    T_meas = np.full((N, 4, 4), np.nan)
+    error = np.full((N, 6), np.nan)
+    if measured.any():
+        if cell.kind == "pose":
+            T_meas[measured] = cell.Ts_world_measured()[measured]
+            error[measured] = se3.pose_error(T_meas[measured], T_pred[measured])
+        else:
+            T_meas[measured] = T_pred[measured]
+            T_meas[measured, :3, 3] = cell.positions[measured]
+            error[measured, :3] = cell.positions[measured] - T_pred[measured, :3, 3]
+            error[measured, 3:] = 0.0
+    return ScenePoses(cell.ids, cell.splits, qs, measured, T_meas, T_pred, error, source, T_world_model, T_tool)
+
+
+def calibrated_urdf(cell: Cell, result: dict[str, Any]) -> str:
+    """URDF text of the calibrated robot: world (the measurement frame) -> base_link -> ... -> tool0."""
+    model, params, _ = identified_models(cell, result)
+    name = "".join(c if c.isalnum() or c in "-_" else "_" for c in cell.name)[:60] or "robot"
+    return urdf_from_model(model, params, name=f"{name}_calibrated")

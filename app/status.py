@@ -1,0 +1,174 @@
+"""Whether each wizard step's inputs are good enough: green, amber or red, in plain words.
+
+`step_statuses(session)` is a pure function of the session; the panels show it, the HTTP API returns
+it, and a step whose status says `can_run=False` has its run button disabled. Green: the step is done
+and its result is sound. Amber: the step can run (or has run) but something deserves attention.
+Red: the step cannot run yet (an input is missing) or its result is unusable; the text says what to do.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from app.analysis import identification_cell, pool_rows
+from app.planning import chosen_ids
+from calib.cell import joints_outside_limits
+from calib.errors import CalibrationError
+
+if TYPE_CHECKING:
+    from app.state import Session
+
+
+@dataclass(frozen=True)
+class StepStatus:
+    level: str
+    text: str
+    can_run: bool
+
+    def as_dict(self) -> dict[str, object]:
+        return {"level": self.level, "text": self.text, "can_run": self.can_run}
+
+
+def _cell_status(session: Session) -> StepStatus:
+    cell = session.cell
+    counts = {s: int(np.sum(cell.splits_array == s)) for s in ("calibration", "verification", "candidate")}
+    measured = int(np.sum(cell.measured & (cell.splits_array != "candidate")))
+    where = (f"{counts['calibration']} calibration, {counts['verification']} verification and "
+             f"{counts['candidate']} candidate rows")
+    if cell.kind == "image":
+        return StepStatus("amber", f"{where}; image measurements need the camera steps of a later version: "
+                          "steps 2 to 6 use pose or position cells", True)
+    outside = joints_outside_limits(cell)
+    if outside:
+        rid, joint, _ = outside[0]
+        return StepStatus("amber", f"{where}; {len(outside)} joint reading(s) are outside the robot's limits "
+                          f"(first: row {rid}, {joint}): check the joint units and order", True)
+    if measured == 0 and cell.truth is None:
+        return StepStatus("amber", f"{where}, none measured: plan poses, then import their measurements in step 4",
+                          True)
+    twin = " It is simulated: step 4 measures with its digital twin." if cell.truth is not None else ""
+    return StepStatus("green", f"Cell ready: {where}.{twin}", True)
+
+
+def _model_status(session: Session) -> StepStatus:
+    if session.cell.kind == "image":
+        return StepStatus("red", "image cells cannot be checked here yet", False)
+    check = session.identifiability
+    if check is None:
+        return StepStatus("amber", "Not checked yet: choose the convention and parameter subset, then press "
+                          "'Check identifiability'.", True)
+    return StepStatus(check["level"], str(check["summary"]), True)
+
+
+def _plan_status(session: Session) -> StepStatus:
+    check = session.identifiability
+    if check is None or check.get("level") == "red":
+        return StepStatus("red", "Check the model in step 2 first (the selection optimises its parameters).", False)
+    plan = session.settings("plan")
+    pool = len(pool_rows(session.cell, plan["pool"], float(plan["margin_deg"])))
+    m, t, e = int(plan["m"]), int(check["n_free"]), int(check["equations_per_row"])
+    if pool < m:
+        return StepStatus("red", f"The pool has {pool} configurations, fewer than m = {m}: lower m, relax the "
+                          "joint-limit margin, or pool the calibration rows too.", False)
+    if e * m <= t:
+        return StepStatus("red", f"m = {m} poses give {e * m} equations for {t} parameters; choose m of at least "
+                          f"{t // e + 1} (about 10 or more).", False)
+    sel = session.selection
+    if sel is None:
+        return StepStatus("amber", f"Ready: select {m} of {pool} configurations.", True)
+    before = (sel.get("before") or {}).get("value")
+    after = (sel.get("after") or {}).get("value")
+    if before is None or after is None:
+        return StepStatus("amber", f"Selected {len(chosen_ids(sel))} poses; the measures are not finite.", True)
+    better = after <= before if sel.get("measure") == "cond" else after >= before
+    text = (f"Selected {len(chosen_ids(sel))} poses by {sel.get('method')}: {sel.get('measure')} "
+            f"{before:.4g} (a random set) → {after:.4g}.")
+    return StepStatus("green" if better else "amber", text if better else text + " No better than the first "
+                      "random subset: run more iterations.", True)
+
+
+def _measure_status(session: Session) -> StepStatus:
+    sel = session.selection
+    cell = session.cell
+    if sel is None:
+        return StepStatus("red", "Select the poses to measure in step 3 first.", False)
+    index = {rid: i for i, rid in enumerate(cell.ids)}
+    ids = chosen_ids(sel)
+    rows = [index[i] for i in ids if i in index]
+    missing = [r for r in rows if not cell.measured[r]]
+    flags = session.measure.get("flags", {})
+    flagged = [i for i in ids if flags.get(i)]
+    if missing:
+        how = "acquire them from the digital twin" if cell.truth is not None else "import their measurements (CSV)"
+        return StepStatus("amber", f"{len(missing)} of the {len(rows)} selected poses are not measured yet: {how}.",
+                          True)
+    if flagged:
+        return StepStatus("amber", f"All {len(rows)} selected poses are measured; {len(flagged)} carry quality "
+                          "flags (listed below): check them before identifying.", True)
+    return StepStatus("green", f"All {len(rows)} selected poses are measured and pass the quality checks.", True)
+
+
+def _identify_status(session: Session) -> StepStatus:
+    cell = session.cell
+    check = session.identifiability
+    try:
+        data_cell, label = identification_cell(cell, session.selection, session.settings("identify")["data"])
+    except CalibrationError as exc:
+        return StepStatus("red", str(exc), False)
+    n = int(np.sum((data_cell.splits_array == "calibration") & data_cell.measured))
+    e = 6 if cell.kind == "pose" else 3
+    t = int(check["n_free"]) if check else None
+    if n == 0 or (t is not None and e * n <= t):
+        need = "" if t is None else f" ({e}m > {t} needs m >= {t // e + 1})"
+        return StepStatus("red", f"Too few measured calibration poses: {n}{need}; measure more in step 4.", False)
+    result = session.result
+    if result is None:
+        return StepStatus("amber", f"Ready: identify from {label}.", True)
+    if session.result_stale:
+        return StepStatus("amber", "The measurements changed since the last identification: identify again.", True)
+    notes = []
+    if result.get("warnings"):
+        notes.append(f"{len(result['warnings'])} warning(s)")
+    if result.get("outliers"):
+        notes.append(f"{len(result['outliers'])} outlier pose(s)")
+    cal = result.get("calibration") or {}
+    text = (f"Converged in {result.get('iterations')} iterations; calibration RMS "
+            f"{1e3 * float(cal.get('position_rms_m') or 0):.3f} mm.")
+    if notes:
+        return StepStatus("amber", text + " " + ", ".join(notes) + ": see below.", True)
+    return StepStatus("green", text, True)
+
+
+def _verify_status(session: Session) -> StepStatus:
+    result = session.result
+    if result is None:
+        return StepStatus("red", "Identify in step 5 first.", False)
+    ver = result.get("verification") or {}
+    if not ver.get("n"):
+        return StepStatus("amber", "The cell has no verification rows: only the cross-validation below judges the "
+                          "model. Add verification poses for a proper check.", True)
+    before, after = ver["before"]["position_rms_m"], ver["after"]["position_rms_m"]
+    text = (f"Verification on {ver['n']} held-out poses: position RMS {1e3 * before:.3f} mm before, "
+            f"{1e3 * after:.3f} mm after calibration.")
+    if after < before:
+        return StepStatus("green", text, True)
+    return StepStatus("amber", text + " Calibration did not improve the held-out poses: check the data and the "
+                      "parameter subset.", True)
+
+
+def _report_status(session: Session) -> StepStatus:
+    if session.result is None:
+        return StepStatus("red", "Identify in step 5 first: the report and the calibrated URDF need a result.", False)
+    return StepStatus("green", "Everything can be downloaded.", True)
+
+
+_RULES = (_cell_status, _model_status, _plan_status, _measure_status, _identify_status, _verify_status,
+          _report_status)
+
+
+def step_statuses(session: Session) -> dict[int, StepStatus]:
+    """Status of every step, 1..7."""
+    return {k + 1: rule(session) for k, rule in enumerate(_RULES)}

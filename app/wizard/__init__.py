@@ -1,0 +1,106 @@
+"""The guided calibration wizard: one panel per step, in the order of the notes' section 5.
+
+    1 Cell  ->  2 Model  ->  3 Plan poses  ->  4 Measure  ->  5 Identify  ->  6 Verify  ->  7 Report and export
+
+:class:`Wizard` builds the header (the steps with their status lights, the step buttons, the job line),
+the seven step panels (only the current one is shown) and the View panel, and forwards every session
+change to them. Everything is built on `server.gui`, so every connected browser sees the same wizard.
+"""
+
+from __future__ import annotations
+
+import html
+from typing import TYPE_CHECKING
+
+from viser import Icon
+
+from app.state import STEPS
+from app.status import step_statuses
+from app.wizard._base import LIGHT, Context, StepPanel, notify
+from app.wizard.cell import CellPanel
+from app.wizard.identify import IdentifyPanel
+from app.wizard.measure import MeasurePanel
+from app.wizard.model import ModelPanel
+from app.wizard.plan import PlanPanel
+from app.wizard.report import ReportPanel
+from app.wizard.verify import VerifyPanel
+from app.wizard.view import ViewPanel
+
+if TYPE_CHECKING:
+    import viser
+
+    from app.jobs import Outcome
+
+PANELS: tuple[type[StepPanel], ...] = (CellPanel, ModelPanel, PlanPanel, MeasurePanel, IdentifyPanel, VerifyPanel,
+                                       ReportPanel)
+ALL_TOPICS = frozenset({"init", "cell", "cell-data", "step", "settings", "settings.model", "settings.plan",
+                        "settings.identify", "identifiability", "selection", "measure", "result", "job", "message"})
+
+
+class Wizard:
+    """The header, the step panels and the View panel, following the session."""
+
+    def __init__(self, server: viser.ViserServer, ctx: Context) -> None:
+        self._server = server
+        self._ctx = ctx
+        session = ctx.session
+        gui = server.gui
+        self._title = gui.add_markdown("")
+        self._stepper = gui.add_html("")
+        self._nav = gui.add_button_group("Step", [str(i) for i in range(1, len(STEPS) + 1)])
+        self._nav.on_click(lambda e: session.set_step(int(e.target.value)))
+        self._job = gui.add_html("", visible=False)
+        self._cancel = gui.add_button("Cancel job", icon=Icon.PLAYER_STOP, color="red", visible=False)
+        self._cancel.on_click(lambda _: self._cancel_job())
+        self._statuses = step_statuses(session)
+        self._panels = [cls(server, ctx) for cls in PANELS]
+        self._view = ViewPanel(server, ctx)
+        ctx.select_pose = self._view.select
+        session.subscribe(self.refresh)
+        ctx.jobs.on_finish(self._finished)
+        self.refresh(ALL_TOPICS)
+
+    def refresh(self, topics: frozenset[str]) -> None:
+        session = self._ctx.session
+        job = session.job
+        running = job.running
+        self._cancel.visible = running
+        self._job.visible = bool(job.name) and (running or job.state in ("failed", "interrupted", "cancelled"))
+        if self._job.visible:
+            color = {"running": "#1c7ed6", "failed": "#e03131", "interrupted": "#e8890c"}.get(job.state, "#495057")
+            pct = f" {100 * job.fraction:.0f} %" if running else ""
+            self._job.content = (f'<div style="font-size:0.8rem;color:{color};margin:2px 0">Job <b>'
+                                 f"{html.escape(job.name)}</b>: {html.escape(job.state)}{pct}: "
+                                 f"{html.escape(job.message)}</div>")
+        if topics == {"job-progress"}:  # progress ticks: only the current step's bars
+            k = session.step
+            self._panels[k - 1].update(topics, self._statuses[k])
+            return
+        self._statuses = statuses = step_statuses(session)
+        step = session.step
+        cell = session.cell
+        self._title.content = f"**robocal** · {html.escape(cell.name)}"
+        rows = []
+        for k, name in enumerate(STEPS, start=1):
+            dot = LIGHT[statuses[k].level][0]
+            weight = "700" if k == step else "400"
+            rows.append(f'<div style="display:flex;align-items:center;gap:6px;font-weight:{weight};'
+                        f'{"background:#e7f5ff;border-radius:4px;" if k == step else ""}padding:1px 4px">'
+                        f'<span style="width:10px;height:10px;border-radius:50%;background:{dot};flex:none"></span>'
+                        f"{k}. {html.escape(name)}</div>")
+        self._stepper.content = f'<div style="font-size:0.8rem;line-height:1.45">{"".join(rows)}</div>'
+        for k, panel in enumerate(self._panels, start=1):
+            panel.visible = k == step
+            panel.refresh(topics, statuses[k])
+        self._view.refresh(topics)
+
+    def _cancel_job(self) -> None:
+        self._ctx.jobs.cancel()
+
+    def _finished(self, outcome: Outcome) -> None:
+        if outcome.name == "export" and outcome.state == "done":
+            return  # the browser shows the received file itself
+        level = {"done": "info", "cancelled": "warning", "failed": "error"}.get(outcome.state, "info")
+        title = f"Step {outcome.step}: {STEPS[outcome.step - 1]}"
+        notify(self._server, title, outcome.message, level=level)
+

@@ -1,0 +1,190 @@
+"""What every wizard step panel shares: its folder, the status light, the message, guarded callbacks.
+
+A panel takes `(server, ctx)`, builds its widgets inside its own folder in `build()`, keeps the handles
+private, and updates them in `update(topics, status)` when the session changes. Callbacks stay thin:
+read the handles, call a calib/app function (long ones through `ctx.jobs`), and let the session tell
+every panel what changed. A callback never raises into viser: :meth:`StepPanel.guarded` turns a
+:class:`calib.errors.CalibrationError` into the step's message and a notification, and anything else
+into an "internal error" message (with the traceback in the server log only).
+"""
+
+from __future__ import annotations
+
+import html
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, ClassVar, Literal
+
+from app.jobs import JobBusy, JobContext, JobRunner
+from app.status import StepStatus
+from calib.errors import CalibrationError
+
+if TYPE_CHECKING:
+    import viser
+
+    from app.scene import SceneView
+    from app.state import Session
+
+log = logging.getLogger(__name__)
+
+LIGHT = {"green": ("#2f9e44", "#ebfbee"), "amber": ("#e8890c", "#fff4e6"), "red": ("#e03131", "#fff5f5")}
+LEVEL_WORDS = {"green": "good", "amber": "attention", "red": "cannot run yet"}
+
+
+def light_html(level: str, text: str) -> str:
+    """A coloured status light with its text (plain words), as HTML for viser's add_html."""
+    dot, background = LIGHT.get(level, ("#868e96", "#f1f3f5"))
+    return (f'<div class="robocal-status robocal-{level}" style="display:flex;gap:8px;align-items:flex-start;'
+            f'padding:6px 8px;margin:2px 0 6px 0;border-radius:6px;background:{background};font-size:0.82rem;'
+            f'line-height:1.35;color:#212529"><span style="flex:none;width:12px;height:12px;border-radius:50%;'
+            f'margin-top:2px;background:{dot}" title="{LEVEL_WORDS.get(level, level)}"></span>'
+            f'<span><b>{LEVEL_WORDS.get(level, level).capitalize()}.</b> {html.escape(text)}</span></div>')
+
+
+def notify(server: viser.ViserServer, title: str, body: str, *, level: str = "info",
+           client: viser.ClientHandle | None = None) -> None:
+    """A notification for one client, or for every connected client (the session is shared)."""
+    color: Literal["red", "yellow", "blue"] = "red" if level == "error" else "yellow" if level == "warning" else "blue"
+    clients = [client] if client is not None else list(server.get_clients().values())
+    for c in clients:
+        try:
+            c.add_notification(title, body, auto_close_seconds=None if level == "error" else 4.0, color=color)
+        except Exception:  # a client that just disconnected
+            log.debug("notification to a client failed", exc_info=True)
+
+
+@dataclass
+class Context:
+    """What the panels share: the session, the job runner and the 3-D scene."""
+
+    session: Session
+    jobs: JobRunner
+    scene: SceneView
+    api_url: str = ""  # http://host:port of the HTTP API
+    api_query: str = ""  # "?token=..." when a token is required
+    scene_html: Callable[[], str] | None = None
+    select_pose: Callable[[int], None] = lambda row: None  # drives the robot there (set by the wizard)
+
+
+class StepPanel:
+    """Base class of the wizard's step panels (one per step, in the notes' order)."""
+
+    step: ClassVar[int]
+    title: ClassVar[str]
+
+    def __init__(self, server: viser.ViserServer, ctx: Context) -> None:
+        self._server = server
+        self._ctx = ctx
+        self._session = ctx.session
+        self._run_buttons: list[Any] = []
+        self._folder = server.gui.add_folder(f"{self.step}. {self.title}", visible=False)
+        with self._folder:
+            self._light = server.gui.add_html(light_html("amber", "..."))
+            self._message = server.gui.add_markdown("", visible=False)
+            self.build()
+
+    # To be provided by each step.
+    def build(self) -> None:
+        raise NotImplementedError
+
+    def update(self, topics: frozenset[str], status: StepStatus) -> None:
+        """Bring the widgets up to date with the session (topics name what changed)."""
+
+    # ------------------------------------------------------------------------------------------
+
+    @property
+    def visible(self) -> bool:
+        return self._folder.visible
+
+    @visible.setter
+    def visible(self, value: bool) -> None:
+        self._folder.visible = value
+
+    def refresh(self, topics: frozenset[str], status: StepStatus) -> None:
+        self._light.content = light_html(status.level, status.text)
+        msg = self._session.message(self.step)
+        if msg is None or msg.level == "info":  # successes are notifications; the light says the rest
+            self._message.visible = False
+        else:
+            prefix = {"error": "**Problem:** ", "warning": "**Note:** "}.get(msg.level, "")
+            self._message.content = prefix + msg.text
+            self._message.visible = True
+        busy = self._ctx.jobs.busy
+        for button in self._run_buttons:
+            button.disabled = busy or not status.can_run
+        self.update(topics, status)
+
+    def run_button(self, label: str, **kwargs: Any) -> Any:
+        """A button that runs the step: disabled while its inputs are missing or a job runs."""
+        button = self._server.gui.add_button(label, **kwargs)
+        self._run_buttons.append(button)
+        return button
+
+    def guarded(self, fn: Callable[[Any], None]) -> Callable[[Any], None]:
+        """`fn` as a viser callback that reports failures in words and never raises."""
+
+        def callback(event: Any) -> None:
+            client = getattr(event, "client", None)
+            try:
+                fn(event)
+            except (CalibrationError, JobBusy) as exc:
+                self._session.set_message(self.step, "error", str(exc))
+                notify(self._server, f"Step {self.step}: {self.title}", str(exc), level="error", client=client)
+            except Exception as exc:
+                log.exception("step %d callback failed", self.step)
+                text = (f"internal error ({type(exc).__name__}: {exc}); the session is unchanged. Please report "
+                        "this with the server log.")
+                self._session.set_message(self.step, "error", text)
+                notify(self._server, f"Step {self.step}: {self.title}", text, level="error", client=client)
+
+        return callback
+
+    def start_job(self, name: str, work: Callable[[JobContext], Any], on_done: Callable[[Any], str],
+                  label: str) -> JobContext:
+        """Run `work` as a job of this step (see JobRunner.start); clears the step's old message."""
+        self._session.clear_message(self.step)
+        return self._ctx.jobs.start(name, work, step=self.step, on_done=on_done, label=label)
+
+
+class LazyPlotly:
+    """A plotly chart in a panel, created only when it first has a figure: plotly.js (3 MB) then reaches the
+    browsers only once a step has something to plot, which keeps the first page load light.
+
+    Build it inside the panel's folder (it keeps that folder and its place in the order).
+    """
+
+    def __init__(self, server: viser.ViserServer, container: Any, *, aspect: float) -> None:
+        self._server = server
+        self._container = container
+        self._aspect = aspect
+        self._place = server.gui.add_markdown("", visible=False)  # holds the chart's place in the panel
+        self._handle: Any = None
+
+    def show(self, fig: Any | None) -> None:
+        """Draw `fig` (a plotly Figure), or hide the chart when None."""
+        if fig is None:
+            if self._handle is not None:
+                self._handle.visible = False
+            return
+        if self._handle is None:
+            with self._container:
+                self._handle = self._server.gui.add_plotly(fig, aspect=self._aspect, order=self._place.order)
+        else:
+            self._handle.figure = fig
+            self._handle.visible = True
+
+
+def figure(spec: dict[str, Any] | None, *, title: str = "", height: int = 260) -> Any:
+    """A report figure (calib.report's plotly specs, sized for A4) re-laid out for the GUI panel's width,
+    with a title short enough for it."""
+    import plotly.graph_objects as go
+
+    fig = go.Figure(spec) if spec is not None else go.Figure()
+    fig.update_layout(width=None, height=height, autosize=True, font={"size": 10},
+                      margin={"l": 48, "r": 12, "t": 58, "b": 36},
+                      title={"text": title, "font": {"size": 12}, "x": 0.01, "xanchor": "left", "y": 0.98,
+                             "yanchor": "top"},
+                      legend={"font": {"size": 9}, "orientation": "h", "x": 0.0, "xanchor": "left", "y": 1.01,
+                              "yanchor": "bottom"})
+    return fig

@@ -1,0 +1,140 @@
+"""Step 5, Identify: run calib.identify.calibrate_cell in a job (progress, cancel), then the convergence
+report, the parameter table (nominal, identified, delta, std) and the correlation warnings."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from viser import Icon
+
+from app.analysis import identification_cell
+from app.status import StepStatus
+from app.wizard._base import LazyPlotly, StepPanel, figure
+from calib.identify import LOSSES, calibrate_cell, run_to_json
+from calib.report._format import deg, display_unit, in_unit, mm, sig  # the report's display formatters
+from calib.report._plots import cost_figure
+
+DATA_LABELS = {"auto": "selected poses if measured, else all", "selection": "selected poses only",
+               "all": "all measured calibration rows"}
+#: Solver stages of calibrate_cell, and the share of the progress bar each takes.
+STAGES = {"before": (0.0, 0.15), "after": (0.15, 0.6)}
+
+
+class IdentifyPanel(StepPanel):
+    step = 5
+    title = "Identify"
+
+    def build(self) -> None:
+        gui = self._server.gui
+        settings = self._session.settings("identify")
+        self._data = gui.add_dropdown("Data", list(DATA_LABELS), initial_value=settings["data"],
+                                      hint="; ".join(f"{k}: {v}" for k, v in DATA_LABELS.items()))
+        self._loss = gui.add_dropdown("Loss", list(LOSSES), initial_value=settings["loss"],
+                                      hint="linear: Levenberg-Marquardt; the others are robust losses (trf)")
+        self._data.on_update(self.guarded(self._changed))
+        self._loss.on_update(self.guarded(self._changed))
+        run = self.run_button("Identify", icon=Icon.PLAYER_PLAY)
+        run.on_click(self.guarded(self._run))
+        self._cancel = gui.add_button("Cancel identification", icon=Icon.PLAYER_STOP, color="red", visible=False)
+        self._cancel.on_click(self.guarded(lambda _: self._cancel_job()))
+        self._progress = gui.add_progress_bar(0.0, visible=False, animated=True)
+        self._convergence = gui.add_markdown("")
+        self._cost = LazyPlotly(self._server, self._folder, aspect=1.8)
+        self._warnings = gui.add_markdown("")
+        with gui.add_folder("Parameters", expand_by_default=True):
+            self._table = gui.add_markdown("")
+
+    def _changed(self, _: Any) -> None:
+        self._session.update_settings("identify", data=self._data.value, loss=self._loss.value)
+
+    def _run(self, _: Any) -> None:
+        session = self._session
+        model = session.settings("model")
+        settings = session.settings("identify")
+        data_cell, label = identification_cell(session.cell, session.selection, settings["data"])
+        cell_path = str(session.cell_dir)
+
+        def work(ctx: Any) -> dict[str, Any]:
+            def progress(stage: str, p: Any) -> None:
+                if stage.startswith("cv:"):
+                    frac = 0.6 + 0.4 * p.iteration / max(p.max_iterations, 1)
+                    ctx.progress(frac, f"cross-validation of {stage[3:]}: fold {p.iteration} of {p.max_iterations}")
+                    return
+                lo, width = STAGES.get(stage, (0.0, 0.6))
+                ctx.progress(lo + width * min(p.iteration / 12.0, 1.0),
+                             f"{stage} fit: iteration {p.iteration}, cost {p.cost:.4g}")
+
+            ctx.progress(0.0, f"identifying from {label}", force=True)
+            run = calibrate_cell(data_cell, convention=model["convention"], subset=model["subset"],
+                                 loss=settings["loss"], progress=progress, cancel=ctx.cancel)
+            result = run_to_json(run, cell_path=cell_path)
+            result["data"] = {"label": label, "calibration_ids": list(run.after.calibration_ids)}
+            return result
+
+        def done(result: dict[str, Any]) -> str:
+            session.set_result(result)
+            ver = result.get("verification") or {}
+            text = f"identified from {label}: converged in {result['iterations']} iterations"
+            if ver.get("n"):
+                text += (f"; verification RMS {mm(ver['before']['position_rms_m'])} mm before, "
+                         f"{mm(ver['after']['position_rms_m'])} mm after")
+            return text
+
+        self.start_job("identify", work, done, "identification")
+
+    def _cancel_job(self) -> None:
+        self._ctx.jobs.cancel()
+
+    def update(self, topics: frozenset[str], status: StepStatus) -> None:
+        job = self._session.job
+        running = job.running and job.name == "identify"
+        self._cancel.visible = running
+        self._progress.visible = running
+        if running:
+            self._progress.value = round(100 * job.fraction, 1)
+        if topics & {"settings.identify", "init"}:
+            settings = self._session.settings("identify")
+            if self._data.value != settings["data"]:
+                self._data.value = settings["data"]
+            if self._loss.value != settings["loss"]:
+                self._loss.value = settings["loss"]
+        if not topics & {"result", "cell", "init"}:
+            return
+        result = self._session.result
+        if result is None:
+            self._convergence.content = "No identification yet."
+            self._warnings.content = ""
+            self._table.content = ""
+            self._cost.show(None)
+            return
+        conv = result.get("convergence") or {}
+        cal = result.get("calibration") or {}
+        before = cal.get("before") or {}
+        obs = result.get("observability") or {}
+        data = (result.get("data") or {}).get("label", f"{cal.get('n')} calibration poses")
+        self._convergence.content = (
+            f"**{str(result.get('model', '')).upper()}**, subset *{result.get('subset')}*, loss {result.get('loss')}, "
+            f"from {data}.\n\n"
+            f"{'Converged' if result.get('converged') else 'Did not converge'} in **{result.get('iterations')}** "
+            f"iterations ({conv.get('method')}: {conv.get('reason')}).\n\n"
+            f"Calibration RMS: position {mm(before.get('position_rms_m'))} → **{mm(cal.get('position_rms_m'))} mm**, "
+            f"orientation {deg(before.get('orientation_rms_rad'))} → **{deg(cal.get('orientation_rms_rad'))}°** "
+            f"(nominal with base and tool fitted → identified). Rank {obs.get('rank')} of {obs.get('n_parameters')}, "
+            f"cond {sig(obs.get('cond'))}.")
+        spec = cost_figure(conv.get("cost_history") or [])
+        self._cost.show(None if spec is None else figure(spec, title="Convergence: cost per iteration", height=190))
+        notes = [f"- {w}" for w in result.get("warnings", [])]
+        notes += [f"- outlier pose **{o['id']}**: chi² {o['chi2']:.1f} > {o['threshold']:.1f}; check it"
+                  for o in result.get("outliers", [])]
+        self._warnings.content = ("**Warnings**\n\n" + "\n".join(notes)) if notes else "No correlation warnings."
+        rows = ["| parameter | nominal | identified | Δ | std |", "|---|---:|---:|---:|---:|"]
+        for p in result.get("parameters", []):
+            unit = p.get("unit", "")
+            name = f"{p['name']} ({display_unit(unit)})" if display_unit(unit) else p["name"]
+            if not p.get("free"):
+                name = f"<span style='color:#868e96'>{name}</span>"
+            rows.append(f"| {name} | {in_unit(p.get('nominal'), unit)} | {in_unit(p.get('identified'), unit)} | "
+                        f"{in_unit(p.get('delta'), unit)} | {in_unit(p.get('std'), unit)} |")
+        self._table.content = ("Identified in the aligned measurement frame; grey rows are held at their start "
+                               "value (std –).\n\n" + "\n".join(rows))
+

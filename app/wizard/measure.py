@@ -1,0 +1,110 @@
+"""Step 4, Measure: acquire the selected poses from the digital twin (simulated cells) or import the
+measurements (a measurements.csv for the cell); per-pose quality flags."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from viser import Icon
+
+from app import cellio
+from app.analysis import acquire_from_twin, quality_flags
+from app.planning import chosen_ids
+from app.state import now_iso
+from app.status import StepStatus
+from app.wizard._base import StepPanel
+from calib.errors import CalibrationError
+
+
+class MeasurePanel(StepPanel):
+    step = 4
+    title = "Measure"
+
+    def build(self) -> None:
+        gui = self._server.gui
+        self._plan = gui.add_markdown("")
+        self._acquire = self.run_button("Acquire from digital twin", icon=Icon.TARGET,
+                                        hint="measure the selected poses with the simulated cell's truth.json")
+        self._acquire.on_click(self.guarded(self._acquire_twin))
+        self._import = gui.add_upload_button("Import measurements (CSV)", icon=Icon.FILE_SPREADSHEET,
+                                             mime_type=".csv,text/csv",
+                                             hint="a measurements.csv for this cell: the same ids and joints, with "
+                                                  "x, y, z (and qw, qx, qy, qz) filled in for the measured rows")
+        self._import.on_upload(self.guarded(self._import_csv))
+        self._flags = gui.add_markdown("")
+
+    def _selected_ids(self) -> list[str]:
+        sel = self._session.selection
+        if sel is None:
+            raise CalibrationError("select the poses to measure in step 3 first")
+        return chosen_ids(sel)
+
+    def _acquire_twin(self, _: Any) -> None:
+        session = self._session
+        ids = self._selected_ids()
+        cell = session.cell
+        seed = int(session.settings("plan")["seed"]) + 7919 * (1 + len(session.measure.get("log", [])))
+
+        def work(ctx: Any) -> tuple[Any, list[str], dict[str, list[str]]]:
+            ctx.progress(0.2, f"measuring {len(ids)} poses with the digital twin", force=True)
+            new, done = acquire_from_twin(cell, ids, np.random.default_rng(seed))
+            ctx.progress(0.7, "checking the measurements", force=True)
+            return new, done, quality_flags(new, ids)
+
+        def done(out: tuple[Any, list[str], dict[str, list[str]]]) -> str:
+            new, measured, flags = out
+            log = [*session.measure.get("log", []), {"time": now_iso(), "source": "digital twin", "seed": seed,
+                                                     "ids": measured}]
+            session.set_cell_measured(new, {"flags": flags, "log": log, "source": "digital twin"})
+            flagged = sum(1 for f in flags.values() if f)
+            return (f"measured {len(measured)} poses with the digital twin ({len(ids) - len(measured)} were measured "
+                    f"already); {flagged} carry quality flags")
+
+        self.start_job("measure", work, done, "acquisition")
+
+    def _import_csv(self, _: Any) -> None:
+        session = self._session
+        upload = self._import.value
+        cell = session.cell
+
+        def work(ctx: Any) -> Any:
+            ctx.progress(0.3, f"reading {upload.name}", force=True)
+            new = cellio.import_measurements(cell, upload.name or "the CSV", upload.content)
+            sel = session.selection
+            ids = chosen_ids(sel) if sel else [new.ids[i] for i in np.flatnonzero(new.measured)]
+            return new, quality_flags(new, ids)
+
+        def done(out: Any) -> str:
+            new, flags = out
+            log = [*session.measure.get("log", []), {"time": now_iso(), "source": upload.name, "rows": len(new)}]
+            session.set_cell_measured(new, {"flags": flags, "log": log, "source": upload.name})
+            return f"imported {upload.name}: {int(np.sum(new.measured))} measured rows"
+
+        self.start_job("measure", work, done, "the measurement import")
+
+    def update(self, topics: frozenset[str], status: StepStatus) -> None:
+        cell = self._session.cell
+        self._acquire.visible = cell.truth is not None
+        if not topics & {"selection", "cell", "cell-data", "measure", "init"}:
+            return
+        sel = self._session.selection
+        if sel is None:
+            self._plan.content = "Nothing to measure yet: select poses in step 3."
+            self._flags.content = ""
+            return
+        index = {rid: i for i, rid in enumerate(cell.ids)}
+        ids = [i for i in chosen_ids(sel) if i in index]
+        measured = [i for i in ids if cell.measured[index[i]]]
+        how = ("the digital twin (truth.json) measures them with the cell's simulated noise" if cell.truth is not None
+               else "measure them on the robot, then import the CSV")
+        self._plan.content = f"**{len(measured)} of {len(ids)}** selected poses measured; {how}."
+        flags = self._session.measure.get("flags", {})
+        rows = []
+        for rid in ids:
+            f = flags.get(rid)
+            if f is None:
+                f = ["not measured yet"] if not cell.measured[index[rid]] else []
+            mark = "ok" if not f else "⚠ " + "; ".join(f)
+            rows.append(f"| {rid} | {mark} |")
+        self._flags.content = "| pose | quality |\n|---|---|\n" + "\n".join(rows)

@@ -1,0 +1,109 @@
+"""Step 2, Model: convention and parameter subset, and the identifiability check before measuring."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from viser import Icon
+
+from app.analysis import identifiability_check
+from app.status import StepStatus
+from app.wizard._base import LazyPlotly, StepPanel, figure
+from calib.identify import SUBSETS
+from calib.models import CONVENTIONS
+from calib.report._format import sig  # the report's display formatters
+from calib.report._plots import spectrum_figure
+
+CONVENTION_LABELS = {"auto": "auto (CPC, else URDF)", "cpc": "CPC", "mcpc": "MCPC", "hayati": "Hayati (modified D-H)",
+                     "dh": "D-H", "urdf": "URDF joint origins"}
+SUBSET_HINT = ("complete: every independent parameter; offsets-lengths: joint offsets and link lengths plus base "
+               "and tool; base-tool: only the base and tool frames (what any controller accepts); custom: "
+               "comma-separated parameter names")
+
+
+class ModelPanel(StepPanel):
+    step = 2
+    title = "Model"
+
+    def build(self) -> None:
+        gui = self._server.gui
+        settings = self._session.settings("model")
+        conventions = ["auto", *[c for c in CONVENTIONS if c in CONVENTION_LABELS]]
+        self._convention = gui.add_dropdown("Convention", conventions, initial_value=settings["convention"]
+                                            if settings["convention"] in conventions else "auto",
+                                            hint="; ".join(f"{k}: {v}" for k, v in CONVENTION_LABELS.items()))
+        subset = settings["subset"]
+        preset = subset if subset in SUBSETS else "custom"
+        self._subset = gui.add_dropdown("Parameters", [*SUBSETS, "custom"], initial_value=preset, hint=SUBSET_HINT)
+        self._custom = gui.add_text("Custom names", subset if preset == "custom" else "", visible=preset == "custom",
+                                    hint="comma-separated, e.g. base.x, link2.lx, tool.lz")
+        self._convention.on_update(self.guarded(self._changed))
+        self._subset.on_update(self.guarded(self._changed))
+        self._custom.on_update(self.guarded(self._changed))
+        check = self.run_button("Check identifiability", icon=Icon.ZOOM_CHECK)
+        check.on_click(self.guarded(self._check))
+        self._report = gui.add_markdown("")
+        self._plot = LazyPlotly(self._server, self._folder, aspect=1.6)
+
+    def _changed(self, _: Any) -> None:
+        custom = self._subset.value == "custom"
+        self._custom.visible = custom
+        subset = self._custom.value.strip() if custom else self._subset.value
+        if custom and not subset:
+            return
+        self._session.update_settings("model", convention=self._convention.value, subset=subset)
+
+    def _check(self, _: Any) -> None:
+        settings = self._session.settings("model")
+        cell = self._session.cell
+        session = self._session
+
+        def work(ctx: Any) -> dict[str, Any]:
+            ctx.progress(0.1, "building the identification Jacobian", force=True)
+            return identifiability_check(cell, settings["convention"], settings["subset"])
+
+        def done(check: dict[str, Any]) -> str:
+            session.set_identifiability(check)
+            return f"identifiability checked: {check['summary']}"
+
+        self.start_job("check", work, done, "the identifiability check")
+
+    def update(self, topics: frozenset[str], status: StepStatus) -> None:
+        if topics & {"settings.model", "cell", "init"}:
+            settings = self._session.settings("model")
+            if self._convention.value != settings["convention"]:
+                self._convention.value = settings["convention"]
+            preset = settings["subset"] if settings["subset"] in SUBSETS else "custom"
+            if self._subset.value != preset:
+                self._subset.value = preset
+        if not topics & {"identifiability", "cell", "init", "settings.model"}:
+            return
+        check = self._session.identifiability
+        if check is None:
+            self._report.content = ("The check samples the cell's configurations (candidates included; nothing "
+                                    "needs to be measured yet) and runs the SVD rank test of the identification "
+                                    "Jacobian at the nominal robot.")
+            self._plot.show(None)
+            return
+        held = [f"- `{n}`: {why}" for n, why in check["held_numerically"].items()]
+        reasons = set(check["held_numerically"].values())
+        unobs = [f"- {u}" for u in check["unobservable"] if u not in reasons]
+        rule = ", ".join(check["held_by_rule"]) or "none"
+        lines = [
+            f"**{check['convention'].upper()}**, subset *{check['subset']}*: bound 4N − 2P + 6 = **{check['bound']}** "
+            f"(N = {check['n_joints']}, P = {check['n_prismatic']}).",
+            f"SVD rank test on {check['configurations']} configurations: rank **{check['rank']}** of "
+            f"**{check['n_free']}** identified parameters; cond {sig(check['cond'])}, O1 {sig(check['O1'])} "
+            f"(unit column scaling). At least **{check['min_poses']}** poses are needed.",
+            f"Held by the convention's rule ({len(check['held_by_rule'])}): {rule}.",
+        ]
+        if held:
+            lines.append("**Not separately observable (held at nominal):**\n" + "\n".join(held))
+        if unobs:
+            lines.append("**Unobservable combinations:**\n" + "\n".join(unobs))
+        for note in check.get("notes", []):
+            lines.append(f"*{note}*")
+        self._report.content = "\n\n".join(lines)
+        spec = spectrum_figure(check["singular_values"], scaling="unit", rank=check["rank"])
+        self._plot.show(None if spec is None else figure(spec, title="Singular values (unit column scaling)",
+                                                         height=220))

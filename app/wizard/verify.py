@@ -1,0 +1,104 @@
+"""Step 6, Verify: per-pose error bar chart and histogram of the held-out poses, per-axis before/after
+table, cross-validation for small data sets; picking a pose drives the robot there."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from viser import Icon
+
+from app.status import StepStatus
+from app.wizard._base import LazyPlotly, StepPanel, figure
+from calib.report._format import deg, mm  # the report's display formatters
+from calib.report._plots import histogram_figure, per_pose_figure
+
+AXES = (("x", "mm"), ("y", "mm"), ("z", "mm"), ("alpha", "deg"), ("beta", "deg"), ("gamma", "deg"))
+NONE = "(none)"
+
+
+class VerifyPanel(StepPanel):
+    step = 6
+    title = "Verify"
+
+    def build(self) -> None:
+        gui = self._server.gui
+        self._summary = gui.add_markdown("")
+        self._pose = gui.add_dropdown("Show pose", [NONE], initial_value=NONE,
+                                      hint="drive the robot to a verification pose and show its errors")
+        self._pose.on_update(self.guarded(self._show))
+        worst = gui.add_button("Show worst pose", icon=Icon.TARGET)
+        worst.on_click(self.guarded(self._show_worst))
+        self._per_pose = LazyPlotly(self._server, self._folder, aspect=1.1)
+        self._histogram = LazyPlotly(self._server, self._folder, aspect=1.5)
+        self._axes = gui.add_markdown("")
+        self._cv = gui.add_markdown("")
+
+    def _after(self) -> list[dict[str, Any]]:
+        result = self._session.result or {}
+        return list(((result.get("verification") or {}).get("per_pose") or {}).get("after") or [])
+
+    def _show(self, _: Any) -> None:
+        rid = self._pose.value
+        if rid == NONE:
+            return
+        cell = self._session.cell
+        if rid in cell.ids:
+            self._ctx.select_pose(cell.ids.index(rid))
+
+    def _show_worst(self, _: Any) -> None:
+        after = self._after()
+        if not after:
+            return
+        worst = max(after, key=lambda r: r.get("position_m") or 0.0)
+        self._pose.value = worst["id"]  # fires _show
+
+    def update(self, topics: frozenset[str], status: StepStatus) -> None:
+        if not topics & {"result", "cell", "init"}:
+            return
+        result = self._session.result
+        ver = (result or {}).get("verification") or {}
+        per_pose = ver.get("per_pose") or {}
+        after, before = per_pose.get("after") or [], per_pose.get("before") or []
+        self._pose.options = [NONE, *[r["id"] for r in after]]
+        if result is None or not ver.get("n"):
+            self._summary.content = "No verification yet." if result is None else \
+                "No verification rows in this cell: see the cross-validation below."
+            self._per_pose.show(None)
+            self._histogram.show(None)
+            self._axes.content = ""
+        else:
+            b, a = ver["before"], ver["after"]
+            self._summary.content = (
+                f"Forward verification on **{ver['n']}** held-out poses, nominal (base and tool fitted) vs "
+                f"calibrated:\n\n| | before | after |\n|---|---:|---:|\n"
+                f"| position RMS (mm) | {mm(b['position_rms_m'])} | **{mm(a['position_rms_m'])}** |\n"
+                f"| position max (mm) | {mm(b['position_max_m'])} | {mm(a['position_max_m'])} |\n"
+                f"| orientation RMS (deg) | {deg(b.get('orientation_rms_rad'))} | "
+                f"**{deg(a.get('orientation_rms_rad'))}** |\n"
+                f"| orientation max (deg) | {deg(b.get('orientation_max_rad'))} | "
+                f"{deg(a.get('orientation_max_rad'))} |")
+            self._per_pose.show(figure(per_pose_figure(before, after), title="Error of each verification pose",
+                                       height=300))
+            spec = histogram_figure(before, after)
+            self._histogram.show(None if spec is None else figure(spec, title="Distribution of |d|", height=220))
+            rows = ["| axis | mean before | mean after | max before | max after |", "|---|---:|---:|---:|---:|"]
+            pb, pa = b.get("per_axis") or {}, a.get("per_axis") or {}
+            for axis, unit in AXES:
+                if axis not in pa:
+                    continue
+                fmt = mm if unit == "mm" else deg
+                rows.append(f"| {axis} ({unit}) | {fmt(pb[axis]['mean_abs'])} | {fmt(pa[axis]['mean_abs'])} | "
+                            f"{fmt(pb[axis]['max_abs'])} | {fmt(pa[axis]['max_abs'])} |")
+            self._axes.content = "**Per axis** (|error|; ZYX angles α, β, γ):\n\n" + "\n".join(rows)
+        cv = (result or {}).get("cross_validation")
+        if not cv:
+            self._cv.content = ""
+            return
+        rows = ["| subset | parameters | held-out RMS (mm) | in-sample RMS (mm) |", "|---|---:|---:|---:|"]
+        for r in cv.get("results", []):
+            rows.append(f"| {r['subset']} | {r['n_parameters']} | {mm(r['held_out']['position_rms_m'])} | "
+                        f"{mm(r['in_sample']['position_rms_m'])} |")
+        flags = "".join(f"\n- {f}" for f in cv.get("overfitting", []))
+        self._cv.content = ("**Cross-validation** (leave-one-out on the calibration poses, small data set):\n\n"
+                            + "\n".join(rows) + f"\n\nRecommended: **{cv.get('recommended')}** ({cv.get('reason')})."
+                            + flags)

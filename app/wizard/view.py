@@ -1,0 +1,114 @@
+"""The View panel (beside the steps, always shown): what the 3-D scene draws, and the pose picker.
+
+Selecting a pose (from the list, the slider, a click on a measured frame in the scene, or step 6's
+chart list) drives the robot to that configuration and shows that pose's errors.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from app.wizard._base import Context
+from calib.report._format import deg, mm  # the report's display formatters
+
+if TYPE_CHECKING:
+    import viser
+
+NONE = "(none)"
+LAYERS = {"nominal": "Nominal robot (ghost)", "calibrated": "Calibrated robot", "measured": "Measured frames",
+          "predicted": "Predicted frames", "residuals": "Residual lines", "candidates": "Candidates"}
+
+
+class ViewPanel:
+    """Layer switches, the residual scale, the pose list and slider, and the selected pose's errors."""
+
+    def __init__(self, server: viser.ViserServer, ctx: Context) -> None:
+        self._server = server
+        self._ctx = ctx
+        self._syncing = False
+        gui = server.gui
+        with gui.add_folder("View", expand_by_default=True):
+            self._pose = gui.add_dropdown("Pose", [NONE, *self._labels()], initial_value=NONE,
+                                          hint="drive the robot to this row's configuration")
+            self._slider = gui.add_slider("Pose #", min=0, max=1, step=1, initial_value=0)
+            self._info = gui.add_markdown("")
+            scale = float(ctx.session.settings("view")["residual_scale"])
+            self._scale = gui.add_slider("Residual scale", min=1.0, max=1000.0, step=1.0, initial_value=scale,
+                                         hint="residual lines are drawn this many times their length")
+            self._scale.on_update(lambda _: self._set_scale())
+            with gui.add_folder("Layers", expand_by_default=False):
+                for layer, label in LAYERS.items():
+                    box = gui.add_checkbox(label, True)
+                    box.on_update(lambda e, layer=layer: ctx.scene.set_visible(layer, bool(e.target.value)))
+            self._legend = gui.add_markdown("")
+        self._pose.on_update(lambda _: self._picked_from_list())
+        self._slider.on_update(lambda _: self._picked_from_slider())
+        ctx.scene.on_pose(self.select)
+
+    def refresh(self, topics: frozenset[str]) -> None:
+        if not topics & {"cell", "cell-data", "result", "selection", "init"}:
+            return
+        labels = self._labels()
+        self._syncing = True
+        try:
+            self._pose.options = [NONE, *labels]
+            self._slider.max = max(len(labels) - 1, 1)
+        finally:
+            self._syncing = False
+        self._legend.content = self._ctx.scene.legend()
+        row = self._ctx.scene.current
+        if row is not None:
+            self.select(row)
+
+    def _labels(self) -> list[str]:
+        cell = self._ctx.session.cell
+        return [f"{rid} ({split})" for rid, split in zip(cell.ids, cell.splits, strict=True)]
+
+    def select(self, row: int) -> None:
+        """Show row `row` in the scene and in the list, slider and error text."""
+        cell = self._ctx.session.cell
+        if not 0 <= row < len(cell):
+            return
+        self._syncing = True
+        try:
+            self._pose.value = f"{cell.ids[row]} ({cell.splits[row]})"
+            self._slider.value = row
+        finally:
+            self._syncing = False
+        self._ctx.scene.show_pose(row)
+        self._info.content = self._describe(row)
+
+    def _picked_from_list(self) -> None:
+        if self._syncing:
+            return
+        value = self._pose.value
+        labels = self._pose.options
+        if value in labels[1:]:
+            self.select(list(labels).index(value) - 1)
+
+    def _picked_from_slider(self) -> None:
+        if not self._syncing:
+            self.select(int(self._slider.value))
+
+    def _set_scale(self) -> None:
+        scale = float(self._scale.value)
+        self._ctx.scene.set_residual_scale(scale)
+        self._ctx.session.update_settings("view", residual_scale=scale)
+
+    def _describe(self, row: int) -> str:
+        sp = self._ctx.scene.poses
+        cell = self._ctx.session.cell
+        joints = ", ".join(f"{np.rad2deg(q):.1f}°" if k == "revolute" else f"{1e3 * q:.1f} mm"
+                           for q, k in zip(cell.q[row], cell.resolved_joint_kinds(), strict=True))
+        head = f"**{cell.ids[row]}** ({cell.splits[row]}): {joints}"
+        if sp is None or not sp.measured[row]:
+            return head + "  \nNot measured: the robot shows the configuration; grey point = predicted tool."
+        e = sp.error[row]
+        text = (f"{head}  \nError vs {sp.source}: |d| **{mm(np.linalg.norm(e[:3]))} mm** "
+                f"(x {mm(e[0])}, y {mm(e[1])}, z {mm(e[2])})")
+        if cell.kind == "pose":
+            text += f", |δ| **{deg(np.linalg.norm(e[3:]))}°**"
+        return text
+

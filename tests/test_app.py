@@ -1,0 +1,416 @@
+"""The workbench without a browser: session persistence, jobs, the wizard's computations, safe uploads and
+the HTTP API (FastAPI test client)."""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import re
+import stat
+import threading
+import time
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+from app import cellio
+from app.analysis import acquire_from_twin, identifiability_check, identification_cell, quality_flags
+from app.api import create_app, create_gateway
+from app.jobs import JobBusy, JobRunner
+from app.state import SESSION_FILE, Session
+from app.status import step_statuses
+from calib import se3
+from calib.cell import load_cell
+from calib.errors import CalibrationError, CellError
+from calib.identify import calibrate_cell, run_to_json
+from calib.sim import measure_with_truth
+from tests.workbench import copy_default_cell
+
+
+@pytest.fixture
+def cell_dir(tmp_path: Path) -> Path:
+    return copy_default_cell(tmp_path)
+
+
+@pytest.fixture
+def session(cell_dir: Path, tmp_path: Path) -> Session:
+    return Session(cell_dir, workspace=tmp_path / "ws")
+
+
+def _identify(session: Session) -> dict:
+    result = run_to_json(calibrate_cell(session.cell, cross_validation="never"), cell_path=str(session.cell_dir))
+    session.set_result(result)
+    return result
+
+
+def _zip(files: dict[str, bytes | str], *, links: tuple[str, ...] = ()) -> bytes:
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as z:
+        for name, data in files.items():
+            z.writestr(name, data)
+        for name in links:
+            info = zipfile.ZipInfo(name)
+            info.external_attr = (stat.S_IFLNK | 0o777) << 16
+            z.writestr(info, "/etc/passwd")
+    return buf.getvalue()
+
+
+def _cell_files(cell_dir: Path, prefix: str = "") -> dict[str, bytes | str]:
+    return {prefix + p.name: p.read_bytes() for p in cell_dir.iterdir() if p.is_file()}
+
+
+# ---------------------------------------------------------------------------------------------------
+# Session: saved atomically after every change, restored on start.
+
+
+def test_session_is_saved_and_restored(session: Session, cell_dir: Path, tmp_path: Path) -> None:
+    assert not session.restored
+    session.set_step(3)
+    session.update_settings("plan", m=9, method="random")
+    session.set_identifiability(identifiability_check(session.cell, "auto", "complete"))
+    _identify(session)
+    saved = json.loads((cell_dir / SESSION_FILE).read_text())
+    assert saved["step"] == 3 and saved["settings"]["plan"]["m"] == 9
+    assert json.loads((cell_dir / "cell.json").read_text())["latest_identification"] == "identification.json"
+
+    again = Session(cell_dir, workspace=tmp_path / "ws")
+    assert again.restored and again.step == 3
+    assert again.settings("plan")["m"] == 9 and again.settings("plan")["method"] == "random"
+    assert again.identifiability is not None and again.identifiability["rank"] == 30
+    assert again.result is not None and again.result["converged"]
+    assert not list(cell_dir.glob(".*.tmp")), "an atomic write left a temporary file"
+
+
+def test_interrupted_job_and_malformed_session_file(cell_dir: Path, tmp_path: Path) -> None:
+    (cell_dir / SESSION_FILE).write_text(json.dumps({
+        "format": "robocal-session/1", "step": 5, "job": {"name": "identify", "state": "running"}}))
+    s = Session(cell_dir, workspace=tmp_path / "ws")
+    assert s.step == 5 and s.job.state == "interrupted" and "run it again" in s.job.message
+    (cell_dir / SESSION_FILE).write_text("{not json")
+    s = Session(cell_dir, workspace=tmp_path / "ws")
+    assert not s.restored and s.step == 1
+    assert (cell_dir / (SESSION_FILE + ".bad")).is_file(), "the unreadable session was not set aside"
+
+
+def test_observers_see_every_change(session: Session) -> None:
+    seen: list[frozenset[str]] = []
+    session.subscribe(seen.append)
+    session.set_step(2)
+    session.update_settings("model", convention="dh")
+    assert {"step"} <= seen[0] and "settings.model" in seen[1]
+    session.set_step(2)  # no change, no notification
+    assert len(seen) == 2
+
+
+# ---------------------------------------------------------------------------------------------------
+# Jobs: off the calling thread, cancellable, failures in words.
+
+
+def test_job_failure_is_a_message_and_the_session_keeps_working(session: Session) -> None:
+    runner = JobRunner(session)
+
+    def bad(ctx: object) -> None:
+        raise CalibrationError("the fit did not converge; measure more poses")
+
+    runner.start("identify", bad, step=5, label="identification")
+    assert runner.wait(5)
+    assert session.job.state == "failed"
+    msg = session.message(5)
+    assert msg is not None and msg.level == "error" and "did not converge" in msg.text
+    runner.start("check", lambda ctx: 42, step=2, on_done=lambda r: f"got {r}")
+    assert runner.wait(5) and session.job.state == "done" and session.message(2).text == "got 42"  # type: ignore[union-attr]
+
+    def crash(ctx: object) -> None:
+        raise ZeroDivisionError("bug")
+
+    runner.start("x", crash, step=3)
+    assert runner.wait(5)
+    text = session.message(3).text  # type: ignore[union-attr]
+    assert "internal error" in text and "Traceback" not in text
+
+
+def test_job_cancel_and_one_job_at_a_time(session: Session) -> None:
+    runner = JobRunner(session)
+    started = threading.Event()
+
+    def slow(ctx: object) -> None:
+        started.set()
+        while True:
+            ctx.check()  # type: ignore[attr-defined]
+            ctx.progress(0.5, "working")  # type: ignore[attr-defined]
+            time.sleep(0.01)
+
+    runner.start("select", slow, step=3)
+    assert started.wait(5) and runner.busy
+    with pytest.raises(JobBusy, match="still running"):
+        runner.start("identify", lambda ctx: None, step=5)
+    assert runner.cancel()
+    assert runner.wait(5) and not runner.busy
+    assert session.job.state == "cancelled"
+
+
+# ---------------------------------------------------------------------------------------------------
+# What the steps compute.
+
+
+def test_identifiability_names_the_unobservable_combination(session: Session) -> None:
+    check = identifiability_check(session.cell, "dh", "complete")
+    assert check["level"] == "amber" and check["bound"] == 30
+    assert any("link3.d - link2.d" in u and "parallel" in u for u in check["unobservable"])
+    with pytest.raises(CalibrationError, match="unknown parameters"):
+        identifiability_check(session.cell, "auto", "link9.zz")
+
+
+def test_digital_twin_measures_the_selected_candidates(session: Session) -> None:
+    cell = session.cell
+    ids = [cell.ids[i] for i in cell.indices("candidate")[:8]] + [cell.ids[0]]
+    new, measured = acquire_from_twin(cell, ids, np.random.default_rng(3))
+    assert measured == ids[:8], "an already measured row was measured again"
+    rows = [new.ids.index(i) for i in ids]
+    assert all(new.splits[r] == "calibration" for r in rows) and new.measured[rows].all()
+    truth = measure_with_truth(cell.truth, new.q[rows], np.random.default_rng(0))  # type: ignore[arg-type]
+    err = se3.pose_error(new.Ts_world_measured()[rows], truth)
+    assert np.abs(err[:, :3]).max() < 4e-4 and np.abs(err[:, 3:]).max() < 2e-3  # within twice the noise bound
+    flags = quality_flags(new, ids)
+    assert set(flags) == set(ids)
+    with pytest.raises(CalibrationError, match="not all measured"):
+        identification_cell(cell, {"chosen_ids": ids}, "selection")
+    sub, label = identification_cell(new, {"chosen_ids": ids}, "auto")
+    assert "9 selected" in label and len(sub.indices("calibration")) == 9
+
+
+def test_steps_without_inputs_cannot_run(session: Session) -> None:
+    st = step_statuses(session)
+    assert st[1].level == "green" and st[2].level == "amber"
+    for k in (3, 4, 6, 7):
+        assert st[k].level == "red" and not st[k].can_run, (k, st[k])
+    assert st[5].can_run  # the cell already has 30 measured calibration rows
+    session.set_identifiability(identifiability_check(session.cell, "auto", "complete"))
+    session.update_settings("plan", m=4)
+    st = step_statuses(session)
+    assert st[3].level == "red" and "m of at least 6" in st[3].text
+    session.update_settings("plan", m=12)
+    assert step_statuses(session)[3].can_run
+
+
+# ---------------------------------------------------------------------------------------------------
+# Uploads: size-limited, unpacked safely.
+
+
+def test_upload_unpacks_a_cell_in_one_folder(cell_dir: Path, tmp_path: Path) -> None:
+    ws = tmp_path / "ws"
+    ws.mkdir()
+    path = cellio.unpack_cell_zip(_zip(_cell_files(cell_dir, "mycell/")), ws, "mycell")
+    assert path == ws / "mycell" and load_cell(path).name.startswith("PUMA 560")
+    again = cellio.unpack_cell_zip(cellio.zip_cell(path), ws, "mycell")
+    assert again.name == "mycell-2" and len(load_cell(again)) == 240
+
+
+@pytest.mark.parametrize(("files", "links", "match"), [
+    ({"../evil.txt": "x", "cell.json": "{}"}, (), "outside the cell"),
+    ({"/abs.txt": "x", "cell.json": "{}"}, (), "outside the cell"),
+    ({"cell.json": "{}"}, ("link",), "symbolic link"),
+    ({"notes.txt": "hello"}, (), "no cell.json"),
+])
+def test_upload_refuses_unsafe_zips(tmp_path: Path, files: dict, links: tuple, match: str) -> None:
+    ws = tmp_path / "ws"
+    ws.mkdir()
+    with pytest.raises(cellio.UploadError, match=match):
+        cellio.unpack_cell_zip(_zip(files, links=links), ws, "x")
+    assert not any(p for p in ws.iterdir() if not p.name.startswith(".")), "something was left in the workspace"
+    assert not (tmp_path / "evil.txt").exists()
+
+
+def test_upload_refuses_non_zip_oversize_and_bad_cells(cell_dir: Path, tmp_path: Path,
+                                                       monkeypatch: pytest.MonkeyPatch) -> None:
+    ws = tmp_path / "ws"
+    ws.mkdir()
+    with pytest.raises(cellio.UploadError, match="not a zip"):
+        cellio.unpack_cell_zip(b"PK\x03\x04 garbage", ws, "x")
+    files = _cell_files(cell_dir)
+    files["measurements.csv"] = files["measurements.csv"].replace(b"0.5190805683441329", b"oops", 1)  # type: ignore[union-attr]
+    with pytest.raises(CellError, match=r"measurements\.csv, row 1, column 'q1'"):
+        cellio.unpack_cell_zip(_zip(files), ws, "bad")
+    assert [p.name for p in ws.iterdir()] == [], "a rejected cell was left in the workspace"
+    monkeypatch.setattr(cellio, "MAX_UPLOAD_BYTES", 1000)
+    with pytest.raises(cellio.UploadError, match="limit is"):
+        cellio.unpack_cell_zip(b"x" * 2000, ws, "x")
+    monkeypatch.setattr(cellio, "MAX_UNPACKED_BYTES", 10)
+    monkeypatch.setattr(cellio, "MAX_UPLOAD_BYTES", 10**8)
+    with pytest.raises(cellio.UploadError, match="unpacks to"):
+        cellio.unpack_cell_zip(_zip(_cell_files(cell_dir)), ws, "x")
+
+
+def test_shipped_cells_are_opened_as_a_reused_working_copy(tmp_path: Path) -> None:
+    ws = tmp_path / "ws"
+    ws.mkdir()
+    first = cellio.working_copy(cellio.DEFAULT_CELL, ws)
+    assert first == ws / "puma560-sim" and (first / "cell.json").is_file()
+    (first / "session.json").write_text("{}")
+    assert cellio.working_copy(cellio.DEFAULT_CELL, ws) == first and (first / "session.json").is_file()
+    assert not (cellio.DEFAULT_CELL / "session.json").exists()
+    own = tmp_path / "own"
+    assert cellio.working_copy(own, ws) == own
+
+
+# ---------------------------------------------------------------------------------------------------
+# The HTTP API.
+
+
+@pytest.fixture
+def client(session: Session) -> TestClient:
+    return TestClient(create_app(session, JobRunner(session)))
+
+
+def test_api_state(client: TestClient, session: Session) -> None:
+    r = client.get("/api/state")
+    assert r.status_code == 200
+    state = r.json()
+    assert state["cell"]["rows"] == {"calibration": 30, "verification": 10, "candidate": 200}
+    assert state["steps"]["1"]["level"] == "green" and state["steps"]["3"]["can_run"] is False
+    assert state["job"]["busy"] is False and state["result"] is None
+
+
+def test_api_downloads(client: TestClient, session: Session, monkeypatch: pytest.MonkeyPatch) -> None:
+    r = client.get("/api/download/result.json")
+    assert r.status_code == 409 and "run step 5" in r.json()["detail"]
+    assert client.get("/api/download/secrets.txt").status_code == 404
+    result = _identify(session)
+    r = client.get("/api/download/result.json")
+    assert r.status_code == 200 and r.json()["converged"] and "attachment" in r.headers["content-disposition"]
+    urdf = client.get("/api/download/calibrated.urdf")
+    assert urdf.status_code == 200
+    import yourdfpy
+
+    robot = yourdfpy.URDF.load(io.StringIO(urdf.text), load_meshes=False)
+    cell = session.cell
+    q = cell.q[cell.indices("verification")[0]]
+    robot.update_cfg(dict(zip(cell.joint_names, q, strict=True)))
+    T_world_tool = robot.get_transform(frame_to="tool0", frame_from="world")
+    from app.analysis import identified_models
+
+    model, params, _ = identified_models(cell, result)
+    np.testing.assert_allclose(T_world_tool, model.fk(params, q), atol=1e-9)
+    z = zipfile.ZipFile(io.BytesIO(client.get("/api/download/cell.zip").content))
+    assert {"puma560-sim/cell.json", "puma560-sim/identification.json", "puma560-sim/session.json"} <= set(z.namelist())
+    html = client.get("/api/download/report.html")
+    assert html.status_code == 200 and html.text.lstrip().lower().startswith("<!doctype html")
+    assert "robocal-data" in html.text
+
+    def fake_pdf(text: str, path: Path) -> Path:  # the real printing is calib.report's (tests/test_report.py)
+        # The same report as the HTML download, but for its generation time (it may tick over a second).
+        stamp = re.compile(r"\d{4}-\d\d-\d\d \d\d:\d\d:\d\d UTC")
+        assert stamp.sub("T", text) == stamp.sub("T", html.text)
+        Path(path).write_bytes(b"%PDF-1.7 fake")
+        return Path(path)
+
+    import calib.report
+
+    monkeypatch.setattr(calib.report, "build_pdf", fake_pdf)
+    pdf = client.get("/api/download/report.pdf")
+    assert pdf.status_code == 200 and pdf.content.startswith(b"%PDF-")
+    assert pdf.headers["content-type"] == "application/pdf"
+
+
+def test_api_upload(client: TestClient, session: Session, cell_dir: Path) -> None:
+    r = client.post("/api/upload?name=broken", content=b"this is not a zip")
+    assert r.status_code == 400 and "not a zip" in r.json()["detail"]
+    assert session.cell_dir == cell_dir, "a failed upload changed the session's cell"
+    files = _cell_files(cell_dir)
+    files["cell.json"] = b'{"format": "robocal-cell/1", "name": "x", "measurement": {"kind": "pose"}}'
+    r = client.post("/api/upload?name=bad", content=_zip(files), headers={"Content-Type": "application/zip"})
+    assert r.status_code == 400 and "robot" in r.json()["detail"]
+    good = _zip(_cell_files(cell_dir, "uploaded/"))
+    r = client.post("/api/upload", files={"file": ("uploaded.zip", good, "application/zip")})
+    assert r.status_code == 415 and "--data-binary" in r.json()["detail"]
+    r = client.post("/api/upload?name=uploaded", content=good, headers={"Content-Type": "application/zip"})
+    assert r.status_code == 200, r.text
+    assert session.cell_dir == session.workspace / "uploaded"
+    assert client.get("/api/state").json()["cell"]["path"].endswith("uploaded")
+
+
+def test_api_upload_size_limit(client: TestClient, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(cellio, "MAX_UPLOAD_BYTES", 1000)
+    r = client.post("/api/upload", content=b"x" * 200_000)
+    assert r.status_code == 413 and "larger than" in r.json()["detail"]
+
+
+def test_api_requires_the_token_when_given(session: Session) -> None:
+    client = TestClient(create_app(session, JobRunner(session), token="s3cret"))
+    r = client.get("/api/state")
+    assert r.status_code == 401 and "token" in r.json()["detail"]
+    assert client.get("/api/state", headers={"Authorization": "Bearer wrong"}).status_code == 401
+    assert client.get("/api/state", headers={"Authorization": "Bearer s3cret"}).status_code == 200
+    r = client.get("/api/state?token=s3cret")
+    assert r.status_code == 200 and client.cookies.get("robocal_token") == "s3cret"
+    assert client.get("/api/state").status_code == 200, "the cookie set by ?token= was not accepted"
+
+
+def test_gateway_refuses_viser_without_the_token() -> None:
+    """viser cannot refuse a websocket itself: the token gateway in front of it does."""
+    import contextlib
+
+    import viser
+    from starlette.websockets import WebSocketDisconnect
+
+    with contextlib.redirect_stdout(io.StringIO()):
+        server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        client = TestClient(create_gateway(server.get_port(), "tok"))
+        assert client.get("/").status_code == 401
+        page = client.get("/?token=tok")
+        assert page.status_code == 200 and "<html" in page.text.lower()
+        protocol = f"viser-v{viser.__version__}"
+        fresh = TestClient(create_gateway(server.get_port(), "tok"))
+        with pytest.raises(WebSocketDisconnect), fresh.websocket_connect("/", subprotocols=[protocol]) as ws:
+            ws.receive_bytes()
+        with client.websocket_connect("/", subprotocols=[protocol]) as ws:  # the cookie from ?token=
+            assert len(ws.receive_bytes()) > 0, "viser sent nothing through the gateway"
+    finally:
+        server.stop()
+
+
+def test_workspace_env(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    monkeypatch.setenv("ROBOCAL_WORKSPACE", str(tmp_path / "w"))
+    assert cellio.workspace_dir() == tmp_path / "w" and (tmp_path / "w").is_dir()
+    assert os.environ["ROBOCAL_WORKSPACE"]
+
+
+# ---------------------------------------------------------------------------------------------------
+# New cells from step 1, and measurements imported in step 4.
+
+
+def test_simulated_and_imported_cells_land_in_the_workspace(tmp_path: Path) -> None:
+    ws = tmp_path / "ws"
+    ws.mkdir()
+    path = cellio.simulate_cell(ws, robot="puma560", n_calibration=5, n_verification=2, n_candidates=10,
+                                noise="I", errors="random", seed=4)
+    cell = load_cell(path)
+    assert path.parent == ws and cell.truth is not None and len(cell) == 17
+    shared = Path(__file__).resolve().parents[2] / "shared" / "datasets" / "ur10-figaroh"
+    if (shared / "calibration.csv").is_file():
+        out = cellio.import_figaroh_cell(
+            ws, csv_name="calibration.csv", csv_data=(shared / "calibration.csv").read_bytes(),
+            urdf_name="ur10_robot.urdf", urdf_data=(shared / "urdf" / "ur10_robot.urdf").read_bytes(),
+            base_link="world", tool_link="wrist_3_link")
+        assert len(load_cell(out)) == 23 and out.parent == ws
+    with pytest.raises(CellError, match=r"^r\.urdf: ") as info:
+        cellio.import_figaroh_cell(ws, csv_name="c.csv", csv_data=b"x1,y1\n1,2\n", urdf_name="r.urdf",
+                                   urdf_data=b"<robot name='r'><link name='a'/></robot>", base_link="a", tool_link="b")
+    assert ".figaroh-" not in str(info.value)
+    assert not [p for p in ws.iterdir() if p.name.startswith(".")], "a staging directory was left behind"
+
+
+def test_imported_measurements_are_checked_against_the_cell(session: Session) -> None:
+    cell = session.cell
+    text = (session.cell_dir / "measurements.csv").read_text()
+    good = cellio.import_measurements(cell, "mine.csv", text.encode())
+    assert good.path == cell.path and int(good.measured.sum()) == int(cell.measured.sum())
+    with pytest.raises(CellError, match=r"mine\.csv, row 2"):
+        lines = text.splitlines()
+        lines[2] = lines[2].replace(lines[2].split(",")[3], "abc", 1)
+        cellio.import_measurements(cell, "mine.csv", ("\n".join(lines) + "\n").encode())

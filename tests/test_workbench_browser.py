@@ -1,0 +1,206 @@
+"""The workbench end to end in headless chromium: the wizard walked on (a copy of) the default cell, two
+browsers on one session, bad input in the page, and a kill -9 and restart that finds the saved session.
+
+Screenshots of every step go to tests/artifacts/wizard_step<N>.png (look at them: a test that passes on a
+blank canvas proves nothing; each step's shot is checked for a drawn 3-D view).
+"""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from tests.workbench import (
+    ARTIFACTS,
+    copy_default_cell,
+    drawn,
+    goto_step,
+    orange_mask,
+    screenshot_when,
+    serve,
+    start,
+    stop,
+)
+
+pytestmark = pytest.mark.browser
+
+VIEWPORT = {"width": 1280, "height": 800}
+
+
+def _shot(page: Any, name: str, ready: Any = drawn) -> bytes:
+    png = screenshot_when(page, ARTIFACTS / name, ready)
+    assert drawn(png), f"{name}: the 3-D view is blank or not drawn in full"
+    return png
+
+
+def _open(browser: Any, url: str, **kwargs: Any) -> Any:
+    page = browser.new_page(viewport=VIEWPORT, **kwargs)
+    page.goto(url)
+    page.wait_for_selector("canvas")
+    page.get_by_text("robocal").first.wait_for()
+    return page
+
+
+def _set_number(page: Any, label: str, value: int) -> None:
+    box = page.get_by_label(label, exact=True)
+    box.fill(str(value))
+    box.press("Enter")
+
+
+def _check_and_select(page: Any, *, method_iterations: int) -> None:
+    goto_step(page, 2)
+    page.get_by_role("button", name="Check identifiability").click()
+    page.get_by_text("SVD rank test on").wait_for(timeout=20000)
+    goto_step(page, 3)
+    _set_number(page, "Iterations", method_iterations)
+    page.get_by_role("button", name="Run selection").click()
+    page.get_by_text("Chose 12 of").wait_for(timeout=30000)
+
+
+def _download(page: Any, button: str, out: Path) -> Path:
+    with page.expect_download(timeout=60000) as info:
+        page.get_by_role("button", name=button).click()
+    download = info.value
+    path = out / download.suggested_filename
+    download.save_as(str(path))
+    return path
+
+
+def test_wizard_walk_on_the_default_cell(tmp_path: Path, chromium: Any) -> None:
+    cell = copy_default_cell(tmp_path)
+    with serve(cell, tmp_path / "ws") as served:
+        page = _open(chromium, served.view_url, accept_downloads=True)
+        try:
+            page.get_by_text("Cell ready").wait_for(timeout=20000)
+            _shot(page, "wizard_step1.png")
+
+            goto_step(page, 2)
+            page.get_by_role("button", name="Check identifiability").click()
+            page.get_by_text("SVD rank test on").wait_for(timeout=20000)
+            page.locator(".js-plotly-plot:visible").first.scroll_into_view_if_needed()
+            _shot(page, "wizard_step2.png")
+            assert served.state()["identifiability"]["rank"] == 30
+
+            goto_step(page, 3)
+            assert page.get_by_role("combobox", name="Method").input_value() == "sa"
+            _set_number(page, "Iterations", 2000)
+            page.get_by_role("button", name="Run selection").click()
+            page.get_by_text("Chose 12 of").wait_for(timeout=30000)
+            page.locator(".uplot:visible").first.scroll_into_view_if_needed()
+            _shot(page, "wizard_step3.png")
+            sel = served.state()["selection"]
+            assert sel["method"] == "sa" and len(sel["chosen_ids"]) == 12 and sel["after"] <= sel["before"]
+            selection = json.loads((cell / "selection.json").read_text())
+            assert selection["format"] == "robocal-selection/1" and len(selection["trace"]) > 3
+
+            goto_step(page, 4)
+            page.get_by_role("button", name="Acquire from digital twin").click()
+            page.get_by_text("12 of 12").wait_for(timeout=20000)
+            _shot(page, "wizard_step4.png")
+
+            goto_step(page, 5)
+            page.get_by_role("button", name="Identify", exact=True).click()
+            page.get_by_text("Converged in").first.wait_for(timeout=60000)
+            page.get_by_text("parameter").first.wait_for()
+            _shot(page, "wizard_step5.png", lambda png: drawn(png) and orange_mask(png).sum() > 2000)
+            state = served.state()
+            assert state["result"]["converged"] and state["steps"]["5"]["level"] in ("green", "amber")
+            after = state["result"]["verification"]["after"]["position_rms_m"]
+            before = state["result"]["verification"]["before"]["position_rms_m"]
+            assert after < 0.2 * before, "calibration did not improve the held-out poses"
+
+            goto_step(page, 6)
+            page.get_by_text("Forward verification on").wait_for(timeout=20000)
+            page.get_by_role("button", name="Show worst pose").click()
+            page.get_by_text("Error vs calibrated robot").first.wait_for(timeout=10000)
+            png = _shot(page, "wizard_step6.png", lambda png: drawn(png) and orange_mask(png).sum() > 2000)
+            assert orange_mask(png).sum() > 2000, "the calibrated (orange) robot is not drawn"
+
+            goto_step(page, 7)
+            page.get_by_text("Everything can be downloaded").wait_for()
+            out = tmp_path / "downloads"
+            out.mkdir()
+            html = _download(page, "Download HTML report", out)
+            cell_zip = _download(page, "Download Cell (.zip)", out)
+            _shot(page, "wizard_step7.png")
+        finally:
+            page.close()
+    text = html.read_text(encoding="utf-8")
+    assert text.lstrip().lower().startswith("<!doctype html") and "PUMA 560" in text
+    start_tag = text.index('id="robocal-data"')
+    data = json.loads(text[text.index(">", start_tag) + 1:text.index("</script>", start_tag)])
+    assert data, "the report's embedded data are empty"
+    names = zipfile.ZipFile(cell_zip).namelist()
+    assert {f"{cell.name}/{f}" for f in ("selection.json", "identification.json", "session.json")} <= set(names)
+
+
+def test_two_browsers_share_the_session_and_bad_input_is_a_message(tmp_path: Path, chromium: Any) -> None:
+    cell = copy_default_cell(tmp_path)
+    bad = tmp_path / "broken.zip"
+    bad.write_bytes(b"PK\x03\x04 this is not a zip at all")
+    with serve(cell, tmp_path / "ws") as served:
+        a = chromium.new_context(viewport=VIEWPORT)
+        b = chromium.new_context(viewport=VIEWPORT)
+        try:
+            pa = a.new_page()
+            pb = b.new_page()
+            for p in (pa, pb):
+                p.goto(served.view_url)
+                p.wait_for_selector("canvas")
+                p.get_by_text("Cell ready").wait_for(timeout=20000)
+            # A checks the model; B sees step 2 and its result without touching anything.
+            goto_step(pa, 2)
+            pa.get_by_role("button", name="Check identifiability").click()
+            pb.get_by_text("SVD rank test on").wait_for(timeout=20000)
+            assert "rank 30" in pb.inner_text("body")
+            # B picks a pose; A's pose list follows.
+            pb.get_by_role("combobox", name="Pose", exact=True).click()
+            pb.get_by_role("option", name="ver0030 (verification)").click()
+            pa.get_by_text("ver0030 (verification):").wait_for(timeout=10000)
+            # A uploads a malformed zip: both see the problem in words, nobody sees a traceback.
+            goto_step(pa, 1)
+            pa.get_by_text("Upload a cell (.zip)").click()
+            with pa.expect_file_chooser() as chooser:
+                pa.get_by_role("button", name="Upload cell zip").click()
+            chooser.value.set_files(str(bad))
+            for p in (pa, pb):
+                p.get_by_text("the upload is not a zip file").first.wait_for(timeout=20000)
+                assert "Traceback" not in p.inner_text("body")
+            screenshot_when(pb, ARTIFACTS / "bad_upload_other_browser.png", drawn)
+            state = served.state()
+            assert state["cell"]["path"] == str(cell) and state["steps"]["1"]["level"] == "green"
+            # The session keeps working.
+            goto_step(pb, 3)
+            pb.get_by_text("configurations in the pool").wait_for()
+        finally:
+            a.close()
+            b.close()
+
+
+def test_kill_and_restart_finds_the_saved_session(tmp_path: Path, chromium: Any) -> None:
+    cell = copy_default_cell(tmp_path)
+    served = start(cell, tmp_path / "ws")
+    try:
+        page = _open(chromium, served.view_url)
+        _check_and_select(page, method_iterations=300)
+        chosen = served.state()["selection"]["chosen_ids"]
+        page.close()
+    finally:
+        stop(served.proc, kill=True)  # kill -9 by PID: no clean shutdown
+    assert served.proc.returncode == -9
+    assert not list(cell.glob(".*.tmp")), "a write was left half done"
+
+    again = start(cell, tmp_path / "ws")
+    try:
+        assert any("restored the saved session" in line for line in again.output)
+        state = again.state()
+        assert state["restored"] and state["step"] == 3
+        assert state["identifiability"]["rank"] == 30
+        assert state["selection"]["chosen_ids"] == chosen
+        assert state["steps"]["3"]["level"] == "green" and state["steps"]["4"]["can_run"]
+    finally:
+        assert stop(again.proc) == 0
