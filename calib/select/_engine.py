@@ -185,6 +185,7 @@ class Run:
                 self._note_best()
 
     def _speculative(self, patience: int | None) -> None:
+        """The batched evaluation of one run: chunks that speculate on all-rejected or all-accepted."""
         st, problem = self.state, self.problem
         gram_of, costs = problem.gram_of, st.gram_cost.costs
         members, outside, pos, rank = st.members, st.outside, self.pos, self.rank
