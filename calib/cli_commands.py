@@ -9,11 +9,16 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from calib.cli import command
 from calib.errors import CalibrationError
+
+if TYPE_CHECKING:
+    from calib.cell import Cell
+    from calib.identify import MeasurementNoise
 
 
 def _simulate_args(p: argparse.ArgumentParser) -> None:
@@ -145,6 +150,18 @@ def model_cmd(args: argparse.Namespace) -> int:
     return 0
 
 
+def _noise(cell: Cell, args: argparse.Namespace) -> MeasurementNoise:
+    """The cell's stated measurement noise, overridden by --noise-mm / --noise-mrad (standard deviations)."""
+    from calib.identify import MeasurementNoise, noise_from_cell
+
+    noise = noise_from_cell(cell)
+    if args.noise_mm is None and args.noise_mrad is None:
+        return noise
+    return MeasurementNoise(
+        (args.noise_mm if args.noise_mm is not None else noise.position_m * 1e3) * 1e-3,
+        (args.noise_mrad if args.noise_mrad is not None else noise.orientation_rad * 1e3) * 1e-3, given=True)
+
+
 def _identify_args(p: argparse.ArgumentParser) -> None:
     from calib.identify import LOSSES, SCALINGS, SUBSETS
     from calib.models import CONVENTIONS
@@ -175,16 +192,12 @@ def identify_cmd(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from calib.cell import load_cell
-    from calib.identify import MeasurementNoise, calibrate_cell, noise_from_cell, record_in_cell, run_to_json
+    from calib.identify import calibrate_cell, record_in_cell, run_to_json
     from calib.io import save_json_atomic, write_text_atomic
     from calib.models import urdf_from_model
 
     cell = load_cell(args.cell)
-    noise = noise_from_cell(cell)
-    if args.noise_mm is not None or args.noise_mrad is not None:
-        noise = MeasurementNoise(
-            (args.noise_mm if args.noise_mm is not None else noise.position_m * 1e3) * 1e-3,
-            (args.noise_mrad if args.noise_mrad is not None else noise.orientation_rad * 1e3) * 1e-3, given=True)
+    noise = _noise(cell, args)
     bars: dict[str, tqdm] = {}
 
     def progress(stage: str, p: object) -> None:
@@ -320,16 +333,11 @@ def select_cmd(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from calib.cell import load_cell
-    from calib.identify import MeasurementNoise, noise_from_cell
     from calib.io import save_json_atomic, write_text_atomic
     from calib.select import AnnealSettings, plan_csv_text, select_for_cell, selection_to_json, write_selection_to_cell
 
     cell = load_cell(args.cell)
-    noise = noise_from_cell(cell)
-    if args.noise_mm is not None or args.noise_mrad is not None:
-        noise = MeasurementNoise(
-            (args.noise_mm if args.noise_mm is not None else noise.position_m * 1e3) * 1e-3,
-            (args.noise_mrad if args.noise_mrad is not None else noise.orientation_rad * 1e3) * 1e-3, given=True)
+    noise = _noise(cell, args)
     settings = AnnealSettings(G=args.G, chi0=args.chi0, k_s=args.ks, max_chains=args.chains, restarts=args.restarts)
     sign = 1.0 if args.measure == "cond" else -1.0  # the trace holds costs: cond, or minus the measure
     bar = tqdm(desc=f"select {args.method}", unit=" moves", leave=False, file=sys.stderr, disable=None)
