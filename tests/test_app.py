@@ -414,3 +414,37 @@ def test_imported_measurements_are_checked_against_the_cell(session: Session) ->
         lines = text.splitlines()
         lines[2] = lines[2].replace(lines[2].split(",")[3], "abc", 1)
         cellio.import_measurements(cell, "mine.csv", ("\n".join(lines) + "\n").encode())
+
+
+def test_declared_camera_and_board_are_drawn(cell_dir: Path, tmp_path: Path) -> None:
+    """A hand camera (camera.json T_tool_camera) rides on the tool frame; a board (cell.json) is drawn."""
+    import contextlib
+
+    import viser
+
+    from app.scene import SceneView
+
+    (cell_dir / "camera.json").write_text(json.dumps({
+        "K": [[900, 0, 320], [0, 900, 240], [0, 0, 1]], "size": [640, 480],
+        "T_tool_camera": se3.translation([0.0, 0.05, 0.02]).tolist()}))
+    config = json.loads((cell_dir / "cell.json").read_text())
+    config["board"] = {"T_world_board": se3.translation([0.8, 0.2, 0.0]).tolist(), "size_m": [0.3, 0.2]}
+    (cell_dir / "cell.json").write_text(json.dumps(config))
+    session = Session(cell_dir, workspace=tmp_path / "ws2")
+    with contextlib.redirect_stdout(io.StringIO()):
+        server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        added: list[str] = []
+        for method in ("add_camera_frustum", "add_box"):
+            original = getattr(server.scene, method)
+
+            def spy(name: str, *a: object, _original=original, **k: object) -> object:
+                added.append(name)
+                return _original(name, *a, **k)
+
+            setattr(server.scene, method, spy)
+        SceneView(server, session)
+        assert "/world/tool/camera/frustum_00" in added
+        assert "/world/board" in added
+    finally:
+        server.stop()
