@@ -23,7 +23,7 @@ import itertools
 import math
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -191,6 +191,31 @@ def random_subsets(rng: np.random.Generator, g: int, m: int, n: int) -> npt.NDAr
     return np.sort(np.argpartition(keys, m - 1, axis=1)[:, :m], axis=1)
 
 
+def _best_of_batches(problem: PlanningProblem, measure: str, batches: Iterator[npt.NDArray[np.intp]], label: str,
+                     progress: Progress | None, cancel: Cancel) -> tuple[list[int], list[TracePoint], int, bool]:
+    """The cheapest subset over batches of subsets (each (b, m)): (best, trace, subsets seen, cancelled).
+
+    Ties keep the first subset seen. Cancellation is honoured between batches once a best exists.
+    """
+    best_cost, best = np.inf, None
+    done, trace, cancelled = 0, [], False
+    for S in batches:
+        if should_stop(cancel) and best is not None:
+            cancelled = True
+            break
+        c = subset_costs(problem, measure, S)
+        k = int(np.argmin(c))
+        if best is None or c[k] < best_cost:
+            best_cost, best = float(c[k]), S[k]
+        done += S.shape[0]
+        point = TracePoint(done, float("nan"), float(c[k]), best_cost, float("nan"), 0, label)
+        trace.append(point)
+        if progress is not None:
+            progress(point)
+    assert best is not None
+    return [int(i) for i in best], trace, done, cancelled
+
+
 def random_search(problem: PlanningProblem, m: int, *, measure: str = "O1", rng: np.random.Generator,
                   n_subsets: int = 1000, batch: int = 256, progress: Progress | None = None,
                   cancel: Cancel = None) -> SelectionResult:
@@ -200,23 +225,15 @@ def random_search(problem: PlanningProblem, m: int, *, measure: str = "O1", rng:
     if n_subsets < 1:
         raise SelectionError(f"random search needs at least one subset, got {n_subsets}")
     started = time.perf_counter()
-    best_cost, best = np.inf, None
-    done, trace, cancelled = 0, [], False
-    while done < n_subsets:
-        if should_stop(cancel) and best is not None:
-            cancelled = True
-            break
-        S = random_subsets(rng, problem.g, m, min(batch, n_subsets - done))
-        c = subset_costs(problem, measure, S)
-        k = int(np.argmin(c))
-        if best is None or c[k] < best_cost:
-            best_cost, best = float(c[k]), S[k]
-        done += S.shape[0]
-        point = TracePoint(done, float("nan"), float(c[k]), best_cost, float("nan"), 0, "random")
-        trace.append(point)
-        if progress is not None:
-            progress(point)
-    assert best is not None
+
+    def batches() -> Iterator[npt.NDArray[np.intp]]:
+        done = 0
+        while done < n_subsets:
+            S = random_subsets(rng, problem.g, m, min(batch, n_subsets - done))
+            done += S.shape[0]
+            yield S
+
+    best, trace, done, cancelled = _best_of_batches(problem, measure, batches(), "random", progress, cancel)
     return finish(problem, "random", measure, best, trace=trace, evaluations=done, started=started,
                   stop_reason="cancelled" if cancelled else f"{done} random subsets",
                   settings={"n_subsets": n_subsets}, cancelled=cancelled)
@@ -380,26 +397,12 @@ def exhaustive_search(problem: PlanningProblem, m: int, *, measure: str = "O1", 
                              f"{max_subsets}); use sa, pairwise or detmax")
     started = time.perf_counter()
     combos = itertools.combinations(range(problem.g), m)
-    best_cost, best = np.inf, None
-    done, trace, cancelled = 0, [], False
-    while True:
-        chunk = list(itertools.islice(combos, batch))
-        if not chunk:
-            break
-        if should_stop(cancel) and best is not None:
-            cancelled = True
-            break
-        S = np.array(chunk, dtype=np.intp)
-        c = subset_costs(problem, measure, S)
-        k = int(np.argmin(c))
-        if best is None or c[k] < best_cost:
-            best_cost, best = float(c[k]), S[k]
-        done += S.shape[0]
-        point = TracePoint(done, float("nan"), float(c[k]), best_cost, float("nan"), 0, "exhaustive")
-        trace.append(point)
-        if progress is not None:
-            progress(point)
-    assert best is not None
+
+    def batches() -> Iterator[npt.NDArray[np.intp]]:
+        while chunk := list(itertools.islice(combos, batch)):
+            yield np.array(chunk, dtype=np.intp)
+
+    best, trace, done, cancelled = _best_of_batches(problem, measure, batches(), "exhaustive", progress, cancel)
     return finish(problem, "exhaustive", measure, best, trace=trace, evaluations=done, started=started,
                   stop_reason="cancelled" if cancelled else f"all {total} subsets",
                   settings={"max_subsets": max_subsets}, cancelled=cancelled)
