@@ -156,28 +156,38 @@ def acquire_from_twin(cell: Cell, ids: list[str], rng: np.random.Generator) -> t
     Raises:
         CalibrationError: the cell is not simulated, or an id is unknown.
     """
-    from calib.sim import measure_with_truth
+    from calib.cell import tool_points_from_config
+    from calib.sim import measure_points_with_truth, measure_with_truth
 
     if cell.truth is None:
         raise CalibrationError("this cell has no digital twin (truth.json); import the measurements instead")
-    if cell.kind != "pose":
-        raise CalibrationError(f"the digital twin measures poses; this cell measures {cell.kind}s")
+    if cell.kind not in ("pose", "position", "points"):
+        raise CalibrationError(f"the digital twin measures poses, positions or points; this cell measures "
+                               f"{cell.kind}s")
     index = {rid: i for i, rid in enumerate(cell.ids)}
     unknown = [i for i in ids if i not in index]
     if unknown:
         raise CalibrationError(f"rows {', '.join(unknown[:5])} are not in the cell; run the selection again")
     rows = np.array([index[i] for i in ids], dtype=np.intp)
     todo = rows[~cell.measured[rows]]
-    positions, quats = np.array(cell.positions), np.array(cell.quaternions)
+    positions = np.array(cell.positions)
+    quats = None if cell.quaternions is None else np.array(cell.quaternions)
+    points = None if cell.points is None else np.array(cell.points)
     splits = list(cell.splits)
-    if len(todo):
+    if len(todo) and quats is not None:
         T = measure_with_truth(cell.truth, cell.q[todo], rng)
         positions[todo] = T[:, :3, 3]
         quats[todo] = se3.quat_from_matrix(T)
+    elif len(todo):
+        tool = tool_points_from_config(cell.config) if points is not None else np.zeros((1, 3))
+        measured = measure_points_with_truth(cell.truth, cell.q[todo], tool, rng)
+        positions[todo] = measured[:, 0]
+        if points is not None:
+            points[todo] = measured
     for r in rows:
         if splits[r] == "candidate":
             splits[r] = "calibration"
-    new = dataclasses.replace(cell, positions=positions, quaternions=quats, splits=tuple(splits))
+    new = dataclasses.replace(cell, positions=positions, quaternions=quats, points=points, splits=tuple(splits))
     if "_model" in cell.__dict__:
         new.__dict__["_model"] = cell.__dict__["_model"]
     return new, [cell.ids[r] for r in todo]

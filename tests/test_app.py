@@ -183,6 +183,26 @@ def test_digital_twin_measures_the_selected_candidates(session: Session) -> None
     assert "9 selected" in label and len(sub.indices("calibration")) == 9
 
 
+@pytest.mark.parametrize("kind", ["position", "points"])
+def test_digital_twin_measures_position_and_points_cells(kind: str, tmp_path: Path) -> None:
+    from calib.cli import main
+    from calib.models import model_from_dict
+
+    out = tmp_path / kind
+    assert main(["simulate", "--robot", "puma560", "--kind", kind, "--poses", "6", "--verify", "2",
+                 "--candidates", "5", "--noise", "none", "--seed", "3", "--out", str(out)]) == 0
+    cell = load_cell(out)
+    ids = [cell.ids[i] for i in cell.indices("candidate")]
+    new, measured = acquire_from_twin(cell, ids, np.random.default_rng(1))
+    assert measured == ids
+    rows = [new.ids.index(i) for i in ids]
+    T = model_from_dict(cell.truth["model"]).fk(None, new.q[rows])  # type: ignore[index]
+    np.testing.assert_allclose(new.positions[rows], T[:, :3, 3], atol=2e-6)  # the cell states 1e-6 noise
+    if kind == "points":
+        assert new.points is not None and np.isfinite(new.points[rows]).all()
+        np.testing.assert_allclose(new.points[rows, 0], T[:, :3, 3], atol=2e-6)
+
+
 def test_steps_without_inputs_cannot_run(session: Session) -> None:
     st = step_statuses(session)
     assert st[1].level == "green" and st[2].level == "amber"

@@ -10,4 +10,5 @@ from calib.sim._simulate import random_placement as random_placement
 from calib.sim._simulate import random_tool as random_tool
 from calib.sim._simulate import simulate as simulate
 from calib.sim._simulate import write_simulated_cell as write_simulated_cell
+from calib.sim._twin import measure_points_with_truth as measure_points_with_truth
 from calib.sim._twin import measure_with_truth as measure_with_truth

@@ -20,17 +20,8 @@ from calib.sim._noise import NoiseModel
 Array = npt.NDArray[np.float64]
 
 
-def measure_with_truth(truth: dict[str, Any], qs: npt.ArrayLike, rng: np.random.Generator) -> Array:
-    """Noisy measured poses T_world_measured (N, 4, 4) of configurations qs (N, n), m and rad.
-
-    Args:
-        truth: the contents of a simulated cell's truth.json (robocal-truth/1).
-        qs: (N, n) joint readings, SI, in the order of the cell's joints.
-        rng: the random generator for the noise.
-
-    Raises:
-        CalibrationError: truth.json is not a robocal truth file, or qs does not fit its robot.
-    """
+def _twin(truth: dict[str, Any], qs: npt.ArrayLike) -> tuple[Any, NoiseModel, Array]:
+    """The true model, the noise and the configurations of a simulated cell's truth.json."""
     if not isinstance(truth, dict) or truth.get("format") != "robocal-truth/1":
         raise CalibrationError("this cell has no usable truth.json (robocal-truth/1); only simulated cells can be "
                                "measured from their digital twin: import measurements instead")
@@ -44,4 +35,29 @@ def measure_with_truth(truth: dict[str, Any], qs: npt.ArrayLike, rng: np.random.
     q = np.atleast_2d(np.asarray(qs, dtype=np.float64))
     if q.shape[1] != model.n_joints:
         raise CalibrationError(f"the configurations have {q.shape[1]} joints but the twin's robot has {model.n_joints}")
+    return model, noise, q
+
+
+def measure_with_truth(truth: dict[str, Any], qs: npt.ArrayLike, rng: np.random.Generator) -> Array:
+    """Noisy measured poses T_world_measured (N, 4, 4) of configurations qs (N, n), m and rad.
+
+    Args:
+        truth: the contents of a simulated cell's truth.json (robocal-truth/1).
+        qs: (N, n) joint readings, SI, in the order of the cell's joints.
+        rng: the random generator for the noise.
+
+    Raises:
+        CalibrationError: truth.json is not a robocal truth file, or qs does not fit its robot.
+    """
+    model, noise, q = _twin(truth, qs)
     return noise.apply_to_poses(model.fk(None, q), rng)
+
+
+def measure_points_with_truth(truth: dict[str, Any], qs: npt.ArrayLike, tool_points: npt.ArrayLike,
+                              rng: np.random.Generator) -> Array:
+    """Noisy measured world positions (N, k, 3) of the known points tool_points (k, 3) of the measured
+    frame, each with the position noise (a position cell is the case k = 1 at the frame origin)."""
+    model, noise, q = _twin(truth, qs)
+    T = model.fk(None, q)
+    pts = np.einsum("nij,kj->nki", T[:, :3, :3], np.asarray(tool_points, dtype=np.float64)) + T[:, None, :3, 3]
+    return noise.apply_to_points(pts.reshape(-1, 3), rng).reshape(pts.shape)
