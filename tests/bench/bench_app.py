@@ -23,17 +23,9 @@ import numpy as np
 from app.analysis import pool_rows
 from app.server import start_workbench
 from calib.identify import calibrate_cell, run_to_json
+from tests.bench import best_time
 
 REPO = Path(__file__).resolve().parents[2]
-
-
-def _best(fn: object, repeats: int) -> float:
-    best = float("inf")
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()  # type: ignore[operator]
-        best = min(best, time.perf_counter() - t)
-    return best
 
 
 def scene_update(tmp: Path) -> bool:
@@ -46,7 +38,7 @@ def scene_update(tmp: Path) -> bool:
         sp = wb.scene.poses
         assert sp is not None and int(sp.measured.sum()) == 1000
         chosen = list(sp.ids[:12])
-        t_push = _best(lambda: wb.scene.push_poses(sp, chosen), 10)
+        t_push = best_time(lambda: wb.scene.push_poses(sp, chosen), 10)
         rows = np.flatnonzero(sp.measured)
 
         def one_by_one() -> None:
@@ -55,7 +47,7 @@ def scene_update(tmp: Path) -> bool:
                     T = sp.T_meas[k]
                     wb.viser.scene.add_frame(f"/bench/frame_{k}", position=T[:3, 3], axes_length=0.05)
 
-        t_single = _best(one_by_one, 3)
+        t_single = best_time(one_by_one, 3)
         for k in rows:
             wb.viser.scene.add_frame(f"/bench/frame_{k}").remove()
     ok = t_push <= 0.050

@@ -12,7 +12,6 @@ from __future__ import annotations
 import resource
 import subprocess
 import sys
-import time
 import tracemalloc
 
 import numpy as np
@@ -20,6 +19,7 @@ import numpy as np
 from calib.identify import MeasurementNoise, Observations, identify
 from calib.models import robots
 from calib.sim import noise_preset
+from tests.bench import best_time
 
 
 def _problem(n_poses: int, seed: int) -> tuple[object, Observations, MeasurementNoise]:
@@ -33,15 +33,6 @@ def _problem(n_poses: int, seed: int) -> tuple[object, Observations, Measurement
     return model, obs, MeasurementNoise(noise.position_std_m, noise.orientation_std_rad, True)
 
 
-def _best_time(fn: object, repeats: int = 5) -> float:
-    best = float("inf")
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()  # type: ignore[operator]
-        best = min(best, time.perf_counter() - t)
-    return best
-
-
 def speed() -> bool:
     """The solver alone (same start point, same Levenberg-Marquardt), and the whole call for context."""
     model, obs, noise = _problem(50, 1)
@@ -50,8 +41,8 @@ def speed() -> bool:
         for mode, results in runs.items():
             results.append(identify(model, obs, noise=noise, jacobian=mode))  # type: ignore[arg-type]
     solve = {m: min(r.convergence.solve_seconds for r in rs) for m, rs in runs.items()}  # type: ignore[attr-defined]
-    t_a = _best_time(lambda: identify(model, obs, noise=noise))  # type: ignore[arg-type]
-    t_f = _best_time(lambda: identify(model, obs, noise=noise, jacobian="fd"))  # type: ignore[arg-type]
+    t_a = best_time(lambda: identify(model, obs, noise=noise))  # type: ignore[arg-type]
+    t_f = best_time(lambda: identify(model, obs, noise=noise, jacobian="fd"))  # type: ignore[arg-type]
     a, f = runs["analytic"][0], runs["fd"][0]
     same = np.abs(a.params - f.params).max()  # type: ignore[attr-defined]
     ratio = solve["fd"] / solve["analytic"]
