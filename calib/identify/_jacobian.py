@@ -26,7 +26,8 @@ def pose_jacobian(model: KinematicModel, params: npt.ArrayLike, qs: npt.ArrayLik
 
 
 def pose_jacobian_and_poses(model: KinematicModel, params: npt.ArrayLike, qs: npt.ArrayLike, *,
-                            frames: Array | None = None) -> tuple[Array, Array]:
+                            frames: Array | None = None,
+                            columns: npt.NDArray[np.intp] | None = None) -> tuple[Array, Array]:
     """d[p; phi]/d(params) of the tool pose in the world frame, analytic: (N, 6, n_params).
 
     Summed over the shapes b, with R_b, p_b the world pose of the frame after S_b and (v_b, w_b) the
@@ -39,6 +40,7 @@ def pose_jacobian_and_poses(model: KinematicModel, params: npt.ArrayLike, qs: np
         params: (n_params,) parameter vector.
         qs: (N, n_joints) joint readings.
         frames: `model.link_frames(params, qs)` when the caller has it already.
+        columns: only these parameters' columns (the solver's free set), in this order; default all.
     Returns:
         (N, 6, n_params): rows 0-2 the position derivative (m per unit), rows 3-5 the rotation-vector
         derivative, both in the world frame; and the tool poses (N, 4, 4).
@@ -47,6 +49,8 @@ def pose_jacobian_and_poses(model: KinematicModel, params: npt.ArrayLike, qs: np
     qs = np.atleast_2d(np.asarray(qs, dtype=np.float64))
     F = model.link_frames(p, qs) if frames is None else frames  # (N, B, 4, 4): after S_b
     tw = model.shape_twists(p)  # (B, 6, P)
+    if columns is not None:
+        tw = tw[:, :, columns]
     n, b = F.shape[0], F.shape[1]
     R = F[:, :, :3, :3]
     R_flat = np.swapaxes(R, 1, 2).reshape(n, 3, 3 * b)  # [R_0 R_1 ... R_B]

@@ -211,13 +211,14 @@ def residuals(model: KinematicModel, params: Array, obs: Observations, noise: Me
 
 
 def residual_jacobian(model: KinematicModel, params: Array, obs: Observations, noise: MeasurementNoise, *,
-                      evaluation: Evaluation | None = None) -> Array:
+                      evaluation: Evaluation | None = None, columns: npt.NDArray[np.intp] | None = None) -> Array:
     """d residuals / d params, whitened, (N, equations_per_row, n_params), analytic.
 
-    Pass the `evaluation` at the same parameters to reuse its frames (the solver always has it).
+    Pass the `evaluation` at the same parameters to reuse its frames (the solver always has it), and
+    `columns` to get only those parameters' columns.
     """
     ev = evaluation if evaluation is not None and evaluation.params is params else evaluate(model, params, obs, noise)
-    J, T = pose_jacobian_and_poses(model, params, obs.qs, frames=ev.frames)
+    J, T = pose_jacobian_and_poses(model, params, obs.qs, frames=ev.frames, columns=columns)
     sw = np.sqrt(np.asarray(obs.weights))[:, None, None]
     if obs.kind == "pose":
         assert ev.phi is not None
@@ -230,4 +231,4 @@ def residual_jacobian(model: KinematicModel, params: Array, obs: Observations, n
     Rx = np.einsum("nij,kj->nki", T[:, :3, :3], require(obs.points_tool, "points_tool"))  # (N, k, 3)
     # d(R x + p) = dp + w x (R x) = J_p - [R x]x J_w
     Jp = J[:, None, :3, :] - np.einsum("nkij,njp->nkip", se3.skew(Rx), J[:, 3:, :])
-    return (Jp / noise.position_m).reshape(len(obs), -1, params.size) * sw
+    return (Jp / noise.position_m).reshape(len(obs), -1, J.shape[2]) * sw

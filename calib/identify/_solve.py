@@ -262,6 +262,7 @@ def identify(model: KinematicModel, obs: Observations, *, subset: str | Sequence
     J0 = residual_jacobian(model, p0, obs_a, noise).reshape(-1, model.n_params)
     selection = select_parameters(model, J0, subset)
     free = selection.free
+    free_idx = np.flatnonzero(free)
     t = selection.n_free
     m_eq = J0.shape[0]
     t_needed = max(t, selection.n_expected)
@@ -304,7 +305,7 @@ def identify(model: KinematicModel, obs: Observations, *, subset: str | Sequence
             progress(Progress(counters["jac"], history[-1], max_iterations))
         if counters["jac"] > max_iterations:
             raise _IterationLimit
-        return residual_jacobian(model, ev.params, obs_a, noise, evaluation=ev).reshape(m_eq, -1)[:, free]
+        return residual_jacobian(model, ev.params, obs_a, noise, evaluation=ev, columns=free_idx).reshape(m_eq, -1)
 
     method = "lm" if loss == "linear" else "trf"
     kwargs: dict[str, Any] = {"method": method, "x_scale": "jac", "ftol": 1e-12, "xtol": 1e-10, "gtol": 1e-12,
