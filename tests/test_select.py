@@ -29,6 +29,7 @@ from calib.select import (
     PinholeCamera,
     SelectionError,
     SelfCollision,
+    SwapLogDet,
     ViewLimits,
     anneal,
     apply_filters,
@@ -271,8 +272,41 @@ def test_incremental_measures_equal_the_svd_path(kind: str, scaling: str) -> Non
         assert all(_rel(c, P.measures(s).cost(measure)) < 1e-9 for c, s in zip(batch, S, strict=True))
 
 
+@pytest.mark.parametrize("kind", ["pose", "position"])
+@pytest.mark.parametrize("scaling", ["none", "unit", "expected"])
+def test_determinant_lemma_equals_the_direct_log_det(kind: str, scaling: str) -> None:
+    P = puma_problem(kind, scaling)
+    rng = np.random.default_rng(11)
+    m = 15 if kind == "pose" else 25
+    members = rng.choice(P.g, size=m, replace=False).tolist()
+    outside = [i for i in range(P.g) if i not in members]
+    A = P.gram_of(members).sum(axis=0)
+    lemma = SwapLogDet(P, members, A)
+    positions = rng.integers(m, size=64)
+    incoming = [outside[k] for k in rng.integers(len(outside), size=64)]
+    gc = P.gram_cost("D")
+    ld, diag = lemma.log_dets(positions, incoming)
+    fast = gc.log_det_from_unscaled(ld, diag)
+    A_new = A - P.gram_of([members[p] for p in positions]) + P.gram_of(incoming)
+    direct = gc.log_det(A_new)
+    # Both are log det of the same matrix by different factorisations: round-off of order 1e-16 cond(A).
+    assert np.abs(fast - direct).max() < 1e-11
+    assert np.allclose(diag, np.diagonal(A_new, axis1=1, axis2=2), rtol=1e-14, atol=0)
+
+
+def test_determinant_lemma_refuses_a_set_whose_members_are_each_indispensable() -> None:
+    P = puma_problem()
+    members = list(range(5))  # 5 poses, 30 equations, 30 parameters: removing any member loses rank
+    with pytest.raises(np.linalg.LinAlgError, match="direction"):
+        SwapLogDet(P, members, P.gram_of(members).sum(axis=0))
+
+
 @pytest.mark.parametrize("measure", ["O1", "cond"])
-def test_batched_sequential_and_svd_annealing_take_the_same_path(measure: str) -> None:
+def test_batched_sequential_and_svd_annealing_take_the_same_path(measure: str,
+                                                                 monkeypatch: pytest.MonkeyPatch) -> None:
+    lemma_calls = []
+    log_dets = SwapLogDet.log_dets
+    monkeypatch.setattr(SwapLogDet, "log_dets", lambda self, p, i: lemma_calls.append(len(i)) or log_dets(self, p, i))
     P = puma_problem(g=150)
     runs = {ev: anneal(P, 10, measure=measure, rng=np.random.default_rng(9),
                        settings=AnnealSettings(max_chains=4, greedy_patience=150, restarts=3, evaluation=ev))
@@ -289,6 +323,8 @@ def test_batched_sequential_and_svd_annealing_take_the_same_path(measure: str) -
                    settings=AnnealSettings(max_chains=4, greedy_patience=150))
     assert [p.current for p in alone.trace] == pytest.approx([p.current for p in ref.trace if p.restart == 0],
                                                              rel=1e-9)
+    # The batched runs judged some proposals by the determinant lemma (O1: rare acceptance late on).
+    assert (sum(lemma_calls) > 0) == (measure == "O1")
 
 
 # ------------------------------------------------------------------------------------------------

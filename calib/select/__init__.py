@@ -21,6 +21,7 @@ from calib.select._measures import GramCost as GramCost
 from calib.select._measures import IncrementalDesign as IncrementalDesign
 from calib.select._measures import Measures as Measures
 from calib.select._measures import SelectionError as SelectionError
+from calib.select._measures import SwapLogDet as SwapLogDet
 from calib.select._measures import check_measure as check_measure
 from calib.select._measures import cost_of as cost_of
 from calib.select._measures import necessary_condition as necessary_condition

@@ -13,10 +13,13 @@ Evaluation modes, all taking the same decisions (up to round-off in near-ties):
   proposals is evaluated against the current set and the first accepted one is taken (a rejected
   proposal leaves the set unchanged, so it is what a sequential run takes); when acceptance is high, the
   chain of sets that accepting every proposal would give is evaluated (cumulative rank-r updates) and
-  kept up to the first rejection. (Screening by the rank-r determinant lemma instead of a t x t
-  Cholesky factor per proposal was tried and measured slower here: it needs A^-1 per set.) Several
-  restarts in the annealing stage advance in lockstep, one proposal each per step, in one batched evaluation:
-  interpreter overhead, not arithmetic, is the cost per move at this size, and it is shared.
+  kept up to the first rejection. For O1 and D, once acceptance is rare (late annealing, the greedy
+  finish), proposals against one set are judged by the determinant lemma (`SwapLogDet`: r x r factors
+  per proposal after one set-up per set) instead of a t x t Cholesky factor each, about twice as fast
+  at t = 30; chunks are kept to 32 t x t matrices, beyond which they leave the cache and cost more per
+  matrix. Several restarts in the annealing stage advance in lockstep, one proposal each per step, in
+  one batched evaluation: interpreter overhead is a large part of the cost per move at this size, and
+  it is shared.
 """
 
 from __future__ import annotations
@@ -26,11 +29,15 @@ import math
 import numpy as np
 import numpy.typing as npt
 
-from calib.select._measures import DET_MEASURES, IncrementalDesign
+from calib.select._measures import DET_MEASURES, IncrementalDesign, SwapLogDet
 from calib.select._problem import PlanningProblem
 from calib.select._search import TIE_RTOL, draw_proposals
 
 Array = npt.NDArray[np.float64]
+#: The determinant lemma costs about 45 us to set up per set and saves about 1 us per proposal against
+#: it (t = 30, r = 6), so it is used when fewer than one proposal in this many is accepted.
+LEMMA_BELOW_ACCEPTANCE = 1.0 / 64
+LEMMA_BATCH_MAX = 128
 
 
 def thresholds(xi: npt.ArrayLike, T: float) -> Array:
@@ -88,8 +95,11 @@ class Run:
         self.counts = [0, 0, 0, 0]
         self.stopped = False  # the block ended on patience
         self.p_accept = 0.5  # running estimate: steers the speculation only, never a decision
-        self.batch_max = 256 if measure in DET_MEASURES else 32
+        self.batch_max = 32  # t x t matrices per chunk (beyond about 40 they leave the cache)
         self._A_without: Array | None = None
+        self._lemma: SwapLogDet | None = None
+        self._lemma_failed = False
+        self._in_out = np.array([1.0, -1.0])[:, None, None]
         self._svd_cost()
         self.best_cost = self.state.cost
         self.best_members = list(self.state.members)
@@ -104,14 +114,31 @@ class Run:
     def refresh(self) -> None:
         """Rebuild J^T J from the members (bounds round-off; every mode does it after every block)."""
         self.state.refresh()
-        self._A_without = None
+        # The same members: A differs from the one the caches were built from by round-off only.
+        if self._lemma is None or self._lemma.members != self.state.members:
+            self._state_changed()
         self._svd_cost()
 
     def restart_from_best(self) -> None:
         self.state = IncrementalDesign(self.problem, self.best_members, self.measure)
-        self._A_without = None
+        self._state_changed()
         self._svd_cost()
         self.rejections = 0
+
+    def _state_changed(self) -> None:
+        self._A_without = None
+        self._lemma = None
+        self._lemma_failed = False
+
+    def _lemma_for_state(self) -> SwapLogDet | None:
+        """The determinant-lemma evaluator of the current set, when it pays (O1 or D, rare acceptance)."""
+        if self._lemma is None and not self._lemma_failed and self.measure in DET_MEASURES \
+                and self.p_accept < LEMMA_BELOW_ACCEPTANCE:
+            try:
+                self._lemma = SwapLogDet(self.problem, self.state.members, self.state.A)
+            except np.linalg.LinAlgError:  # a singular set: the direct Cholesky path handles it
+                self._lemma_failed = True
+        return self._lemma
 
     def start_block(self, L: int, T: float, room: int) -> None:
         """Draw the next L proposals (always L, whatever is used, so that every mode draws alike)."""
@@ -187,7 +214,8 @@ class Run:
     def _speculative(self, patience: int | None) -> None:
         """The batched evaluation of one run: chunks that speculate on all-rejected or all-accepted."""
         st, problem = self.state, self.problem
-        gram_of, costs = problem.gram_of, st.gram_cost.costs
+        gc = st.gram_cost
+        gram_of, costs = problem.gram_of, gc.costs
         members, outside, pos, rank = st.members, st.outside, self.pos, self.rank
         while self.in_block:
             k, n = self.slot, len(pos)
@@ -195,7 +223,8 @@ class Run:
             q = (1.0 - self.p_accept) if speculate_accept else self.p_accept
             # Chunk length near sqrt(2 c0 / (c1 q)): c0 the fixed cost of a numpy round, c1 the cost per
             # evaluated set (about 10 : 1 here), q the chance that a proposal breaks the speculation.
-            b = int(min(self.batch_max, max(2, math.ceil(math.sqrt(20.0 / max(q, 1e-4))))))
+            cap = LEMMA_BATCH_MAX if self._lemma is not None else self.batch_max
+            b = int(min(cap, max(2, math.ceil(math.sqrt(20.0 / max(q, 1e-4))))))
             if patience is not None:
                 b = min(b, patience - self.rejections)
             e = min(n, k + b)
@@ -229,18 +258,28 @@ class Run:
                 if n_ok:
                     st.A = A_seq[n_ok - 1].copy()
                     st.cost = F[n_ok - 1]
-                    self._A_without = None
+                    self._state_changed()
                 accepted = n_ok
             else:
                 # Every proposal against the current set; the first accepted one is the sequential run's.
-                A_without = self._A_without
-                if A_without is None:  # A minus each member's own matrix: one gather per proposal
-                    A_without = self._A_without = st.A - gram_of(members)
-                A_new = A_without[self.pos_arr[k:e]]
-                A_new += gram_of([outside[r] for r in rank[k:e]])
-                F_arr = costs(A_new, st.n_rows)
-                first, used, uphill, f_first = _scan_chunk(self, F_arr, k)
-                A_first = A_new[first] if first < used else None
+                incoming = [outside[r] for r in rank[k:e]]
+                lemma = self._lemma_for_state()
+                if lemma is not None:
+                    ld, diag = lemma.log_dets(self.pos_arr[k:e], incoming)
+                    F_arr = gc.costs_from_log_det(gc.log_det_from_unscaled(ld, diag), problem.t, st.n_rows)
+                    first, used, uphill, f_first = _scan_chunk(self, F_arr, k)
+                    A_first = None
+                    if first < used:
+                        A_first = st.A + (gram_of([incoming[first], members[pos[k + first]]]) * self._in_out).sum(0)
+                else:
+                    A_without = self._A_without
+                    if A_without is None:  # A minus each member's own matrix: one gather per proposal
+                        A_without = self._A_without = st.A - gram_of(members)
+                    A_new = A_without[self.pos_arr[k:e]]
+                    A_new += gram_of(incoming)
+                    F_arr = costs(A_new, st.n_rows)
+                    first, used, uphill, f_first = _scan_chunk(self, F_arr, k)
+                    A_first = A_new[first] if first < used else None
                 c = self.counts
                 c[0] += used
                 c[2] += uphill
@@ -250,7 +289,7 @@ class Run:
                     c[3] += _delta(f_first, st.cost) > 0
                     self.rejections = 0
                     st.apply_swap(pos[k + first], rank[k + first], A_new=A_first, cost=f_first)
-                    self._A_without = None
+                    self._state_changed()
                     self._note_best()
                 else:
                     self.rejections += used
@@ -340,7 +379,7 @@ def run_lockstep(runs: list[Run]) -> None:
                 st.members[p], st.outside[r] = st.outside[r], st.members[p]
                 A_all[i] = A_new[i]
                 st.A, st.cost = A_all[i], f
-                run._A_without = None
+                run._state_changed()
                 if f < run.best_cost:
                     run.best_cost, run.best_members = f, st.members[:]
             if j + 1 >= len(run.pos):

@@ -25,12 +25,14 @@ the columns of J_S itself, so it is diag(A_S)^(-1/2), recomputed for every set.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 import numpy.typing as npt
+from scipy.linalg.lapack import dtrtri as _dtrtri  # pyright: ignore[reportAttributeAccessIssue]
 
 from calib.errors import CalibrationError
 from calib.identify import spectrum_measures, spectrum_measures_batched
@@ -207,6 +209,13 @@ class GramCost:
             return -ld
         return -np.exp(ld / (2.0 * t)) / np.sqrt(n_rows)
 
+    def log_det_from_unscaled(self, ld: Array, diag: Array) -> Array:
+        """The log det of the scaled A from that of A itself and diag(A) (b, t): exact for diagonal scaling."""
+        if self.scaling == "unit":
+            with np.errstate(divide="ignore", invalid="ignore"):
+                return ld - np.log(diag).sum(axis=-1)
+        return ld + self.log_scale()
+
     def log_scale(self) -> float:
         """The log det of the fixed column scaling ("expected": 2 sum log s; 0 otherwise)."""
         return 2.0 * float(np.sum(np.log(self.column_scale))) if self.scaling == "expected" else 0.0
@@ -282,3 +291,65 @@ class IncrementalDesign:
         one = {k: float(v[0]) for k, v in values.items()}
         one["log_det"] = float(self.gram_cost.log_det(self.A[None])[0])
         return _measures_from(one, self.n_rows, self.problem.t, self.problem.scaling)
+
+
+class SwapLogDet:
+    """log det of J^T J after swaps proposed against one fixed set, by the determinant lemma.
+
+    With L L^T = A the set's Cholesky factor and B_k = J_k L^-T (r x t) for a configuration k, removing
+    the member at position p leaves A_p = A - J_p^T J_p with det A_p = det A det(I - S_p),
+    S_p = B_p B_p^T, and adding candidate c to it (Woodbury for A_p^-1) gives
+
+        det A' = det A det(I - S_p) det(I + B_c B_c^T + X W_p X^T),  X = B_c B_p^T,  W_p = (I - S_p)^-1,
+
+    all r x r. Setting this up costs a few t x t products per set; then a proposal costs one r x t
+    product and an r x r Cholesky factor instead of a t x t one, so it pays when many proposals are judged
+    against the same set (low acceptance, the greedy finish).
+
+    Raises:
+        numpy.linalg.LinAlgError: A is not positive definite, or some member cannot be removed without
+            (nearly) losing rank: the direct path handles such sets.
+    """
+
+    #: The smallest eigenvalue of I - S_p (what is left of a direction without member p) must stay above
+    #: this: round-off in S_p (about 1e-16) divided by it is the relative error of the log det.
+    MIN_REMAINDER = 1e-3
+
+    def __init__(self, problem: PlanningProblem, members: Sequence[int], A: Array) -> None:
+        t, r = problem.t, problem.rows_per_configuration
+        L = np.linalg.cholesky(A)
+        Linv, info = _dtrtri(L, lower=1)  # unthreaded, unlike scipy.linalg.solve_triangular
+        if info != 0:
+            raise np.linalg.LinAlgError("singular Cholesky factor")
+        self._LinvT = np.ascontiguousarray(Linv.T)
+        self._rows = problem.rows
+        self._diag = problem.gram_diagonals
+        self._eye = np.eye(r)
+        self.members = list(members)
+        self.B = (self._rows[self.members].reshape(-1, t) @ self._LinvT).reshape(len(self.members), r, t)
+        indispensable = "a member carries most of a direction that the others hardly measure"
+        try:
+            C = np.linalg.cholesky(self._eye - self.B @ self.B.transpose(0, 2, 1))  # I - S_p = C_p C_p^T
+        except np.linalg.LinAlgError:
+            raise np.linalg.LinAlgError(indispensable) from None
+        log_det_remainder = 2.0 * np.log(np.diagonal(C, axis1=1, axis2=2)).sum(axis=1)
+        # The eigenvalues of I - S_p are at most 1, so det(I - S_p) bounds the smallest from below.
+        if not log_det_remainder.min() > math.log(self.MIN_REMAINDER):
+            raise np.linalg.LinAlgError(indispensable)
+        # X W_p X^T = Y Y^T with Y = B_c E_p, E_p = B_p^T C_p^-T.
+        self.E = self.B.transpose(0, 2, 1) @ np.linalg.inv(C).transpose(0, 2, 1)
+        self.log_det_without = log_det_remainder + 2.0 * float(np.log(np.diagonal(L)).sum())
+        self.diag_A = np.diagonal(A).copy()
+        self._member_diag = self._diag[self.members]
+
+    def log_dets(self, positions: npt.NDArray[np.intp], incoming: Sequence[int]) -> tuple[Array, Array]:
+        """(b,) log det of the unscaled A' of each swap and (b, t) its diagonal."""
+        t, r = self._LinvT.shape[0], self.B.shape[1]
+        Bc = (self._rows[incoming].reshape(-1, t) @ self._LinvT).reshape(len(incoming), r, t)
+        Y = Bc @ self.E[positions]
+        K = Bc @ Bc.transpose(0, 2, 1)
+        K += Y @ Y.transpose(0, 2, 1)
+        K += self._eye
+        ld = 2.0 * np.log(np.diagonal(np.linalg.cholesky(K), axis1=1, axis2=2)).sum(axis=1)
+        ld += self.log_det_without[positions]
+        return ld, self.diag_A + self._diag[incoming] - self._member_diag[positions]

@@ -93,6 +93,11 @@ class PlanningProblem:
             return None
         return np.einsum("gri,grj->gij", self.rows, self.rows)
 
+    @functools.cached_property
+    def gram_diagonals(self) -> Array:
+        """(g, t) the diagonal of each candidate's J_i^T J_i."""
+        return np.einsum("gri,gri->gi", self.rows, self.rows)
+
     def gram_of(self, idx: npt.ArrayLike) -> Array:
         """(k, t, t) J_i^T J_i of the candidates `idx` (k,)."""
         i = np.asarray(idx, dtype=np.intp)
