@@ -15,10 +15,11 @@ import numpy as np
 import numpy.typing as npt
 
 from calib import se3
-from calib.cell import Cell, joints_outside_limits
+from calib.cell import Cell, joints_outside_limits, tool_points_from_config
 from calib.errors import CalibrationError
 from calib.identify import (
     Observations,
+    frames_from_points,
     initial_from_poses,
     initial_from_positions,
     noise_from_cell,
@@ -54,8 +55,6 @@ def _perfect_observations(model: KinematicModel, cell: Cell, qs: Array) -> Obser
     if cell.kind == "position":
         return Observations("position", ids, qs, p_meas=T[:, :3, 3])
     if cell.kind == "points":
-        from calib.cell import tool_points_from_config
-
         pts = tool_points_from_config(cell.config)
         return Observations("points", ids, qs, points_tool=pts,
                             points_meas=np.einsum("nij,kj->nki", T[:, :3, :3], pts) + T[:, None, :3, 3])
@@ -222,12 +221,13 @@ def quality_flags(cell: Cell, ids: list[str]) -> dict[str, list[str]]:
             if np.max(np.abs(q[a] - q[b])) < 1e-4:
                 flags[cell.ids[rows[b]]].append(f"same configuration as {cell.ids[rows[a]]}")
     measured = [r for r in rows if cell.measured[r]]
-    if len(measured) >= 4 and cell.kind in ("pose", "position"):
+    frames = measured_frames(cell)
+    if len(measured) >= 4 and (frames is not None or cell.kind == "position"):
         model = cell.robot_model()
         F = model.fk(None, cell.q[measured])
         try:
-            if cell.kind == "pose":
-                Tm = cell.Ts_world_measured()[measured]
+            if frames is not None:
+                Tm = frames[measured]
                 guess = initial_from_poses(F, Tm)
                 pred = guess.T_world_base @ F @ guess.T_tool_measured
                 err = np.linalg.norm(pred[:, :3, 3] - Tm[:, :3, 3], axis=1)
@@ -295,6 +295,8 @@ class ScenePoses:
         T_world_model: (4, 4) pose of the cell robot's model frame (its URDF base_link) for drawing the
             nominal robot.
         T_tool_measured: (4, 4) the measured frame in the nominal robot's tool link (closed-form fit).
+        oriented: the measured frames carry an orientation (pose cells, and points cells through the fit
+            of their known points); position cells measure the origin only.
     """
 
     ids: tuple[str, ...]
@@ -307,17 +309,29 @@ class ScenePoses:
     source: str
     T_world_model: Array
     T_tool_measured: Array
+    oriented: bool = True
+
+
+def measured_frames(cell: Cell) -> Array | None:
+    """(N, 4, 4) the measured frame of each row in the world (NaN where not measured): a pose cell's poses,
+    or a points cell's frames fitted to its known points (three or more, not on one line); else None."""
+    if cell.kind == "pose":
+        return cell.Ts_world_measured()
+    if cell.kind == "points" and cell.points is not None:
+        return frames_from_points(tool_points_from_config(cell.config), cell.points)
+    return None
 
 
 def _placement(cell: Cell) -> tuple[Array, Array, bool]:
     """Closed-form base and tool of the nominal robot from the measured calibration rows."""
     model = cell.robot_model()
     rows = np.flatnonzero(cell.measured & (cell.splits_array != "candidate"))
-    if len(rows) >= 3 and cell.kind in ("pose", "position"):
+    frames = measured_frames(cell)
+    if len(rows) >= 3 and (frames is not None or cell.kind == "position"):
         F = model.fk(None, cell.q[rows])
         try:
-            if cell.kind == "pose":
-                g = initial_from_poses(F, cell.Ts_world_measured()[rows])
+            if frames is not None:
+                g = initial_from_poses(F, frames[rows])
             else:
                 g = initial_from_positions(F, cell.positions[rows])
             return g.T_world_base, g.T_tool_measured, True
@@ -360,21 +374,23 @@ def scene_poses(cell: Cell, result: dict[str, Any] | None) -> ScenePoses:
     if T_pred is None:
         T_pred = T_world_model @ cell.robot_model().fk(None, qs) @ T_tool
     measured = cell.measured.copy()
-    if cell.kind not in ("pose", "position"):  # image and points rows are not drawn as frames
+    frames = measured_frames(cell)
+    if frames is None and cell.kind != "position":  # image rows (and a points cell of collinear points)
         measured[:] = False
     N = len(cell)
     T_meas = np.full((N, 4, 4), np.nan)
     error = np.full((N, 6), np.nan)
     if measured.any():
-        if cell.kind == "pose":
-            T_meas[measured] = cell.Ts_world_measured()[measured]
+        if frames is not None:
+            T_meas[measured] = frames[measured]
             error[measured] = se3.pose_error(T_meas[measured], T_pred[measured])
         else:
             T_meas[measured] = T_pred[measured]
             T_meas[measured, :3, 3] = cell.positions[measured]
             error[measured, :3] = cell.positions[measured] - T_pred[measured, :3, 3]
             error[measured, 3:] = 0.0
-    return ScenePoses(cell.ids, cell.splits, qs, measured, T_meas, T_pred, error, source, T_world_model, T_tool)
+    return ScenePoses(cell.ids, cell.splits, qs, measured, T_meas, T_pred, error, source, T_world_model, T_tool,
+                      oriented=frames is not None)
 
 
 def calibrated_urdf(cell: Cell, result: dict[str, Any]) -> str:

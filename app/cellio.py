@@ -192,7 +192,7 @@ def simulate_cell(workspace: Path, *, robot: str, n_calibration: int, n_verifica
         raise CalibrationError(f"errors must be 'random' or 'book', got {errors!r}")
     sim = simulate(robot, n_calibration=n_calibration, n_verification=n_verification, n_candidates=n_candidates,
                    noise=noise_preset(noise), rng=np.random.default_rng(seed), errors=errors,  # type: ignore[arg-type]
-                   seed=seed)
+                   camera="fixed", seed=seed)
     target = new_directory(workspace, f"{robot}-sim-{noise}-seed{seed}")
     write_simulated_cell(sim, target)
     return target

@@ -3,9 +3,9 @@
 Scene paths (README "Conventions"; `/world` is the measurement frame):
 
 - `/world/grid`; `/world/base`, `/world/flange`, `/world/tool` (frames of the displayed robot at the
-  displayed configuration; the tool frame is the measured frame); `/world/camera/frustum_00` and
-  `/world/board` when the cell declares them (camera.json `T_world_camera` or `T_tool_camera`,
-  cell.json `board.T_world_board`).
+  displayed configuration; the tool frame is the measured frame); the cameras, board and target of
+  cell.json "planning" when it declares them: `/world/camera/frustum_00` (fixed camera),
+  `/world/flange/camera/frustum_00` (hand camera), `/world/board`, `/world/flange/target`.
 - `/world/robot_nominal`: the cell's own URDF (meshes if it has them) drawn as a grey ghost, placed in the
   measurement frame by a closed-form base/tool fit of the measured rows (the nominal robot as the cell
   registers it, without calibration).
@@ -39,6 +39,7 @@ from app.robot import RobotDrawing, load_urdf, robot_drawing
 from calib import se3
 from calib.cell import Cell
 from calib.errors import CalibrationError
+from calib.select import PinholeCamera, planning_inputs
 
 if TYPE_CHECKING:
     import viser
@@ -103,6 +104,7 @@ class SceneView:
         self._poses: ScenePoses | None = None
         self._current: int | None = None
         self._size = 1.0
+        self._scene_extras: list[npt.NDArray[np.float64]] = []  # camera and board positions, for the framing
         self._pose_listeners: list[Any] = []
         self._handles: dict[str, viser.SceneNodeHandle] = {}  # the pose layers, by scene path
         self._rows_of: dict[str, npt.NDArray[np.intp]] = {}
@@ -371,25 +373,46 @@ class SceneView:
                 handle.wxyz, handle.position = se3.quat_from_matrix(T), T[:3, 3]
 
     def _draw_camera_and_board(self, cell: Cell) -> None:
-        cam = cell.camera or {}
-        if isinstance(cam, dict) and ("T_world_camera" in cam or "T_tool_camera" in cam):
-            fixed = "T_world_camera" in cam
-            T = np.asarray(cam["T_world_camera" if fixed else "T_tool_camera"], dtype=float)
-            parent = "/world/camera" if fixed else "/world/tool/camera"
-            K = np.asarray(cam.get("K", [[800, 0, 320], [0, 800, 240], [0, 0, 1]]), dtype=float)
-            width, height = cam.get("size", [640, 480])
-            fov = 2 * math.atan(0.5 * float(height) / float(K[1, 1]))
-            self._server.scene.add_frame(parent, wxyz=se3.quat_from_matrix(T), position=T[:3, 3],
-                                         axes_length=0.08 * self._size, axes_radius=0.004 * self._size)
-            self._server.scene.add_camera_frustum(f"{parent}/frustum_00", fov=fov,
-                                                  aspect=float(width) / float(height), scale=0.12 * self._size,
-                                                  color=(60, 60, 60))
-        board = cell.config.get("board")
-        if isinstance(board, dict) and "T_world_board" in board:
-            T = np.asarray(board["T_world_board"], dtype=float)
-            w, h = board.get("size_m", [0.3, 0.2])
-            self._server.scene.add_box("/world/board", dimensions=(float(w), float(h), 0.004), color=(235, 235, 235),
-                                       wxyz=se3.quat_from_matrix(T), position=T[:3, 3])
+        """The cameras, board and tool target of cell.json "planning" (calib.select.planning_inputs): a
+        fixed camera at /world/camera, a hand camera and the target riding on /world/flange (the
+        planning's tool frame is the nominal tool link), the board at /world/board."""
+        self._scene_extras = []
+        try:
+            feasibility = planning_inputs(cell, cell.robot_model(), filters=["hand-camera", "fixed-camera"]).feasibility
+        except CalibrationError as exc:  # the Plan step reports it; the scene just goes without
+            log.warning("cameras and board not drawn: %s", exc)
+            return
+        fixed, hand = feasibility.fixed_camera, feasibility.hand_camera
+        if fixed is not None:
+            self._add_camera("/world/camera", fixed.T_world_camera, fixed.camera)
+            self._scene_extras.append(fixed.T_world_camera[:3, 3])
+            w, h = fixed.target_size_m
+            if w > 0 and h > 0:
+                self._add_plate("/world/flange/target", fixed.T_tool_target, (w, h), (255, 170, 40))
+        if hand is not None:
+            self._add_camera("/world/flange/camera", hand.T_tool_camera, hand.camera)
+            self._add_plate("/world/board", hand.T_world_board, hand.board_size_m, (235, 235, 235))
+            self._scene_extras.append(hand.T_world_board[:3, 3])
+        if fixed is None and hand is None:
+            return
+        self._server.scene.add_label("/world/camera/label" if fixed is not None else "/world/flange/camera/label",
+                                     "camera", font_screen_scale=0.7)
+
+    def _add_camera(self, path: str, T: npt.NDArray[np.float64], camera: PinholeCamera) -> None:
+        s = self._size
+        fov = 2 * math.atan(0.5 * camera.height_px / float(camera.K[1, 1]))
+        self._server.scene.add_frame(path, wxyz=se3.quat_from_matrix(T), position=T[:3, 3],
+                                     axes_length=0.08 * s, axes_radius=0.004 * s)
+        self._server.scene.add_camera_frustum(f"{path}/frustum_00", fov=fov, aspect=camera.width_px / camera.height_px,
+                                              scale=0.15 * s, color=(60, 60, 60))
+
+    def _add_plate(self, path: str, T: npt.NDArray[np.float64], size_m: tuple[float, float],
+                   color: tuple[int, int, int]) -> None:
+        """A thin box over a board or target, whose frame sits at a corner with the plate along +x and +y."""
+        w, h = (float(v) for v in size_m)
+        centre = T[:3, :3] @ np.array([w / 2, h / 2, 0.0]) + T[:3, 3]
+        self._server.scene.add_box(path, dimensions=(w, h, 0.004), color=color, wxyz=se3.quat_from_matrix(T),
+                                   position=centre)
 
     def _frame_camera(self) -> None:
         """Look at the robot and every pose from the front right, above, from just far enough to see all.
@@ -408,7 +431,9 @@ class SceneView:
             points.append(sp.T_meas[sp.measured, :3, 3])
         pts = np.vstack(points)
         pts = pts[np.all(np.isfinite(pts), axis=1)]
-        lo_p, hi_p = pts.min(axis=0), pts.max(axis=0)
+        lo_p, hi_p = pts.min(axis=0), pts.max(axis=0)  # the robot and the poses: the view's centre
+        if self._scene_extras:  # the cameras and board only make the view wide enough to show them
+            pts = np.vstack([pts, *[np.reshape(p, (1, 3)) for p in self._scene_extras]])
         extent = max(float(np.max(hi_p - lo_p)), self._size, 0.1)
         cell_size = 10 ** math.floor(math.log10(extent / 4))  # a round number of metres
         floor = float(min(lo_p[2], 0.0))

@@ -40,6 +40,9 @@ def _simulate_args(p: argparse.ArgumentParser) -> None:
                    help="kinematic errors: random U[+-size], or the book's 'actual' table (puma560)")
     p.add_argument("--error-mm", type=float, default=2.0, help="random length error half-width, mm")
     p.add_argument("--error-mrad", type=float, default=5.0, help="random angle error half-width, mrad")
+    p.add_argument("--camera", default="fixed", choices=["fixed", "none"],
+                   help="measure with a stationary camera that must see the measured frame (written to cell.json "
+                        "planning), or from anywhere")
     p.add_argument("--units", default="m", choices=["m", "mm"], help="length unit of measurements.csv")
     p.add_argument("--angle-units", default="rad", choices=["rad", "deg"], help="angle unit of measurements.csv")
     p.add_argument("--seed", type=int, default=0, help="random seed (the cell is reproducible)")
@@ -60,7 +63,7 @@ def simulate_cmd(args: argparse.Namespace) -> int:
         raise CalibrationError(f"{args.out} exists and is not a cell; choose an empty or new directory")
     sim = simulate(args.robot, n_calibration=args.poses, n_verification=args.verify, n_candidates=args.candidates,
                    noise=noise, rng=np.random.default_rng(args.seed), kind=args.kind, errors=args.errors,
-                   length_m=args.error_mm * 1e-3, angle_rad=args.error_mrad * 1e-3, seed=args.seed)
+                   length_m=args.error_mm * 1e-3, angle_rad=args.error_mrad * 1e-3, camera=args.camera, seed=args.seed)
     cell = write_simulated_cell(sim, args.out, length_unit=args.units, angle_unit=args.angle_units)
     print(f"wrote {args.out}: {cell.name}; {args.poses} calibration, {args.verify} verification, "
           f"{args.candidates} candidate rows; truth in truth.json")

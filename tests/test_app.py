@@ -18,7 +18,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from app import cellio
-from app.analysis import acquire_from_twin, identifiability_check, identification_cell, quality_flags
+from app.analysis import acquire_from_twin, identifiability_check, identification_cell, quality_flags, scene_poses
 from app.api import create_app, create_gateway
 from app.jobs import JobBusy, JobRunner
 from app.state import SESSION_FILE, Session
@@ -160,7 +160,9 @@ def test_job_cancel_and_one_job_at_a_time(session: Session) -> None:
 def test_identifiability_names_the_unobservable_combination(session: Session) -> None:
     check = identifiability_check(session.cell, "dh", "complete")
     assert check["level"] == "amber" and check["bound"] == 30
-    assert any("link3.d - link2.d" in u and "parallel" in u for u in check["unobservable"])
+    # The null vector's sign (which name comes first) depends on the configurations.
+    assert any(("link3.d - link2.d" in u or "link2.d - link3.d" in u) and "parallel" in u
+               for u in check["unobservable"])
     with pytest.raises(CalibrationError, match="unknown parameters"):
         identifiability_check(session.cell, "auto", "link9.zz")
 
@@ -252,7 +254,11 @@ def test_upload_refuses_non_zip_oversize_and_bad_cells(cell_dir: Path, tmp_path:
     with pytest.raises(cellio.UploadError, match="not a zip"):
         cellio.unpack_cell_zip(b"PK\x03\x04 garbage", ws, "x")
     files = _cell_files(cell_dir)
-    files["measurements.csv"] = files["measurements.csv"].replace(b"0.5190805683441329", b"oops", 1)  # type: ignore[union-attr]
+    lines = files["measurements.csv"].decode().splitlines()  # type: ignore[union-attr]
+    q1 = lines[0].split(",").index("q1")
+    row = lines[1].split(",")
+    row[q1] = "oops"
+    files["measurements.csv"] = ("\n".join([lines[0], ",".join(row), *lines[2:]]) + "\n").encode()
     with pytest.raises(CellError, match=r"measurements\.csv, row 1, column 'q1'"):
         cellio.unpack_cell_zip(_zip(files), ws, "bad")
     assert [p.name for p in ws.iterdir()] == [], "a rejected cell was left in the workspace"
@@ -437,18 +443,22 @@ def test_imported_measurements_are_checked_against_the_cell(session: Session) ->
 
 
 def test_declared_camera_and_board_are_drawn(cell_dir: Path, tmp_path: Path) -> None:
-    """A hand camera (camera.json T_tool_camera) rides on the tool frame; a board (cell.json) is drawn."""
+    """cell.json planning: a hand camera rides on the flange over the board; a fixed camera (the default
+    cell's) and the tool target are drawn too."""
     import contextlib
 
     import viser
 
     from app.scene import SceneView
 
-    (cell_dir / "camera.json").write_text(json.dumps({
-        "K": [[900, 0, 320], [0, 900, 240], [0, 0, 1]], "size": [640, 480],
-        "T_tool_camera": se3.translation([0.0, 0.05, 0.02]).tolist()}))
+    (cell_dir / "camera.json").write_text(json.dumps({"K": [[900, 0, 320], [0, 900, 240], [0, 0, 1]],
+                                                      "image_size_px": [640, 480]}))
     config = json.loads((cell_dir / "cell.json").read_text())
-    config["board"] = {"T_world_board": se3.translation([0.8, 0.2, 0.0]).tolist(), "size_m": [0.3, 0.2]}
+    planning = config.setdefault("planning", {})
+    assert "fixed_camera" in planning  # the shipped cell's stationary camera
+    planning["target"] = {"size_m": [0.08, 0.08]}
+    planning["hand_camera"] = {"T_tool_camera": se3.translation([0.0, 0.05, 0.02]).tolist()}  # K from camera.json
+    planning["board"] = {"T_world_board": se3.translation([0.8, 0.2, 0.0]).tolist(), "size_m": [0.3, 0.2]}
     (cell_dir / "cell.json").write_text(json.dumps(config))
     session = Session(cell_dir, workspace=tmp_path / "ws2")
     with contextlib.redirect_stdout(io.StringIO()):
@@ -464,7 +474,28 @@ def test_declared_camera_and_board_are_drawn(cell_dir: Path, tmp_path: Path) -> 
 
             setattr(server.scene, method, spy)
         SceneView(server, session)
-        assert "/world/tool/camera/frustum_00" in added
-        assert "/world/board" in added
+        assert {"/world/camera/frustum_00", "/world/flange/camera/frustum_00", "/world/board",
+                "/world/flange/target"} <= set(added)
     finally:
         server.stop()
+
+
+def test_points_cells_are_drawn_as_frames_fitted_to_their_points(tmp_path: Path) -> None:
+    """A points cell's rows become measured frames (the Kabsch fit of its known points) with pose errors."""
+    from calib.cli import main as cli_main
+
+    cell_dir = tmp_path / "points"
+    assert cli_main(["simulate", "--kind", "points", "--poses", "12", "--verify", "3", "--candidates", "5",
+                     "--noise", "none", "--seed", "4", "--out", str(cell_dir)]) == 0
+    cell = load_cell(cell_dir)
+    sp = scene_poses(cell, None)
+    assert sp.oriented and sp.measured.sum() == 15 and not sp.measured[-5:].any()
+    truth = json.loads((cell_dir / "truth.json").read_text())
+    T_marker = np.array(truth["T_tool_marker"])
+    # Noise-free: the nominal robot with its fitted base and tool misses by the kinematic errors only (mm),
+    # and the fitted tool frame is the true marker to within those errors.
+    d = np.linalg.norm(sp.error[sp.measured, :3], axis=1)
+    assert 1e-5 < np.median(d) < 0.02
+    assert np.linalg.norm(sp.T_tool_measured[:3, 3] - T_marker[:3, 3]) < 0.02
+    flags = quality_flags(cell, [i for i, m in zip(cell.ids, cell.measured, strict=True) if m])
+    assert all("check this measurement" not in " ".join(v) for v in flags.values())

@@ -458,3 +458,21 @@ def test_points_cells_round_trip_and_identify(tmp_path: Path) -> None:
     (tmp_path / "c" / "cell.json").write_text(json.dumps(config))
     with pytest.raises(CalibrationError, match=r"cell.json: a points cell needs .*measurement.*points"):
         load_cell(tmp_path / "c")
+
+
+def test_frames_from_points_recover_the_measured_frames() -> None:
+    """A points measurement of three or more points off one line fixes the measured frame exactly."""
+    from calib.identify import frames_from_points
+    from calib.sim import DEFAULT_TOOL_POINTS
+
+    sim = simulate("puma560", n_calibration=6, n_verification=0, n_candidates=2, noise=noise_preset("none"),
+                   rng=np.random.default_rng(4), kind="points")
+    assert sim.points_measured is not None
+    frames = frames_from_points(DEFAULT_TOOL_POINTS, sim.points_measured)
+    assert frames is not None
+    T_true = sim.T_world_cell @ sim.model.fk(sim.true_params, sim.q[:6]) @ sim.T_tool_marker
+    assert np.abs(frames[:6] - T_true).max() < 1e-12  # noise-free: the fit is exact up to round-off
+    assert np.isnan(frames[6:]).all()  # candidates have no points
+    line = np.array([[0.0, 0, 0], [0.1, 0, 0], [0.3, 0, 0]])
+    assert frames_from_points(line, sim.points_measured[:, :3]) is None
+    assert frames_from_points(DEFAULT_TOOL_POINTS[:2], sim.points_measured[:, :2]) is None

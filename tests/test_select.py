@@ -492,7 +492,7 @@ def test_cli_select_on_a_candidate_only_cell(tmp_path: Path, capsys: pytest.Capt
     assert not set(data["chosen_ids"]) & set(data["verification_ids"])
     assert {"iteration", "temperature", "current", "best", "acceptance"} <= set(data["trace"][0])
     assert data["trace"][-1]["best"] == pytest.approx(data["after"]["value"], rel=1e-9)
-    assert [f["name"] for f in data["filters"]] == ["joint limits", "self-collision"]
+    assert [f["name"] for f in data["filters"]] == ["joint limits", "self-collision", "fixed camera"]
     # The cell reloads; nothing measured was there to move, so the picks are planned in note_plan.
     saved = load_cell(cell)
     plan_col = dict(zip(saved.ids, saved.extra_columns["note_plan"], strict=True))

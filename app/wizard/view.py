@@ -1,7 +1,8 @@
 """The View panel (beside the steps, always shown): what the 3-D scene draws, and the pose picker.
 
-Selecting a pose (from the list, the slider, a click on a measured frame in the scene, or step 6's
-chart list) drives the robot to that configuration and shows that pose's errors.
+Selecting a pose (from the list, the slider, a click on a measured frame in the scene, step 6's pose
+list, or a click on a bar of step 6's per-pose chart, POST /api/select-pose) drives the robot to that
+configuration and shows that pose's errors.
 """
 
 from __future__ import annotations
@@ -108,7 +109,7 @@ class ViewPanel:
         e = sp.error[row]
         text = (f"{head}  \nError vs {sp.source}: |d| **{mm(np.linalg.norm(e[:3]))} mm** "
                 f"(x {mm(e[0])}, y {mm(e[1])}, z {mm(e[2])})")
-        if cell.kind == "pose":
+        if sp.oriented:
             text += f", |δ| **{deg(np.linalg.norm(e[3:]))}°**"
         return text
 

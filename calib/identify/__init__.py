@@ -8,6 +8,7 @@ from calib.identify._calibrate import nominal_model as nominal_model
 from calib.identify._calibrate import record_in_cell as record_in_cell
 from calib.identify._calibrate import run_to_json as run_to_json
 from calib.identify._initial import BaseToolGuess as BaseToolGuess
+from calib.identify._initial import frames_from_points as frames_from_points
 from calib.identify._initial import initial_from_poses as initial_from_poses
 from calib.identify._initial import initial_from_positions as initial_from_positions
 from calib.identify._initial import kabsch as kabsch

@@ -53,6 +53,25 @@ def kabsch(src: npt.ArrayLike, dst: npt.ArrayLike) -> tuple[Array, Array]:
     return R, cd - R @ cs
 
 
+def frames_from_points(tool_points: npt.ArrayLike, points: npt.ArrayLike) -> Array | None:
+    """(N, 4, 4) the measured frame of each row of a points measurement, by the point-set fit (Kabsch) of
+    the known points (k, 3) in that frame to their measured world positions (N, k, 3); NaN rows stay NaN.
+    None when the known points do not fix a frame (fewer than three, or all on one line)."""
+    src = np.asarray(tool_points, dtype=np.float64)
+    dst = np.asarray(points, dtype=np.float64)
+    if src.ndim != 2 or src.shape[0] < 3:
+        return None
+    sv = np.linalg.svd(src - src.mean(axis=0), compute_uv=False)
+    if not sv[1] > 1e-9 * max(sv[0], 1e-300):
+        return None
+    out = np.full((len(dst), 4, 4), np.nan)
+    for i in np.flatnonzero(np.all(np.isfinite(dst), axis=(1, 2))):
+        R, t = kabsch(src, dst[i])
+        out[i] = np.eye(4)
+        out[i, :3, :3], out[i, :3, 3] = R, t
+    return out
+
+
 def _project_rotation(M: Array) -> Array:
     U, _, Vt = np.linalg.svd(M)
     return U @ np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt)) or 1.0]) @ Vt

@@ -3,7 +3,9 @@
 from calib.sim._noise import NOISE_PRESETS as NOISE_PRESETS
 from calib.sim._noise import NoiseModel as NoiseModel
 from calib.sim._noise import noise_preset as noise_preset
+from calib.sim._simulate import DEFAULT_TOOL_POINTS as DEFAULT_TOOL_POINTS
 from calib.sim._simulate import SimulatedCell as SimulatedCell
+from calib.sim._simulate import fixed_camera_placement as fixed_camera_placement
 from calib.sim._simulate import grid_configurations as grid_configurations
 from calib.sim._simulate import perturb_parameters as perturb_parameters
 from calib.sim._simulate import random_placement as random_placement

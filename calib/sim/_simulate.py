@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -25,6 +25,7 @@ from calib.errors import CalibrationError
 from calib.models import KinematicModel, URDFModel, random_configurations, urdf_model_from_model
 from calib.models._urdf import pose_vector
 from calib.models.robots import robot
+from calib.select._visibility import FixedCamera, PinholeCamera, ViewLimits, fixed_camera_visibility
 from calib.sim._noise import NoiseModel
 
 if TYPE_CHECKING:
@@ -66,6 +67,42 @@ def random_tool(rng: np.random.Generator, *, offset_m: float = 0.1, angle_rad: f
     T[:3, :3] = Rotation.from_rotvec(rng.uniform(-angle_rad, angle_rad, 3)).as_matrix()
     T[:3, 3] = rng.uniform(-offset_m, offset_m, 3)
     return T
+
+
+#: The simulated stationary camera: field of view (horizontal, vertical), image size and image margin.
+FIXED_CAMERA_FOV_DEG = (60.0, 45.0)
+FIXED_CAMERA_IMAGE_PX = (1280, 1024)
+FIXED_CAMERA_MARGIN_PX = 20.0
+
+
+def fixed_camera_placement(model: KinematicModel, T_world_model: Array, rng: np.random.Generator, *,
+                           fov_deg: tuple[float, float] = FIXED_CAMERA_FOV_DEG, samples: int = 500) -> Array:
+    """T_world_camera of a stationary camera that sees the robot's workspace: on the far side of the
+    cell from the workbench's default viewpoint (world direction (-1, 0.8, 0.6), above the robot), so
+    that the default view shows the robot in front of the camera, looking at the middle of the reachable
+    tool positions from about as far as nine in ten of them need to fall inside the narrower half-angle."""
+    q = random_configurations(model, samples, rng)
+    P = (T_world_model @ model.fk(None, q))[:, :3, 3]
+    centre = P.mean(axis=0)
+    radius = float(np.quantile(np.linalg.norm(P - centre, axis=1), 0.9))
+    up = T_world_model[:3, 2]
+    away = np.array([-1.0, 0.8, 0.6]) / np.linalg.norm([-1.0, 0.8, 0.6])
+    distance = radius / np.tan(np.radians(min(fov_deg)) / 2)
+    z = -away  # the optical axis, from the camera to the workspace
+    x = np.cross(z, up)
+    x /= np.linalg.norm(x)
+    T = np.eye(4)
+    T[:3, :3] = np.column_stack([x, np.cross(z, x), z])  # x right, y down, z forward (OpenCV)
+    T[:3, 3] = centre + distance * away
+    return T
+
+
+def _surveyed(T: Array, rng: np.random.Generator, *, position_m: float = 0.005, angle_rad: float = 0.005) -> Array:
+    """T as a floor survey gives it: a few mm and mrad off (the planning's base placement)."""
+    E = se3.rot_z(rng.uniform(-angle_rad, angle_rad)) @ se3.rot_y(rng.uniform(-angle_rad, angle_rad)) \
+        @ se3.rot_x(rng.uniform(-angle_rad, angle_rad))
+    E[:3, 3] = rng.uniform(-position_m, position_m, 3)
+    return T @ E
 
 
 def grid_configurations(model: KinematicModel, steps: int | npt.ArrayLike) -> Array:
@@ -115,6 +152,7 @@ class SimulatedCell:
     perturbation: dict[str, float | str] = field(default_factory=dict)
     tool_points: Array | None = None
     points_measured: Array | None = None
+    planning: dict[str, Any] | None = None
 
     def true_cell_model(self, cell_structure: URDFModel) -> Array:
         """The true parameters in the URDF structure that the cell's robot.urdf loads as.
@@ -139,7 +177,7 @@ DEFAULT_TOOL_POINTS = np.array([[0.0, 0.0, 0.0], [0.06, 0.0, 0.0], [0.0, 0.04, 0
 def simulate(robot_key: str, *, n_calibration: int, n_verification: int, n_candidates: int,
              noise: NoiseModel, rng: np.random.Generator, kind: Literal["pose", "position", "points"] = "pose",
              errors: Literal["random", "book"] = "random", length_m: float = 0.002, angle_rad: float = 0.005,
-             seed: int | None = None) -> SimulatedCell:
+             camera: Literal["none", "fixed"] = "none", seed: int | None = None) -> SimulatedCell:
     """Simulate a cell for a library robot.
 
     Args:
@@ -151,6 +189,10 @@ def simulate(robot_key: str, *, n_calibration: int, n_verification: int, n_candi
             points of DEFAULT_TOOL_POINTS on the measured frame, each measured with position noise).
         errors: "random" perturbs the nominal by U[+-length_m] and U[+-angle_rad]; "book" uses the book's
             "actual" table where the robot has one (PUMA 560: Table 6.6.2).
+        camera: "fixed" measures with a stationary camera (`fixed_camera_placement`) that must see the
+            measured frame's origin, `FIXED_CAMERA_MARGIN_PX` inside the image: measured rows are drawn
+            among such configurations, candidates are not (the planning's fixed-camera filter sorts
+            them), and the cell gets a cell.json "planning" block with the camera and a surveyed base.
     """
     for label, count in (("calibration", n_calibration), ("verification", n_verification),
                          ("candidate", n_candidates)):
@@ -173,8 +215,26 @@ def simulate(robot_key: str, *, n_calibration: int, n_verification: int, n_candi
     T_world_cell = random_placement(rng)
     T_tool_marker = random_tool(rng)
 
+    if camera not in ("none", "fixed"):
+        raise CalibrationError(f"the simulated camera is 'none' or 'fixed', got {camera!r}")
+
     n_total = n_calibration + n_verification + n_candidates
-    q = random_configurations(model, n_total, rng)
+    n_measured = n_calibration + n_verification
+    planning = None
+    if camera == "fixed":
+        T_world_model = T_world_cell @ model.shapes(model.nominal)[0]
+        T_world_camera = fixed_camera_placement(model, T_world_model, rng)
+        view = FixedCamera(T_world_camera, PinholeCamera.from_fov(FIXED_CAMERA_FOV_DEG, *FIXED_CAMERA_IMAGE_PX),
+                           np.eye(4), (0.0, 0.0), ViewLimits(margin_px=FIXED_CAMERA_MARGIN_PX, max_obliquity_rad=None))
+        q_measured = _visible_configurations(model, true_params, T_world_cell, T_tool_marker, view, n_measured, rng)
+        q = np.vstack([q_measured, random_configurations(model, n_candidates, rng)])
+        planning = {
+            "T_world_base": _surveyed(T_world_model, rng).tolist(),
+            "fixed_camera": {"T_world_camera": T_world_camera.tolist(), "fov_deg": list(FIXED_CAMERA_FOV_DEG),
+                             "image_size_px": list(FIXED_CAMERA_IMAGE_PX), "margin_px": FIXED_CAMERA_MARGIN_PX},
+        }
+    else:
+        q = random_configurations(model, n_total, rng)
     splits = ("calibration",) * n_calibration + ("verification",) * n_verification + ("candidate",) * n_candidates
     ids = tuple(f"{s[:3]}{i:04d}" for i, s in enumerate(splits))
     Ts = T_world_cell @ model.fk(true_params, q) @ T_tool_marker
@@ -196,7 +256,24 @@ def simulate(robot_key: str, *, n_calibration: int, n_verification: int, n_candi
     return SimulatedCell(name=name, robot_key=robot_key, model=model, true_params=true_params,
                          T_world_cell=T_world_cell, T_tool_marker=T_tool_marker, kind=kind, ids=ids,
                          splits=splits, q=q, Ts_world_measured=measured, noise=noise, seed=seed,
-                         perturbation=perturbation, tool_points=tool_points, points_measured=points)
+                         perturbation=perturbation, tool_points=tool_points, points_measured=points,
+                         planning=planning)
+
+
+def _visible_configurations(model: KinematicModel, true_params: Array, T_world_cell: Array, T_tool_marker: Array,
+                            view: FixedCamera, n: int, rng: np.random.Generator) -> Array:
+    """n random configurations whose true measured frame the stationary camera sees."""
+    found: list[Array] = []
+    count, drawn = 0, 0
+    while count < n:
+        q = random_configurations(model, max(2 * (n - count), 16), rng)
+        drawn += len(q)
+        seen = fixed_camera_visibility(view, T_world_cell @ model.fk(true_params, q) @ T_tool_marker)["visible"]
+        found.append(q[seen])
+        count += int(seen.sum())
+        if drawn > 1000 * max(n, 1) and count < n:
+            raise CalibrationError("the simulated fixed camera sees almost none of the workspace; use camera='none'")
+    return np.vstack(found)[:n] if found else np.zeros((0, model.n_joints))
 
 
 def _stated_noise(sim: SimulatedCell) -> dict[str, float | str]:
@@ -240,6 +317,7 @@ def write_simulated_cell(sim: SimulatedCell, out_dir: str | Path, *, length_unit
     cell = new_cell(name=sim.name, kind=sim.kind, q=sim.q, positions=Ts[:, :3, 3],
                     quaternions=quats if sim.kind == "pose" else None, ids=sim.ids, splits=sim.splits,
                     urdf=urdf_text, length_unit=length_unit, angle_unit=angle_unit,  # type: ignore[arg-type]
-                    truth=truth, config={"measurement": {"noise": _stated_noise(sim)}},
+                    truth=truth, config={"measurement": {"noise": _stated_noise(sim)},
+                                         **({"planning": sim.planning} if sim.planning else {})},
                     points=sim.points_measured, tool_points=sim.tool_points)
     return save_cell(cell, out_dir)
