@@ -6,6 +6,12 @@ Routes (all JSON errors are `{"detail": "<what is wrong and what to do>"}`):
 - `POST /api/upload?name=NAME`: a zipped cell as the request body (not a form), at most
   app.cellio.MAX_UPLOAD_BYTES; unpacked safely into the workspace and opened for every client.
 - `GET /api/download/{report.html,report.pdf,calibrated.urdf,result.json,cell.zip}`.
+- `GET /chart/per-pose`: step 6's clickable per-pose error chart, a small page (app.charts.PER_POSE_PAGE)
+  that the Verify panel shows in an iframe; it loads `GET /static/plotly.min.js` (plotly's own copy).
+- `GET /api/per-pose[?since=REVISION]`: that chart's figure, pose ids and selected pose
+  (app.charts.PerPoseFeed.payload).
+- `POST /api/select-pose` with `{"id": "<row id>"}`: show that row (any split) in the 3-D view of every
+  browser, as the pose list does; 404 for an id the cell does not have.
 
 Access token: when the workbench listens beyond this machine (or `--token` is given), every request
 must carry the token: `?token=...` (the printed URL has it; the response then sets the
@@ -20,18 +26,22 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
+import gzip
 import hmac
 import logging
+import pkgutil
 import threading
 import time
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 from fastapi import FastAPI, HTTPException, Request, WebSocket
-from fastapi.responses import JSONResponse, Response
+from fastapi.responses import HTMLResponse, JSONResponse, Response
 from starlette.middleware.base import BaseHTTPMiddleware, RequestResponseEndpoint
 
 from app import cellio
+from app.charts import PER_POSE_PAGE, PerPoseFeed, strict_json
 from app.exports import DOWNLOADS, make_download
 from app.status import step_statuses
 from calib.errors import CalibrationError
@@ -83,10 +93,23 @@ class _TokenMiddleware(BaseHTTPMiddleware):
 
 
 def create_app(session: Session, jobs: JobRunner, *, token: str | None = None,
-               scene_html: Callable[[], str] | None = None) -> FastAPI:
-    """The FastAPI application of a workbench session."""
+               scene_html: Callable[[], str] | None = None, select_pose: Callable[[int], None] | None = None,
+               current_pose: Callable[[], int | None] | None = None) -> FastAPI:
+    """The FastAPI application of a workbench session.
+
+    Args:
+        session: the shared session.
+        jobs: its job runner.
+        token: the access token every request must carry, or None.
+        scene_html: viser's offline export of the 3-D scene, for the report download.
+        select_pose: shows a row (index into the cell) in the 3-D view of every browser; None: the
+            select-pose route answers 503. It is called from the service's thread pool, as viser calls
+            its GUI callbacks from its own.
+        current_pose: the row the 3-D view shows, or None.
+    """
     app = FastAPI(title="robocal workbench", docs_url=None, redoc_url=None, openapi_url=None)
     app.add_middleware(_TokenMiddleware, token=token)
+    feed = PerPoseFeed(session)
 
     @app.get("/api/state")
     def state() -> dict[str, Any]:
@@ -119,7 +142,66 @@ def create_app(session: Session, jobs: JobRunner, *, token: str | None = None,
         return Response(d.content, media_type=d.media_type,
                         headers={"Content-Disposition": f'attachment; filename="{d.filename}"'})
 
+    @app.get("/chart/per-pose")
+    def per_pose_page() -> HTMLResponse:
+        return HTMLResponse(PER_POSE_PAGE.replace("__PLOTLY_VERSION__", _plotly_version()),
+                            headers={"Cache-Control": "no-store"})
+
+    @app.get("/static/plotly.min.js")
+    def plotly_js(request: Request) -> Response:
+        # The URL carries plotly's version (?v=), so a long cache life is safe across upgrades.
+        headers = {"Cache-Control": "private, max-age=31536000, immutable", "Vary": "Accept-Encoding"}
+        if "gzip" in request.headers.get("accept-encoding", ""):
+            return Response(_plotly_js_gzip(), media_type="text/javascript",
+                            headers={**headers, "Content-Encoding": "gzip"})
+        return Response(_plotly_js(), media_type="text/javascript", headers=headers)
+
+    @app.get("/api/per-pose")
+    def per_pose(since: str | None = None) -> Response:
+        row = current_pose() if current_pose is not None else None
+        return Response(strict_json(feed.payload(row, since=since)), media_type="application/json",
+                        headers={"Cache-Control": "no-store"})
+
+    @app.post("/api/select-pose")
+    async def select_pose_route(request: Request) -> dict[str, Any]:
+        try:
+            body = await request.json()
+        except ValueError:
+            body = None
+        rid = body.get("id") if isinstance(body, dict) else None
+        if not isinstance(rid, str) or not rid:
+            raise HTTPException(400, 'send JSON {"id": "<row id>"}, the id of a row of the cell')
+        cell = session.cell
+        if rid not in cell.ids:
+            raise HTTPException(404, f"the cell {cell.name!r} has no row {rid!r}; GET /api/per-pose lists the "
+                                     "verification poses")
+        if select_pose is None:
+            raise HTTPException(503, "this service has no 3-D view to show the pose in")
+        row = cell.ids.index(rid)
+        await asyncio.to_thread(select_pose, row)
+        return {"selected": rid, "row": row}
+
     return app
+
+
+def _plotly_version() -> str:
+    import plotly
+
+    return str(plotly.__version__)
+
+
+@functools.cache
+def _plotly_js() -> bytes:
+    """plotly.js as the installed plotly package ships it (what calib.report embeds, offline)."""
+    data = pkgutil.get_data("plotly", "package_data/plotly.min.js")
+    if data is None:
+        raise HTTPException(500, "the installed plotly package has no plotly.min.js; reinstall plotly")
+    return data
+
+
+@functools.cache
+def _plotly_js_gzip() -> bytes:
+    return gzip.compress(_plotly_js(), compresslevel=6, mtime=0)
 
 
 async def _read_upload(request: Request) -> tuple[bytes, str]:

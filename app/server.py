@@ -86,7 +86,13 @@ class Workbench:
             self.view_port = view_port
             api_port = free_port(host, view_port + 1)
             self.ctx = Context(session=session, jobs=self.jobs, scene=self.scene, scene_html=server.scene.as_html)
-            app = create_app(session, self.jobs, token=self.token, scene_html=server.scene.as_html)
+            scene, ctx = self.scene, self.ctx
+
+            def select_pose(row: int) -> None:  # the wizard sets ctx.select_pose once built: look it up now
+                ctx.select_pose(row)
+
+            app = create_app(session, self.jobs, token=self.token, scene_html=server.scene.as_html,
+                             select_pose=select_pose, current_pose=lambda: scene.current)
             self._http.append(BackgroundServer(app, host, api_port))
             self.api_port = api_port
             self.ctx.api_url = self._url(api_port)

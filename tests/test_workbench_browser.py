@@ -16,6 +16,9 @@ import pytest
 
 from tests.workbench import (
     ARTIFACTS,
+    assert_shaded,
+    bar_of,
+    click_bar,
     copy_default_cell,
     drawn,
     goto_step,
@@ -70,6 +73,29 @@ def _download(page: Any, button: str, out: Path) -> Path:
     return path
 
 
+def _click_the_per_pose_chart(page: Any, served: Any, png_before: bytes) -> None:
+    """Step 6: a real click on a bar of the per-pose chart (the API's page in the panel's iframe) drives the
+    robot to that pose, in the View panel and the scene, and the chart shades the pose."""
+    chart = served.per_pose()
+    worst, ids = chart["selected"], chart["ids"]
+    assert worst in ids, f"'Show worst pose' showed {worst}, not a verification pose"
+    target = next(i for i in ids[len(ids) // 2:] + ids if i != worst)
+    page.get_by_text("Click a bar to show that pose").wait_for()
+    frame = page.frame_locator("iframe.robocal-per-pose")
+    page.locator("iframe.robocal-per-pose").scroll_into_view_if_needed()
+    bar = bar_of(frame, ids.index(target))
+    bar.wait_for(timeout=20000)
+    click_bar(page, frame, bar)
+    page.get_by_text(f"{target} (verification):").first.wait_for(timeout=10000)
+    assert page.get_by_role("combobox", name="Pose", exact=True).input_value() == f"{target} (verification)"
+    assert served.per_pose()["selected"] == target, "the scene does not show the clicked pose"
+    assert_shaded(frame, bar)
+    png = _shot(page, "wizard_step6_chart.png", lambda png: drawn(png) and orange_mask(png).sum() > 1000)
+    moved = int((orange_mask(png) != orange_mask(png_before)).sum())
+    assert moved > 500, f"the robot did not move in the view ({moved} pixels changed)"
+    page.locator("iframe.robocal-per-pose").screenshot(path=str(ARTIFACTS / "wizard_step6_chart_frame.png"))
+
+
 def test_wizard_walk_on_the_default_cell(tmp_path: Path, chromium: Any) -> None:
     cell = copy_default_cell(tmp_path)
     with serve(cell, tmp_path / "ws") as served:
@@ -119,6 +145,7 @@ def test_wizard_walk_on_the_default_cell(tmp_path: Path, chromium: Any) -> None:
             page.get_by_text("Error vs calibrated robot").first.wait_for(timeout=10000)
             png = _shot(page, "wizard_step6.png", lambda png: drawn(png) and orange_mask(png).sum() > 2000)
             assert orange_mask(png).sum() > 2000, "the calibrated (orange) robot is not drawn"
+            _click_the_per_pose_chart(page, served, png)
 
             goto_step(page, 7)
             page.get_by_text("Everything can be downloaded").wait_for()

@@ -63,6 +63,12 @@ class Served:
         with urllib.request.urlopen(self.api_url, timeout=5) as r:  # noqa: S310 (local test server)
             return json.loads(r.read())
 
+    def per_pose(self) -> dict[str, Any]:
+        """GET /api/per-pose: step 6's chart, its pose ids and the pose the 3-D view shows."""
+        base, _, query = self.api_url.partition("/api/state")
+        with urllib.request.urlopen(f"{base}/api/per-pose{query}", timeout=5) as r:  # noqa: S310
+            return json.loads(r.read())
+
 
 def start(cell: Path | None, workspace: Path, *extra: str, port: int | None = None) -> Served:
     """Start `robocal serve` in a subprocess; returns once both URLs answer."""
@@ -186,3 +192,39 @@ def screenshot_when(page: Any, path: Path, ready: Callable[[bytes], bool], timeo
 def goto_step(page: Any, step: int) -> None:
     page.get_by_role("button", name=str(step), exact=True).click()
     page.get_by_text(f"{step}. ", exact=False).first.wait_for()
+
+
+# ---------------------------------------------------------------------------------------------------
+# Step 6's per-pose chart (app/charts.py): plotly draws bars as `.barlayer .trace.bars .point path`.
+
+
+def bar_of(frame: Any, k: int) -> Any:
+    """The k-th pose's "before" position bar (the tall one) of a per-pose chart (a page or frame)."""
+    return frame.locator(".subplot.xy .barlayer .trace.bars").first.locator(".point path").nth(k)
+
+
+def click_bar(page: Any, frame: Any, bar: Any) -> None:
+    """A real mouse click on the visible part of `bar` in `frame` (a page or frame locator): on a log axis
+    a bar's path reaches far below the plot, which clips it."""
+    box, plot = bar.bounding_box(), frame.locator(".draglayer .xy .nsewdrag").first.bounding_box()
+    assert box is not None and plot is not None and box["width"] > 2, f"the bar is not drawn: {box}"
+    top, bottom = max(box["y"], plot["y"]), min(box["y"] + box["height"], plot["y"] + plot["height"])
+    assert bottom - top > 2, f"the bar {box} is not inside the plot {plot}"
+    x, y = box["x"] + box["width"] / 2, (top + bottom) / 2
+    page.mouse.move(x, y)
+    page.wait_for_timeout(100)  # plotly's hover (which the click reports) is throttled
+    page.mouse.click(x, y)
+
+
+def assert_shaded(frame: Any, bar: Any, timeout_s: float = 5.0) -> None:
+    """The selected pose's shaded band (a shape behind the bars) comes to span `bar` (the page redraws on
+    its next poll)."""
+    band = box = None
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        shapes = frame.locator(".shapelayer path")
+        band, box = (shapes.first.bounding_box() if shapes.count() else None), bar.bounding_box()
+        if band and box and band["x"] <= box["x"] and box["x"] + box["width"] <= band["x"] + band["width"]:
+            return
+        time.sleep(0.1)
+    raise AssertionError(f"the shaded band {band} is not behind the clicked pose's bar {box}")

@@ -173,18 +173,3 @@ class LazyPlotly:
         else:
             self._handle.figure = fig
             self._handle.visible = True
-
-
-def figure(spec: dict[str, Any] | None, *, title: str = "", height: int = 260) -> Any:
-    """A report figure (calib.report's plotly specs, sized for A4) re-laid out for the GUI panel's width,
-    with a title short enough for it."""
-    import plotly.graph_objects as go
-
-    fig = go.Figure(spec) if spec is not None else go.Figure()
-    fig.update_layout(width=None, height=height, autosize=True, font={"size": 10},
-                      margin={"l": 48, "r": 12, "t": 58, "b": 36},
-                      title={"text": title, "font": {"size": 12}, "x": 0.01, "xanchor": "left", "y": 0.98,
-                             "yanchor": "top"},
-                      legend={"font": {"size": 9}, "orientation": "h", "x": 0.0, "xanchor": "left", "y": 1.01,
-                              "yanchor": "bottom"})
-    return fig

@@ -8,8 +8,9 @@ from typing import Any
 from viser import Icon
 
 from app.analysis import identification_cell
+from app.charts import figure
 from app.status import StepStatus
-from app.wizard._base import LazyPlotly, StepPanel, figure
+from app.wizard._base import LazyPlotly, StepPanel
 from calib.identify import LOSSES, calibrate_cell, run_to_json
 from calib.report._format import deg, display_unit, in_unit, mm, sig  # the report's display formatters
 from calib.report._plots import cost_figure

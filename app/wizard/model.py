@@ -7,8 +7,9 @@ from typing import Any
 from viser import Icon
 
 from app.analysis import identifiability_check
+from app.charts import figure
 from app.status import StepStatus
-from app.wizard._base import LazyPlotly, StepPanel, figure
+from app.wizard._base import LazyPlotly, StepPanel
 from calib.identify import SUBSETS
 from calib.models import CONVENTIONS
 from calib.report._format import sig  # the report's display formatters

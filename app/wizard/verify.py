@@ -1,19 +1,28 @@
 """Step 6, Verify: per-pose error bar chart and histogram of the held-out poses, per-axis before/after
-table, cross-validation for small data sets; picking a pose drives the robot there."""
+table, cross-validation for small data sets; picking a pose (from the list, the worst-pose button or a
+click on a bar of the per-pose chart) drives the robot there.
+
+viser's plotly element reports no clicks, so with the HTTP API running the per-pose chart is the API's
+clickable page (GET /chart/per-pose, app/charts.py) in an iframe; without it (panels built in tests) it
+is a plain plotly element of the same figure.
+"""
 
 from __future__ import annotations
 
+import html
 from typing import Any
 
 from viser import Icon
 
+from app.charts import PER_POSE_HEIGHT, PER_POSE_TITLE, figure, per_pose_chart
 from app.status import StepStatus
-from app.wizard._base import LazyPlotly, StepPanel, figure
+from app.wizard._base import LazyPlotly, StepPanel
 from calib.report._format import deg, mm  # the report's display formatters
-from calib.report._plots import histogram_figure, per_pose_figure
+from calib.report._plots import histogram_figure
 
 AXES = (("x", "mm"), ("y", "mm"), ("z", "mm"), ("alpha", "deg"), ("beta", "deg"), ("gamma", "deg"))
 NONE = "(none)"
+CHART_FRAME_HEIGHT = PER_POSE_HEIGHT + 30  # px: the figure and a line for the page's stale note
 
 
 class VerifyPanel(StepPanel):
@@ -28,7 +37,18 @@ class VerifyPanel(StepPanel):
         self._pose.on_update(self.guarded(self._show))
         worst = gui.add_button("Show worst pose", icon=Icon.TARGET)
         worst.on_click(self.guarded(self._show_worst))
-        self._per_pose = LazyPlotly(self._server, self._folder, aspect=1.1)
+        self._chart: Any = None  # the clickable chart: an iframe of the API's page
+        self._per_pose: LazyPlotly | None = None  # or, when there is no API, a plain plotly element
+        if self._ctx.api_url:
+            src = f"{self._ctx.api_url}/chart/per-pose{self._ctx.api_query}"
+            self._chart_hint = gui.add_markdown("*Click a bar to show that pose.*", visible=False)
+            # The content never changes after this: React would reload the frame if it did.
+            self._chart = gui.add_html(
+                f'<iframe src="{html.escape(src, quote=True)}" title="{PER_POSE_TITLE}" class="robocal-per-pose" '
+                f'style="display:block;width:100%;height:{CHART_FRAME_HEIGHT}px;border:0" loading="lazy"></iframe>',
+                visible=False)
+        else:
+            self._per_pose = LazyPlotly(self._server, self._folder, aspect=1.1)
         self._histogram = LazyPlotly(self._server, self._folder, aspect=1.5)
         self._axes = gui.add_markdown("")
         self._cv = gui.add_markdown("")
@@ -52,6 +72,14 @@ class VerifyPanel(StepPanel):
         worst = max(after, key=lambda r: r.get("position_m") or 0.0)
         self._pose.value = worst["id"]  # fires _show
 
+    def _show_per_pose(self, before: list[dict[str, Any]], after: list[dict[str, Any]]) -> None:
+        """Show the per-pose chart, or hide it without verification rows (the iframe's page fetches the
+        figure itself)."""
+        if self._chart is not None:
+            self._chart.visible = self._chart_hint.visible = bool(after)
+        elif self._per_pose is not None:
+            self._per_pose.show(per_pose_chart(before, after))
+
     def update(self, topics: frozenset[str], status: StepStatus) -> None:
         if not topics & {"result", "cell", "init"}:
             return
@@ -63,7 +91,7 @@ class VerifyPanel(StepPanel):
         if result is None or not ver.get("n"):
             self._summary.content = "No verification yet." if result is None else \
                 "No verification rows in this cell: see the cross-validation below."
-            self._per_pose.show(None)
+            self._show_per_pose([], [])
             self._histogram.show(None)
             self._axes.content = ""
         else:
@@ -77,8 +105,7 @@ class VerifyPanel(StepPanel):
                 f"**{deg(a.get('orientation_rms_rad'))}** |\n"
                 f"| orientation max (deg) | {deg(b.get('orientation_max_rad'))} | "
                 f"{deg(a.get('orientation_max_rad'))} |")
-            self._per_pose.show(figure(per_pose_figure(before, after), title="Error of each verification pose",
-                                       height=300))
+            self._show_per_pose(before, after)
             spec = histogram_figure(before, after)
             self._histogram.show(None if spec is None else figure(spec, title="Distribution of |d|", height=220))
             rows = ["| axis | mean before | mean after | max before | max after |", "|---|---:|---:|---:|---:|"]
