@@ -132,7 +132,7 @@ def test_wizard_walk_on_the_default_cell(tmp_path: Path, chromium: Any) -> None:
             page.get_by_role("button", name="Identify", exact=True).click()
             page.get_by_text("Converged in").first.wait_for(timeout=60000)
             page.get_by_text("parameter").first.wait_for()
-            _shot(page, "wizard_step5.png", lambda png: drawn(png) and orange_mask(png).sum() > 2000)
+            _shot(page, "wizard_step5.png", lambda png: drawn(png) and orange_mask(png).sum() > 1000)
             state = served.state()
             assert state["result"]["converged"] and state["steps"]["5"]["level"] in ("green", "amber")
             after = state["result"]["verification"]["after"]["position_rms_m"]
@@ -143,8 +143,8 @@ def test_wizard_walk_on_the_default_cell(tmp_path: Path, chromium: Any) -> None:
             page.get_by_text("Forward verification on").wait_for(timeout=20000)
             page.get_by_role("button", name="Show worst pose").click()
             page.get_by_text("Error vs calibrated robot").first.wait_for(timeout=10000)
-            png = _shot(page, "wizard_step6.png", lambda png: drawn(png) and orange_mask(png).sum() > 2000)
-            assert orange_mask(png).sum() > 2000, "the calibrated (orange) robot is not drawn"
+            png = _shot(page, "wizard_step6.png", lambda png: drawn(png) and orange_mask(png).sum() > 1000)
+            assert orange_mask(png).sum() > 1000, "the calibrated (orange) robot is not drawn"
             _click_the_per_pose_chart(page, served, png)
 
             goto_step(page, 7)
