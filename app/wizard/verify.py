@@ -1,6 +1,6 @@
 """Step 6, Verify: per-pose error bar chart and histogram of the held-out poses, per-axis before/after
-table, cross-validation for small data sets; picking a pose (from the list, the worst-pose button or a
-click on a bar of the per-pose chart) drives the robot there.
+table, cross-validation for small data sets; picking a pose (the View panel's list, the worst-pose
+button, or a click on a bar of the per-pose chart) drives the robot there.
 
 viser's plotly element reports no clicks, so with the HTTP API running the per-pose chart is the API's
 clickable page (GET /chart/per-pose, app/charts.py) in an iframe; without it (panels built in tests) it
@@ -21,7 +21,6 @@ from calib.report._format import deg, mm  # the report's display formatters
 from calib.report._plots import histogram_figure
 
 AXES = (("x", "mm"), ("y", "mm"), ("z", "mm"), ("alpha", "deg"), ("beta", "deg"), ("gamma", "deg"))
-NONE = "(none)"
 CHART_FRAME_HEIGHT = PER_POSE_HEIGHT + 30  # px: the figure and a line for the page's stale note
 
 
@@ -32,9 +31,6 @@ class VerifyPanel(StepPanel):
     def build(self) -> None:
         gui = self._server.gui
         self._summary = gui.add_markdown("")
-        self._pose = gui.add_dropdown("Show pose", [NONE], initial_value=NONE,
-                                      hint="drive the robot to a verification pose and show its errors")
-        self._pose.on_update(self.guarded(self._show))
         worst = gui.add_button("Show worst pose", icon=Icon.TARGET)
         worst.on_click(self.guarded(self._show_worst))
         self._chart: Any = None  # the clickable chart: an iframe of the API's page
@@ -57,20 +53,14 @@ class VerifyPanel(StepPanel):
         result = self._session.result or {}
         return list(((result.get("verification") or {}).get("per_pose") or {}).get("after") or [])
 
-    def _show(self, _: Any) -> None:
-        rid = self._pose.value
-        if rid == NONE:
-            return
-        cell = self._session.cell
-        if rid in cell.ids:
-            self._ctx.select_pose(cell.ids.index(rid))
-
     def _show_worst(self, _: Any) -> None:
         after = self._after()
         if not after:
             return
         worst = max(after, key=lambda r: r.get("position_m") or 0.0)
-        self._pose.value = worst["id"]  # fires _show
+        cell = self._session.cell
+        if worst["id"] in cell.ids:
+            self._ctx.select_pose(cell.ids.index(worst["id"]))  # the View panel's list and text follow
 
     def _show_per_pose(self, before: list[dict[str, Any]], after: list[dict[str, Any]]) -> None:
         """Show the per-pose chart, or hide it without verification rows (the iframe's page fetches the
@@ -87,7 +77,6 @@ class VerifyPanel(StepPanel):
         ver = (result or {}).get("verification") or {}
         per_pose = ver.get("per_pose") or {}
         after, before = per_pose.get("after") or [], per_pose.get("before") or []
-        self._pose.options = [NONE, *[r["id"] for r in after]]
         if result is None or not ver.get("n"):
             self._summary.content = "No verification yet." if result is None else \
                 "No verification rows in this cell: see the cross-validation below."
