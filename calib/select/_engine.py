@@ -99,7 +99,6 @@ class Run:
         self._A_without: Array | None = None
         self._lemma: SwapLogDet | None = None
         self._lemma_failed = False
-        self._in_out = np.array([1.0, -1.0])[:, None, None]
         self._svd_cost()
         self.best_cost = self.state.cost
         self.best_members = list(self.state.members)
@@ -268,9 +267,7 @@ class Run:
                     ld, diag = lemma.log_dets(self.pos_arr[k:e], incoming)
                     F_arr = gc.costs_from_log_det(gc.log_det_from_unscaled(ld, diag), problem.t, st.n_rows)
                     first, used, uphill, f_first = _scan_chunk(self, F_arr, k)
-                    A_first = None
-                    if first < used:
-                        A_first = st.A + (gram_of([incoming[first], members[pos[k + first]]]) * self._in_out).sum(0)
+                    A_first = st.swap_matrices([pos[k + first]], [rank[k + first]])[0] if first < used else None
                 else:
                     A_without = self._A_without
                     if A_without is None:  # A minus each member's own matrix: one gather per proposal
@@ -340,7 +337,6 @@ def run_lockstep(runs: list[Run]) -> None:
     gram_of = problem.gram_of
     costs = runs[0].state.gram_cost.costs
     n_rows = runs[0].state.n_rows
-    inf = math.inf
     active = [r for r in runs if r.in_block]
     A_all = np.stack([r.state.A for r in active]) if active else np.zeros((0, problem.t, problem.t))
     while active:
@@ -355,37 +351,18 @@ def run_lockstep(runs: list[Run]) -> None:
         A_new += A_all
         F = costs(A_new, n_rows).tolist()
         ended = False
-        for i in range(na):
-            run = active[i]
+        for i, run in enumerate(active):
             st, j, f = run.state, run.slot, F[i]
             run.slot = j + 1
-            cur = st.cost
-            d = f - cur
-            if f == cur:
-                d = 0.0
-            else:
-                tol = TIE_RTOL * (abs(f) if abs(f) > abs(cur) else abs(cur))
-                if -tol <= d <= tol and tol != inf:
-                    d = 0.0
-            ok = d < run.theta[j]
-            c = run.counts
-            c[0] += 1
-            if d > 0:
-                c[2] += 1
-                c[3] += ok
-            if ok:
-                c[1] += 1
-                p, r = run.pos[j], run.rank[j]
-                st.members[p], st.outside[r] = st.outside[r], st.members[p]
+            run.evaluations += 1
+            if run._decide(_delta(f, st.cost), j, None):
+                run._swap(run.pos[j], run.rank[j])
                 A_all[i] = A_new[i]
                 st.A, st.cost = A_all[i], f
                 run._state_changed()
-                if f < run.best_cost:
-                    run.best_cost, run.best_members = f, st.members[:]
+                run._note_best()
             if j + 1 >= len(run.pos):
                 ended = True
-        for run in active:
-            run.evaluations += 1
         if ended:
             active = [r for r in active if r.in_block]
             A_all = np.stack([r.state.A for r in active]) if active else A_all
