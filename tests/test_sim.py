@@ -168,13 +168,14 @@ def test_shipped_datasets_regenerate_exactly(name: str, args: list[str], tmp_pat
     assert json.loads((tmp_path / name / "truth.json").read_text()) == json.loads((shipped / "truth.json").read_text())
 
 
-def test_fixed_camera_sees_every_measured_row(tmp_path: Path) -> None:
+@pytest.mark.parametrize("robot", ["puma560", "scara"])
+def test_fixed_camera_sees_every_measured_row(robot: str, tmp_path: Path) -> None:
     """camera="fixed": the stationary camera sees the true measured frame of every measured row, the
     planning block it writes parses, and the planning filter (nominal robot, surveyed base) agrees."""
     from calib.select import CandidatePool, apply_filters, planning_inputs
     from calib.select._visibility import fixed_camera_visibility
 
-    sim = simulate("puma560", n_calibration=25, n_verification=5, n_candidates=100, noise=noise_preset("II"),
+    sim = simulate(robot, n_calibration=25, n_verification=5, n_candidates=400, noise=noise_preset("II"),
                    rng=np.random.default_rng(5), camera="fixed")
     assert sim.planning is not None
     cell = write_simulated_cell(sim, tmp_path / "cell")
@@ -185,12 +186,18 @@ def test_fixed_camera_sees_every_measured_row(tmp_path: Path) -> None:
     T_true = sim.T_world_cell @ sim.model.fk(sim.true_params, sim.q) @ sim.T_tool_marker
     seen = fixed_camera_visibility(view, T_true)["visible"]
     assert seen[:30].all()  # every measured row
-    assert not seen[30:].all()  # the candidates were not drawn through the camera
+    if robot == "puma560":  # the PUMA reaches beyond the view: unfiltered candidates include unseen ones
+        assert not seen[30:].all()
     params = model.with_base_tool(model.nominal, inputs.T_world_base, np.eye(4))
     planned = fixed_camera_visibility(view, model.fk(params, sim.q[:30]))["visible"]
     assert planned.mean() > 0.9  # the surveyed base and the unknown marker (10 cm) move few across the edge
     kept = apply_filters(CandidatePool(tuple(cell.ids), cell.q, "cell"), model, params, inputs.feasibility)
-    assert 0 < len(kept.ids) < len(cell.ids)
-    # The optical axis points at the workspace: the middle of the measured frames is near the image centre.
-    centre = np.linalg.inv(view.T_world_camera) @ np.append(T_true[:30, :3, 3].mean(axis=0), 1.0)
-    assert np.degrees(np.arctan2(np.linalg.norm(centre[:2]), centre[2])) < 15.0
+    if robot == "puma560":  # the filter has unseen candidates to drop
+        assert 0 < len(kept.ids) < len(cell.ids)
+    else:
+        assert len(kept.ids) == len(cell.ids)
+    # The optical axis points at the workspace: the middle of the candidates (drawn anywhere within the
+    # limits) is near the image centre, and the camera's y axis points down (an upright image).
+    centre = np.linalg.inv(view.T_world_camera) @ np.append(T_true[30:, :3, 3].mean(axis=0), 1.0)
+    assert np.degrees(np.arctan2(np.linalg.norm(centre[:2]), centre[2])) < 5.0
+    assert view.T_world_camera[2, 1] < 0

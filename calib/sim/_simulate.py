@@ -75,17 +75,17 @@ FIXED_CAMERA_IMAGE_PX = (1280, 1024)
 FIXED_CAMERA_MARGIN_PX = 20.0
 
 
-def fixed_camera_placement(model: KinematicModel, T_world_model: Array, rng: np.random.Generator, *,
+def fixed_camera_placement(model: KinematicModel, T_world_cell: Array, rng: np.random.Generator, *,
                            fov_deg: tuple[float, float] = FIXED_CAMERA_FOV_DEG, samples: int = 500) -> Array:
     """T_world_camera of a stationary camera that sees the robot's workspace: on the far side of the
     cell from the workbench's default viewpoint (world direction (-1, 0.8, 0.6), above the robot), so
     that the default view shows the robot in front of the camera, looking at the middle of the reachable
     tool positions from about as far as nine in ten of them need to fall inside the narrower half-angle."""
     q = random_configurations(model, samples, rng)
-    P = (T_world_model @ model.fk(None, q))[:, :3, 3]
+    P = (T_world_cell @ model.fk(None, q))[:, :3, 3]  # model.fk includes the model's own BASE
     centre = P.mean(axis=0)
     radius = float(np.quantile(np.linalg.norm(P - centre, axis=1), 0.9))
-    up = T_world_model[:3, 2]
+    up = T_world_cell[:3, 2]  # the floor's normal (a model's frame 0 may point down, as the SCARA's)
     away = np.array([-1.0, 0.8, 0.6]) / np.linalg.norm([-1.0, 0.8, 0.6])
     distance = radius / np.tan(np.radians(min(fov_deg)) / 2)
     z = -away  # the optical axis, from the camera to the workspace
@@ -202,6 +202,8 @@ def simulate(robot_key: str, *, n_calibration: int, n_verification: int, n_candi
         raise CalibrationError("a cell needs at least one row")
     if kind not in ("pose", "position", "points"):
         raise CalibrationError(f"simulated measurements are 'pose', 'position' or 'points', got {kind!r}")
+    if camera not in ("none", "fixed"):
+        raise CalibrationError(f"the simulated camera is 'none' or 'fixed', got {camera!r}")
     entry = robot(robot_key)
     model = entry.nominal()
     if errors == "book":
@@ -215,21 +217,18 @@ def simulate(robot_key: str, *, n_calibration: int, n_verification: int, n_candi
     T_world_cell = random_placement(rng)
     T_tool_marker = random_tool(rng)
 
-    if camera not in ("none", "fixed"):
-        raise CalibrationError(f"the simulated camera is 'none' or 'fixed', got {camera!r}")
-
     n_total = n_calibration + n_verification + n_candidates
     n_measured = n_calibration + n_verification
     planning = None
     if camera == "fixed":
-        T_world_model = T_world_cell @ model.shapes(model.nominal)[0]
-        T_world_camera = fixed_camera_placement(model, T_world_model, rng)
+        T_world_camera = fixed_camera_placement(model, T_world_cell, rng)
         view = FixedCamera(T_world_camera, PinholeCamera.from_fov(FIXED_CAMERA_FOV_DEG, *FIXED_CAMERA_IMAGE_PX),
                            np.eye(4), (0.0, 0.0), ViewLimits(margin_px=FIXED_CAMERA_MARGIN_PX, max_obliquity_rad=None))
         q_measured = _visible_configurations(model, true_params, T_world_cell, T_tool_marker, view, n_measured, rng)
         q = np.vstack([q_measured, random_configurations(model, n_candidates, rng)])
         planning = {
-            "T_world_base": _surveyed(T_world_model, rng).tolist(),
+            # The cell URDF's base_link is the model's frame 0 (`true_cell_model`).
+            "T_world_base": _surveyed(T_world_cell @ model.shapes(model.nominal)[0], rng).tolist(),
             "fixed_camera": {"T_world_camera": T_world_camera.tolist(), "fov_deg": list(FIXED_CAMERA_FOV_DEG),
                              "image_size_px": list(FIXED_CAMERA_IMAGE_PX), "margin_px": FIXED_CAMERA_MARGIN_PX},
         }
