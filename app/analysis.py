@@ -322,11 +322,11 @@ def measured_frames(cell: Cell) -> Array | None:
     return None
 
 
-def _placement(cell: Cell) -> tuple[Array, Array, bool]:
-    """Closed-form base and tool of the nominal robot from the measured calibration rows."""
+def _placement(cell: Cell, frames: Array | None) -> tuple[Array, Array, bool]:
+    """Closed-form base and tool of the nominal robot from the measured calibration rows (`frames`: the
+    cell's `measured_frames`)."""
     model = cell.robot_model()
     rows = np.flatnonzero(cell.measured & (cell.splits_array != "candidate"))
-    frames = measured_frames(cell)
     if len(rows) >= 3 and (frames is not None or cell.kind == "position"):
         F = model.fk(None, cell.q[rows])
         try:
@@ -359,7 +359,8 @@ def identified_models(cell: Cell, result: dict[str, Any]) -> tuple[KinematicMode
 
 def scene_poses(cell: Cell, result: dict[str, Any] | None) -> ScenePoses:
     """Measured and predicted poses of every row (see :class:`ScenePoses`)."""
-    T_world_model, T_tool, placed = _placement(cell)
+    frames = measured_frames(cell)
+    T_world_model, T_tool, placed = _placement(cell, frames)
     qs = np.asarray(cell.q, dtype=np.float64)
     source = "nominal robot, base and tool from a closed-form fit" if placed else \
         "nominal robot (too few measured rows to place it in the measurement frame)"
@@ -374,7 +375,6 @@ def scene_poses(cell: Cell, result: dict[str, Any] | None) -> ScenePoses:
     if T_pred is None:
         T_pred = T_world_model @ cell.robot_model().fk(None, qs) @ T_tool
     measured = cell.measured.copy()
-    frames = measured_frames(cell)
     if frames is None and cell.kind != "position":  # image rows (and a points cell of collinear points)
         measured[:] = False
     N = len(cell)

@@ -433,7 +433,7 @@ class SceneView:
         pts = pts[np.all(np.isfinite(pts), axis=1)]
         lo_p, hi_p = pts.min(axis=0), pts.max(axis=0)  # the robot and the poses: the view's centre
         if self._scene_extras:  # the cameras and board only make the view wide enough to show them
-            pts = np.vstack([pts, *[np.reshape(p, (1, 3)) for p in self._scene_extras]])
+            pts = np.vstack([pts, *self._scene_extras])
         extent = max(float(np.max(hi_p - lo_p)), self._size, 0.1)
         cell_size = 10 ** math.floor(math.log10(extent / 4))  # a round number of metres
         floor = float(min(lo_p[2], 0.0))
