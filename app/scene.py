@@ -384,13 +384,13 @@ class SceneView:
             return
         fixed, hand = feasibility.fixed_camera, feasibility.hand_camera
         if fixed is not None:
-            self._add_camera("/world/camera", fixed.T_world_camera, fixed.camera)
+            self._add_camera("/world/camera", fixed.T_world_camera, fixed.camera, scale=0.15)
             self._scene_extras.append(fixed.T_world_camera[:3, 3])
             w, h = fixed.target_size_m
             if w > 0 and h > 0:
                 self._add_plate("/world/flange/target", fixed.T_tool_target, (w, h), (255, 170, 40))
         if hand is not None:
-            self._add_camera("/world/flange/camera", hand.T_tool_camera, hand.camera)
+            self._add_camera("/world/flange/camera", hand.T_tool_camera, hand.camera, scale=0.05)  # arm-sized
             self._add_plate("/world/board", hand.T_world_board, hand.board_size_m, (235, 235, 235))
             self._scene_extras.append(hand.T_world_board[:3, 3])
         if fixed is None and hand is None:
@@ -398,13 +398,14 @@ class SceneView:
         self._server.scene.add_label("/world/camera/label" if fixed is not None else "/world/flange/camera/label",
                                      "camera", font_screen_scale=0.7)
 
-    def _add_camera(self, path: str, T: npt.NDArray[np.float64], camera: PinholeCamera) -> None:
+    def _add_camera(self, path: str, T: npt.NDArray[np.float64], camera: PinholeCamera, *, scale: float) -> None:
+        """A camera frame and frustum, `scale` times the robot's size deep."""
         s = self._size
         fov = 2 * math.atan(0.5 * camera.height_px / float(camera.K[1, 1]))
         self._server.scene.add_frame(path, wxyz=se3.quat_from_matrix(T), position=T[:3, 3],
                                      axes_length=0.08 * s, axes_radius=0.004 * s)
         self._server.scene.add_camera_frustum(f"{path}/frustum_00", fov=fov, aspect=camera.width_px / camera.height_px,
-                                              scale=0.15 * s, color=(60, 60, 60))
+                                              scale=scale * s, color=(60, 60, 60))
 
     def _add_plate(self, path: str, T: npt.NDArray[np.float64], size_m: tuple[float, float],
                    color: tuple[int, int, int]) -> None:

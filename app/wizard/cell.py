@@ -14,6 +14,8 @@ from calib.errors import CalibrationError
 from calib.models.robots import ROBOTS
 from calib.sim import NOISE_PRESETS
 
+#: What a row of each cell kind measures, in words.
+MEASURED = {"pose": "poses", "position": "positions", "points": "known points on the tool", "image": "board images"}
 
 class CellPanel(StepPanel):
     step = 1
@@ -66,8 +68,8 @@ class CellPanel(StepPanel):
         measured = int(np.sum(cell.measured))
         self._summary.content = (
             f"**{cell.name}**  \n`{cell.path}`\n\n"
-            f"Robot: {len(cell.joint_names)} joints ({', '.join(cell.joint_names)}); measures **{cell.kind}s** "
-            f"in the measurement frame.\n\n"
+            f"Robot: {len(cell.joint_names)} joints ({', '.join(cell.joint_names)}); measures "
+            f"**{MEASURED[cell.kind]}** in the measurement frame.\n\n"
             f"| calib. | verif. | candid. | measured |\n|---:|---:|---:|---:|\n"
             f"| {counts['calibration']} | {counts['verification']} | {counts['candidate']} | {measured} |\n\n"
             + ("Simulated: truth.json is the digital twin for step 4." if cell.truth is not None else
