@@ -25,6 +25,7 @@ from calib.identify import (
     identify,
     observability,
     observations_from_cell,
+    pose_error_stats,
     pose_jacobian,
     pose_jacobian_central,
     residual_jacobian,
@@ -476,3 +477,17 @@ def test_frames_from_points_recover_the_measured_frames() -> None:
     line = np.array([[0.0, 0, 0], [0.1, 0, 0], [0.3, 0, 0]])
     assert frames_from_points(line, sim.points_measured[:, :3]) is None
     assert frames_from_points(DEFAULT_TOOL_POINTS[:2], sim.points_measured[:, :2]) is None
+
+
+def test_in_sample_and_held_out_errors_measure_the_same_thing_on_points_cells() -> None:
+    """A points cell's in-sample RMS is the error verification reports (per-row error of the points'
+    centroid), so that in-sample and held-out figures compare: verifying on the calibration rows
+    themselves reproduces the in-sample figure."""
+    sim = simulate("puma560", n_calibration=30, n_verification=0, n_candidates=0, noise=noise_preset("III"),
+                   rng=np.random.default_rng(22), kind="points")
+    assert sim.points_measured is not None and sim.tool_points is not None
+    obs = Observations("points", sim.ids, sim.q, points_tool=sim.tool_points, points_meas=sim.points_measured)
+    res = identify(robots.puma560_cpc_nominal(), obs, noise=MeasurementNoise(1e-4, 1e-6, True))
+    stats = pose_error_stats(obs, res.predict(obs.qs))
+    assert res.calibration_rms[0] == pytest.approx(stats.summary()["position_rms_m"], rel=1e-12)
+    assert np.isnan(res.calibration_rms[1])

@@ -7,6 +7,8 @@ from calib.identify._calibrate import calibrate_cell as calibrate_cell
 from calib.identify._calibrate import nominal_model as nominal_model
 from calib.identify._calibrate import record_in_cell as record_in_cell
 from calib.identify._calibrate import run_to_json as run_to_json
+from calib.identify._error_stats import ErrorStats as ErrorStats
+from calib.identify._error_stats import pose_error_stats as pose_error_stats
 from calib.identify._initial import BaseToolGuess as BaseToolGuess
 from calib.identify._initial import frames_from_points as frames_from_points
 from calib.identify._initial import initial_from_poses as initial_from_poses
@@ -35,9 +37,7 @@ from calib.identify._subsets import SUBSETS as SUBSETS
 from calib.identify._subsets import ParameterSelection as ParameterSelection
 from calib.identify._subsets import select_parameters as select_parameters
 from calib.identify._verify import CrossValidation as CrossValidation
-from calib.identify._verify import ErrorStats as ErrorStats
 from calib.identify._verify import cross_validate as cross_validate
 from calib.identify._verify import error_versus_pose_count as error_versus_pose_count
-from calib.identify._verify import pose_error_stats as pose_error_stats
 from calib.identify._verify import recommend_subset as recommend_subset
 from calib.identify._verify import verify as verify

@@ -22,6 +22,7 @@ from scipy import optimize, stats
 
 from calib import se3
 from calib.errors import CalibrationError, ConversionError
+from calib.identify._error_stats import pose_error_stats
 from calib.identify._initial import BaseToolGuess, initial_from_poses, initial_from_positions, kabsch
 from calib.identify._observability import Observability, observability
 from calib.identify._observations import (
@@ -29,7 +30,6 @@ from calib.identify._observations import (
     MeasurementNoise,
     Observations,
     evaluate,
-    require,
     residual_jacobian,
     residuals,
 )
@@ -409,14 +409,8 @@ def _outliers(model: KinematicModel, params: Array, free: npt.NDArray[np.bool_],
 
 
 def _rms_errors(obs: Observations, T_pred: Array) -> tuple[float, float]:
-    """Position RMS (m) and orientation RMS (rad) of the rows' errors (norms per row)."""
-    if obs.kind == "pose":
-        e = se3.pose_error(np.asarray(obs.T_meas), T_pred)
-        return (float(np.sqrt(np.mean(np.sum(e[:, :3] ** 2, axis=1)))),
-                float(np.sqrt(np.mean(np.sum(e[:, 3:] ** 2, axis=1)))))
-    if obs.kind == "position":
-        d = np.asarray(obs.p_meas) - T_pred[:, :3, 3]
-        return float(np.sqrt(np.mean(np.sum(d * d, axis=1)))), float("nan")
-    pts = np.einsum("nij,kj->nki", T_pred[:, :3, :3], require(obs.points_tool, "points_tool")) + T_pred[:, None, :3, 3]
-    d = np.asarray(obs.points_meas) - pts
-    return float(np.sqrt(np.mean(np.sum(d * d, axis=2)))), float("nan")
+    """Position RMS (m) and orientation RMS (rad, NaN without orientations) of the rows' errors, as
+    verification reports them (`pose_error_stats`), so that in-sample and held-out figures compare."""
+    stats = pose_error_stats(obs, T_pred)
+    pn, rn = stats.position_norms, stats.rotation_norms
+    return float(np.sqrt(np.mean(pn**2))), float(np.sqrt(np.mean(rn**2))) if rn.size else float("nan")
