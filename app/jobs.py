@@ -144,8 +144,9 @@ class JobRunner:
     def _run(self, ctx: JobContext, work: Callable[[JobContext], Any], step: int,
              on_done: Callable[[Any], str] | None, label: str) -> None:
         try:
+            # A job that returns is applied even when cancel was pressed: the searches answer a cancel with
+            # the best set found so far, and a job that should stop raises Cancelled itself.
             result = work(ctx)
-            ctx.check()
             message = on_done(result) if on_done is not None else f"{label} finished"
             state, level = "done", "info"
         except Cancelled:

@@ -153,6 +153,23 @@ def test_job_cancel_and_one_job_at_a_time(session: Session) -> None:
     assert session.job.state == "cancelled"
 
 
+def test_a_cancelled_job_that_returns_its_best_so_far_keeps_it(session: Session) -> None:
+    """Searches stop on cancel and return the best set so far: the job applies it instead of dropping it."""
+    runner = JobRunner(session)
+    started, kept = threading.Event(), []
+
+    def search(ctx: object) -> str:
+        started.set()
+        while not ctx.cancel.is_set():  # type: ignore[attr-defined]
+            time.sleep(0.01)
+        return "best so far"
+
+    runner.start("select", search, step=3, on_done=lambda r: kept.append(r) or f"kept {r}")
+    assert started.wait(5) and runner.cancel()
+    assert runner.wait(5)
+    assert kept == ["best so far"] and session.job.state == "done" and session.job.message == "kept best so far"
+
+
 # ---------------------------------------------------------------------------------------------------
 # What the steps compute.
 
