@@ -75,7 +75,7 @@ def _plan_status(session: Session) -> StepStatus:
                           "joint-limit margin, or pool the calibration rows too.", False)
     if e * m <= t:
         return StepStatus("red", f"m = {m} poses give {e * m} equations for {t} parameters; choose m of at least "
-                          f"{t // e + 1} (about 10 or more).", False)
+                          f"{int(check['min_poses'])} (about 10 or more).", False)
     sel = session.selection
     if sel is None:
         return StepStatus("amber", f"Ready: select {m} of {pool} configurations.", True)
@@ -119,10 +119,11 @@ def _identify_status(session: Session) -> StepStatus:
     except CalibrationError as exc:
         return StepStatus("red", str(exc), False)
     n = int(np.sum((data_cell.splits_array == "calibration") & data_cell.measured))
-    e = 6 if cell.kind == "pose" else 3
-    t = int(check["n_free"]) if check else None
-    if n == 0 or (t is not None and e * n <= t):
-        need = "" if t is None else f" ({e}m > {t} needs m >= {t // e + 1})"
+    need = ""
+    if check is not None:  # its equations per row count a points cell's points
+        t, e = int(check["n_free"]), int(check["equations_per_row"])
+        need = f" ({e}m > {t} needs m >= {int(check['min_poses'])})" if e * n <= t else ""
+    if n == 0 or need:
         return StepStatus("red", f"Too few measured calibration poses: {n}{need}; measure more in step 4.", False)
     result = session.result
     if result is None:

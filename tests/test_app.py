@@ -516,3 +516,20 @@ def test_points_cells_are_drawn_as_frames_fitted_to_their_points(tmp_path: Path)
     assert np.linalg.norm(sp.T_tool_measured[:3, 3] - T_marker[:3, 3]) < 0.02
     flags = quality_flags(cell, [i for i, m in zip(cell.ids, cell.measured, strict=True) if m])
     assert all("check this measurement" not in " ".join(v) for v in flags.values())
+
+
+def test_identify_step_counts_a_points_cells_equations(tmp_path: Path) -> None:
+    """Three points per row give 9 equations: 8 rows are enough for 30 parameters (a pose-count rule of
+    3 per row would ask for 11 and block the step)."""
+    from calib.cli import main as cli_main
+
+    cell_dir = tmp_path / "points"
+    assert cli_main(["simulate", "--kind", "points", "--poses", "8", "--verify", "2", "--candidates", "0",
+                     "--seed", "5", "--out", str(cell_dir)]) == 0
+    session = Session(cell_dir, workspace=tmp_path / "ws")
+    session.update_settings("identify", data="cell")
+    check = identifiability_check(session.cell, "auto", "complete")
+    assert check["n_free"] == 30 and check["equations_per_row"] == 9 and check["min_poses"] == 4
+    session.set_identifiability(check)
+    status = step_statuses(session)[5]
+    assert status.can_run, status.text
