@@ -16,6 +16,7 @@ import json
 import threading
 from typing import TYPE_CHECKING, Any
 
+from calib.io import jsonable
 from calib.report._plots import per_pose_figure
 
 if TYPE_CHECKING:
@@ -68,7 +69,7 @@ def strict_json(obj: Any) -> str:
     """JSON text without NaN or Infinity tokens (they become null), numpy values included."""
     from plotly.utils import PlotlyJSONEncoder
 
-    return json.dumps(obj, cls=PlotlyJSONEncoder, allow_nan=False, separators=(",", ":"))
+    return json.dumps(jsonable(obj), cls=PlotlyJSONEncoder, allow_nan=False, separators=(",", ":"))
 
 
 class PerPoseFeed:

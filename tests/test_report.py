@@ -122,6 +122,16 @@ def test_cell_strings_are_escaped(cell: Path, tmp_path: Path) -> None:
     assert "was computed for a cell named" in page
 
 
+def test_a_plot_with_missing_numbers_renders(cell: Path, tmp_path: Path) -> None:
+    """A null in a stored figure's data (saved NaN) is drawn as a gap, not a crash of the whole report."""
+    c = _copy(cell, tmp_path)
+    result = _result(c)
+    result["correlation"]["matrix"][0][1] = None
+    (c / "identification.json").write_text(json.dumps(result))
+    page = build_report(c)  # raised ValueError (NaN is not JSON) before
+    assert "orrelation" in page
+
+
 def test_selection_section(cell: Path, tmp_path: Path) -> None:
     c = _copy(cell, tmp_path)
     cal_ids = [line.split(",")[0] for line in (c / "measurements.csv").read_text().splitlines()[1:]

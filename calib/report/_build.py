@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from calib.errors import CalibrationError
+from calib.io import jsonable
 from calib.report import _context
 from calib.report._format import FILTERS
 from calib.report._inputs import RESULT_FILE, ReportInputs, load_inputs
@@ -47,7 +48,7 @@ def _script_json(obj: Any) -> Any:
     from markupsafe import Markup
     from plotly.utils import PlotlyJSONEncoder
 
-    text = json.dumps(obj, cls=PlotlyJSONEncoder, allow_nan=False, ensure_ascii=False)
+    text = json.dumps(jsonable(obj), cls=PlotlyJSONEncoder, allow_nan=False, ensure_ascii=False)  # NaN as null
     for ch, esc in (("<", "\\u003c"), (">", "\\u003e"), ("&", "\\u0026"), ("'", "\\u0027")):
         text = text.replace(ch, esc)
     return Markup(text)
@@ -73,19 +74,6 @@ class _Plots:
     def _plot(self, fig: dict[str, Any]) -> dict[str, Any]:
         self.count += 1
         return {"id": f"plot-{self.count}", "json": _script_json(fig)}
-
-
-def _jsonable(obj: Any) -> Any:
-    """NaN and infinity as null (JSON has neither), for the data block."""
-    import math
-
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_jsonable(v) for v in obj]
-    return obj
 
 
 def _manifest(inputs: ReportInputs) -> dict[str, Any]:
@@ -137,8 +125,8 @@ def report_context(inputs: ReportInputs, *, scene_html: str | None = None,
     }
     ctx = plots.wrap(ctx)
     ctx["n_plots"] = plots.count
-    ctx["data_block"] = _script_json(_jsonable({"format": "robocal-report-data/1", "units": "SI (m, rad)",
-                                                "result": result, "selection": inputs.selection}))
+    ctx["data_block"] = _script_json({"format": "robocal-report-data/1", "units": "SI (m, rad)",
+                                      "result": result, "selection": inputs.selection})
     return ctx
 
 
