@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from calib.cell import CELL_JSON, Cell, load_cell, save_cell
+from calib.cell import CELL_JSON, SELECTION_FILE, Cell, load_cell, save_cell
 from calib.errors import CellError
 from calib.io import save_json_atomic
 
@@ -42,8 +42,6 @@ log = logging.getLogger(__name__)
 
 SESSION_FILE = "session.json"
 SESSION_FORMAT = "robocal-session/1"
-SELECTION_FILE = "selection.json"
-RESULT_FILE = "identification.json"
 
 STEPS: tuple[str, ...] = ("Cell", "Model", "Plan poses", "Measure", "Identify", "Verify", "Report and export")
 

@@ -57,6 +57,10 @@ CELL_JSON = "cell.json"
 MEASUREMENTS_CSV = "measurements.csv"
 TRUTH_JSON = "truth.json"
 CAMERA_JSON = "camera.json"
+#: Written into the cell by `robocal identify` (record_in_cell) and `robocal select --write-cell`; read by
+#: `robocal report` and the workbench (cell.json latest_identification, latest_selection point at them).
+RESULT_FILE = "identification.json"
+SELECTION_FILE = "selection.json"
 
 POSITION_COLUMNS: tuple[str, ...] = ("x", "y", "z")
 QUATERNION_COLUMNS: tuple[str, ...] = ("qw", "qx", "qy", "qz")

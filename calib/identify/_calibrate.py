@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from calib import __version__
+from calib.cell import RESULT_FILE
 from calib.errors import CalibrationError, ConversionError
 from calib.identify._observations import MeasurementNoise, noise_from_cell, observations_from_cell
 from calib.identify._solve import Identification, Progress, identify
@@ -27,7 +28,6 @@ from calib.models import KinematicModel, convert
 if TYPE_CHECKING:
     from calib.cell import Cell
 
-RESULT_FILE = "identification.json"
 
 
 @dataclass(frozen=True, eq=False)

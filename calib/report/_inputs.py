@@ -12,11 +12,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from calib.cell import CELL_JSON, Cell, load_cell
+from calib.cell import CELL_JSON, RESULT_FILE, SELECTION_FILE, Cell, load_cell
 from calib.errors import CalibrationError, CellError
-
-RESULT_FILE = "identification.json"  # the name calib.identify.record_in_cell writes
-SELECTION_FILE = "selection.json"  # the name `robocal select` writes
 
 
 @dataclass(frozen=True, eq=False)

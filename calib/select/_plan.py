@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from calib import __version__
+from calib.cell import SELECTION_FILE
 from calib.identify import MeasurementNoise, noise_from_cell, nominal_model
 from calib.select._anneal import AnnealSettings, anneal
 from calib.select._measures import Measures, SelectionError, check_measure
@@ -43,7 +44,6 @@ if TYPE_CHECKING:
 
 METHODS: tuple[str, ...] = ("sa", "pairwise", "pairwise-systematic", "random", "detmax", "exhaustive")
 PLAN_COLUMN = "note_plan"  # a "note..." column: kept verbatim by the cell format
-SELECTION_FILE = "selection.json"  # the name `robocal report` looks for
 
 
 def select(problem: PlanningProblem, m: int, *, method: str = "sa", measure: str = "O1", rng: np.random.Generator,
