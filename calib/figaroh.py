@@ -36,6 +36,7 @@ import logging
 import math
 import os
 import re
+import shutil
 import xml.etree.ElementTree as ET
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -48,7 +49,7 @@ import numpy as np
 import numpy.typing as npt
 
 from calib import se3
-from calib.cell import CELL_JSON, Cell, Kind, joints_outside_limits, new_cell, save_cell
+from calib.cell import CELL_JSON, RESULT_FILE, SELECTION_FILE, Cell, Kind, joints_outside_limits, new_cell, save_cell
 from calib.errors import CellError, ModelError
 from calib.io import NUMBER, load_urdf_checked, parse_number, write_bytes_atomic
 from calib.models import urdf_model_from_urdf
@@ -431,13 +432,14 @@ def bundle_meshes(urdf_text: str, urdf_dir: str | os.PathLike[str], *,
 # The import.
 
 
-def _check_out_dir(out: Path) -> None:
+def _check_out_dir(out: Path) -> bool:
+    """True when `out` holds an earlier FIGAROH import that this one replaces; raise when it holds other things."""
     if not out.exists():
-        return
+        return False
     if not out.is_dir():
         raise CellError("exists and is not a directory; choose a new directory for the cell", file=str(out))
     if not any(out.iterdir()):
-        return
+        return False
     previous: Any = None
     with contextlib.suppress(OSError, ValueError):
         previous = json.loads((out / CELL_JSON).read_text(encoding="utf-8"))
@@ -446,6 +448,18 @@ def _check_out_dir(out: Path) -> None:
     if not imported:
         raise CellError("exists and is not empty (and not a cell imported from FIGAROH, which would be replaced); "
                         "choose a new or empty directory for the cell", file=str(out))
+    return True
+
+
+def _remove_previous_outputs(out: Path) -> None:
+    """Delete what was made from an earlier import's data (its identification, selection and meshes): kept,
+    the report and the workbench would present them as results of the new data."""
+    for name in (RESULT_FILE, SELECTION_FILE):
+        with contextlib.suppress(FileNotFoundError):
+            (out / name).unlink()
+            log.info("re-import into %s: removed the earlier import's %s", out, name)
+    if (out / MESH_DIR).is_dir():
+        shutil.rmtree(out / MESH_DIR)
 
 
 def import_figaroh(csv_path: str | os.PathLike[str], urdf_path: str | os.PathLike[str], *, base_link: str,
@@ -476,7 +490,7 @@ def import_figaroh(csv_path: str | os.PathLike[str], urdf_path: str | os.PathLik
     generator = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(seed)
     if not (math.isfinite(verify_fraction) and 0.0 <= verify_fraction <= MAX_VERIFY_FRACTION):
         verification_rows(1, verify_fraction, generator)  # raises with the message
-    _check_out_dir(out)
+    replacing = _check_out_dir(out)
 
     urdf_label = str(urdf_path)
     urdf_text = _read_source_text(urdf_file, urdf_label, "URDF file")
@@ -513,6 +527,8 @@ def import_figaroh(csv_path: str | os.PathLike[str], urdf_path: str | os.PathLik
 
     try:
         out.mkdir(parents=True, exist_ok=True)
+        if replacing:  # only now that the new data has parsed: a failed re-import leaves the old cell whole
+            _remove_previous_outputs(out)
     except OSError as exc:
         raise CellError(f"cannot create the cell directory ({exc.strerror or exc})", file=str(out)) from exc
     for dest, source in bundle.files:

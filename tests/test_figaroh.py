@@ -209,6 +209,24 @@ def test_reimport_replaces_an_earlier_import(synthetic: dict[str, Any]) -> None:
     assert loaded.name == "second" == cell.name and loaded.splits.count("verification") == 10
 
 
+
+def test_reimport_drops_what_was_made_from_the_earlier_data(synthetic: dict[str, Any]) -> None:
+    """The earlier import's identification and selection describe data that is gone: they are removed, so
+    that `robocal report` and the workbench do not present them as the new cell's results; a re-import that
+    fails leaves them in place."""
+    _import(synthetic, name="first")
+    out = synthetic["tmp"] / "cell"
+    (out / "identification.json").write_text("{}")
+    (out / "selection.json").write_text("{}")
+    broken = synthetic["tmp"] / "broken.csv"
+    broken.write_text("not,a,figaroh,table\n1,2\n")
+    with pytest.raises(CellError):
+        _import(synthetic, csv=broken)
+    assert (out / "identification.json").exists() and (out / "selection.json").exists()
+    _import(synthetic, name="second")
+    assert not (out / "identification.json").exists() and not (out / "selection.json").exists()
+
+
 # --------------------------------------------------------------------------------------------------
 # Meshes.
 
