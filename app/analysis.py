@@ -7,7 +7,6 @@ mm and degrees for display.
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
@@ -186,9 +185,7 @@ def acquire_from_twin(cell: Cell, ids: list[str], rng: np.random.Generator) -> t
     for r in rows:
         if splits[r] == "candidate":
             splits[r] = "calibration"
-    new = dataclasses.replace(cell, positions=positions, quaternions=quats, points=points, splits=tuple(splits))
-    if "_model" in cell.__dict__:
-        new.__dict__["_model"] = cell.__dict__["_model"]
+    new = cell.replace(positions=positions, quaternions=quats, points=points, splits=tuple(splits))
     return new, [cell.ids[r] for r in todo]
 
 

@@ -252,6 +252,5 @@ def import_measurements(cell: Cell, name: str, data: bytes) -> Cell:
             checked = load_cell(staging)
         except CellError as exc:
             raise CellError(str(exc).replace("measurements.csv", name, 1)) from exc
-    import dataclasses
 
-    return dataclasses.replace(checked, path=cell.path, config=cell.config)
+    return checked.replace(path=cell.path, config=cell.config)

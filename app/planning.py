@@ -10,7 +10,6 @@ progress into ticks for the live plot, and maps the one "Iterations" field onto 
 
 from __future__ import annotations
 
-import dataclasses
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -51,10 +50,7 @@ class Tick:
 def pool_cell(cell: Cell, rows: npt.ArrayLike) -> Cell:
     """The cell reduced to the pool rows, all as candidates (what select_for_cell searches)."""
     view = cell.with_rows(np.asarray(rows, dtype=np.intp))
-    pool = dataclasses.replace(view, splits=("candidate",) * len(view))
-    if "_model" in view.__dict__:
-        pool.__dict__["_model"] = view.__dict__["_model"]
-    return pool
+    return view.replace(splits=("candidate",) * len(view))
 
 
 def run_selection(cell: Cell, rows: npt.ArrayLike, *, convention: str, subset: str, m: int, method: str,

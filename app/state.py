@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import contextlib
 import copy
-import dataclasses
 import datetime as _dt
 import json
 import logging
@@ -323,7 +322,7 @@ class Session:
             assert cell.path.resolve() == d.cell.path.resolve(), "measurements go into the session's own cell"
             pointers = {k: d.cell.config[k] for k in ("latest_selection", "latest_identification")
                         if k in d.cell.config}
-            d.cell = save_cell(dataclasses.replace(cell, config={**cell.config, **pointers}), cell.path)
+            d.cell = save_cell(cell.replace(config={**cell.config, **pointers}), cell.path)
             d.measure = copy.deepcopy(measure)
             d.result_stale = d.result is not None
 
@@ -432,10 +431,7 @@ class Session:
 def _with_config(cell: Cell, cell_dir: Path) -> Cell:
     """`cell` with cell.json re-read (after a key such as latest_identification was added)."""
     config = json.loads((cell_dir / CELL_JSON).read_text(encoding="utf-8"))
-    new = dataclasses.replace(cell, config=config)
-    if "_model" in cell.__dict__:
-        new.__dict__["_model"] = cell.__dict__["_model"]
-    return new
+    return cell.replace(config=config)
 
 
 def _read_json(path: Path) -> dict[str, Any] | None:

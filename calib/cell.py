@@ -347,6 +347,14 @@ class Cell:
         """(n,) "revolute" or "prismatic" per joint, from `joint_kinds` or else the robot model."""
         return self.joint_kinds or tuple(j.kind for j in self.robot_model().joints)
 
+    def replace(self, **changes: Any) -> Cell:
+        """`dataclasses.replace`, keeping the parsed robot model when the robot is unchanged (the same text
+        and chain; a renamed robot file is the same robot)."""
+        new = dataclasses.replace(self, **changes)
+        if "_model" in self.__dict__ and new.robot_text == self.robot_text and _chain(new.robot) == _chain(self.robot):
+            new.__dict__["_model"] = self.__dict__["_model"]
+        return new
+
     def with_rows(self, rows: npt.ArrayLike | slice) -> Cell:
         """A copy holding only `rows` (indices in the wanted order, a boolean (N,) mask, or a slice)."""
         all_rows = np.arange(len(self))
@@ -357,8 +365,7 @@ class Cell:
             # An empty list arrives as float64, which numpy refuses as an index.
             index = all_rows[key if key.dtype == bool else key.astype(np.intp)]
         pick = [int(i) for i in np.atleast_1d(index)]
-        new = dataclasses.replace(
-            self,
+        return self.replace(
             ids=tuple(self.ids[i] for i in pick),
             splits=tuple(self.splits[i] for i in pick),
             q=self.q[pick], positions=self.positions[pick], weights=self.weights[pick],
@@ -366,9 +373,6 @@ class Cell:
             images=None if self.images is None else tuple(self.images[i] for i in pick),
             points=None if self.points is None else self.points[pick],
             extra_columns={k: tuple(v[i] for i in pick) for k, v in self.extra_columns.items()})
-        if "_model" in self.__dict__:  # the robot is unchanged: keep the parsed model
-            new.__dict__["_model"] = self.__dict__["_model"]
-        return new
 
     def with_units(self, *, length: LengthUnit | None = None, angle: AngleUnit | None = None) -> Cell:
         """A copy that saves measurements.csv in other units; the SI arrays are unchanged."""
@@ -377,7 +381,7 @@ class Cell:
         if units["length"] not in LENGTH_UNITS or units["angle"] not in ANGLE_UNITS:
             raise CellError(f"units must be length {'/'.join(LENGTH_UNITS)} and angle {'/'.join(ANGLE_UNITS)}, "
                             f"got {units}")
-        return dataclasses.replace(self, config={**self.config, "units": units})
+        return self.replace(config={**self.config, "units": units})
 
 
 def joints_outside_limits(cell: Cell, *, tol: float = 0.0) -> list[tuple[str, str, float]]:
@@ -535,6 +539,11 @@ def _check_robot(robot: Any) -> dict[str, Any]:
         if not isinstance(robot.get(key), str) or not robot[key]:
             raise CellError(f'robot.{key} must be a non-empty string; "robot" must be {example}', file=CELL_JSON)
     return robot
+
+
+def _chain(robot: dict[str, Any]) -> dict[str, Any]:
+    """What of cell.json "robot" the model depends on: the kind of file and the chain's links, not its name."""
+    return {k: ("urdf" if k == "urdf" else "model") if k in ("urdf", "model") else v for k, v in robot.items()}
 
 
 def _model_from_text(robot: dict[str, Any], text: str, label: str) -> tuple[KinematicModel, tuple[str, ...]]:
@@ -893,9 +902,7 @@ def save_cell(cell: Cell, path: str | os.PathLike[str]) -> Cell:
     units.update({"length": length_unit, "angle": angle_unit})
     config.update({"format": CELL_FORMAT, "name": cell.name, "robot": robot,
                    "measurement": {**measurement, "kind": cell.kind}, "units": units})
-    saved = dataclasses.replace(cell, path=directory, robot=robot, config=config, robot_text=robot_text)
-    if "_model" in cell.__dict__:
-        saved.__dict__["_model"] = cell.__dict__["_model"]
+    saved = cell.replace(path=directory, robot=robot, config=config, robot_text=robot_text)
 
     write_text_atomic(directory / MEASUREMENTS_CSV, measurements_csv_text(saved))
     robot_path = directory / robot_rel

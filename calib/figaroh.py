@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import contextlib
 import csv
-import dataclasses
 import io
 import json
 import logging
@@ -520,8 +519,8 @@ def import_figaroh(csv_path: str | os.PathLike[str], urdf_path: str | os.PathLik
                     urdf=bundle.urdf_text, base_link=base_link, tool_link=tool_link, config={"import": record})
     for row_id, joint, value in joints_outside_limits(cell):
         warnings.append(f"row {row_id}: joint {joint} = {value:.6g} is outside the URDF's limits")
-    cell = dataclasses.replace(cell, extra_columns=table.extra_columns,
-                               config={**cell.config, "import": {**record, "warnings": warnings}})
+    cell = cell.replace(extra_columns=table.extra_columns,
+                        config={**cell.config, "import": {**record, "warnings": warnings}})
     for message in warnings:
         log.warning("import %s: %s", csv_file.name, message)
 

@@ -259,6 +259,13 @@ def test_loaded_cell_fields_and_helpers(tmp_path: Path) -> None:
     assert cell.with_rows(cell.splits_array != "candidate").ids == ("a", "b", "c")
     replaced = dataclasses.replace(cell, name="renamed")
     assert replaced.name == "renamed" and replaced.ids == cell.ids
+    # Cell.replace keeps the parsed robot while the robot is the same (also under a new file name), not
+    # once the robot changes.
+    assert cell.replace(name="renamed").robot_model() is model
+    assert cell.replace(robot={**cell.robot, "urdf": "other.urdf"}).robot_model() is model
+    other = cell.replace(robot_text=cell.robot_text.replace("0.05", "0.06"))  # type: ignore[union-attr]
+    assert other.robot_model() is not model
+    assert "_model" not in cell.replace(robot={**cell.robot, "tool_link": "x"}).__dict__  # parsed anew when asked
 
     with pytest.raises(ValueError, match="read-only"):
         cell.q[0, 0] = 1.0

@@ -242,7 +242,7 @@ def write_selection_to_cell(cell: Cell, sel: CellSelection, *,
     if record is not None:
         save_json_atomic(cell.path / SELECTION_FILE, record)
         config["latest_selection"] = SELECTION_FILE
-    updated = dataclasses.replace(cell, splits=tuple(splits), extra_columns=extra, config=config)
+    updated = cell.replace(splits=tuple(splits), extra_columns=extra, config=config)
     return save_cell(updated, cell.path), counts
 
 
