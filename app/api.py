@@ -43,6 +43,7 @@ from starlette.middleware.base import BaseHTTPMiddleware, RequestResponseEndpoin
 from app import cellio
 from app.charts import PER_POSE_PAGE, PerPoseFeed, strict_json
 from app.exports import DOWNLOADS, make_download
+from app.jobs import JobBusy
 from app.status import step_statuses
 from calib.errors import CalibrationError
 
@@ -121,15 +122,16 @@ def create_app(session: Session, jobs: JobRunner, *, token: str | None = None,
     @app.post("/api/upload")
     async def upload(request: Request) -> dict[str, Any]:
         data, name = await _read_upload(request)
-        if jobs.busy:
-            raise HTTPException(409, "a job is running; wait for it to finish, then upload again")
-        try:
-            path = await asyncio.to_thread(cellio.unpack_cell_zip, data, session.workspace, name)
-            await asyncio.to_thread(session.open_cell, path)
-        except CalibrationError as exc:
-            raise HTTPException(400, str(exc)) from None
-        session.set_step(1)
-        return {"opened": str(path), "cell": session.cell.name}
+        try:  # as the one job, like every cell switch: no running job can finish into the new cell
+            jobs.start("open", lambda ctx: cellio.unpack_cell_zip(data, session.workspace, name), step=1,
+                       on_done=cellio.opener(session), label=f"uploading {name}")
+        except JobBusy:
+            raise HTTPException(409, "a job is running; wait for it to finish, then upload again") from None
+        await asyncio.to_thread(jobs.wait)
+        job = session.job
+        if job.state != "done":
+            raise HTTPException(400, job.message)
+        return {"opened": str(session.cell_dir), "cell": session.cell.name}
 
     @app.get("/api/download/{name}")
     async def download(name: str) -> Response:

@@ -20,12 +20,17 @@ import shutil
 import stat
 import tempfile
 import zipfile
+from collections.abc import Callable
 from pathlib import Path, PurePosixPath
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from calib.cell import CELL_JSON, Cell, load_cell
 from calib.errors import CalibrationError, CellError
+
+if TYPE_CHECKING:
+    from app.state import Session
 
 REPO = Path(__file__).resolve().parents[1]
 DATASETS = REPO / "datasets"
@@ -177,6 +182,20 @@ def zip_cell(cell_dir: Path) -> bytes:
                 continue
             z.write(path, (PurePosixPath(root.name) / path.relative_to(root).as_posix()).as_posix())
     return buf.getvalue()
+
+
+def opener(session: Session) -> Callable[[Any], str]:
+    """The `on_done` of a job that makes a cell directory: open it for every client, at step 1.
+
+    Every way of switching cells (shipped, uploaded in the GUI or through the HTTP API, imported,
+    simulated) runs as the one job of the JobRunner, so no other job can finish into the new cell.
+    """
+    def done(path: Any) -> str:
+        session.open_cell(path)
+        session.set_step(1)
+        return f"opened {session.cell.name} ({path})"
+
+    return done
 
 
 # ----------------------------------------------------------------------------------------------

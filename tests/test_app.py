@@ -376,6 +376,34 @@ def test_api_upload(client: TestClient, session: Session, cell_dir: Path) -> Non
     assert client.get("/api/state").json()["cell"]["path"].endswith("uploaded")
 
 
+def test_api_upload_holds_the_job_slot_while_it_unpacks(session: Session, cell_dir: Path,
+                                                        monkeypatch: pytest.MonkeyPatch) -> None:
+    """An upload is the one job while it unpacks: a job started meanwhile is refused, so none can finish
+    into the new cell."""
+    jobs = JobRunner(session)
+    client = TestClient(create_app(session, jobs))
+    unpacking, release = threading.Event(), threading.Event()
+    unpack = cellio.unpack_cell_zip
+
+    def slow_unpack(*args: object) -> Path:
+        unpacking.set()
+        assert release.wait(10)
+        return unpack(*args)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(cellio, "unpack_cell_zip", slow_unpack)
+    good = _zip(_cell_files(cell_dir, "uploaded/"))
+    answers: list[int] = []
+    upload = threading.Thread(target=lambda: answers.append(client.post(
+        "/api/upload?name=uploaded", content=good, headers={"Content-Type": "application/zip"}).status_code))
+    upload.start()
+    assert unpacking.wait(10)
+    with pytest.raises(JobBusy, match="still running"):
+        jobs.start("identify", lambda ctx: None, step=5)
+    release.set()
+    upload.join(20)
+    assert answers == [200] and session.cell_dir == session.workspace / "uploaded"
+
+
 def test_api_upload_size_limit(client: TestClient, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(cellio, "MAX_UPLOAD_BYTES", 1000)
     r = client.post("/api/upload", content=b"x" * 200_000)

@@ -79,14 +79,7 @@ class CellPanel(StepPanel):
 
     def _switch(self, work: Any, label: str) -> None:
         """Run `work(ctx) -> cell directory` as a job, then open that directory."""
-        session = self._session
-
-        def done(path: Any) -> str:
-            session.open_cell(path)
-            session.set_step(1)
-            return f"opened {session.cell.name} ({path})"
-
-        self.start_job("open", work, done, label)
+        self.start_job("open", work, cellio.opener(self._session), label)
 
     def _open_shipped(self, _: Any) -> None:
         cells = cellio.shipped_cells()
