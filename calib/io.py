@@ -92,6 +92,11 @@ def jsonable(obj: Any) -> Any:
     return os.fspath(obj) if isinstance(obj, os.PathLike) else obj
 
 
+def finite_or_none(x: float) -> float | None:
+    """x as a float, or None when it is NaN or infinite (JSON has neither)."""
+    return float(x) if math.isfinite(x) else None
+
+
 def save_json_atomic(path: str | os.PathLike[str], obj: Any) -> None:
     """Write `obj` as indented JSON to `path` atomically.
 

@@ -33,6 +33,7 @@ from calib.identify._solve import ConvergenceError as ConvergenceError
 from calib.identify._solve import Identification as Identification
 from calib.identify._solve import Progress as Progress
 from calib.identify._solve import identify as identify
+from calib.identify._solve import should_stop as should_stop
 from calib.identify._subsets import SUBSETS as SUBSETS
 from calib.identify._subsets import ParameterSelection as ParameterSelection
 from calib.identify._subsets import select_parameters as select_parameters

@@ -23,6 +23,7 @@ from calib.identify._observations import MeasurementNoise, noise_from_cell, obse
 from calib.identify._solve import Identification, Progress, identify
 from calib.identify._subsets import SUBSETS
 from calib.identify._verify import CrossValidation, cross_validate, error_versus_pose_count, recommend_subset, verify
+from calib.io import finite_or_none
 from calib.models import KinematicModel, convert
 
 if TYPE_CHECKING:
@@ -136,10 +137,6 @@ def _stats_keys(summary: dict[str, Any]) -> dict[str, Any]:
     return {k: summary[k] for k in keys}
 
 
-def _finite(x: float) -> float | None:
-    return float(x) if np.isfinite(x) else None
-
-
 def run_to_json(run: CalibrationRun, *, cell_path: str | None = None) -> dict[str, Any]:
     """The result JSON: DESIGN.md section 4's keys, and more (SI units)."""
     a = run.after
@@ -151,7 +148,7 @@ def run_to_json(run: CalibrationRun, *, cell_path: str | None = None) -> dict[st
     for k, (name, unit) in enumerate(zip(model.param_names, model.param_units, strict=True)):
         entry = {"name": name, "unit": unit, "nominal": float(model.nominal[k]),
                  "start": float(a.start[k]), "identified": float(a.params[k]),
-                 "delta": float(a.params[k] - a.start[k]), "std": _finite(a.std[k]),
+                 "delta": float(a.params[k] - a.start[k]), "std": finite_or_none(a.std[k]),
                  "identified_world": None if world_params is None else float(world_params[k]),
                  "free": bool(a.selection.free[k])}
         if name in a.selection.removed:
@@ -169,7 +166,7 @@ def run_to_json(run: CalibrationRun, *, cell_path: str | None = None) -> dict[st
         "iterations": a.convergence.iterations,
         "convergence": {"reason": a.convergence.reason, "method": a.convergence.method,
                         "cost_history": a.convergence.cost_history, "evaluations": a.convergence.evaluations},
-        "observability": {**obs.as_dict(), "cond": _finite(obs.cond), "log_det": _finite(obs.log_det)},
+        "observability": {**obs.as_dict(), "cond": finite_or_none(obs.cond), "log_det": finite_or_none(obs.log_det)},
         "parameters": params,
         "held_parameters": a.selection.removed,
         "noise": {"position_m": a.noise.position_m, "orientation_rad": a.noise.orientation_rad,
@@ -178,13 +175,13 @@ def run_to_json(run: CalibrationRun, *, cell_path: str | None = None) -> dict[st
         "correlation": {"names": a.free_names, "matrix": a.correlation.tolist()},
         "warnings": a.warnings + run.notes,
         "outliers": [{"id": o.id, "chi2": o.chi2, "threshold": o.threshold} for o in a.outliers],
-        "initial_base_tool": {"method": a.initial.method, "position_rms_m": _finite(a.initial.rms_m)},
+        "initial_base_tool": {"method": a.initial.method, "position_rms_m": finite_or_none(a.initial.rms_m)},
         "T_world_base": a.T_world_base().tolist(),
         "measurement_frame_rotation": a.W[:3, :3].tolist(),
         "calibration": {"n": len(a.calibration_ids), "position_rms_m": a.calibration_rms[0],
-                        "orientation_rms_rad": _finite(a.calibration_rms[1]),
+                        "orientation_rms_rad": finite_or_none(a.calibration_rms[1]),
                         "before": {"position_rms_m": run.before.calibration_rms[0],
-                                   "orientation_rms_rad": _finite(run.before.calibration_rms[1])}},
+                                   "orientation_rms_rad": finite_or_none(run.before.calibration_rms[1])}},
         "nominal_world_parameters": None if nominal_world is None else nominal_world.tolist(),
     }
     if run.verification_after is not None:

@@ -46,23 +46,23 @@ def kabsch(src: npt.ArrayLike, dst: npt.ArrayLike) -> tuple[Array, Array]:
     src = np.asarray(src, dtype=np.float64)
     dst = np.asarray(dst, dtype=np.float64)
     cs, cd = src.mean(axis=0), dst.mean(axis=0)
-    H = (src - cs).T @ (dst - cd)
-    U, _, Vt = np.linalg.svd(H)
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0])
-    R = Vt.T @ D @ U.T
+    R = _project_rotation((dst - cd).T @ (src - cs))
     return R, cd - R @ cs
+
+
+#: Known points within this of one line (m) do not fix a frame's rotation about it.
+COLLINEAR_M = 1e-6
 
 
 def frames_from_points(tool_points: npt.ArrayLike, points: npt.ArrayLike) -> Array | None:
     """(N, 4, 4) the measured frame of each row of a points measurement, by the point-set fit (Kabsch) of
     the known points (k, 3) in that frame to their measured world positions (N, k, 3); NaN rows stay NaN.
-    None when the known points do not fix a frame (fewer than three, or all on one line)."""
+    None when the known points do not fix a frame (fewer than three, or within COLLINEAR_M of one line)."""
     src = np.asarray(tool_points, dtype=np.float64)
     dst = np.asarray(points, dtype=np.float64)
     if src.ndim != 2 or src.shape[0] < 3:
         return None
-    sv = np.linalg.svd(src - src.mean(axis=0), compute_uv=False)
-    if not sv[1] > 1e-9 * max(sv[0], 1e-300):
+    if not np.linalg.svd(src - src.mean(axis=0), compute_uv=False)[1] > COLLINEAR_M:
         return None
     out = np.full((len(dst), 4, 4), np.nan)
     for i in np.flatnonzero(np.all(np.isfinite(dst), axis=(1, 2))):
@@ -126,9 +126,7 @@ def initial_from_poses(F: Array, T_meas: Array) -> BaseToolGuess:
         R_X = guess.T_world_base[:3, :3]
         method = "point-set fit of the measured positions (relative rotations too small for the axis fit)"
     else:
-        H = b[big].T @ a[big]
-        U, _, Vt = np.linalg.svd(H)
-        R_X = Vt.T @ np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0]) @ U.T
+        R_X = _project_rotation(a[big].T @ b[big])
         method = "relative-motion rotation axes (AX = XB), then linear least squares for the translations"
     R_Y = _project_rotation(np.sum(np.einsum("nji,jk->nik", F[:, :3, :3], R_X.T) @ T_meas[:, :3, :3], axis=0))
     # p_Ti - R_X p_Fi = t_X + R_X R_Fi t_Y

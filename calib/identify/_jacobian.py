@@ -15,7 +15,7 @@ import numpy as np
 import numpy.typing as npt
 
 from calib import se3
-from calib.models import KinematicModel
+from calib.models import KinematicModel, pose_jacobian_fd
 
 Array = npt.NDArray[np.float64]
 
@@ -68,16 +68,8 @@ def pose_jacobian_central(model: KinematicModel, params: npt.ArrayLike, qs: npt.
                           step: float = 1e-6) -> Array:
     """The same Jacobian by central differences of `se3.pose_error` (the finite-difference error model of
     book section 5.III, with central rather than forward steps): (N, 6, n_params)."""
-    p0 = np.asarray(params, dtype=np.float64)
     qs = np.atleast_2d(np.asarray(qs, dtype=np.float64))
-    T0 = model.fk(p0, qs)
-    J = np.empty((qs.shape[0], 6, p0.size))
-    for k in range(p0.size):
-        dp = np.zeros_like(p0)
-        dp[k] = step
-        J[:, :, k] = (se3.pose_error(model.fk(p0 + dp, qs), T0) - se3.pose_error(model.fk(p0 - dp, qs), T0)) \
-            / (2 * step)
-    return J
+    return pose_jacobian_fd(model, params, qs, step=step).reshape(len(qs), 6, -1)
 
 
 def so3_left_jacobian_inverse(phi: npt.ArrayLike) -> Array:

@@ -23,7 +23,7 @@ from scipy import optimize, stats
 from calib import se3
 from calib.errors import CalibrationError, ConversionError
 from calib.identify._error_stats import pose_error_stats
-from calib.identify._initial import BaseToolGuess, initial_from_poses, initial_from_positions, kabsch
+from calib.identify._initial import BaseToolGuess, frames_from_points, initial_from_poses, initial_from_positions
 from calib.identify._observability import Observability, observability
 from calib.identify._observations import (
     Evaluation,
@@ -162,7 +162,7 @@ class Identification:
         return um.with_nominal(um.with_base_tool(um.nominal, se3.inverse(self.W), np.eye(4)))
 
 
-def check_rows(model: KinematicModel, obs: Observations, n_free_hint: int | None = None) -> None:
+def check_rows(model: KinematicModel, obs: Observations) -> None:
     """Refuse data that cannot calibrate: no rows, identical configurations, readings outside the limits."""
     if len(obs) == 0:
         raise CalibrationError("there are no measured calibration rows; measure some configurations first")
@@ -181,7 +181,6 @@ def check_rows(model: KinematicModel, obs: Observations, n_free_hint: int | None
             f"row {obs.ids[r]}: joint {model.joint_names[j]} = {obs.qs[r, j]:.6g} {unit} is outside its limits "
             f"[{lim[j, 0]:.6g}, {lim[j, 1]:.6g}] ({int(out.sum())} readings outside in all); check the joint units "
             "(rad vs deg) and the joint order, or correct the limits in the robot description")
-    del n_free_hint
 
 
 def _initial_guess(model: KinematicModel, obs: Observations) -> BaseToolGuess:
@@ -191,20 +190,17 @@ def _initial_guess(model: KinematicModel, obs: Observations) -> BaseToolGuess:
     if obs.kind == "position":
         return initial_from_positions(F, np.asarray(obs.p_meas))
     pts_tool = np.asarray(obs.points_tool)
-    if pts_tool.shape[0] >= 3 and np.linalg.svd(pts_tool - pts_tool.mean(0), compute_uv=False)[1] > 1e-6:
-        # Three or more non-collinear known points give each row's pose (point-set fit), then as for poses.
-        poses = []
-        for pm in np.asarray(obs.points_meas):
-            R, t = kabsch(pts_tool, pm)
-            poses.append(se3.make_transform(R, t))
-        return initial_from_poses(F, np.array(poses))
+    poses = frames_from_points(pts_tool, np.asarray(obs.points_meas))
+    if poses is not None:  # each row's pose from its points (point-set fit), then as for poses
+        return initial_from_poses(F, poses)
     guess = initial_from_positions(F, np.asarray(obs.points_meas)[:, 0, :])
     T_tool = guess.T_tool_measured.copy()
     T_tool[:3, 3] -= pts_tool[0]
     return BaseToolGuess(guess.T_world_base, T_tool, guess.rms_m, guess.method)
 
 
-def _should_stop(cancel: threading.Event | Callable[[], bool] | None) -> bool:
+def should_stop(cancel: threading.Event | Callable[[], bool] | None) -> bool:
+    """True when `cancel` (an Event, a callable or None) asks to stop."""
     if cancel is None:
         return False
     return cancel.is_set() if isinstance(cancel, threading.Event) else bool(cancel())
@@ -285,7 +281,7 @@ def identify(model: KinematicModel, obs: Observations, *, subset: str | Sequence
     last: dict[str, object] = {}
 
     def fun(x: Array) -> Array:
-        if _should_stop(cancel):
+        if should_stop(cancel):
             raise Cancelled("identification cancelled")
         counters["fun"] += 1
         ev = evaluate(model, full(x), obs_a, noise)

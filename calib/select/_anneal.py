@@ -36,6 +36,7 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 
+from calib.identify import should_stop
 from calib.select._engine import Run, run_lockstep, thresholds
 from calib.select._measures import SelectionError, check_measure
 from calib.select._problem import PlanningProblem
@@ -48,7 +49,6 @@ from calib.select._search import (
     finish,
     initial_set,
     random_subsets,
-    should_stop,
 )
 
 Array = npt.NDArray[np.float64]

@@ -25,6 +25,7 @@ import numpy as np
 from calib import __version__
 from calib.cell import SELECTION_FILE
 from calib.identify import MeasurementNoise, noise_from_cell, nominal_model
+from calib.io import finite_or_none
 from calib.select._anneal import AnnealSettings, anneal
 from calib.select._measures import Measures, SelectionError, check_measure
 from calib.select._pool import CandidatePool, apply_filters, cell_pool, draw_verification, planning_inputs
@@ -150,10 +151,6 @@ def select_for_cell(cell: Cell, *, m: int = 12, measure: str = "O1", method: str
                          before, seed, notes)
 
 
-def _finite(x: float) -> float | None:
-    return float(x) if np.isfinite(x) else None
-
-
 def selection_to_json(sel: CellSelection, *, cell_path: str | None = None) -> dict[str, Any]:
     """selection.json: settings, the choice, the figures before and after, the trace and the filters (SI)."""
     r, p = sel.result, sel.problem
@@ -181,12 +178,12 @@ def selection_to_json(sel: CellSelection, *, cell_path: str | None = None) -> di
         "filters": sel.pool.report(),
         "chosen_ids": list(r.ids),
         "verification_ids": list(sel.verification.ids),
-        "before": {"ids": list(sel.before_ids), "value": _finite(sel.before.value(r.measure)),
+        "before": {"ids": list(sel.before_ids), "value": finite_or_none(sel.before.value(r.measure)),
                    "measures": sel.before.as_dict()},
-        "after": {"value": _finite(r.value), "measures": r.measures.as_dict()},
+        "after": {"value": finite_or_none(r.value), "measures": r.measures.as_dict()},
         "initial_temperature": None if t0 is None else dataclasses.asdict(t0),
         "trace_note": "current and best are values of the measure (the search minimises cond, or minus the others)",
-        "trace": [{**tp.as_dict(), "current": _finite(sign * tp.current), "best": _finite(sign * tp.best)}
+        "trace": [{**tp.as_dict(), "current": finite_or_none(sign * tp.current), "best": finite_or_none(sign * tp.best)}
                   for tp in r.trace],
         "stop_reason": r.stop_reason,
         "iterations": r.iterations,
@@ -235,7 +232,7 @@ def write_selection_to_cell(cell: Cell, sel: CellSelection, *,
         extra[PLAN_COLUMN] = tuple(plan)
     summary = {"method": sel.result.method, "measure": sel.result.measure, "seed": sel.seed,
               "chosen_ids": list(sel.result.ids), "verification_ids": list(sel.verification.ids),
-              "value": _finite(sel.result.value)}
+              "value": finite_or_none(sel.result.value)}
     planning = dict(cell.config.get("planning") or {})
     planning["selection"] = summary
     config = {**cell.config, "planning": planning}

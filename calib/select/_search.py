@@ -30,6 +30,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import numpy.typing as npt
 
+from calib.identify import should_stop
+from calib.io import finite_or_none
 from calib.select._measures import IncrementalDesign, Measures, SelectionError, check_measure
 from calib.select._problem import PlanningProblem
 
@@ -65,9 +67,9 @@ class TracePoint:
     stage: str = "search"
 
     def as_dict(self) -> dict[str, Any]:
-        return {"iteration": self.iteration, "temperature": _json_float(self.temperature),
-                "current": _json_float(self.current), "best": _json_float(self.best),
-                "acceptance": _json_float(self.acceptance), "restart": self.restart, "stage": self.stage}
+        return {"iteration": self.iteration, "temperature": finite_or_none(self.temperature),
+                "current": finite_or_none(self.current), "best": finite_or_none(self.best),
+                "acceptance": finite_or_none(self.acceptance), "restart": self.restart, "stage": self.stage}
 
 
 Progress = Callable[[TracePoint], None]
@@ -113,17 +115,6 @@ class SelectionResult:
     def value(self) -> float:
         """The optimised measure's value for the chosen set."""
         return self.measures.value(self.measure)
-
-
-def _json_float(x: float) -> float | None:
-    return float(x) if np.isfinite(x) else None
-
-
-def should_stop(cancel: Cancel) -> bool:
-    """True when `cancel` (an Event, a callable or None) asks to stop."""
-    if cancel is None:
-        return False
-    return cancel.is_set() if isinstance(cancel, threading.Event) else bool(cancel())
 
 
 def cost_delta(new: npt.ArrayLike, old: npt.ArrayLike) -> Array:
