@@ -322,12 +322,13 @@ def identify(model: KinematicModel, obs: Observations, *, subset: str | Sequence
         raise ConvergenceError(f"identification failed: {sol.message}; try a smaller parameter subset or more "
                                "configurations")
     params = model.normalized(full(sol.x))
-    r = residuals(model, params, obs_a, noise)
+    ev = evaluate(model, params, obs_a, noise)  # residuals, Jacobian and predictions at the solution share it
+    r = ev.residuals
     history.append(0.5 * float(np.sum(r * r)))
     iterations = counters["jac"] if jacobian == "analytic" else int(sol.nfev) // (t + 1)
     convergence = Convergence(True, iterations, counters["fun"], history, str(sol.message), method, t_solve)
 
-    Jw = residual_jacobian(model, params, obs_a, noise).reshape(m_eq, -1)[:, free]
+    Jw = residual_jacobian(model, params, obs_a, noise, evaluation=ev, columns=free_idx).reshape(m_eq, -1)
     dof = m_eq - t
     s0 = float(np.sum(r * r) / dof)
     # The SVD of the small triangular factor gives J's singular values and right vectors exactly,
@@ -354,7 +355,7 @@ def identify(model: KinematicModel, obs: Observations, *, subset: str | Sequence
 
     threshold = float(stats.chi2.ppf(outlier_probability, obs.equations_per_row))
     outliers = _outliers(model, params, free, obs_a, noise, r, s0, threshold, loss)
-    T_pred = model.fk(params, obs_a.qs)
+    T_pred = ev.frames[:, -1]
     calib_rms = _rms_errors(obs_a, T_pred)
     return Identification(model=model, params=params, start=p0, selection=selection, convergence=convergence,
                           observability=obsv, covariance=cov, std=std, correlation=corr, variance_factor=s0,
@@ -396,7 +397,8 @@ def _outliers(model: KinematicModel, params: Array, free: npt.NDArray[np.bool_],
         def jac(x: Array) -> Array:
             p = p0.copy()
             p[free] = x
-            return residual_jacobian(model, p, obs, noise).reshape(r.size, -1)[:, free] / np.sqrt(scale)
+            return residual_jacobian(model, p, obs, noise, columns=np.flatnonzero(free)).reshape(r.size, -1) \
+                / np.sqrt(scale)
 
         robust = optimize.least_squares(fun, params[free], jac=_jac_arg(jac), method="trf", loss="soft_l1", f_scale=3.0,
                                         x_scale="jac", max_nfev=200)
