@@ -140,6 +140,10 @@ def test_independent_set_has_full_rank_and_the_complete_count(structure: str, co
     assert mask.sum() == model.complete_count()
     assert numerical_rank(J[:, mask]) == model.complete_count()
     assert numerical_rank(J) == model.complete_count()
+    # CPC's unit-vector components (one per shape) follow from the others: held in every subset.
+    dependent = model.dependent_parameters()
+    assert len(dependent) == (len(structure) + 1 if convention == "cpc" else 0)
+    assert dependent <= set(model.redundant()) and not any(mask[model.param_names.index(n)] for n in dependent)
 
 
 def test_numerical_selection_handles_a_gantry() -> None:

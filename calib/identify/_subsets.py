@@ -82,8 +82,7 @@ def select_parameters(model: KinematicModel, J: npt.ArrayLike, subset: str | Seq
     label, candidates = subset_candidates(model, subset)
     rule = model.redundant()
     names = list(model.param_names)
-    # A unit vector's dependent component is never free, whatever the subset.
-    always = {n for n, why in rule.items() if "unit vector" in why}
+    always = model.dependent_parameters()  # never free, whatever the subset
     cand = [n for n in candidates if n not in always]
     order = [names.index(n) for n in cand if n not in rule] + [names.index(n) for n in cand if n in rule]
     keep = greedy_independent(J, order)

@@ -134,6 +134,11 @@ class KinematicModel(abc.ABC):
         `complete_count()` for the usual geometries, which the tests check by a Jacobian rank test.
         """
 
+    def dependent_parameters(self) -> frozenset[str]:
+        """Parameters that follow from others (a unit vector's component): held in every subset, since no
+        measurement can move them independently. None for most conventions."""
+        return frozenset()
+
     @abc.abstractmethod
     def block_values(self, block: str, T: npt.ArrayLike) -> Array:
         """The parameter values of the "base" or "tool" block that make its own transform equal T.

@@ -170,12 +170,15 @@ class CPCModel(KinematicModel):
 
     def redundant(self) -> dict[str, str]:
         out = _shape_redundancy(self, "beta")
-        p = self.nominal.reshape(self.n_joints + 1, 7)
-        for block, row in zip(_shape_block_names(self.n_joints), p, strict=True):
-            # b is a unit vector: drop its largest component, as chapter 5 does (the smallest would be singular).
-            comp = "xyz"[int(np.argmax(np.abs(row[0:3])))]
-            out[f"{block}.b{comp}"] = "b is a unit vector: its largest component follows from the other two"
+        for name in sorted(self.dependent_parameters(), key=self.param_names.index):
+            out[name] = "b is a unit vector: its largest component follows from the other two"
         return out
+
+    def dependent_parameters(self) -> frozenset[str]:
+        # b is a unit vector: drop its largest component, as chapter 5 does (the smallest would be singular).
+        p = self.nominal.reshape(self.n_joints + 1, 7)
+        return frozenset(f"{block}.b{'xyz'[int(np.argmax(np.abs(row[0:3])))]}"
+                         for block, row in zip(_shape_block_names(self.n_joints), p, strict=True))
 
     def singularities(self, params: npt.ArrayLike | None = None, *, tol: float = 1e-3) -> list[Singularity]:
         p = self._params(params).reshape(self.n_joints + 1, 7)

@@ -198,7 +198,7 @@ def planning_problem(model: KinematicModel, qs: npt.ArrayLike, *, ids: Sequence[
     ref = select_parameters(model, whitened_rows(model, p, reference_configurations(model), kind, noise)
                             .reshape(-1, P), subset)
     names = model.param_names
-    always = {n for n, why in model.redundant().items() if "unit vector" in why}
+    always = model.dependent_parameters()
     if selection.subset == "custom":
         missing = [n for n in selection.removed if n not in always]
     else:
