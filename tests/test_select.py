@@ -35,6 +35,7 @@ from calib.select import (
     apply_filters,
     chain_index,
     detmax,
+    draw_proposals,
     estimate_initial_temperature,
     exhaustive_search,
     grid_pool,
@@ -52,6 +53,7 @@ from calib.select import (
     visibility,
 )
 from calib.select._collision import load_collision_urdf
+from calib.select._search import cost_delta, initial_set
 
 DEG = np.pi / 180
 
@@ -219,15 +221,40 @@ def test_t8_metropolis_rule_is_the_correct_one() -> None:
     assert list(metropolis_accept([-1e-3, 0.0, 1e-3], 0.0, [0.0, 0.0, 0.0])) == [True, False, False]  # T = 0
 
 
+def _pairwise_by_hand(P, m: int, rng: np.random.Generator,  # noqa: ANN001
+                      patience: int) -> tuple[list[int], list[tuple[int, float, float]]]:
+    """Pairwise exchange variant 1 written out, one proposal at a time (book 12.III.B): keep a random swap
+    only when the cost falls, until `patience` in a row fail; proposals drawn in blocks of m^2 as SA does.
+    Returns the members and (iterations, cost, acceptance) after each block."""
+    state = IncrementalDesign(P, initial_set(rng, P.g, m), "O1")
+    trace, done, rejections = [], 0, 0
+    while rejections < patience:
+        pos, rank, _ = draw_proposals(rng, m, P.g - m, m * m)
+        accepted = tried = 0
+        for p, r in zip(pos, rank, strict=True):
+            c, A = state.swap_costs([p], [r])
+            done, tried = done + 1, tried + 1
+            if cost_delta(c[0], state.cost) < 0:
+                state.apply_swap(int(p), int(r), A_new=A[0], cost=float(c[0]))
+                accepted, rejections = accepted + 1, 0
+            else:
+                rejections += 1
+                if rejections >= patience:
+                    break
+        trace.append((done, state.cost, accepted / tried))
+        state.refresh()
+    return state.members, trace
+
+
 def test_t8_zero_temperature_annealing_is_pairwise_exchange_variant_1() -> None:
     P = puma_problem(g=120)
-    sa = anneal(P, 8, measure="O1", rng=np.random.default_rng(6), settings=AnnealSettings(G=0.0, greedy_patience=300))
+    members, by_hand = _pairwise_by_hand(P, 8, np.random.default_rng(6), 300)
     pw = pairwise_exchange(P, 8, measure="O1", rng=np.random.default_rng(6), patience=300)
-    assert sa.members == pw.members
-    assert [p.iteration for p in sa.trace] == [p.iteration for p in pw.trace]
-    for a, b in zip(sa.trace, pw.trace, strict=True):
-        assert a.temperature == b.temperature == 0.0
-        assert _rel(a.current, b.current) < 1e-9 and a.acceptance == b.acceptance
+    assert pw.members == tuple(sorted(members)) and pw.method == "pairwise"
+    assert [p.iteration for p in pw.trace] == [d for d, _, _ in by_hand]
+    for a, (_, cost, acceptance) in zip(pw.trace, by_hand, strict=True):
+        assert a.temperature == 0.0 and _rel(a.current, cost) < 1e-9 and a.acceptance == acceptance
+    assert pw.stop_reason == "300 proposals in a row without improvement"
     assert all(later.current <= earlier.current + 1e-12 for earlier, later in zip(pw.trace, pw.trace[1:], strict=False))
 
 

@@ -19,6 +19,7 @@ stops a search early with the best set found so far.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 import threading
@@ -248,45 +249,24 @@ def pairwise_exchange(problem: PlanningProblem, m: int, *, measure: str = "O1", 
     problem.check_size(m)
     if variant not in (1, 2):
         raise SelectionError(f"pairwise exchange has variants 1 and 2, got {variant}")
-    started = time.perf_counter()
-    state = IncrementalDesign(problem, initial_set(rng, problem.g, m), measure)
     if variant == 2:
+        started = time.perf_counter()
+        state = IncrementalDesign(problem, initial_set(rng, problem.g, m), measure)
         return _systematic(problem, state, measure, max_passes, started, progress, cancel)
+    # Variant 1 is simulated annealing at T = 0 (its greedy finish from a random set): the same engine.
+    from calib.select._anneal import AnnealSettings, anneal  # _anneal builds on this module
+
     L = chain_length or m * m
     patience = patience or min(m * (problem.g - m), 10 * L)
-    trace: list[TracePoint] = []
-    done = rejections = 0
-    cancelled, reason = False, ""
-    while not reason:
-        if should_stop(cancel):
-            cancelled, reason = True, "cancelled"
-            break
-        pos, rank, _ = draw_proposals(rng, m, problem.g - m, L)
-        accepted = tried = 0
-        for p, r in zip(pos, rank, strict=True):
-            if max_iterations is not None and done >= max_iterations:
-                reason = f"{max_iterations} iterations"
-                break
-            c, A = state.swap_costs([p], [r])
-            done += 1
-            tried += 1
-            if cost_delta(c[0], state.cost) < 0:
-                state.apply_swap(int(p), int(r), A_new=A[0], cost=float(c[0]))
-                accepted += 1
-                rejections = 0
-            else:
-                rejections += 1
-                if rejections >= patience:
-                    reason = f"{patience} proposals in a row without improvement"
-                    break
-        point = TracePoint(done, 0.0, state.cost, state.cost, accepted / max(tried, 1), 0, "greedy")
-        trace.append(point)
-        if progress is not None:
-            progress(point)
-        state.refresh()
-    return finish(problem, "pairwise", measure, state.members, trace=trace, evaluations=done, started=started,
-                  stop_reason=reason, settings={"variant": 1, "patience": patience, "chain_length": L,
-                                                "max_iterations": max_iterations}, cancelled=cancelled)
+    result = anneal(problem, m, measure=measure, rng=rng, progress=progress, cancel=cancel,
+                    settings=AnnealSettings(G=0.0, chain_length=L, greedy_patience=patience,
+                                            max_iterations=max_iterations))
+    reason = "cancelled" if result.cancelled else f"{max_iterations} iterations" \
+        if max_iterations is not None and result.iterations >= max_iterations \
+        else f"{patience} proposals in a row without improvement"
+    return dataclasses.replace(result, method="pairwise", stop_reason=reason,
+                               settings={"variant": 1, "patience": patience, "chain_length": L,
+                                         "max_iterations": max_iterations})
 
 
 def _systematic(problem: PlanningProblem, state: IncrementalDesign, measure: str, max_passes: int, started: float,
