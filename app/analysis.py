@@ -17,15 +17,14 @@ from calib import se3
 from calib.cell import Cell, joints_outside_limits, tool_points_from_config
 from calib.errors import CalibrationError
 from calib.identify import (
-    Observations,
     frames_from_points,
     initial_from_poses,
     initial_from_positions,
     noise_from_cell,
     nominal_model,
     observability,
-    residual_jacobian,
     select_parameters,
+    whitened_jacobian,
 )
 from calib.models import KinematicModel, random_configurations, urdf_from_model
 
@@ -44,29 +43,6 @@ RESIDUAL_FACTOR = 4.0
 # Step 2: the identifiability check, before anything is measured.
 
 
-def _perfect_observations(model: KinematicModel, cell: Cell, qs: Array) -> Observations:
-    """Observations at `qs` whose "measurements" are the nominal model's own poses: the Jacobian there
-    is the identification Jacobian at the nominal, whitened with the cell's stated noise."""
-    T = model.fk(None, qs)
-    ids = tuple(f"q{i}" for i in range(len(qs)))
-    if cell.kind == "pose":
-        return Observations("pose", ids, qs, T_meas=T)
-    if cell.kind == "position":
-        return Observations("position", ids, qs, p_meas=T[:, :3, 3])
-    if cell.kind == "points":
-        pts = tool_points_from_config(cell.config)
-        return Observations("points", ids, qs, points_tool=pts,
-                            points_meas=np.einsum("nij,kj->nki", T[:, :3, :3], pts) + T[:, None, :3, 3])
-    raise CalibrationError(f"this cell measures {cell.kind}s; the identifiability check needs pose or position "
-                           "measurements (image cells need the camera steps of a later version)")
-
-
-def parameter_bound(model: KinematicModel) -> int:
-    """The book's bound on the independent kinematic parameters, 4N - 2P + 6 (section 13.2, Q2)."""
-    n_prismatic = sum(1 for j in model.joints if j.kind == "prismatic")
-    return 4 * model.n_joints - 2 * n_prismatic + 6
-
-
 def identifiability_check(cell: Cell, convention: str, subset: str, *, seed: int = 0) -> dict[str, Any]:
     """Rank, spectrum and the named unobservable combinations of a parameter subset (notes 5, step 3).
 
@@ -77,13 +53,17 @@ def identifiability_check(cell: Cell, convention: str, subset: str, *, seed: int
         CalibrationError: the convention cannot represent the robot, or no parameter is observable.
     """
     model, notes = nominal_model(cell, convention)
-    bound = parameter_bound(model)
+    bound = model.complete_count()  # the book's 4N - 2P + 6 (section 13.2, Q2)
     needed = int(bound / 2 + 0.5)
     qs = np.asarray(cell.q, dtype=np.float64)
     if len(qs) < needed:
         qs = np.vstack([qs, random_configurations(model, needed - len(qs), np.random.default_rng(seed))])
-    obs = _perfect_observations(model, cell, qs)
-    J = residual_jacobian(model, model.nominal, obs, noise_from_cell(cell)).reshape(-1, model.n_params)
+    if cell.kind not in ("pose", "position", "points"):
+        raise CalibrationError(f"this cell measures {cell.kind}s; the identifiability check needs pose, position or "
+                               "points measurements (image cells need the camera steps of a later version)")
+    tool_points = tool_points_from_config(cell.config) if cell.kind == "points" else None
+    J3 = whitened_jacobian(model, model.nominal, qs, cell.kind, noise_from_cell(cell), points_tool=tool_points)
+    J = J3.reshape(-1, model.n_params)
     sel = select_parameters(model, J, subset)
     names = [n for n, f in zip(model.param_names, sel.free, strict=True) if f]
     units = [u for u, f in zip(model.param_units, sel.free, strict=True) if f]
@@ -109,7 +89,7 @@ def identifiability_check(cell: Cell, convention: str, subset: str, *, seed: int
         level = "green"
         summary = (f"all {sel.n_free} parameters are identifiable (rank {obs_measures.rank}, "
                    f"cond {obs_measures.cond:.3g})")
-    per_row = obs.equations_per_row
+    per_row = J3.shape[1]
     return {
         "convention": model.convention, "subset": subset, "n_joints": model.n_joints,
         "n_prismatic": sum(1 for j in model.joints if j.kind == "prismatic"),

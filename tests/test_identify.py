@@ -491,3 +491,20 @@ def test_in_sample_and_held_out_errors_measure_the_same_thing_on_points_cells() 
     stats = pose_error_stats(obs, res.predict(obs.qs))
     assert res.calibration_rms[0] == pytest.approx(stats.summary()["position_rms_m"], rel=1e-12)
     assert np.isnan(res.calibration_rms[1])
+
+
+def test_whitened_jacobian_before_measuring_is_the_pose_jacobian_over_the_noise() -> None:
+    """At zero residual the rotation correction is the identity: the planning Jacobian is the pose Jacobian
+    with position rows over the position noise and rotation rows over the orientation noise."""
+    from calib.identify import pose_jacobian, whitened_jacobian
+
+    model = robots.puma560_cpc_nominal()
+    qs = random_qs(model, 7, np.random.default_rng(3))
+    noise = MeasurementNoise(2e-4, 5e-4, True)
+    J = pose_jacobian(model, model.nominal, qs)
+    W = whitened_jacobian(model, model.nominal, qs, "pose", noise)
+    assert_close(W[:, :3], J[:, :3] / 2e-4, rtol=1e-12, atol=1e-9)
+    assert_close(W[:, 3:], J[:, 3:] / 5e-4, rtol=1e-12, atol=1e-9)
+    assert_close(whitened_jacobian(model, model.nominal, qs, "position", noise), W[:, :3], rtol=1e-12, atol=1e-9)
+    with pytest.raises(CalibrationError, match="points"):
+        whitened_jacobian(model, model.nominal, qs, "image", noise)

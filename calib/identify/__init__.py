@@ -27,6 +27,7 @@ from calib.identify._observations import noise_from_cell as noise_from_cell
 from calib.identify._observations import observations_from_cell as observations_from_cell
 from calib.identify._observations import residual_jacobian as residual_jacobian
 from calib.identify._observations import residuals as residuals
+from calib.identify._observations import whitened_jacobian as whitened_jacobian
 from calib.identify._solve import LOSSES as LOSSES
 from calib.identify._solve import Cancelled as Cancelled
 from calib.identify._solve import ConvergenceError as ConvergenceError

@@ -232,3 +232,30 @@ def residual_jacobian(model: KinematicModel, params: Array, obs: Observations, n
     # d(R x + p) = dp + w x (R x) = J_p - [R x]x J_w
     Jp = J[:, None, :3, :] - np.einsum("nkij,njp->nkip", se3.skew(Rx), J[:, 3:, :])
     return (Jp / noise.position_m).reshape(len(obs), -1, J.shape[2]) * sw
+
+
+def whitened_jacobian(model: KinematicModel, params: npt.ArrayLike, qs: npt.ArrayLike, kind: str,
+                      noise: MeasurementNoise, *, points_tool: npt.ArrayLike | None = None) -> Array:
+    """(N, equations_per_row, n_params) the whitened identification Jacobian at configurations qs (N, n)
+    before anything is measured: `residual_jacobian` at zero residual, the model's own predictions taken
+    as the measurements (what the identifiability check and configuration selection study).
+
+    Raises:
+        CalibrationError: a kind other than pose, position or points (with `points_tool`).
+    """
+    p = np.asarray(params, dtype=np.float64)
+    q = np.atleast_2d(np.asarray(qs, dtype=np.float64))
+    T = model.fk(p, q)
+    ids = tuple(f"q{i}" for i in range(len(q)))
+    if kind == "pose":
+        obs = Observations("pose", ids, q, T_meas=T)
+    elif kind == "position":
+        obs = Observations("position", ids, q, p_meas=T[:, :3, 3])
+    elif kind == "points" and points_tool is not None:
+        pts = np.asarray(points_tool, dtype=np.float64)
+        obs = Observations("points", ids, q, points_tool=pts,
+                           points_meas=np.einsum("nij,kj->nki", T[:, :3, :3], pts) + T[:, None, :3, 3])
+    else:
+        raise CalibrationError(f"a Jacobian before measuring needs pose, position or points (with their known "
+                               f"points) measurements, got {kind!r}")
+    return residual_jacobian(model, p, obs, noise)

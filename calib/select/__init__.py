@@ -48,7 +48,6 @@ from calib.select._pool import within_limits as within_limits
 from calib.select._problem import PlanningProblem as PlanningProblem
 from calib.select._problem import planning_problem as planning_problem
 from calib.select._problem import reference_configurations as reference_configurations
-from calib.select._problem import whitened_rows as whitened_rows
 from calib.select._search import SelectionResult as SelectionResult
 from calib.select._search import TracePoint as TracePoint
 from calib.select._search import detmax as detmax

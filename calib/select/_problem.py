@@ -19,7 +19,7 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 
-from calib.identify import MeasurementNoise, ParameterSelection, pose_jacobian, select_parameters
+from calib.identify import MeasurementNoise, ParameterSelection, select_parameters, whitened_jacobian
 from calib.identify._observability import scale_columns
 from calib.models import KinematicModel
 from calib.select._measures import GramCost, Measures, SelectionError, check_measure, necessary_condition, svd_measures
@@ -136,19 +136,6 @@ class PlanningProblem:
                                dict(self.held))
 
 
-def whitened_rows(model: KinematicModel, params: npt.ArrayLike, qs: npt.ArrayLike, kind: str,
-                  noise: MeasurementNoise) -> Array:
-    """(N, r, P) the identification Jacobian rows of configurations qs (N, n), divided by the noise.
-
-    Position rows are divided by noise.position_m, rotation rows by noise.orientation_rad (the
-    chi-square weighting of identification); "position" keeps the three position rows.
-    """
-    J = pose_jacobian(model, params, qs)
-    J[:, :3] /= noise.position_m
-    J[:, 3:] /= noise.orientation_rad
-    return J if kind == "pose" else np.ascontiguousarray(J[:, :3])
-
-
 def reference_configurations(model: KinematicModel, n: int = REFERENCE_CONFIGURATIONS) -> Array:
     """(n, n_joints) a deterministic, well-spread set within the joint limits (unscrambled Halton)."""
     from scipy.stats import qmc
@@ -192,10 +179,10 @@ def planning_problem(model: KinematicModel, qs: npt.ArrayLike, *, ids: Sequence[
         raise SelectionError(f"{len(ident)} ids for {q.shape[0]} candidates")
     p = np.array(model.nominal if params is None else params, dtype=np.float64)
     noise = noise or MeasurementNoise()
-    rows = whitened_rows(model, p, q, kind, noise)
+    rows = whitened_jacobian(model, p, q, kind, noise)
     P = model.n_params
     selection = select_parameters(model, rows.reshape(-1, P), subset)
-    ref = select_parameters(model, whitened_rows(model, p, reference_configurations(model), kind, noise)
+    ref = select_parameters(model, whitened_jacobian(model, p, reference_configurations(model), kind, noise)
                             .reshape(-1, P), subset)
     names = model.param_names
     always = model.dependent_parameters()
