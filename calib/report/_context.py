@@ -14,7 +14,7 @@ import numpy as np
 
 from calib.errors import CalibrationError
 from calib.report import _plots
-from calib.report._format import deg, mm, sig
+from calib.report._format import deg, mm, number_or_none, sig
 from calib.report._inputs import ReportInputs
 
 #: |r| above which two identified parameters are listed as strongly correlated (as calib.identify warns).
@@ -37,16 +37,6 @@ def _get(d: Any, *keys: str, default: Any = None) -> Any:
             return default
         d = d[k]
     return d
-
-
-def _float(x: Any) -> float | None:
-    if x is None or isinstance(x, bool):
-        return None
-    try:
-        v = float(x)
-    except (TypeError, ValueError):
-        return None
-    return v if math.isfinite(v) else None
 
 
 # --------------------------------------------------------------------------------------------------
@@ -98,13 +88,13 @@ def cell_section(inputs: ReportInputs) -> dict[str, Any]:
         "robot": dict(cell.robot), "nominal_convention": model.convention, "model": result.get("model"),
         "subset": result.get("subset"), "loss": result.get("loss"), "n_joints": n_joints,
         "n_prismatic": n_prismatic, "joint_string": "".join("P" if k == "prismatic" else "R" for k in kinds),
-        "bound": 4 * n_joints - 2 * n_prismatic + 6, "joints": joints, "kind": cell.kind,
-        "csv_units": f"{length_unit}, {angle_unit}", "noise_position_m": _float(noise.get("position_m")),
-        "noise_orientation_rad": _float(noise.get("orientation_rad")), "noise_given": bool(noise.get("given")),
+        "bound": model.complete_count(), "joints": joints, "kind": cell.kind,
+        "csv_units": f"{length_unit}, {angle_unit}", "noise_position_m": number_or_none(noise.get("position_m")),
+        "noise_orientation_rad": number_or_none(noise.get("orientation_rad")), "noise_given": bool(noise.get("given")),
         "noise_note": _get(cell.config, "measurement", "noise", "note"),
         "simulated": cell.truth is not None, "camera": camera,
         "initial": {"method": _get(result, "initial_base_tool", "method"),
-                    "position_rms_m": _float(_get(result, "initial_base_tool", "position_rms_m"))},
+                    "position_rms_m": number_or_none(_get(result, "initial_base_tool", "position_rms_m"))},
         "n_points": _points_per_pose(inputs),
         "operator": cell.config.get("operator"), "world_frame": _get(cell.config, "measurement", "world_frame"),
     }
@@ -148,7 +138,7 @@ def identification_section(result: dict[str, Any]) -> dict[str, Any]:
     large = []
     for p in result["parameters"]:
         unit = str(p.get("unit", ""))
-        delta = _float(p.get("delta"))
+        delta = number_or_none(p.get("delta"))
         free = bool(p.get("free", p.get("std") is not None))  # results without "free": identified ones have a std
         is_large = free and delta is not None and abs(delta) > LARGE_DELTA.get(unit, math.inf)
         rows.append({"name": str(p.get("name", "?")), "unit": unit, "nominal": p.get("nominal"),
@@ -357,7 +347,7 @@ def summary_section(inputs: ReportInputs, ident: dict[str, Any], ident_ok: dict[
     v = result.get("verification") or {}
     n = int(v.get("n") or 0)
     noise = result.get("noise") or {}
-    sigma_p, sigma_r = _float(noise.get("position_m")), _float(noise.get("orientation_rad"))
+    sigma_p, sigma_r = number_or_none(noise.get("position_m")), number_or_none(noise.get("orientation_rad"))
     # Noise alone gives a position-error norm of RMS sigma*sqrt(3) (isotropic, per-axis std sigma).
     floor_p = sigma_p * math.sqrt(3.0) if sigma_p else None
     n_points = _points_per_pose(inputs)
@@ -382,7 +372,7 @@ def summary_section(inputs: ReportInputs, ident: dict[str, Any], ident_ok: dict[
                                       ("position max", "position_max_m", mm, "mm"),
                                       ("orientation RMS", "orientation_rms_rad", deg, "deg"),
                                       ("orientation max", "orientation_max_rad", deg, "deg")):
-            bv, av = _float(b.get(key)), _float(a.get(key))
+            bv, av = number_or_none(b.get(key)), number_or_none(a.get(key))
             if bv is None and av is None:
                 continue
             change = (av - bv) / bv if bv and av is not None else None
@@ -395,7 +385,7 @@ def summary_section(inputs: ReportInputs, ident: dict[str, Any], ident_ok: dict[
         cal = result.get("calibration") or {}
         for label, key, fmt, unit in (("position RMS", "position_rms_m", mm, "mm"),
                                       ("orientation RMS", "orientation_rms_rad", deg, "deg")):
-            bv, av = _float(_get(cal, "before", key)), _float(cal.get(key))
+            bv, av = number_or_none(_get(cal, "before", key)), number_or_none(cal.get(key))
             if bv is None and av is None:
                 continue
             change = (av - bv) / bv if bv and av is not None else None
@@ -418,7 +408,7 @@ def summary_section(inputs: ReportInputs, ident: dict[str, Any], ident_ok: dict[
 
 def _verdict(result: dict[str, Any], b: dict[str, Any], a: dict[str, Any], floor_p: float | None,
              floor_r: float | None, notes: list[str]) -> tuple[str, str]:
-    before_p, after_p = _float(b.get("position_rms_m")), _float(a.get("position_rms_m"))
+    before_p, after_p = number_or_none(b.get("position_rms_m")), number_or_none(a.get("position_rms_m"))
     n = _get(result, "verification", "n")
     if after_p is None:
         return "unverified", "No verification figures in the result."
@@ -445,7 +435,7 @@ def _verdict(result: dict[str, Any], b: dict[str, Any], a: dict[str, Any], floor
                            "errors, a thermal drift) or bad rows are likely; see the verification section.")
     words = {"good": "Good calibration.", "fair": "Calibration improved the robot, with reservations."}[level]
     headline = f"{words} On {n} verification poses the position RMS error fell {change}.{ratio_text}"
-    before_r, after_r = _float(b.get("orientation_rms_rad")), _float(a.get("orientation_rms_rad"))
+    before_r, after_r = number_or_none(b.get("orientation_rms_rad")), number_or_none(a.get("orientation_rms_rad"))
     if after_r is not None:
         text = f"Orientation RMS error: {deg(before_r)}\u00b0 before, {deg(after_r)}\u00b0 after"
         if floor_r:

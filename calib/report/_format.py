@@ -12,7 +12,8 @@ from typing import Any
 MISSING = "\u2013"  # en dash: a value that does not exist (no verification rows, position-only cell)
 
 
-def _number(value: Any) -> float | None:
+def number_or_none(value: Any) -> float | None:
+    """`value` as a finite float, or None (missing, not a number, NaN or infinite; booleans are not numbers)."""
     if value is None or isinstance(value, bool):
         return None
     try:
@@ -25,7 +26,7 @@ def _number(value: Any) -> float | None:
 def fixed(value: Any, decimals: int = 3, sci: bool = True) -> str:
     """`value` with `decimals` decimals; with `sci`, tiny non-zero values in scientific notation instead
     of 0.000 (a noise-free result's errors are real numbers, not zero)."""
-    x = _number(value)
+    x = number_or_none(value)
     if x is None:
         return MISSING
     if sci and x != 0.0 and abs(x) < 0.5 * 10.0**-decimals:
@@ -35,24 +36,24 @@ def fixed(value: Any, decimals: int = 3, sci: bool = True) -> str:
 
 def mm(value_m: Any, decimals: int = 3, sci: bool = True) -> str:
     """A length in metres, shown in millimetres."""
-    x = _number(value_m)
+    x = number_or_none(value_m)
     return MISSING if x is None else fixed(x * 1e3, decimals, sci)
 
 
 def deg(value_rad: Any, decimals: int = 4, sci: bool = True) -> str:
     """An angle in radians, shown in degrees."""
-    x = _number(value_rad)
+    x = number_or_none(value_rad)
     return MISSING if x is None else fixed(math.degrees(x), decimals, sci)
 
 
 def sig(value: Any, digits: int = 4) -> str:
     """A dimensionless number with `digits` significant digits (condition numbers, O1, costs)."""
-    x = _number(value)
+    x = number_or_none(value)
     return MISSING if x is None else f"{x:.{digits}g}"
 
 
 def percent(fraction: Any, decimals: int = 1) -> str:
-    x = _number(fraction)
+    x = number_or_none(fraction)
     return MISSING if x is None else f"{100.0 * x:.{decimals}f} %"
 
 
@@ -72,7 +73,7 @@ def display_unit(unit: str) -> str:
 def in_unit(value: Any, unit: str, decimals: int | None = None, sci: bool = False) -> str:
     """A value of SI unit `unit` ("m", "rad" or "1") in its display unit, with the unit's default
     decimals unless given; without `sci`, rounding noise such as 6e-17 shows as 0.000000."""
-    x = _number(value)
+    x = number_or_none(value)
     if x is None:
         return MISSING
     _, factor, default = DISPLAY_UNITS.get(unit, (unit, 1.0, 6))
@@ -81,7 +82,7 @@ def in_unit(value: Any, unit: str, decimals: int | None = None, sci: bool = Fals
 
 def display_value(value: Any, unit: str) -> float | None:
     """The number shown for an SI `value` of `unit` (for plots)."""
-    x = _number(value)
+    x = number_or_none(value)
     if x is None:
         return None
     return x * DISPLAY_UNITS.get(unit, (unit, 1.0, 6))[1]

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from calib.report._format import MISSING
+from calib.report._format import MISSING, number_or_none
 
 #: Plot width in CSS pixels: A4 (210 mm) less 2 x 12 mm print margins is 186 mm = 703 px.
 WIDTH = 680
@@ -197,15 +197,7 @@ def selection_figure(trace: dict[str, list[Any]], *, measure: str) -> dict[str, 
     import plotly.graph_objects as go
 
     def column(name: str) -> list[float | None]:
-        out: list[float | None] = []
-        for v in trace.get(name) or []:
-            try:
-                x = float(v)
-            except (TypeError, ValueError):
-                out.append(None)
-                continue
-            out.append(x if math.isfinite(x) else None)
-        return out
+        return [number_or_none(v) for v in trace.get(name) or []]
 
     current, best = column("current"), column("best")
     n = max(len(current), len(best))
