@@ -849,11 +849,6 @@ def measurements_csv_text(cell: Cell) -> str:
     return out.getvalue()
 
 
-def write_measurements_csv(path: str | os.PathLike[str], cell: Cell) -> None:
-    """Write `cell`'s rows to the CSV file `path` atomically; see :func:`measurements_csv_text`."""
-    write_text_atomic(path, measurements_csv_text(cell))
-
-
 def _inside(rel: str) -> bool:
     p = Path(rel)
     return not p.is_absolute() and ".." not in p.parts

@@ -180,13 +180,6 @@ def pose_error(T_measured: npt.ArrayLike, T_predicted: npt.ArrayLike) -> Array:
     return np.concatenate([d, delta], axis=-1)
 
 
-def random_rotation(rng: np.random.Generator, size: int | None = None) -> Array:
-    """Uniformly distributed rotation matrices, (3, 3) or (size, 3, 3)."""
-    n = 1 if size is None else size
-    R = Rotation.random(n, rng=rng).as_matrix()
-    return R[0] if size is None else R
-
-
 def check_transform(T: npt.ArrayLike, *, name: str = "transform", tol: float = 1e-6) -> Array:
     """Validate (*batch, 4, 4) rigid transforms: finite, orthonormal rotation with det +1, last row 0 0 0 1.
 

@@ -302,8 +302,6 @@ def _fmt_any(v: Any) -> str:
         return sig(v, 6)
     if isinstance(v, list):
         return f"list of {len(v)}" if len(v) > 8 else _short(v)
-    if isinstance(v, dict):
-        return _short(v)
     return _short(v)
 
 

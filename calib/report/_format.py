@@ -80,13 +80,5 @@ def in_unit(value: Any, unit: str, decimals: int | None = None, sci: bool = Fals
     return fixed(x * factor, default if decimals is None else decimals, sci)
 
 
-def display_value(value: Any, unit: str) -> float | None:
-    """The number shown for an SI `value` of `unit` (for plots)."""
-    x = number_or_none(value)
-    if x is None:
-        return None
-    return x * DISPLAY_UNITS.get(unit, (unit, 1.0, 6))[1]
-
-
 FILTERS = {"mm": mm, "deg": deg, "sig": sig, "fixed": fixed, "percent": percent, "in_unit": in_unit,
            "display_unit": display_unit}
