@@ -510,6 +510,13 @@ def _read_json(path: Path, label: str) -> Any:
                         file=label) from exc
 
 
+def _read_json_object(path: Path, label: str) -> dict[str, Any]:
+    data = _read_json(path, label)
+    if not isinstance(data, dict):
+        raise CellError(f"must hold a JSON object, got a {type(data).__name__}", file=label)
+    return data
+
+
 def _units(config: dict[str, Any]) -> tuple[str, str]:
     units = config.get("units", {})
     if not isinstance(units, dict):
@@ -744,11 +751,10 @@ def read_measurements_csv(path: str | os.PathLike[str], *, joints: Sequence[Join
 
 
 def _check_image(image: str, root: Path, label: str, row: int) -> None:
-    rel = Path(image)
-    if rel.is_absolute() or ".." in rel.parts:
+    if not _inside(image):
         raise CellError(f"image path {image!r} must be relative to the cell directory and inside it (such as "
                         "images/0001.png); copy the image into the cell", file=label, row=row, column="image")
-    if not (root / rel).is_file():
+    if not (root / image).is_file():
         raise CellError(f"image file {image!r} not found in the cell directory; copy it there or fix the path",
                         file=label, row=row, column="image")
 
@@ -768,9 +774,7 @@ def load_cell(path: str | os.PathLike[str]) -> Cell:
     if not directory.is_dir():
         raise CellError("cell directory not found; give the path of a directory holding cell.json and "
                         "measurements.csv", file=str(directory))
-    config = _read_json(directory / CELL_JSON, CELL_JSON)
-    if not isinstance(config, dict):
-        raise CellError(f"must hold a JSON object, got a {type(config).__name__}", file=CELL_JSON)
+    config = _read_json_object(directory / CELL_JSON, CELL_JSON)
     if config.get("format") != CELL_FORMAT:
         raise CellError(f'"format" must be "{CELL_FORMAT}", got {config.get("format")!r}; this is not a '
                         "robocal cell, or it was written by an incompatible version", file=CELL_JSON)
@@ -792,12 +796,8 @@ def load_cell(path: str | os.PathLike[str]) -> Cell:
     m = read_measurements_csv(directory / MEASUREMENTS_CSV, joints=model.joints, kind=cast(Kind, kind),
                               length_unit=cast(LengthUnit, length_unit), angle_unit=cast(AngleUnit, angle_unit),
                               other_columns=other_joints, root=directory, label=MEASUREMENTS_CSV, n_points=n_points)
-    truth = _read_json(directory / TRUTH_JSON, TRUTH_JSON) if (directory / TRUTH_JSON).exists() else None
-    if truth is not None and not isinstance(truth, dict):
-        raise CellError(f"must hold a JSON object, got a {type(truth).__name__}", file=TRUTH_JSON)
-    camera = _read_json(directory / CAMERA_JSON, CAMERA_JSON) if (directory / CAMERA_JSON).exists() else None
-    if camera is not None and not isinstance(camera, dict):
-        raise CellError(f"must hold a JSON object, got a {type(camera).__name__}", file=CAMERA_JSON)
+    truth = _read_json_object(directory / TRUTH_JSON, TRUTH_JSON) if (directory / TRUTH_JSON).exists() else None
+    camera = _read_json_object(directory / CAMERA_JSON, CAMERA_JSON) if (directory / CAMERA_JSON).exists() else None
     cell = Cell(path=directory, name=name, robot=copy.deepcopy(robot), kind=cast(Kind, kind),
                 joint_names=model.joint_names, joint_limits=model.joint_limits, ids=m.ids, splits=m.splits, q=m.q,
                 positions=m.positions, quaternions=m.quaternions, weights=m.weights, config=config, truth=truth,

@@ -97,10 +97,9 @@ def load_inputs(cell_dir: str | Path, *, result: str | Path | None = None) -> Re
         CellError: the cell is invalid, or a JSON file is malformed (the message names the file).
         CalibrationError: the cell has no identification result yet.
     """
-    directory = Path(cell_dir)
-    if directory.name == CELL_JSON and directory.is_file():
-        directory = directory.parent
-    cell = load_cell(directory)
+    cell = load_cell(cell_dir)
+    directory = cell.path
+    assert directory is not None  # a loaded cell knows its directory
     if result is not None:
         result_path = Path(result)
         label = str(result_path)
@@ -117,11 +116,7 @@ def load_inputs(cell_dir: str | Path, *, result: str | Path | None = None) -> Re
     data = read_json_object(result_path, label)
     _check_result(data, label)
     selection_key = cell.config.get("latest_selection", SELECTION_FILE)
-    selection_path: Path | None = _inside(directory, selection_key, "latest_selection")
-    selection = None
-    if selection_path is not None and selection_path.is_file():
-        selection = read_json_object(selection_path, selection_path.name)
-    else:
-        selection_path = None
+    selection_path = _inside(directory, selection_key, "latest_selection")
+    selection = read_json_object(selection_path, selection_path.name) if selection_path.is_file() else None
     return ReportInputs(cell=cell, cell_dir=directory, result=data, result_path=result_path, selection=selection,
-                        selection_path=selection_path)
+                        selection_path=selection_path if selection is not None else None)
