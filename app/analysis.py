@@ -199,27 +199,17 @@ def quality_flags(cell: Cell, ids: list[str]) -> dict[str, list[str]]:
                 flags[cell.ids[rows[b]]].append(f"same configuration as {cell.ids[rows[a]]}")
     measured = [r for r in rows if cell.measured[r]]
     frames = measured_frames(cell)
-    if len(measured) >= 4 and (frames is not None or cell.kind == "position"):
-        model = cell.robot_model()
-        F = model.fk(None, cell.q[measured])
-        try:
-            if frames is not None:
-                Tm = frames[measured]
-                guess = initial_from_poses(F, Tm)
-                pred = guess.T_world_base @ F @ guess.T_tool_measured
-                err = np.linalg.norm(pred[:, :3, 3] - Tm[:, :3, 3], axis=1)
-            else:
-                guess = initial_from_positions(F, cell.positions[measured])
-                pred = guess.T_world_base @ F @ guess.T_tool_measured
-                err = np.linalg.norm(pred[:, :3, 3] - cell.positions[measured], axis=1)
-        except CalibrationError:
-            err = None
-        if err is not None:
-            median = float(np.median(err))
-            for r, e in zip(measured, err, strict=True):
-                if median > 0 and e > RESIDUAL_FACTOR * median and e > 1e-3:
-                    flags[cell.ids[r]].append(f"residual {1e3 * e:.2f} mm is {e / median:.1f}x the median: "
-                                              "check this measurement")
+    fit = _fit_base_tool(cell, measured, frames) if len(measured) >= 4 else None
+    if fit is not None:
+        T_base, T_tool = fit
+        pred = T_base @ cell.robot_model().fk(None, cell.q[measured]) @ T_tool
+        target = frames[measured, :3, 3] if frames is not None else cell.positions[measured]
+        err = np.linalg.norm(pred[:, :3, 3] - target, axis=1)
+        median = float(np.median(err))
+        for r, e in zip(measured, err, strict=True):
+            if median > 0 and e > RESIDUAL_FACTOR * median and e > 1e-3:
+                flags[cell.ids[r]].append(f"residual {1e3 * e:.2f} mm is {e / median:.1f}x the median: "
+                                          "check this measurement")
     return flags
 
 
@@ -299,22 +289,24 @@ def measured_frames(cell: Cell) -> Array | None:
     return None
 
 
+def _fit_base_tool(cell: Cell, rows: npt.ArrayLike, frames: Array | None) -> tuple[Array, Array] | None:
+    """Closed-form (T_world_base, T_tool_measured) of the nominal robot from the measured `rows` (`frames`:
+    the cell's `measured_frames`), or None when they cannot place it (too few, degenerate, no positions)."""
+    r = np.asarray(rows, dtype=np.intp)
+    if len(r) < 3 or (frames is None and cell.kind != "position"):
+        return None
+    F = cell.robot_model().fk(None, cell.q[r])
+    try:
+        g = initial_from_poses(F, frames[r]) if frames is not None else initial_from_positions(F, cell.positions[r])
+    except CalibrationError:
+        return None
+    return g.T_world_base, g.T_tool_measured
+
+
 def _placement(cell: Cell, frames: Array | None) -> tuple[Array, Array, bool]:
-    """Closed-form base and tool of the nominal robot from the measured calibration rows (`frames`: the
-    cell's `measured_frames`)."""
-    model = cell.robot_model()
-    rows = np.flatnonzero(cell.measured & (cell.splits_array != "candidate"))
-    if len(rows) >= 3 and (frames is not None or cell.kind == "position"):
-        F = model.fk(None, cell.q[rows])
-        try:
-            if frames is not None:
-                g = initial_from_poses(F, frames[rows])
-            else:
-                g = initial_from_positions(F, cell.positions[rows])
-            return g.T_world_base, g.T_tool_measured, True
-        except CalibrationError:
-            pass
-    return np.eye(4), np.eye(4), False
+    """The nominal robot's base and tool from the measured calibration rows, or identities (False)."""
+    fit = _fit_base_tool(cell, np.flatnonzero(cell.measured & (cell.splits_array != "candidate")), frames)
+    return (*fit, True) if fit is not None else (np.eye(4), np.eye(4), False)
 
 
 def identified_models(cell: Cell, result: dict[str, Any]) -> tuple[KinematicModel, Array, Array]:

@@ -19,7 +19,7 @@ import numpy as np
 import numpy.typing as npt
 
 from calib.cell import Cell
-from calib.select import MEASURES, AnnealSettings, CellSelection, select_for_cell, selection_to_json
+from calib.select import MEASURES, AnnealSettings, CellSelection, cost_of, select_for_cell, selection_to_json
 
 METHOD_LABELS = {"sa": "simulated annealing", "pairwise": "pairwise exchange (variant 1)",
                  "pairwise-systematic": "pairwise exchange (variant 2)", "detmax": "DETMAX",
@@ -64,11 +64,9 @@ def run_selection(cell: Cell, rows: npt.ArrayLike, *, convention: str, subset: s
     Raises:
         CalibrationError (calib.select.SelectionError): an infeasible m, unobservable parameters, ...
     """
-    sign = 1.0 if measure == "cond" else -1.0
-
-    def progress(point: Any) -> None:
-        tick(Tick(int(point.iteration), iterations, float(point.temperature), sign * float(point.current),
-                  sign * float(point.best), float(point.acceptance)))
+    def progress(point: Any) -> None:  # the trace holds costs, the plot the measure: cost_of is its own inverse
+        tick(Tick(int(point.iteration), iterations, float(point.temperature), float(cost_of(measure, point.current)),
+                  float(cost_of(measure, point.best)), float(point.acceptance)))
 
     settings = AnnealSettings(max_iterations=iterations) if method == "sa" else None
     return select_for_cell(pool_cell(cell, rows), m=m, measure=measure, method=method, convention=convention,

@@ -17,6 +17,7 @@ from app.analysis import identification_cell, pool_rows
 from app.planning import chosen_ids
 from calib.cell import joints_outside_limits
 from calib.errors import CalibrationError
+from calib.select import cost_of
 
 if TYPE_CHECKING:
     from app.state import Session
@@ -34,7 +35,7 @@ class StepStatus:
 
 def _cell_status(session: Session) -> StepStatus:
     cell = session.cell
-    counts = {s: int(np.sum(cell.splits_array == s)) for s in ("calibration", "verification", "candidate")}
+    counts = cell.split_counts()
     measured = int(np.sum(cell.measured & (cell.splits_array != "candidate")))
     where = (f"{counts['calibration']} calibration, {counts['verification']} verification and "
              f"{counts['candidate']} candidate rows")
@@ -83,7 +84,8 @@ def _plan_status(session: Session) -> StepStatus:
     after = (sel.get("after") or {}).get("value")
     if before is None or after is None:
         return StepStatus("amber", f"Selected {len(chosen_ids(sel))} poses; the measures are not finite.", True)
-    better = after <= before if sel.get("measure") == "cond" else after >= before
+    measure = str(sel.get("measure"))
+    better = cost_of(measure, after) <= cost_of(measure, before)
     text = (f"Selected {len(chosen_ids(sel))} poses by {sel.get('method')}: {sel.get('measure')} "
             f"{before:.4g} (a random set) → {after:.4g}.")
     return StepStatus("green" if better else "amber", text if better else text + " No better than the first "

@@ -299,6 +299,10 @@ class Cell:
         """The angle unit of measurements.csv ("rad" or "deg"); the arrays here are always radians."""
         return cast(AngleUnit, _units(self.config)[1])
 
+    def split_counts(self) -> dict[str, int]:
+        """Rows per split, {"calibration": n, "verification": n, "candidate": n}."""
+        return {s: int(np.sum(self.splits_array == s)) for s in SPLITS}
+
     def indices(self, split: Split) -> npt.NDArray[np.intp]:
         """Row indices (ascending) of the rows in `split` ("calibration", "verification" or "candidate").
 

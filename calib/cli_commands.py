@@ -281,7 +281,7 @@ def check_cmd(args: argparse.Namespace) -> int:
     from calib.cell import joints_outside_limits, load_cell
 
     cell = load_cell(args.cell)
-    counts = {s: len(cell.indices(s)) for s in ("calibration", "verification", "candidate")}
+    counts = cell.split_counts()
     print(f"{args.cell}: {cell.name}; kind {cell.kind}; {len(cell.joint_names)} joints; "
           + ", ".join(f"{n} {s}" for s, n in counts.items()))
     outside = joints_outside_limits(cell)

@@ -64,7 +64,7 @@ class CellPanel(StepPanel):
         if not topics & {"cell", "cell-data", "init"}:
             return
         cell = self._session.cell
-        counts = {s: int(np.sum(cell.splits_array == s)) for s in ("calibration", "verification", "candidate")}
+        counts = cell.split_counts()
         measured = int(np.sum(cell.measured))
         self._summary.content = (
             f"**{cell.name}**  \n`{cell.path}`\n\n"

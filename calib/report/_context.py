@@ -174,7 +174,7 @@ def identification_section(result: dict[str, Any]) -> dict[str, Any]:
 
 def data_section(inputs: ReportInputs) -> dict[str, Any]:
     cell, result = inputs.cell, inputs.result
-    counts = {s: len(cell.indices(s)) for s in ("calibration", "verification", "candidate")}
+    counts = cell.split_counts()
     weights = cell.weights
     measured = cell.measured
     non_unit = int(np.sum(measured & (weights != 1.0)))
