@@ -561,3 +561,16 @@ def test_identify_step_counts_a_points_cells_equations(tmp_path: Path) -> None:
     session.set_identifiability(check)
     status = step_statuses(session)[5]
     assert status.can_run, status.text
+
+
+def test_quality_flags_name_a_measurement_far_off_the_others(session: Session) -> None:
+    """A row 60 mm off where the nominal robot (placed by the closed-form fit) puts it is flagged by id, and
+    only that row."""
+    cell = session.cell
+    rows = np.flatnonzero(cell.measured)
+    bad = int(rows[3])
+    positions = cell.positions.copy()
+    positions[bad] += [0.06, 0.0, 0.0]  # the nominal robot itself misses by several mm
+    flagged = quality_flags(cell.replace(positions=positions), [cell.ids[r] for r in rows])
+    off = [rid for rid, why in flagged.items() if any("check this measurement" in w for w in why)]
+    assert off == [cell.ids[bad]]
