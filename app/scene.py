@@ -100,6 +100,7 @@ class SceneView:
                          "residuals": True, "candidates": True}
         self._nominal: _Robot | None = None
         self._calibrated: _Robot | None = None
+        self._calibrated_for: Any = None  # the result the calibrated robot was built from
         self._drawing: RobotDrawing | None = None
         self._poses: ScenePoses | None = None
         self._current: int | None = None
@@ -145,7 +146,7 @@ class SceneView:
             self._server.scene.reset()
             self._server.scene.configure_default_lights(cast_shadow=False)  # shadows cost frames, show nothing
             self._handles.clear()
-            self._nominal = self._calibrated = None
+            self._nominal = self._calibrated = self._calibrated_for = None
             self._current = None
             cell = self._session.cell
             self._drawing = drawing = robot_drawing(cell)
@@ -320,11 +321,14 @@ class SceneView:
             root = self._handles["/world/robot_nominal"]
             root.wxyz, root.position = se3.quat_from_matrix(T_world_root), T_world_root[:3, 3]
             self._nominal = _Robot(self._nominal.viser_urdf, self._nominal.urdf, T_world_root)
-        if self._calibrated is not None:
-            self._calibrated.viser_urdf.remove()
+        result = self._session.result
+        if result is not None and result is self._calibrated_for:  # new measurements, same result: keep it
+            self._apply_visibility()
+            return
+        if self._calibrated is not None:  # removing the root frame removes the robot's nodes beneath it
             self._remove("/world/robot_calibrated")
             self._calibrated = None
-        result = self._session.result
+        self._calibrated_for = result
         if result is not None:
             try:
                 urdf = load_urdf(calibrated_urdf(cell, result), "calibrated robot", mesh_dir=None)

@@ -574,3 +574,36 @@ def test_quality_flags_name_a_measurement_far_off_the_others(session: Session) -
     flagged = quality_flags(cell.replace(positions=positions), [cell.ids[r] for r in rows])
     off = [rid for rid, why in flagged.items() if any("check this measurement" in w for w in why)]
     assert off == [cell.ids[bad]]
+
+
+def test_calibrated_robot_is_rebuilt_for_a_new_result_only(session: Session) -> None:
+    """New measurements move the poses, not the calibrated robot (rebuilding its URDF costs ~50 ms and
+    re-sends it to every browser); a new result rebuilds it."""
+    import contextlib
+
+    import viser
+
+    from app.scene import SceneView
+
+    result = _identify(session)
+    with contextlib.redirect_stdout(io.StringIO()):
+        server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        built: list[str] = []
+        add_frame = server.scene.add_frame
+
+        def spy(name: str, *a: object, **k: object) -> object:
+            if name == "/world/robot_calibrated":
+                built.append(name)
+            return add_frame(name, *a, **k)
+
+        server.scene.add_frame = spy  # type: ignore[method-assign]
+        scene = SceneView(server, session)
+        assert len(built) == 1
+        scene.refresh(frozenset({"cell-data"}))
+        assert len(built) == 1
+        session.set_result(dict(result))  # a new result object
+        scene.refresh(frozenset({"result"}))
+        assert len(built) == 2
+    finally:
+        server.stop()
