@@ -27,12 +27,14 @@ PER_POSE_HEIGHT = 300  # px; the page's iframe is a little taller (app/wizard/ve
 SELECTED_FILL = "rgba(250, 176, 5, 0.30)"  # the selected pose's column, behind its bars
 
 
-def figure(spec: dict[str, Any] | None, *, title: str = "", height: int = 260) -> Any:
+def figure(spec: dict[str, Any] | None, *, title: str = "", height: int = 260) -> Any | None:
     """A report figure (calib.report's plotly specs, sized for A4) re-laid out for the GUI panel's width,
-    with a title short enough for it."""
+    with a title short enough for it; None for no figure."""
     import plotly.graph_objects as go
 
-    fig = go.Figure(spec) if spec is not None else go.Figure()
+    if spec is None:
+        return None
+    fig = go.Figure(spec)
     fig.update_layout(width=None, height=height, autosize=True, font={"size": 10},
                       margin={"l": 48, "r": 12, "t": 58, "b": 36},
                       title={"text": title, "font": {"size": 12}, "x": 0.01, "xanchor": "left", "y": 0.98,
@@ -47,12 +49,8 @@ def per_pose_chart(before: list[dict[str, Any]], after: list[dict[str, Any]], *,
     """The report's per-pose figure (calib.report._plots.per_pose_figure) for the panel, or None without
     verification rows. Hovering (and clicking) anywhere in a pose's column picks that pose, so that the
     short bars of a good calibration are as easy to click as the tall ones."""
-    spec = per_pose_figure(before, after)
-    if spec is None:
-        return None
-    fig = figure(spec, title=PER_POSE_TITLE, height=height)
-    fig.update_layout(hovermode="x")
-    return fig
+    fig = figure(per_pose_figure(before, after), title=PER_POSE_TITLE, height=height)
+    return None if fig is None else fig.update_layout(hovermode="x")
 
 
 def selected_shapes(ids: list[str], selected: str | None) -> list[dict[str, Any]]:

@@ -128,14 +128,6 @@ class Workbench:
         """GET /api/state (with the token when one is required)."""
         return self._url(self.api_port) + "/api/state" + self._query
 
-    @property
-    def url(self) -> str:
-        return self.view_url
-
-    @property
-    def port(self) -> int:
-        return self.view_port
-
     def stop(self) -> None:
         """Cancel a running job, stop the HTTP services and viser (only what this workbench started)."""
         if hasattr(self, "jobs"):

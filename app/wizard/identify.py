@@ -123,7 +123,7 @@ class IdentifyPanel(StepPanel):
             f"(nominal with base and tool fitted → identified). Rank {obs.get('rank')} of {obs.get('n_parameters')}, "
             f"cond {sig(obs.get('cond'))}.")
         spec = cost_figure(conv.get("cost_history") or [])
-        self._cost.show(None if spec is None else figure(spec, title="Convergence: cost per iteration", height=190))
+        self._cost.show(figure(spec, title="Convergence: cost per iteration", height=190))
         notes = [f"- {w}" for w in result.get("warnings", [])]
         notes += [f"- outlier pose **{o['id']}**: chi² {o['chi2']:.1f} > {o['threshold']:.1f}; check it"
                   for o in result.get("outliers", [])]

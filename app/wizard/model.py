@@ -106,5 +106,4 @@ class ModelPanel(StepPanel):
             lines.append(f"*{note}*")
         self._report.content = "\n\n".join(lines)
         spec = spectrum_figure(check["singular_values"], scaling="unit", rank=check["rank"])
-        self._plot.show(None if spec is None else figure(spec, title="Singular values (unit column scaling)",
-                                                         height=220))
+        self._plot.show(figure(spec, title="Singular values (unit column scaling)", height=220))

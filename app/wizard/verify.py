@@ -96,7 +96,7 @@ class VerifyPanel(StepPanel):
                 f"{deg(a.get('orientation_max_rad'))} |")
             self._show_per_pose(before, after)
             spec = histogram_figure(before, after)
-            self._histogram.show(None if spec is None else figure(spec, title="Distribution of |d|", height=220))
+            self._histogram.show(figure(spec, title="Distribution of |d|", height=220))
             rows = ["| axis | mean before | mean after | max before | max after |", "|---|---:|---:|---:|---:|"]
             pb, pa = b.get("per_axis") or {}, a.get("per_axis") or {}
             for axis, unit in AXES:
