@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from app.planning import chosen_ids
 from calib import se3
 from calib.cell import Cell, joints_outside_limits, tool_points_from_config
 from calib.errors import CalibrationError
@@ -142,11 +143,10 @@ def acquire_from_twin(cell: Cell, ids: list[str], rng: np.random.Generator) -> t
     if cell.kind not in ("pose", "position", "points"):
         raise CalibrationError(f"the digital twin measures poses, positions or points; this cell measures "
                                f"{cell.kind}s")
-    index = {rid: i for i, rid in enumerate(cell.ids)}
-    unknown = [i for i in ids if i not in index]
+    unknown = [i for i in ids if i not in cell.row_of]
     if unknown:
         raise CalibrationError(f"rows {', '.join(unknown[:5])} are not in the cell; run the selection again")
-    rows = np.array([index[i] for i in ids], dtype=np.intp)
+    rows = cell.rows_of(ids)
     todo = rows[~cell.measured[rows]]
     positions = np.array(cell.positions)
     quats = None if cell.quaternions is None else np.array(cell.quaternions)
@@ -176,8 +176,7 @@ def quality_flags(cell: Cell, ids: list[str]) -> dict[str, list[str]]:
     not measured yet; and, among the measured rows, a residual of the nominal robot placed by a
     closed-form base/tool fit more than 4 times the median (a bumped fixture, a wrong row, a blunder).
     """
-    index = {rid: i for i, rid in enumerate(cell.ids)}
-    rows = [index[i] for i in ids if i in index]
+    rows = cell.rows_of(ids).tolist()
     flags: dict[str, list[str]] = {cell.ids[r]: [] for r in rows}
     if not rows:
         return flags
@@ -223,9 +222,7 @@ def identification_cell(cell: Cell, selection: dict[str, Any] | None, data: str)
     data: "selection" (the selected poses, which must be measured), "all" (every measured calibration
     row) or "auto" (the selection when it is fully measured, else all).
     """
-    ids = list((selection or {}).get("chosen_ids") or [])
-    index = {rid: i for i, rid in enumerate(cell.ids)}
-    rows = [index[i] for i in ids if i in index]
+    rows = cell.rows_of(chosen_ids(selection)).tolist()
     measured_selection = bool(rows) and all(cell.measured[r] and cell.splits[r] == "calibration" for r in rows)
     if data == "auto":
         data = "selection" if measured_selection else "all"

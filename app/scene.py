@@ -35,6 +35,7 @@ import numpy as np
 import numpy.typing as npt
 
 from app.analysis import ScenePoses, calibrated_urdf, scene_poses
+from app.planning import chosen_ids
 from app.robot import RobotDrawing, load_urdf, robot_drawing
 from calib import se3
 from calib.cell import Cell
@@ -247,7 +248,7 @@ class SceneView:
                                           visible=self._visible["candidates"]))
             else:
                 self._remove("/world/poses/points_candidate")
-            index = {rid: i for i, rid in enumerate(sp.ids)}
+            index = {rid: i for i, rid in enumerate(sp.ids)}  # sp need not be the session's cell (benchmarks)
             chosen = np.array([index[i] for i in selected_ids if i in index], dtype=np.intp)
             if len(chosen):
                 where = np.where(sp.measured[chosen, None], sp.T_meas[chosen, :3, 3], sp.T_pred[chosen, :3, 3])
@@ -297,8 +298,7 @@ class SceneView:
             handle.remove()
 
     def _update_poses(self, sp: ScenePoses) -> None:
-        selection = self._session.selection or {}
-        self.push_poses(sp, list(selection.get("chosen_ids") or []))
+        self.push_poses(sp, chosen_ids(self._session.selection))
         if self._current is not None:
             self.show_pose(self._current)
 

@@ -97,9 +97,8 @@ def _measure_status(session: Session) -> StepStatus:
     cell = session.cell
     if sel is None:
         return StepStatus("red", "Select the poses to measure in step 3 first.", False)
-    index = {rid: i for i, rid in enumerate(cell.ids)}
     ids = chosen_ids(sel)
-    rows = [index[i] for i in ids if i in index]
+    rows = cell.rows_of(ids).tolist()
     missing = [r for r in rows if not cell.measured[r]]
     flags = session.measure.get("flags", {})
     flagged = [i for i in ids if flags.get(i)]

@@ -299,6 +299,16 @@ class Cell:
         """The angle unit of measurements.csv ("rad" or "deg"); the arrays here are always radians."""
         return cast(AngleUnit, _units(self.config)[1])
 
+    @functools.cached_property
+    def row_of(self) -> dict[str, int]:
+        """The row index of each id."""
+        return {rid: i for i, rid in enumerate(self.ids)}
+
+    def rows_of(self, ids: Sequence[str]) -> npt.NDArray[np.intp]:
+        """The row indices of `ids`, in their order; ids the cell does not have are skipped."""
+        row_of = self.row_of
+        return np.array([row_of[i] for i in ids if i in row_of], dtype=np.intp)
+
     def split_counts(self) -> dict[str, int]:
         """Rows per split, {"calibration": n, "verification": n, "candidate": n}."""
         return {s: int(np.sum(self.splits_array == s)) for s in SPLITS}

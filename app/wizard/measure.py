@@ -93,18 +93,18 @@ class MeasurePanel(StepPanel):
             self._plan.content = "Nothing to measure yet: select poses in step 3."
             self._flags.content = ""
             return
-        index = {rid: i for i, rid in enumerate(cell.ids)}
-        ids = [i for i in chosen_ids(sel) if i in index]
-        measured = [i for i in ids if cell.measured[index[i]]]
+        rows = cell.rows_of(chosen_ids(sel))
+        n_measured = int(cell.measured[rows].sum())
         how = ("the digital twin (truth.json) measures them with the cell's simulated noise" if cell.truth is not None
                else "measure them on the robot, then import the CSV")
-        self._plan.content = f"**{len(measured)} of {len(ids)}** selected poses measured; {how}."
+        self._plan.content = f"**{n_measured} of {len(rows)}** selected poses measured; {how}."
         flags = self._session.measure.get("flags", {})
-        rows = []
-        for rid in ids:
+        lines = []
+        for r in rows:
+            rid = cell.ids[r]
             f = flags.get(rid)
             if f is None:
-                f = ["not measured yet"] if not cell.measured[index[rid]] else []
+                f = ["not measured yet"] if not cell.measured[r] else []
             mark = "ok" if not f else "⚠ " + "; ".join(f)
-            rows.append(f"| {rid} | {mark} |")
-        self._flags.content = "| pose | quality |\n|---|---|\n" + "\n".join(rows)
+            lines.append(f"| {rid} | {mark} |")
+        self._flags.content = "| pose | quality |\n|---|---|\n" + "\n".join(lines)
