@@ -162,10 +162,12 @@ class JobRunner:
         job.state, job.message, job.finished = state, message, now_iso()
         if state == "done":
             job.fraction = 1.0
+        self._session.set_job(job)
+        # Free the slot only once the outcome is recorded: a job started sooner would have its status
+        # overwritten by this one's.
         with self._lock:
             self._active = False
-        self._session.set_job(job)
-        self._session.set_message(step, level, message)
+        self._session.set_message(step, level, message)  # its notification sees the runner free
         outcome = Outcome(ctx.name, state, message, step)
         for listener in list(self._listeners):
             try:

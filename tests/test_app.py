@@ -607,3 +607,26 @@ def test_calibrated_robot_is_rebuilt_for_a_new_result_only(session: Session) -> 
         assert len(built) == 2
     finally:
         server.stop()
+
+
+def test_the_job_slot_frees_only_after_the_outcome_is_recorded(session: Session,
+                                                               monkeypatch: pytest.MonkeyPatch) -> None:
+    """A job started while the last one's outcome is being written would have its status overwritten: the
+    runner refuses it until then."""
+    runner = JobRunner(session)
+    tried: list[str] = []
+    set_job = session.set_job
+
+    def recording(job: object, **kw: object) -> None:
+        if getattr(job, "state", "") == "done" and not tried:
+            try:
+                runner.start("second", lambda ctx: None, step=3)
+                tried.append("started")
+            except JobBusy:
+                tried.append("refused")
+        set_job(job, **kw)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(session, "set_job", recording)
+    runner.start("first", lambda ctx: None, step=3)
+    assert runner.wait(5)
+    assert tried == ["refused"] and session.job.name == "first" and session.job.state == "done"
