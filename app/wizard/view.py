@@ -60,8 +60,8 @@ class ViewPanel:
             self._syncing = False
         self._legend.content = self._ctx.scene.legend()
         row = self._ctx.scene.current
-        if row is not None:
-            self.select(row)
+        if row is not None:  # the scene redraws its pose itself: the widgets follow
+            self._show_in_panel(row)
 
     def _labels(self) -> list[str]:
         cell = self._ctx.session.cell
@@ -69,6 +69,13 @@ class ViewPanel:
 
     def select(self, row: int) -> None:
         """Show row `row` in the scene and in the list, slider and error text."""
+        if not 0 <= row < len(self._ctx.session.cell):
+            return
+        self._ctx.scene.show_pose(row)
+        self._show_in_panel(row)
+
+    def _show_in_panel(self, row: int) -> None:
+        """The list, slider and error text for row `row`."""
         cell = self._ctx.session.cell
         if not 0 <= row < len(cell):
             return
@@ -78,7 +85,6 @@ class ViewPanel:
             self._slider.value = row
         finally:
             self._syncing = False
-        self._ctx.scene.show_pose(row)
         self._info.content = self._describe(row)
 
     def _picked_from_list(self) -> None:
