@@ -16,6 +16,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, ClassVar, Literal
 
+from viser import Icon
+
 from app.jobs import JobBusy, JobContext, JobRunner
 from app.status import StepStatus
 from calib.errors import CalibrationError
@@ -78,6 +80,7 @@ class StepPanel:
         self._ctx = ctx
         self._session = ctx.session
         self._run_buttons: list[Any] = []
+        self._job_controls: tuple[str, Any, Any] | None = None  # (job name, cancel button, progress bar)
         self._folder = server.gui.add_folder(f"{self.step}. {self.title}", visible=False)
         with self._folder:
             self._light = server.gui.add_html(light_html("amber", "..."))
@@ -113,6 +116,12 @@ class StepPanel:
         busy = self._ctx.jobs.busy
         for button in self._run_buttons:
             button.disabled = busy or not status.can_run
+        if self._job_controls is not None:
+            name, cancel, bar = self._job_controls
+            job = self._session.job
+            cancel.visible = bar.visible = running = job.running and job.name == name
+            if running:
+                bar.value = round(100 * job.fraction, 1)
         self.update(topics, status)
 
     def run_button(self, label: str, **kwargs: Any) -> Any:
@@ -120,6 +129,16 @@ class StepPanel:
         button = self._server.gui.add_button(label, **kwargs)
         self._run_buttons.append(button)
         return button
+
+    def job_controls(self, job: str, cancel_label: str) -> None:
+        """A cancel button and a progress bar, shown while the step's job `job` runs."""
+        gui = self._server.gui
+        cancel = gui.add_button(cancel_label, icon=Icon.PLAYER_STOP, color="red", visible=False)
+        cancel.on_click(self.guarded(self._cancel_job))
+        self._job_controls = (job, cancel, gui.add_progress_bar(0.0, visible=False, animated=True))
+
+    def _cancel_job(self, _: Any) -> None:
+        self._ctx.jobs.cancel()
 
     def guarded(self, fn: Callable[[Any], None]) -> Callable[[Any], None]:
         """`fn` as a viser callback that reports failures in words and never raises."""

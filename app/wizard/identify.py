@@ -36,9 +36,7 @@ class IdentifyPanel(StepPanel):
         self._loss.on_update(self.guarded(self._changed))
         run = self.run_button("Identify", icon=Icon.PLAYER_PLAY)
         run.on_click(self.guarded(self._run))
-        self._cancel = gui.add_button("Cancel identification", icon=Icon.PLAYER_STOP, color="red", visible=False)
-        self._cancel.on_click(self.guarded(lambda _: self._cancel_job()))
-        self._progress = gui.add_progress_bar(0.0, visible=False, animated=True)
+        self.job_controls("identify", "Cancel identification")
         self._convergence = gui.add_markdown("")
         self._cost = LazyPlotly(self._server, self._folder, aspect=1.8)
         self._warnings = gui.add_markdown("")
@@ -83,16 +81,7 @@ class IdentifyPanel(StepPanel):
 
         self.start_job("identify", work, done, "identification")
 
-    def _cancel_job(self) -> None:
-        self._ctx.jobs.cancel()
-
     def update(self, topics: frozenset[str], status: StepStatus) -> None:
-        job = self._session.job
-        running = job.running and job.name == "identify"
-        self._cancel.visible = running
-        self._progress.visible = running
-        if running:
-            self._progress.value = round(100 * job.fraction, 1)
         if topics & {"settings.identify", "init"}:
             settings = self._session.settings("identify")
             if self._data.value != settings["data"]:

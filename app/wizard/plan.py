@@ -106,9 +106,7 @@ class PlanPanel(StepPanel):
                 handle.on_update(self.guarded(self._settings_changed))
             run = self.run_button("Run selection", icon=Icon.PLAYER_PLAY)
             run.on_click(self.guarded(self._run))
-            self._cancel = gui.add_button("Cancel selection", icon=Icon.PLAYER_STOP, color="red", visible=False)
-            self._cancel.on_click(self.guarded(lambda _: self._cancel_job()))
-            self._progress = gui.add_progress_bar(0.0, visible=False, animated=True)
+            self.job_controls("select", "Cancel selection")
         series = ({"label": "iteration"}, {"label": "current", "stroke": "#9dc3e6", "width": 1, "scale": "y"},
                   {"label": "best", "stroke": "#1f77b4", "width": 2, "scale": "y"},
                   {"label": "temperature", "stroke": "#c0504d", "width": 1, "dash": (4.0, 3.0), "scale": "T"})
@@ -160,16 +158,9 @@ class PlanPanel(StepPanel):
 
         self.start_job("select", work, done, "configuration selection")
 
-    def _cancel_job(self) -> None:
-        self._ctx.jobs.cancel()
-
     def update(self, topics: frozenset[str], status: StepStatus) -> None:
         job = self._session.job
         running = job.running and job.name == "select"
-        self._cancel.visible = running
-        self._progress.visible = running
-        if running:
-            self._progress.value = round(100 * job.fraction, 1)
         if topics & {"settings.plan", "cell", "cell-data", "init"}:
             plan = self._session.settings("plan")
             for handle, key in ((self._pool, "pool"), (self._method, "method"), (self._measure, "measure")):
