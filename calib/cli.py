@@ -24,20 +24,25 @@ def command(name: str, help_text: str) -> Callable[[Callable[[argparse.ArgumentP
     return with_args
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(argv: Sequence[str]) -> argparse.ArgumentParser:
+    """The parser for `argv`: every sub-command with its help, and the arguments of the one `argv` names
+    only (building them imports the numerical libraries, half a second for all of them)."""
     from calib import cli_commands  # noqa: F401  (registers the sub-commands)
 
     parser = argparse.ArgumentParser(prog="robocal", description="Camera-aided robot calibration workbench")
     parser.add_argument("-v", "--verbose", action="store_true", help="log progress details")
     sub = parser.add_subparsers(dest="command", required=True)
+    named = next((a for a in argv if a in _COMMANDS), None)
     for name, (_, add_args, help_text) in _COMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text)
-        add_args(p)
+        if name == named:
+            add_args(p)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(argv)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(message)s")
     body = _COMMANDS[args.command][0]
