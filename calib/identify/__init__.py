@@ -28,6 +28,9 @@ from calib.identify._observations import observations_from_cell as observations_
 from calib.identify._observations import residual_jacobian as residual_jacobian
 from calib.identify._observations import residuals as residuals
 from calib.identify._observations import whitened_jacobian as whitened_jacobian
+from calib.identify._plausibility import ImplausibleDataError as ImplausibleDataError
+from calib.identify._plausibility import implausible_changes as implausible_changes
+from calib.identify._plausibility import preflight as preflight
 from calib.identify._solve import LOSSES as LOSSES
 from calib.identify._solve import Cancelled as Cancelled
 from calib.identify._solve import ConvergenceError as ConvergenceError

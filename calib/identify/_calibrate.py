@@ -20,6 +20,7 @@ from calib import __version__
 from calib.cell import RESULT_FILE
 from calib.errors import CalibrationError, ConversionError
 from calib.identify._observations import MeasurementNoise, noise_from_cell, observations_from_cell
+from calib.identify._plausibility import check_changes, preflight
 from calib.identify._solve import Identification, Progress, identify
 from calib.identify._subsets import SUBSETS
 from calib.identify._verify import CrossValidation, cross_validate, error_versus_pose_count, recommend_subset, verify
@@ -67,7 +68,8 @@ def nominal_model(cell: Cell, convention: str) -> tuple[KinematicModel, list[str
 def calibrate_cell(cell: Cell, *, convention: str = "auto", subset: str = "complete", loss: str = "linear",
                    scaling: str = "unit", noise: MeasurementNoise | None = None, cross_validation: str = "auto",
                    folds: int | None = None, seed: int = 0, progress: Callable[[str, Progress], None] | None = None,
-                   cancel: Any = None, pose_study: bool = False, pose_study_repeats: int = 5) -> CalibrationRun:
+                   cancel: Any = None, pose_study: bool = False, pose_study_repeats: int = 5,
+                   allow_large_changes: bool = False) -> CalibrationRun:
     """Identify a cell's robot and verify it.
 
     Args:
@@ -86,11 +88,19 @@ def calibrate_cell(cell: Cell, *, convention: str = "auto", subset: str = "compl
         pose_study: also fit random subsets of 2, 3, ... up to all calibration rows and verify each
             (book Fig. 13.3.2: verification error against the number of calibration poses).
         pose_study_repeats: random subsets per count.
+        allow_large_changes: accept kinematic parameters that move further than a calibration can (a
+            modified robot); otherwise such a fit is refused as a wrong model, joint order or zero.
+
+    Raises:
+        ImplausibleDataError: the data cannot belong to the nominal robot (units, another robot), checked
+            before solving, or the identified robot is not a calibration of the nominal one.
     """
     model, notes = nominal_model(cell, convention)
     noise = noise or noise_from_cell(cell)
     cal = observations_from_cell(cell, "calibration")
     ver = observations_from_cell(cell, "verification")
+    if len(cal):
+        notes += preflight(model, cal)
 
     def stage(name: str) -> Callable[[Progress], None] | None:
         if progress is None:
@@ -101,6 +111,8 @@ def calibrate_cell(cell: Cell, *, convention: str = "auto", subset: str = "compl
     common = {"loss": loss, "noise": noise, "scaling": scaling, "cancel": cancel}
     before = identify(model, cal, subset="base-tool", progress=stage("before"), **common)
     after = identify(model, cal, subset=subset, progress=stage("after"), **common)
+    if not allow_large_changes:
+        check_changes(model, after.params, after.start, after.selection.free)
     v_before = verify(before, ver) if len(ver) else None
     v_after = verify(after, ver) if len(ver) else None
     cv: list[CrossValidation] = []
