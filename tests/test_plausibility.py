@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from calib.cell import load_cell, save_cell
+from calib.errors import CalibrationError
 from calib.identify import (
     ImplausibleDataError,
     calibrate_cell,
@@ -68,6 +69,10 @@ def test_joint_columns_in_the_wrong_order_are_refused() -> None:
     obs = observations_from_cell(cell, "calibration")
     swapped = obs.subset(np.arange(len(obs)))
     object.__setattr__(swapped, "qs", obs.qs[:, [0, 1, 2, 4, 3, 5]])
+    with pytest.raises(CalibrationError, match="joint order"):  # the limits or the rotation angles tell
+        preflight(model, swapped)
+    within_limits = np.clip(obs.qs[:, [0, 1, 2, 5, 4, 3]], model.joint_limits[:, 0], model.joint_limits[:, 1])
+    object.__setattr__(swapped, "qs", within_limits)
     with pytest.raises(ImplausibleDataError, match="joint order"):
         preflight(model, swapped)
 
@@ -112,3 +117,9 @@ def test_a_calibration_sized_change_is_accepted() -> None:
     model, _ = nominal_model(cell, "auto")
     fit = identify(model, observations_from_cell(cell, "calibration"), subset="complete")
     assert implausible_changes(model, fit.params, fit.start, fit.selection.free) == []
+
+
+def test_joint_degrees_declared_as_radians_are_refused(tmp_path: Path) -> None:
+    cell = load_cell(_declare_units(tmp_path, save_angle="deg", angle="rad"))
+    with pytest.raises(CalibrationError, match=r"outside its limits.*check the joint units \(rad vs deg\)"):
+        calibrate_cell(cell, cross_validation="never")

@@ -26,6 +26,7 @@ from calib import se3
 from calib.errors import CalibrationError
 from calib.identify._initial import frames_from_points, initial_from_poses
 from calib.identify._observations import Observations
+from calib.identify._solve import check_rows
 from calib.models import KinematicModel
 
 Array = npt.NDArray[np.float64]
@@ -146,7 +147,9 @@ def preflight(model: KinematicModel, obs: Observations) -> list[str]:
 
     Raises:
         ImplausibleDataError: naming the likely cause.
+        CalibrationError: rows that no identification accepts (`check_rows`).
     """
+    check_rows(model, obs)  # readings outside the joint limits: degrees read as radians, in the words of that check
     notes: list[str] = []
     # Orientations first: their check needs no estimate of the base, which data of the wrong robot spoils.
     angles = relative_angle_mismatch(model, obs)
