@@ -219,12 +219,12 @@ def simulate_cell(workspace: Path, *, robot: str, n_calibration: int, n_verifica
 
 def import_figaroh_cell(workspace: Path, *, csv_name: str, csv_data: bytes, urdf_name: str, urdf_data: bytes,
                         base_link: str, tool_link: str, seed: int = 0) -> Path:
-    """A new cell from an uploaded FIGAROH CSV and its URDF (calib.figaroh.import_figaroh).
+    """A new cell from an uploaded FIGAROH CSV and its URDF (calib.importers.figaroh.import_figaroh).
 
     Meshes cannot come with a single URDF upload: the robot is drawn from its primitive geometry, or
     without meshes (the importer says so in its warnings).
     """
-    from calib.figaroh import import_figaroh
+    from calib.importers.figaroh import import_figaroh
 
     for label, data in ((csv_name, csv_data), (urdf_name, urdf_data)):
         if not data:

@@ -25,10 +25,9 @@ from calib.cell import (
     new_cell,
     read_measurements_csv,
     save_cell,
-    save_json_atomic,
-    write_text_atomic,
 )
 from calib.errors import CellError
+from calib.io import save_json_atomic, write_text_atomic
 from calib.models import model_to_dict, robots
 
 CHECK_CELL = Path("/work/shared/contract/check_cell.py")

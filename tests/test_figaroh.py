@@ -1,4 +1,4 @@
-"""Tests of the FIGAROH importer (calib/figaroh.py) and `robocal import figaroh`."""
+"""Tests of the FIGAROH importer (calib/importers/figaroh.py) and `robocal import figaroh`."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from calib import se3
 from calib.cell import load_cell
 from calib.cli import main
 from calib.errors import CellError
-from calib.figaroh import bundle_meshes, import_figaroh, read_figaroh_csv, verification_rows
+from calib.importers.figaroh import bundle_meshes, import_figaroh, read_figaroh_csv, verification_rows
 from calib.models import robots, urdf_from_model
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "datasets" / "ur10-figaroh"

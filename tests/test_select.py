@@ -52,8 +52,8 @@ from calib.select import (
     temperature,
     visibility,
 )
+from calib.select._base import cost_delta, initial_set
 from calib.select._collision import load_collision_urdf
-from calib.select._search import cost_delta, initial_set
 
 DEG = np.pi / 180
 

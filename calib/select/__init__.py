@@ -6,13 +6,14 @@ See the README's "Conventions" section for frames and units, and `calib.select._
 """
 
 from calib.select._anneal import AnnealSettings as AnnealSettings
-from calib.select._anneal import InitialTemperature as InitialTemperature
 from calib.select._anneal import anneal as anneal
 from calib.select._anneal import chain_index as chain_index
 from calib.select._anneal import estimate_initial_temperature as estimate_initial_temperature
 from calib.select._anneal import initial_temperature_from_acceptance as initial_temperature_from_acceptance
 from calib.select._anneal import metropolis_accept as metropolis_accept
 from calib.select._anneal import temperature as temperature
+from calib.select._base import InitialTemperature as InitialTemperature
+from calib.select._base import draw_proposals as draw_proposals
 from calib.select._collision import SelfCollision as SelfCollision
 from calib.select._engine import thresholds as thresholds
 from calib.select._measures import DET_MEASURES as DET_MEASURES
@@ -51,7 +52,6 @@ from calib.select._problem import reference_configurations as reference_configur
 from calib.select._search import SelectionResult as SelectionResult
 from calib.select._search import TracePoint as TracePoint
 from calib.select._search import detmax as detmax
-from calib.select._search import draw_proposals as draw_proposals
 from calib.select._search import exhaustive_search as exhaustive_search
 from calib.select._search import pairwise_exchange as pairwise_exchange
 from calib.select._search import random_search as random_search

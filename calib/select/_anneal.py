@@ -37,11 +37,9 @@ import numpy as np
 import numpy.typing as npt
 
 from calib.identify import should_stop
-from calib.select._engine import Run, run_lockstep, thresholds
-from calib.select._measures import SelectionError, check_measure
-from calib.select._problem import PlanningProblem
-from calib.select._search import (
+from calib.select._base import (
     Cancel,
+    InitialTemperature,
     Progress,
     SelectionResult,
     TracePoint,
@@ -50,6 +48,9 @@ from calib.select._search import (
     initial_set,
     random_subsets,
 )
+from calib.select._engine import Run, run_lockstep, thresholds
+from calib.select._measures import SelectionError, check_measure
+from calib.select._problem import PlanningProblem
 
 Array = npt.NDArray[np.float64]
 Evaluation = Literal["batched", "sequential", "svd"]
@@ -103,29 +104,6 @@ def metropolis_accept(dF: npt.ArrayLike, T: float, xi: npt.ArrayLike) -> npt.NDA
     T = 0 only dF < 0 is accepted (greedy descent). The book prints exp(-dF/T) < xi (erratum).
     """
     return np.asarray(dF, dtype=np.float64) < thresholds(xi, T)
-
-
-@dataclass(frozen=True)
-class InitialTemperature:
-    """The automatic initial temperature (book section 12.IV.C.a).
-
-    Attributes:
-        T0: the initial temperature, cost units.
-        G: the schedule constant T0 ln 2 (eq. 12.4.5).
-        dF_ave: mean cost increase of the uphill trial moves.
-        m1: trial moves that did not increase the cost.
-        m2: trial moves that increased it.
-        chi0: the target initial acceptance ratio.
-        formula: "book" (m1 = m2 assumed) or "general" (measured m1, m2).
-    """
-
-    T0: float
-    G: float
-    dF_ave: float
-    m1: int
-    m2: int
-    chi0: float
-    formula: str
 
 
 def estimate_initial_temperature(problem: PlanningProblem, m: int, *, measure: str, rng: np.random.Generator,

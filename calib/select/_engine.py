@@ -29,9 +29,9 @@ import math
 import numpy as np
 import numpy.typing as npt
 
+from calib.select._base import TIE_RTOL, draw_proposals
 from calib.select._measures import DET_MEASURES, IncrementalDesign, SwapLogDet
 from calib.select._problem import PlanningProblem
-from calib.select._search import TIE_RTOL, draw_proposals
 
 Array = npt.NDArray[np.float64]
 #: The determinant lemma costs about 45 us to set up per set and saves about 1 us per proposal against

@@ -27,18 +27,11 @@ from calib.cell import SELECTION_FILE
 from calib.identify import MeasurementNoise, noise_from_cell, nominal_model
 from calib.io import finite_or_none
 from calib.select._anneal import AnnealSettings, anneal
+from calib.select._base import Cancel, Progress, SelectionResult
 from calib.select._measures import Measures, SelectionError, check_measure
 from calib.select._pool import CandidatePool, apply_filters, cell_pool, draw_verification, planning_inputs
 from calib.select._problem import PlanningProblem, planning_problem
-from calib.select._search import (
-    Cancel,
-    Progress,
-    SelectionResult,
-    detmax,
-    exhaustive_search,
-    pairwise_exchange,
-    random_search,
-)
+from calib.select._search import detmax, exhaustive_search, pairwise_exchange, random_search
 
 if TYPE_CHECKING:
     from calib.cell import Cell

@@ -1,8 +1,15 @@
-"""The `robocal` command line: one sub-command per step of the calibration pipeline."""
+"""The `robocal` command line: one sub-command per step of the calibration pipeline.
+
+Each command group is one module of this package (model, simulate, check, identify, select, importers,
+report) that registers its sub-commands with :func:`command` when imported; the workbench adds `serve`
+from app.cli, so that calib never imports app. An argument builder runs only for the sub-command
+named on the command line, so `robocal --help` does not import the numerical libraries.
+"""
 
 from __future__ import annotations
 
 import argparse
+import importlib
 import logging
 import sys
 from collections.abc import Callable, Sequence
@@ -10,13 +17,15 @@ from collections.abc import Callable, Sequence
 from calib.errors import CalibrationError
 
 Command = Callable[[argparse.Namespace], int]
-_COMMANDS: dict[str, tuple[Command, Callable[[argparse.ArgumentParser], None], str]] = {}
+ArgumentBuilder = Callable[[argparse.ArgumentParser], None]
+#: The command groups, in the pipeline's order (the order `robocal --help` lists their sub-commands).
+COMMAND_MODULES = ("simulate", "model", "identify", "check", "select", "importers", "report")
+_COMMANDS: dict[str, tuple[Command, ArgumentBuilder, str]] = {}
 
 
-def command(name: str, help_text: str) -> Callable[[Callable[[argparse.ArgumentParser], None]],
-                                                    Callable[[Command], Command]]:
+def command(name: str, help_text: str) -> Callable[[ArgumentBuilder], Callable[[Command], Command]]:
     """Register a sub-command: decorate its argument builder, then its body."""
-    def with_args(add_args: Callable[[argparse.ArgumentParser], None]) -> Callable[[Command], Command]:
+    def with_args(add_args: ArgumentBuilder) -> Callable[[Command], Command]:
         def with_body(body: Command) -> Command:
             _COMMANDS[name] = (body, add_args, help_text)
             return body
@@ -27,8 +36,8 @@ def command(name: str, help_text: str) -> Callable[[Callable[[argparse.ArgumentP
 def build_parser(argv: Sequence[str]) -> argparse.ArgumentParser:
     """The parser for `argv`: every sub-command with its help, and the arguments of the one `argv` names
     only (building them imports the numerical libraries, half a second for all of them)."""
-    from calib import cli_commands  # noqa: F401  (registers the sub-commands)
-
+    for module in COMMAND_MODULES:  # importing a command module registers its sub-commands
+        importlib.import_module(f"calib.cli.{module}")
     parser = argparse.ArgumentParser(prog="robocal", description="Camera-aided robot calibration workbench")
     parser.add_argument("-v", "--verbose", action="store_true", help="log progress details")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -57,7 +66,3 @@ def main(argv: Sequence[str] | None = None) -> int:
     except BrokenPipeError:  # output piped into `head` and closed early: not an error of ours
         sys.stderr.close()
         return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

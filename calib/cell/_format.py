@@ -1,0 +1,107 @@
+"""The robocal-cell/1 format (DESIGN.md section 4): file names, kinds, splits, columns and units.
+
+The units declared in cell.json apply only to measurements.csv; everything in memory is SI, converted
+at the CSV boundary by :func:`to_si` and :func:`from_si`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Literal, get_args
+
+import numpy as np
+import numpy.typing as npt
+
+from calib.errors import CellError
+
+Array = npt.NDArray[np.float64]
+Kind = Literal["pose", "position", "points", "image"]
+Split = Literal["calibration", "verification", "candidate"]
+LengthUnit = Literal["m", "mm"]
+AngleUnit = Literal["rad", "deg"]
+
+CELL_FORMAT = "robocal-cell/1"
+KINDS: tuple[str, ...] = get_args(Kind)
+SPLITS: tuple[str, ...] = get_args(Split)
+LENGTH_UNITS: tuple[str, ...] = get_args(LengthUnit)
+ANGLE_UNITS: tuple[str, ...] = get_args(AngleUnit)
+
+CELL_JSON = "cell.json"
+MEASUREMENTS_CSV = "measurements.csv"
+TRUTH_JSON = "truth.json"
+CAMERA_JSON = "camera.json"
+#: Written into the cell by `robocal identify` (record_in_cell) and `robocal select --write-cell`; read by
+#: `robocal report` and the workbench (cell.json latest_identification, latest_selection point at them).
+RESULT_FILE = "identification.json"
+SELECTION_FILE = "selection.json"
+
+POSITION_COLUMNS: tuple[str, ...] = ("x", "y", "z")
+QUATERNION_COLUMNS: tuple[str, ...] = ("qw", "qx", "qy", "qz")
+IMAGE_COLUMNS: tuple[str, ...] = ("image",)
+#: The measurement columns of each kind, in the order they are written.
+MEASUREMENT_COLUMNS: dict[str, tuple[str, ...]] = {
+    "pose": POSITION_COLUMNS + QUATERNION_COLUMNS, "position": POSITION_COLUMNS, "image": IMAGE_COLUMNS}
+
+
+def measurement_columns(kind: str, n_points: int = 0) -> tuple[str, ...]:
+    """The measurement columns of a kind; a points cell has x1,y1,z1, ..., xk,yk,zk for its k points."""
+    if kind == "points":
+        return tuple(f"{axis}{i + 1}" for i in range(n_points) for axis in "xyz")
+    return MEASUREMENT_COLUMNS[kind]
+
+
+def tool_points_from_config(config: dict[str, Any]) -> Array:
+    """(k, 3) the known points on the measured frame of a points cell (cell.json measurement.points), m.
+
+    Raises:
+        CellError: the list is missing, empty or not numbers.
+    """
+    raw = (config.get("measurement") or {}).get("points")
+    try:
+        pts: Array = np.asarray(raw, dtype=np.float64)
+    except (TypeError, ValueError):
+        pts = np.zeros((0, 0))
+    if pts.ndim != 2 or pts.shape[0] < 1 or pts.shape[1] != 3 or not np.all(np.isfinite(pts)):
+        raise CellError('a points cell needs "measurement": {"kind": "points", "points": [[x, y, z], ...]}: the '
+                        "known points in the measured frame, in the cell's length unit, at least one",
+                        file=CELL_JSON)
+    return to_si(pts, units_of(config)[0])
+
+#: How far a quaternion's norm may be from 1 before the row is rejected (the contract's tolerance).
+QUATERNION_NORM_TOL = 1e-6
+
+
+def units_of(config: dict[str, Any]) -> tuple[str, str]:
+    units = config.get("units", {})
+    if not isinstance(units, dict):
+        raise CellError(f'"units" must be an object such as {{"length": "m", "angle": "rad"}}, got {units!r}',
+                        file=CELL_JSON)
+    length, angle = units.get("length", "m"), units.get("angle", "rad")
+    if length not in LENGTH_UNITS:
+        raise CellError(f"units.length must be \"m\" or \"mm\", got {length!r}; set it to the unit of x, y, z "
+                        "and of prismatic joint readings in measurements.csv", file=CELL_JSON)
+    if angle not in ANGLE_UNITS:
+        raise CellError(f"units.angle must be \"rad\" or \"deg\", got {angle!r}; set it to the unit of the "
+                        "revolute joint readings in measurements.csv", file=CELL_JSON)
+    return length, angle
+
+
+def to_si(values: Array, unit: str) -> Array:
+    if unit == "mm":
+        return values / 1000.0
+    if unit == "deg":
+        return np.deg2rad(values)
+    return values
+
+
+def from_si(values: Array, unit: str) -> Array:
+    if unit == "mm":
+        return values * 1000.0
+    if unit == "deg":
+        return np.rad2deg(values)
+    return values
+
+
+def is_inside(rel: str) -> bool:
+    p = Path(rel)
+    return not p.is_absolute() and ".." not in p.parts

@@ -1,0 +1,269 @@
+"""Reading and validating a cell directory: cell.json, the robot file and measurements.csv
+(:func:`load_cell`, :func:`read_measurements_csv`). Every problem raises :class:`calib.errors.CellError`
+naming the file, the 1-based data row (the header is row 0) and the column."""
+
+from __future__ import annotations
+
+import copy
+import csv
+import io
+import math
+import os
+from collections.abc import Collection, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import cast
+
+import numpy as np
+
+from calib.cell._cell import Cell
+from calib.cell._files import check_robot, model_from_text, read_json_object, read_text, robot_file
+from calib.cell._format import (
+    CAMERA_JSON,
+    CELL_FORMAT,
+    CELL_JSON,
+    KINDS,
+    MEASUREMENT_COLUMNS,
+    MEASUREMENTS_CSV,
+    QUATERNION_NORM_TOL,
+    SPLITS,
+    TRUTH_JSON,
+    AngleUnit,
+    Array,
+    Kind,
+    LengthUnit,
+    is_inside,
+    measurement_columns,
+    to_si,
+    tool_points_from_config,
+    units_of,
+)
+from calib.errors import CellError
+from calib.io import parse_number
+from calib.models import Joint
+
+
+@dataclass(frozen=True, eq=False)
+class Measurements:
+    """The parsed rows of measurements.csv, SI units; see :class:`Cell` for the meaning and shapes."""
+
+    ids: tuple[str, ...]
+    splits: tuple[str, ...]
+    q: Array
+    positions: Array
+    quaternions: Array | None
+    weights: Array
+    images: tuple[str, ...] | None
+    extra_columns: dict[str, tuple[str, ...]]
+    points: Array | None = None
+
+
+def read_measurements_csv(path: str | os.PathLike[str], *, joints: Sequence[Joint], kind: Kind,
+                          length_unit: LengthUnit = "m", angle_unit: AngleUnit = "rad",
+                          other_columns: Collection[str] = (), root: str | os.PathLike[str] | None = None,
+                          label: str | None = None, n_points: int = 0) -> Measurements:
+    """Read and validate a measurements CSV, converting to SI.
+
+    Args:
+        path: the CSV file.
+        joints: the chain's joints, whose names are the joint columns (required) and whose kinds pick
+            the unit of each reading (revolute: `angle_unit`, prismatic: `length_unit`).
+        kind: the measurement kind, which fixes the measurement columns.
+        length_unit: unit of x, y, z and of prismatic readings in the file.
+        angle_unit: unit of revolute readings in the file.
+        other_columns: further allowed columns kept verbatim (the robot's joints outside the chain).
+        root: directory that image paths are relative to (image cells); default the CSV's directory.
+        label: the file name used in error messages; default the file name.
+
+    Raises:
+        CellError: naming the file, the 1-based data row and the column, and what to do.
+    """
+    p = Path(path)
+    label = label or p.name
+    text = read_text(p, label)
+    root_dir = Path(root) if root is not None else p.parent
+    records = list(csv.reader(io.StringIO(text, newline="")))
+    if not records or all(not "".join(r).strip() for r in records):
+        raise CellError("is empty; it needs a header line such as id,split,<joint names>,x,y,z,... and one line "
+                        "per configuration", file=label)
+    header = [h.strip() for h in records[0]]
+    joint_names = [j.name for j in joints]
+    meas_cols = measurement_columns(kind, n_points)
+    expected = ",".join(["id", "split", *joint_names, *meas_cols])
+    seen: set[str] = set()
+    for name in header:
+        if not name:
+            raise CellError(f"a header field is empty; name every column (expected {expected})",
+                            file=label, row=0, column=name)
+        if name in seen:
+            raise CellError("the column appears twice in the header; keep one", file=label, row=0, column=name)
+        seen.add(name)
+    missing = [c for c in ("id", *joint_names, *meas_cols) if c not in seen]
+    if missing:
+        raise CellError(f"missing column(s) {', '.join(missing)} for a {kind} cell; the header should read "
+                        f"{expected}", file=label, row=0, column=missing[0])
+    other_meas = {c for k, cols in MEASUREMENT_COLUMNS.items() if k != kind for c in cols} - set(meas_cols)
+    extra: list[str] = []
+    for name in header:
+        if name in ("id", "split", "weight", *joint_names, *meas_cols):
+            continue
+        if name.startswith("note") or name in other_columns:
+            extra.append(name)
+        elif name in other_meas:
+            raise CellError(f"is a measurement column of another kind, but this cell's measurement kind is "
+                            f"{kind!r}; remove the column or change measurement.kind in cell.json",
+                            file=label, row=0, column=name)
+        else:
+            raise CellError(f"unknown joint {name!r}: the robot's joints are {', '.join(joint_names)}; rename the "
+                            "column to one of them, or start its name with 'note' to keep it as a comment",
+                            file=label, row=0, column=name)
+    col = {name: i for i, name in enumerate(header)}
+
+    ids: list[str] = []
+    first_row: dict[str, int] = {}
+    splits: list[str] = []
+    q_rows: list[list[float]] = []
+    meas_rows: list[list[float]] = []
+    weights: list[float] = []
+    images: list[str] = []
+    extras: dict[str, list[str]] = {name: [] for name in extra}
+    for row, record in enumerate(records[1:], start=1):
+        if not "".join(record).strip():
+            continue  # blank lines (a trailing newline, spacing) carry nothing
+        if len(record) != len(header):
+            raise CellError(f"has {len(record)} fields but the header has {len(header)}; check for a missing "
+                            "value, a stray comma or a decimal comma", file=label, row=row)
+        fields = {name: record[i].strip() for name, i in col.items()}
+        rid = fields["id"]
+        if not rid:
+            raise CellError("id is empty; give every row a unique id", file=label, row=row, column="id")
+        if rid in first_row:
+            raise CellError(f"duplicate id {rid!r} (first used in row {first_row[rid]}); ids must be unique",
+                            file=label, row=row, column="id")
+        first_row[rid] = row
+        split = fields.get("split", "") or "calibration"
+        if split not in SPLITS:
+            raise CellError(f"split {split!r} is not one of {', '.join(SPLITS)} (empty means calibration)",
+                            file=label, row=row, column="split")
+        qs: list[float] = []
+        for name in joint_names:
+            if not fields[name]:
+                raise CellError("joint reading is empty; every row, candidates included, needs all joint "
+                                "readings", file=label, row=row, column=name)
+            qs.append(parse_number(fields[name], label, row, name))
+        values = [fields[c] for c in meas_cols]
+        filled = [bool(v) for v in values]
+        if split == "candidate" and not any(filled):
+            meas = [math.nan] * len(meas_cols)
+            image = ""
+        else:
+            if not all(filled):
+                empty = meas_cols[filled.index(False)]
+                hint = ("fill all of them or leave them all empty" if split == "candidate"
+                        else "fill it, or set split to candidate if this configuration has not been measured yet")
+                raise CellError(f"measurement value is empty in a {split} row; {hint}",
+                                file=label, row=row, column=empty)
+            if kind == "image":
+                image = values[0]
+                _check_image(image, root_dir, label, row)
+                meas = []
+            else:
+                image = ""
+                meas = [parse_number(v, label, row, c) for v, c in zip(values, meas_cols, strict=True)]
+                if kind == "pose":
+                    norm = math.sqrt(sum(v * v for v in meas[3:]))
+                    if abs(norm - 1.0) > QUATERNION_NORM_TOL:
+                        raise CellError(
+                            f"quaternion (qw, qx, qy, qz) has norm {norm:.9g}, not 1 (tolerance "
+                            f"{QUATERNION_NORM_TOL:g}); normalise it (divide the four values by their norm)",
+                            file=label, row=row, column="qw")
+        weight = 1.0
+        if fields.get("weight"):
+            weight = parse_number(fields["weight"], label, row, "weight")
+            if weight < 0:
+                raise CellError(f"weight {weight!r} is negative; use 0 to ignore the row, or a positive weight",
+                                file=label, row=row, column="weight")
+        ids.append(rid)
+        splits.append(split)
+        q_rows.append(qs)
+        meas_rows.append(meas)
+        weights.append(weight)
+        images.append(image)
+        for name in extra:
+            extras[name].append(record[col[name]])
+    if not ids:
+        raise CellError("has a header but no data rows; add one line per robot configuration", file=label, row=1)
+
+    N = len(ids)
+    q_raw = np.array(q_rows, dtype=np.float64).reshape(N, len(joints))
+    q = np.column_stack([to_si(q_raw[:, i], length_unit if j.kind == "prismatic" else angle_unit)
+                         for i, j in enumerate(joints)]) if joints else q_raw
+    if kind == "image":
+        positions = np.full((N, 3), np.nan)
+        quaternions = None
+    else:
+        M = np.array(meas_rows, dtype=np.float64).reshape(N, len(meas_cols))
+        positions = to_si(M[:, :3], length_unit)
+        quaternions = M[:, 3:7] if kind == "pose" else None
+    points = to_si(np.array(meas_rows, dtype=np.float64).reshape(N, n_points, 3), length_unit) \
+        if kind == "points" else None
+    return Measurements(ids=tuple(ids), splits=tuple(splits), q=q, positions=positions, quaternions=quaternions,
+                        weights=np.array(weights), images=tuple(images) if kind == "image" else None,
+                        extra_columns={k: tuple(v) for k, v in extras.items()}, points=points)
+
+
+def _check_image(image: str, root: Path, label: str, row: int) -> None:
+    if not is_inside(image):
+        raise CellError(f"image path {image!r} must be relative to the cell directory and inside it (such as "
+                        "images/0001.png); copy the image into the cell", file=label, row=row, column="image")
+    if not (root / image).is_file():
+        raise CellError(f"image file {image!r} not found in the cell directory; copy it there or fix the path",
+                        file=label, row=row, column="image")
+
+
+def load_cell(path: str | os.PathLike[str]) -> Cell:
+    """Load and validate a cell directory (or its cell.json).
+
+    Joint readings outside the robot's limits are accepted here; see :func:`joints_outside_limits`.
+
+    Raises:
+        CellError: naming the file (relative to the cell), the 1-based data row and the column of the
+            first problem found, and what to do about it.
+    """
+    directory = Path(path)
+    if directory.name == CELL_JSON and directory.is_file():
+        directory = directory.parent
+    if not directory.is_dir():
+        raise CellError("cell directory not found; give the path of a directory holding cell.json and "
+                        "measurements.csv", file=str(directory))
+    config = read_json_object(directory / CELL_JSON, CELL_JSON)
+    if config.get("format") != CELL_FORMAT:
+        raise CellError(f'"format" must be "{CELL_FORMAT}", got {config.get("format")!r}; this is not a '
+                        "robocal cell, or it was written by an incompatible version", file=CELL_JSON)
+    name = config.get("name", directory.name)
+    if not isinstance(name, str):
+        raise CellError(f'"name" must be a string, got {name!r}', file=CELL_JSON)
+    measurement = config.get("measurement")
+    kind = measurement.get("kind") if isinstance(measurement, dict) else None
+    if kind not in KINDS:
+        raise CellError(f'unknown measurement kind {kind!r}; set "measurement": {{"kind": ...}} to one of '
+                        f"{', '.join(KINDS)}", file=CELL_JSON)
+    length_unit, angle_unit = units_of(config)
+    robot = check_robot(config.get("robot"))
+    robot_label = robot_file(robot)
+    robot_text = read_text(directory / robot_label, robot_label)
+    model, other_joints = model_from_text(robot, robot_text, robot_label)
+
+    n_points = tool_points_from_config(config).shape[0] if kind == "points" else 0
+    m = read_measurements_csv(directory / MEASUREMENTS_CSV, joints=model.joints, kind=cast(Kind, kind),
+                              length_unit=cast(LengthUnit, length_unit), angle_unit=cast(AngleUnit, angle_unit),
+                              other_columns=other_joints, root=directory, label=MEASUREMENTS_CSV, n_points=n_points)
+    truth = read_json_object(directory / TRUTH_JSON, TRUTH_JSON) if (directory / TRUTH_JSON).exists() else None
+    camera = read_json_object(directory / CAMERA_JSON, CAMERA_JSON) if (directory / CAMERA_JSON).exists() else None
+    cell = Cell(path=directory, name=name, robot=copy.deepcopy(robot), kind=cast(Kind, kind),
+                joint_names=model.joint_names, joint_limits=model.joint_limits, ids=m.ids, splits=m.splits, q=m.q,
+                positions=m.positions, quaternions=m.quaternions, weights=m.weights, config=config, truth=truth,
+                joint_kinds=tuple(j.kind for j in model.joints), images=m.images, extra_columns=m.extra_columns,
+                robot_text=robot_text, camera=camera, points=m.points)
+    cell.__dict__["_model"] = model
+    return cell

@@ -1,0 +1,117 @@
+"""robocal identify: the kinematic parameters of a cell, verified on its held-out rows (calib.identify)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from calib.cli import command
+from calib.cli._common import add_noise_args, noise_from_args, progress_bar
+
+if TYPE_CHECKING:
+    from tqdm import tqdm
+
+
+def _identify_args(p: argparse.ArgumentParser) -> None:
+    from calib.identify import LOSSES, SCALINGS, SUBSETS
+    from calib.models import CONVENTIONS
+
+    p.add_argument("cell", type=Path, help="cell directory")
+    p.add_argument("--model", default="auto", choices=["auto", *CONVENTIONS],
+                   help="kinematic convention to identify in (auto: CPC, or URDF where CPC is singular)")
+    p.add_argument("--params", default="complete",
+                   help=f"parameter subset: {', '.join(SUBSETS)}, or comma-separated parameter names")
+    p.add_argument("--loss", default="linear", choices=LOSSES, help="linear (Levenberg-Marquardt) or robust")
+    p.add_argument("--scaling", default="unit", choices=SCALINGS, help="Jacobian column scaling for observability")
+    add_noise_args(p)
+    p.add_argument("--cross-validation", default="auto", choices=["auto", "always", "never"],
+                   help="compare subsets on held-out rows (auto: for fewer than 40 calibration rows)")
+    p.add_argument("--folds", type=int, help="cross-validation folds (default: leave-one-out)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the cross-validation folds")
+    p.add_argument("--out", required=True, type=Path, help="result JSON to write")
+    p.add_argument("--export-urdf", type=Path, help="write the calibrated robot as a URDF")
+    p.add_argument("--no-record", action="store_true", help="do not record the result in the cell")
+    p.add_argument("--pose-study", action="store_true",
+                   help="also report verification error against the number of calibration poses (Fig. 13.3.2)")
+
+
+@command("identify", "identify the robot's kinematic parameters from a cell and verify them on held-out rows"
+         )(_identify_args)
+def identify_cmd(args: argparse.Namespace) -> int:
+    from calib.cell import load_cell
+    from calib.identify import calibrate_cell, record_in_cell, run_to_json
+    from calib.io import save_json_atomic, write_text_atomic
+    from calib.models import urdf_from_model
+
+    cell = load_cell(args.cell)
+    noise = noise_from_args(cell, args)
+    bars: dict[str, tqdm] = {}
+
+    def progress(stage: str, p: object) -> None:
+        bar = bars.get(stage)
+        if bar is None:
+            for old in bars.values():
+                old.close()
+            bar = bars[stage] = progress_bar(f"identify {stage}", total=getattr(p, "max_iterations", 0))
+        bar.update(getattr(p, "iteration", 0) - bar.n)
+        if getattr(p, "cost", 0.0):
+            bar.set_postfix(cost=f"{getattr(p, 'cost', 0.0):.4g}")
+
+    try:
+        run = calibrate_cell(cell, convention=args.model, subset=args.params, loss=args.loss, scaling=args.scaling,
+                             noise=noise, cross_validation=args.cross_validation, folds=args.folds, seed=args.seed,
+                             progress=progress, pose_study=args.pose_study)
+    finally:
+        for bar in bars.values():
+            bar.close()
+    result = run_to_json(run, cell_path=str(args.cell))
+    save_json_atomic(args.out, result)
+    if not args.no_record:
+        record_in_cell(args.cell, result)
+    if args.export_urdf:
+        after = run.after
+        write_text_atomic(args.export_urdf, urdf_from_model(after.world_urdf_model(),
+                                                            name=f"{cell.name} (calibrated)"))
+    _print_result(result)
+    return 0
+
+
+def _print_result(r: dict) -> None:
+    obs = r["observability"]
+    cond = "inf" if obs["cond"] is None else f"{obs['cond']:.4g}"
+    print(f"{r['model']} model, {r['subset']} subset: {obs['n_parameters']} parameters identified "
+          f"(rank {obs['rank']}, cond {cond} with {obs['scaling']} scaling, O1 {obs['O1']:.4g}); "
+          f"{r['iterations']} iterations, {r['convergence']['reason']}")
+    c = r["calibration"]
+    orient = "" if c["orientation_rms_rad"] is None else f", {c['orientation_rms_rad'] * 1e3:.4f} mrad"
+    print(f"calibration ({c['n']} rows): {c['position_rms_m'] * 1e3:.4f} mm RMS{orient}")
+    v = r["verification"]
+    if v["n"]:
+        for label in ("before", "after"):
+            s = v[label]
+            o = "" if s["orientation_rms_rad"] is None else \
+                f", {s['orientation_rms_rad'] * 1e3:.4f} mrad RMS (max {s['orientation_max_rad'] * 1e3:.4f})"
+            print(f"verification {label:6s} ({v['n']} rows): {s['position_rms_m'] * 1e3:.4f} mm RMS "
+                  f"(max {s['position_max_m'] * 1e3:.4f}){o}")
+    cv = r.get("cross_validation")
+    if cv:
+        for res in cv["results"]:
+            h = res["held_out"]
+            o = "" if h["orientation_rms_rad"] is None else f", {h['orientation_rms_rad'] * 1e3:.4f} mrad"
+            print(f"cross-validation {res['subset']:16s} ({res['folds']} folds, {res['n_parameters']} params): "
+                  f"held-out {h['position_rms_m'] * 1e3:.4f} mm{o}; in-sample "
+                  f"{res['in_sample']['position_rms_m'] * 1e3:.4f} mm")
+        print(f"recommended subset: {cv['recommended']} ({cv['reason']})")
+        for flag in cv["overfitting"]:
+            print(f"warning: {flag}", file=sys.stderr)
+    for row in r.get("pose_study", []):
+        mean = row["position_mean_m"]
+        print(f"pose study: {row['n_poses']:3d} poses -> verification position error "
+              + ("failed" if mean is None else f"{mean * 1e3:.4f} +- {row['position_std_m'] * 1e3:.4f} mm"))
+    for w in r["warnings"]:
+        print(f"warning: {w}", file=sys.stderr)
+    for o in r["outliers"]:
+        print(f"warning: row {o['id']} is an outlier (chi2 {o['chi2']:.1f} > {o['threshold']:.1f}); check it or "
+              "use --loss soft_l1", file=sys.stderr)
