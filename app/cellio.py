@@ -20,6 +20,7 @@ import shutil
 import stat
 import tempfile
 import zipfile
+import zlib
 from collections.abc import Callable
 from pathlib import Path, PurePosixPath
 from typing import TYPE_CHECKING, Any
@@ -44,6 +45,13 @@ MAX_MEMBERS = 5000
 
 class UploadError(CalibrationError):
     """An upload was refused; the message says why and what to do."""
+
+
+#: What zipfile raises for a damaged or unsupported archive: its own errors, and those of the layers below
+#: it (zlib's for corrupt deflate data, ValueError for offsets that point nowhere, NotImplementedError for
+#: compression methods and versions it lacks, RuntimeError for encryption).
+ZIP_ERRORS = (zipfile.BadZipFile, zipfile.LargeZipFile, zlib.error, OSError, EOFError, ValueError,
+              NotImplementedError, RuntimeError)
 
 
 def workspace_dir() -> Path:
@@ -105,6 +113,8 @@ def working_copy(cell_dir: Path, workspace: Path) -> Path:
 
 def _member_path(info: zipfile.ZipInfo) -> PurePosixPath:
     name = info.filename.replace("\\", "/")
+    if not name.isprintable():
+        raise UploadError(f"the zip holds a file named {info.filename!r}, with control characters; rename it")
     path = PurePosixPath(name)
     if not name or name.startswith("/") or re.match(r"^[A-Za-z]:", name) or ".." in path.parts:
         raise UploadError(f"the zip holds {info.filename!r}, a path outside the cell; zip the cell directory's "
@@ -131,9 +141,9 @@ def unpack_cell_zip(data: bytes, workspace: Path, name: str) -> Path:
         raise UploadError(f"the upload is {len(data) / 1e6:.1f} MB; the limit is {MAX_UPLOAD_BYTES / 1e6:.0f} MB")
     try:
         archive = zipfile.ZipFile(io.BytesIO(data))
-    except zipfile.BadZipFile:
-        raise UploadError("the upload is not a zip file; zip the cell directory (cell.json, measurements.csv, "
-                          "robot.urdf ...) and upload the .zip") from None
+    except ZIP_ERRORS:
+        raise UploadError("the upload is not a zip file (or a damaged one); zip the cell directory (cell.json, "
+                          "measurements.csv, robot.urdf ...) and upload the .zip") from None
     with archive:
         infos = archive.infolist()
         if len(infos) > MAX_MEMBERS:
@@ -163,9 +173,13 @@ def unpack_cell_zip(data: bytes, workspace: Path, name: str) -> Path:
                         out.write(chunk)
             load_cell(staging)  # raises CellError naming the file, row and column
             staging.rename(target)
-        except (zipfile.BadZipFile, OSError, EOFError) as exc:
+        except CalibrationError:
             shutil.rmtree(staging, ignore_errors=True)
-            raise UploadError(f"the zip is damaged ({exc}); zip the cell again") from exc
+            raise
+        except ZIP_ERRORS as exc:
+            shutil.rmtree(staging, ignore_errors=True)
+            raise UploadError(f"the zip is damaged or uses what cannot be read here ({exc}); zip the cell again, "
+                              "without encryption") from exc
         except BaseException:
             shutil.rmtree(staging, ignore_errors=True)
             raise
@@ -251,6 +265,13 @@ def import_figaroh_cell(workspace: Path, *, csv_name: str, csv_data: bytes, urdf
     return target
 
 
+def _link_or_copy(source: str, dest: str) -> None:
+    try:
+        os.link(source, dest)
+    except OSError:
+        shutil.copy2(source, dest)
+
+
 def import_measurements(cell: Cell, name: str, data: bytes) -> Cell:
     """The cell with its measurements.csv replaced by an uploaded one (validated by load_cell first).
 
@@ -266,7 +287,8 @@ def import_measurements(cell: Cell, name: str, data: bytes) -> Cell:
         (staging / "measurements.csv").write_bytes(data)
         images = cell.path / "images"
         if images.is_dir():
-            (staging / "images").symlink_to(images.resolve(), target_is_directory=True)
+            # Hard links (a copy across file systems): the loader refuses symbolic links that leave the cell.
+            shutil.copytree(images, staging / "images", copy_function=_link_or_copy)
         try:
             checked = load_cell(staging)
         except CellError as exc:

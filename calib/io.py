@@ -23,6 +23,8 @@ from calib.errors import CellError
 
 # A plain decimal number; float() alone would also take "1_000", "nan" and "infinity".
 NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?")
+DECIMAL_COMMA = re.compile(r"[+-]?\d*,\d+(?:[eE][+-]?\d+)?")
+INTEGER = re.compile(r"[+-]?\d+")
 
 
 def write_bytes_atomic(path: str | os.PathLike[str], data: bytes) -> None:
@@ -141,5 +143,45 @@ def parse_number(text: str, label: str, row: int, column: str, *,
         raise CellError(f"value {text!r} overflows a float; check the number", file=label, row=row, column=column)
     if text.lower().lstrip("+-") in ("nan", "inf", "infinity"):
         raise CellError(f"value {text!r} is NaN or infinite; {nan_hint}", file=label, row=row, column=column)
+    if DECIMAL_COMMA.fullmatch(text):
+        raise CellError(f"value {text!r} has a decimal comma; write it with a dot ({text.replace(',', '.')})",
+                        file=label, row=row, column=column)
     raise CellError(f"value {text!r} is not a number; write a plain decimal number such as 0.125 or -1.5e-3 "
                     "(a dot as decimal separator)", file=label, row=row, column=column)
+
+
+def check_magnitude(value: float, limit: float, unit: str, label: str, row: int, column: str) -> None:
+    """Refuse a CSV value beyond `limit` (in `unit`, the file's): a wrong unit or a mistyped exponent.
+
+    Raises:
+        CellError: naming the file, row and column.
+    """
+    if abs(value) > limit:
+        raise CellError(f"value {value:.6g} {unit} is beyond any calibration cell (at most {limit:g} {unit}); check "
+                        "the number, its exponent and the units", file=label, row=row, column=column)
+
+
+def check_comma_separated(header: list[str], label: str) -> None:
+    """Refuse a CSV whose header line shows semicolons or tabs between the fields instead of commas.
+
+    A spreadsheet saves CSV that way in a locale whose decimal separator is the comma.
+
+    Raises:
+        CellError: naming the file and row 0.
+    """
+    for sep, name in ((";", "semicolons"), ("\t", "tabs")):
+        if any(sep in field for field in header):
+            raise CellError(f"is separated by {name}, not commas (a spreadsheet does that where the decimal "
+                            "separator is a comma); save it as CSV with commas between the fields and a dot as the "
+                            "decimal separator", file=label, row=0)
+
+
+def field_count_message(record: list[str], n_header: int) -> str:
+    """What to say about a CSV row with another number of fields than the header (`record`: its fields)."""
+    message = f"has {len(record)} fields but the header has {n_header}"
+    integers = sum(1 for f in record if INTEGER.fullmatch(f.strip()))
+    if len(record) > n_header and integers >= 2 * (len(record) - n_header) and not any("." in f for f in record):
+        # 0,125 written for 0.125 splits one number into two integer fields, and no field has a dot.
+        return (f"{message}: its numbers look written with a decimal comma (0,125 for 0.125); write them with a "
+                "dot as the decimal separator")
+    return f"{message}; check for a missing value, a stray comma or a decimal comma"

@@ -357,7 +357,7 @@ def test_bad_files(synthetic: dict[str, Any]) -> None:
     with pytest.raises(CellError, match="has no header line"):
         _import(synthetic, csv=tmp / "numbers.csv")
     (tmp / "semicolon.csv").write_text(";".join([*POSE_COLUMNS, *JOINTS]) + "\n")
-    with pytest.raises(CellError, match="comma-separated"):
+    with pytest.raises(CellError, match="row 0: is separated by semicolons, not commas"):
         _import(synthetic, csv=tmp / "semicolon.csv")
     (tmp / "broken.urdf").write_text("<robot><link name='a'>")
     with pytest.raises(CellError, match="not well-formed XML"):

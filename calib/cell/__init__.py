@@ -32,11 +32,15 @@ from calib.cell._format import CELL_JSON as CELL_JSON
 from calib.cell._format import IMAGE_COLUMNS as IMAGE_COLUMNS
 from calib.cell._format import KINDS as KINDS
 from calib.cell._format import LENGTH_UNITS as LENGTH_UNITS
+from calib.cell._format import MAX_ANGLE_RAD as MAX_ANGLE_RAD
+from calib.cell._format import MAX_LENGTH_M as MAX_LENGTH_M
+from calib.cell._format import MAX_WEIGHT as MAX_WEIGHT
 from calib.cell._format import MEASUREMENT_COLUMNS as MEASUREMENT_COLUMNS
 from calib.cell._format import MEASUREMENTS_CSV as MEASUREMENTS_CSV
 from calib.cell._format import POSITION_COLUMNS as POSITION_COLUMNS
 from calib.cell._format import QUATERNION_COLUMNS as QUATERNION_COLUMNS
 from calib.cell._format import QUATERNION_NORM_TOL as QUATERNION_NORM_TOL
+from calib.cell._format import QUATERNION_RENORMALISE_TOL as QUATERNION_RENORMALISE_TOL
 from calib.cell._format import RESULT_FILE as RESULT_FILE
 from calib.cell._format import SELECTION_FILE as SELECTION_FILE
 from calib.cell._format import SPLITS as SPLITS
@@ -48,6 +52,7 @@ from calib.cell._format import Split as Split
 from calib.cell._format import measurement_columns as measurement_columns
 from calib.cell._format import tool_points_from_config as tool_points_from_config
 from calib.cell._read import Measurements as Measurements
+from calib.cell._read import check_noise as check_noise
 from calib.cell._read import load_cell as load_cell
 from calib.cell._read import read_measurements_csv as read_measurements_csv
 from calib.cell._write import measurements_csv_text as measurements_csv_text

@@ -16,7 +16,7 @@ import numpy as np
 import numpy.typing as npt
 
 from calib import se3
-from calib.cell._files import model_from_text, read_text, robot_chain, robot_file
+from calib.cell._files import cell_file, model_from_text, read_text, robot_chain, robot_file
 from calib.cell._format import (
     ANGLE_UNITS,
     CELL_FORMAT,
@@ -260,7 +260,7 @@ class Cell:
             if self.path is None:
                 raise CellError("the cell has neither robot_text nor a directory to read the robot from; "
                                 "build it with new_cell or load_cell", file=label)
-            text = read_text(self.path / label, label)
+            text = read_text(cell_file(self.path, label, label), label)
         model, _ = model_from_text(self.robot, text, label)
         return model
 

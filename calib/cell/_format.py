@@ -65,10 +65,25 @@ def tool_points_from_config(config: dict[str, Any]) -> Array:
         raise CellError('a points cell needs "measurement": {"kind": "points", "points": [[x, y, z], ...]}: the '
                         "known points in the measured frame, in the cell's length unit, at least one",
                         file=CELL_JSON)
-    return to_si(pts, units_of(config)[0])
+    pts = to_si(pts, units_of(config)[0])
+    if np.any(np.abs(pts) > MAX_LENGTH_M):
+        raise CellError(f"measurement.points: a coordinate is {np.abs(pts).max():.3g} m, beyond any cell "
+                        f"({MAX_LENGTH_M:g} m); check the numbers and units.length", file=CELL_JSON)
+    return pts
 
-#: How far a quaternion's norm may be from 1 before the row is rejected (the contract's tolerance).
+
+#: A cell's quaternions are unit to this tolerance (the contract's); a Cell refuses anything further off.
 QUATERNION_NORM_TOL = 1e-6
+#: A quaternion read from measurements.csv whose norm is off 1 by less than this (rounded output, float32
+#: loggers) is normalised with a warning; one further off is refused as a wrong or mistyped value.
+QUATERNION_RENORMALISE_TOL = 1e-3
+#: No calibration cell is a kilometre across: a coordinate (or prismatic reading) beyond this many metres,
+#: or a revolute reading beyond this many radians (160 turns), is a wrong unit or a mistyped exponent, and
+#: refused before it overflows the solver.
+MAX_LENGTH_M = 1e3
+MAX_ANGLE_RAD = 1e3
+#: Row weights are relative; a weight beyond this is a mistake (it would drown every other row).
+MAX_WEIGHT = 1e6
 
 
 def units_of(config: dict[str, Any]) -> tuple[str, str]:

@@ -7,40 +7,47 @@ from __future__ import annotations
 import copy
 import csv
 import io
+import logging
 import math
 import os
 from collections.abc import Collection, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import cast
+from typing import Any, cast
 
 import numpy as np
 
 from calib.cell._cell import Cell
-from calib.cell._files import check_robot, model_from_text, read_json_object, read_text, robot_file
+from calib.cell._files import cell_file, check_robot, model_from_text, read_json_object, read_text, robot_file
 from calib.cell._format import (
     CAMERA_JSON,
     CELL_FORMAT,
     CELL_JSON,
     KINDS,
+    MAX_ANGLE_RAD,
+    MAX_LENGTH_M,
+    MAX_WEIGHT,
     MEASUREMENT_COLUMNS,
     MEASUREMENTS_CSV,
+    QUATERNION_COLUMNS,
     QUATERNION_NORM_TOL,
+    QUATERNION_RENORMALISE_TOL,
     SPLITS,
     TRUTH_JSON,
     AngleUnit,
     Array,
     Kind,
     LengthUnit,
-    is_inside,
     measurement_columns,
     to_si,
     tool_points_from_config,
     units_of,
 )
 from calib.errors import CellError
-from calib.io import parse_number
+from calib.io import check_comma_separated, check_magnitude, field_count_message, parse_number
 from calib.models import Joint
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True, eq=False)
@@ -87,6 +94,7 @@ def read_measurements_csv(path: str | os.PathLike[str], *, joints: Sequence[Join
         raise CellError("is empty; it needs a header line such as id,split,<joint names>,x,y,z,... and one line "
                         "per configuration", file=label)
     header = [h.strip() for h in records[0]]
+    check_comma_separated(header, label)
     joint_names = [j.name for j in joints]
     meas_cols = measurement_columns(kind, n_points)
     expected = ",".join(["id", "split", *joint_names, *meas_cols])
@@ -119,6 +127,11 @@ def read_measurements_csv(path: str | os.PathLike[str], *, joints: Sequence[Join
                             file=label, row=0, column=name)
     col = {name: i for i, name in enumerate(header)}
 
+    # The largest plausible value of each numeric column, in the file's units.
+    length_limit = (MAX_LENGTH_M * 1000.0 if length_unit == "mm" else MAX_LENGTH_M, length_unit)
+    angle_limit = (float(np.rad2deg(MAX_ANGLE_RAD)) if angle_unit == "deg" else MAX_ANGLE_RAD, angle_unit)
+    limits = {j.name: length_limit if j.kind == "prismatic" else angle_limit for j in joints} | {"x": length_limit}
+    renormalised: list[tuple[str, float]] = []
     ids: list[str] = []
     first_row: dict[str, int] = {}
     splits: list[str] = []
@@ -131,8 +144,7 @@ def read_measurements_csv(path: str | os.PathLike[str], *, joints: Sequence[Join
         if not "".join(record).strip():
             continue  # blank lines (a trailing newline, spacing) carry nothing
         if len(record) != len(header):
-            raise CellError(f"has {len(record)} fields but the header has {len(header)}; check for a missing "
-                            "value, a stray comma or a decimal comma", file=label, row=row)
+            raise CellError(field_count_message(record, len(header)), file=label, row=row)
         fields = {name: record[i].strip() for name, i in col.items()}
         rid = fields["id"]
         if not rid:
@@ -150,7 +162,9 @@ def read_measurements_csv(path: str | os.PathLike[str], *, joints: Sequence[Join
             if not fields[name]:
                 raise CellError("joint reading is empty; every row, candidates included, needs all joint "
                                 "readings", file=label, row=row, column=name)
-            qs.append(parse_number(fields[name], label, row, name))
+            value = parse_number(fields[name], label, row, name)
+            check_magnitude(value, *limits[name], label, row, name)
+            qs.append(value)
         values = [fields[c] for c in meas_cols]
         filled = [bool(v) for v in values]
         if split == "candidate" and not any(filled):
@@ -170,19 +184,25 @@ def read_measurements_csv(path: str | os.PathLike[str], *, joints: Sequence[Join
             else:
                 image = ""
                 meas = [parse_number(v, label, row, c) for v, c in zip(values, meas_cols, strict=True)]
+                for v, c in zip(meas, meas_cols, strict=True):
+                    if c not in QUATERNION_COLUMNS:
+                        check_magnitude(v, *limits["x"], label, row, c)
                 if kind == "pose":
                     norm = math.sqrt(sum(v * v for v in meas[3:]))
-                    if abs(norm - 1.0) > QUATERNION_NORM_TOL:
+                    if abs(norm - 1.0) > QUATERNION_RENORMALISE_TOL or norm == 0.0:
                         raise CellError(
-                            f"quaternion (qw, qx, qy, qz) has norm {norm:.9g}, not 1 (tolerance "
-                            f"{QUATERNION_NORM_TOL:g}); normalise it (divide the four values by their norm)",
-                            file=label, row=row, column="qw")
+                            f"quaternion (qw, qx, qy, qz) has norm {norm:.9g}, not 1 (values off by less than "
+                            f"{QUATERNION_RENORMALISE_TOL:g} are normalised); check the four values and their "
+                            "order (w first)", file=label, row=row, column="qw")
+                    if abs(norm - 1.0) > QUATERNION_NORM_TOL:
+                        meas[3:] = [v / norm for v in meas[3:]]
+                        renormalised.append((rid, norm))
         weight = 1.0
         if fields.get("weight"):
             weight = parse_number(fields["weight"], label, row, "weight")
-            if weight < 0:
-                raise CellError(f"weight {weight!r} is negative; use 0 to ignore the row, or a positive weight",
-                                file=label, row=row, column="weight")
+            if not 0 <= weight <= MAX_WEIGHT:
+                raise CellError(f"weight {weight!r} is not between 0 and {MAX_WEIGHT:g}; weights are relative: use 0 "
+                                "to ignore the row, 1 for a normal one", file=label, row=row, column="weight")
         ids.append(rid)
         splits.append(split)
         q_rows.append(qs)
@@ -193,6 +213,11 @@ def read_measurements_csv(path: str | os.PathLike[str], *, joints: Sequence[Join
             extras[name].append(record[col[name]])
     if not ids:
         raise CellError("has a header but no data rows; add one line per robot configuration", file=label, row=1)
+    if renormalised:
+        worst = max(abs(n - 1.0) for _, n in renormalised)
+        log.warning("%s: normalised the quaternions of %d row(s) whose norm was off 1 by up to %.2g (rows %s)",
+                    label, len(renormalised), worst, ", ".join(rid for rid, _ in renormalised[:10])
+                    + (", ..." if len(renormalised) > 10 else ""))
 
     N = len(ids)
     q_raw = np.array(q_rows, dtype=np.float64).reshape(N, len(joints))
@@ -213,12 +238,37 @@ def read_measurements_csv(path: str | os.PathLike[str], *, joints: Sequence[Join
 
 
 def _check_image(image: str, root: Path, label: str, row: int) -> None:
-    if not is_inside(image):
-        raise CellError(f"image path {image!r} must be relative to the cell directory and inside it (such as "
-                        "images/0001.png); copy the image into the cell", file=label, row=row, column="image")
+    try:
+        cell_file(root, image, image)
+    except CellError as exc:
+        raise CellError(f"image {exc}; such as images/0001.png", file=label, row=row, column="image") from None
     if not (root / image).is_file():
         raise CellError(f"image file {image!r} not found in the cell directory; copy it there or fix the path",
                         file=label, row=row, column="image")
+
+
+def check_noise(measurement: dict[str, Any]) -> None:
+    """cell.json measurement.noise, when given: {"position_m": s, "orientation_rad": s}, standard deviations.
+
+    Raises:
+        CellError: naming cell.json and the key, for a missing, non-numeric or implausible value.
+    """
+    noise = measurement.get("noise")
+    if noise is None:
+        return
+    example = '{"position_m": 5e-05, "orientation_rad": 0.0003} (standard deviations in m and rad)'
+    if not isinstance(noise, dict):
+        raise CellError(f"measurement.noise must be an object such as {example}, got {noise!r}", file=CELL_JSON)
+    for key, unit, high, required in (("position_m", "m", 1.0, True), ("orientation_rad", "rad", math.pi, False)):
+        if key not in noise and not required:
+            continue
+        value = noise.get(key)
+        # bool is an int to Python, and a string such as "0.05mm" is what a hand-edited file holds.
+        if isinstance(value, bool) or not isinstance(value, int | float) or not 1e-12 <= value <= high:
+            what = "is missing" if key not in noise else f"is {value!r}"
+            raise CellError(f"measurement.noise.{key} {what}: it must be a number of {unit} between 1e-12 and "
+                            f"{high:.4g} with no unit in the text (0.05 mm is 5e-05); such as {example}",
+                            file=CELL_JSON)
 
 
 def load_cell(path: str | os.PathLike[str]) -> Cell:
@@ -236,7 +286,7 @@ def load_cell(path: str | os.PathLike[str]) -> Cell:
     if not directory.is_dir():
         raise CellError("cell directory not found; give the path of a directory holding cell.json and "
                         "measurements.csv", file=str(directory))
-    config = read_json_object(directory / CELL_JSON, CELL_JSON)
+    config = read_json_object(cell_file(directory, CELL_JSON, CELL_JSON), CELL_JSON)
     if config.get("format") != CELL_FORMAT:
         raise CellError(f'"format" must be "{CELL_FORMAT}", got {config.get("format")!r}; this is not a '
                         "robocal cell, or it was written by an incompatible version", file=CELL_JSON)
@@ -245,21 +295,23 @@ def load_cell(path: str | os.PathLike[str]) -> Cell:
         raise CellError(f'"name" must be a string, got {name!r}', file=CELL_JSON)
     measurement = config.get("measurement")
     kind = measurement.get("kind") if isinstance(measurement, dict) else None
-    if kind not in KINDS:
+    if not isinstance(measurement, dict) or kind not in KINDS:
         raise CellError(f'unknown measurement kind {kind!r}; set "measurement": {{"kind": ...}} to one of '
                         f"{', '.join(KINDS)}", file=CELL_JSON)
     length_unit, angle_unit = units_of(config)
+    check_noise(measurement)
     robot = check_robot(config.get("robot"))
     robot_label = robot_file(robot)
-    robot_text = read_text(directory / robot_label, robot_label)
+    robot_text = read_text(cell_file(directory, robot_label, robot_label), robot_label)
     model, other_joints = model_from_text(robot, robot_text, robot_label)
 
     n_points = tool_points_from_config(config).shape[0] if kind == "points" else 0
-    m = read_measurements_csv(directory / MEASUREMENTS_CSV, joints=model.joints, kind=cast(Kind, kind),
+    csv_path = cell_file(directory, MEASUREMENTS_CSV, MEASUREMENTS_CSV)
+    m = read_measurements_csv(csv_path, joints=model.joints, kind=cast(Kind, kind),
                               length_unit=cast(LengthUnit, length_unit), angle_unit=cast(AngleUnit, angle_unit),
                               other_columns=other_joints, root=directory, label=MEASUREMENTS_CSV, n_points=n_points)
-    truth = read_json_object(directory / TRUTH_JSON, TRUTH_JSON) if (directory / TRUTH_JSON).exists() else None
-    camera = read_json_object(directory / CAMERA_JSON, CAMERA_JSON) if (directory / CAMERA_JSON).exists() else None
+    truth, camera = (read_json_object(cell_file(directory, name, name), name) if (directory / name).exists() else None
+                     for name in (TRUTH_JSON, CAMERA_JSON))
     cell = Cell(path=directory, name=name, robot=copy.deepcopy(robot), kind=cast(Kind, kind),
                 joint_names=model.joint_names, joint_limits=model.joint_limits, ids=m.ids, splits=m.splits, q=m.q,
                 positions=m.positions, quaternions=m.quaternions, weights=m.weights, config=config, truth=truth,

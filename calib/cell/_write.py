@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from calib.cell._cell import Cell
-from calib.cell._files import read_bytes, read_text
+from calib.cell._files import cell_file, read_bytes, read_text
 from calib.cell._format import (
     CAMERA_JSON,
     CELL_FORMAT,
@@ -98,7 +98,7 @@ def save_cell(cell: Cell, path: str | os.PathLike[str]) -> Cell:
     if robot_text is None:
         if cell.path is None:
             raise CellError("the cell has no robot file to save; build it with new_cell or load_cell", file=robot_rel)
-        robot_text = read_text(cell.path / robot_rel, robot_rel)
+        robot_text = read_text(cell_file(cell.path, robot_rel, robot_rel), robot_rel)
     if not is_inside(robot_rel):
         robot_rel = Path(robot_rel).name
         robot[key] = robot_rel
@@ -119,8 +119,8 @@ def save_cell(cell: Cell, path: str | os.PathLike[str]) -> Cell:
     write_text_atomic(robot_path, robot_text)
     if cell.images is not None and cell.path is not None and cell.path.resolve() != directory.resolve():
         for image in sorted({s for s in cell.images if s}):
-            source = cell.path / image
-            if is_inside(image) and source.is_file():
+            source = cell_file(cell.path, image, image)
+            if source.is_file():
                 (directory / image).parent.mkdir(parents=True, exist_ok=True)
                 write_bytes_atomic(directory / image, read_bytes(source, image))
     if cell.camera is not None:

@@ -1,10 +1,13 @@
-"""What several sub-commands share: the noise options and the progress bar."""
+"""What several sub-commands share: the noise options, the check of output paths and the progress bar."""
 
 from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 from typing import TYPE_CHECKING
+
+from calib.errors import CalibrationError
 
 if TYPE_CHECKING:
     from tqdm import tqdm
@@ -29,6 +32,16 @@ def noise_from_args(cell: Cell, args: argparse.Namespace) -> MeasurementNoise:
     return MeasurementNoise(
         (args.noise_mm if args.noise_mm is not None else noise.position_m * 1e3) * 1e-3,
         (args.noise_mrad if args.noise_mrad is not None else noise.orientation_rad * 1e3) * 1e-3, given=True)
+
+
+def check_output(path: Path | None, option: str) -> None:
+    """Refuse an output path that cannot be written at once, before a long computation, not after it."""
+    if path is None:
+        return
+    if path.is_dir():
+        raise CalibrationError(f"{option} {path} is a directory; give the name of the file to write in it")
+    if not path.parent.is_dir():
+        raise CalibrationError(f"{option} {path}: the directory {path.parent} does not exist; create it first")
 
 
 def progress_bar(desc: str, *, total: int | None = None, unit: str = "it") -> tqdm:

@@ -1,19 +1,41 @@
-"""robocal check: validate a cell and summarise it."""
+"""robocal check: validate a cell and summarise it, refusing whatever `robocal identify` would refuse."""
 
 from __future__ import annotations
 
 import argparse
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from calib.cli import command
 
+if TYPE_CHECKING:
+    from calib.cell import Cell
+
 
 def _check_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("cell", type=Path, help="cell directory")
+    p.add_argument("cell", type=Path, help="cell directory (or its cell.json)")
 
 
-@command("check", "validate a cell and summarise it")(_check_args)
+def identify_would_refuse(cell: Cell) -> None:
+    """Run the checks `robocal identify` makes before it solves, so that `check` refuses the same cells.
+
+    The cell loader has already refused bad files and values; these are the checks of the data as a
+    calibration: measured calibration rows exist, not all in one configuration, within the joint limits.
+
+    Raises:
+        CalibrationError: the reason identify would give.
+    """
+    from calib.identify import nominal_model, observations_from_cell
+    from calib.identify._solve import check_rows
+
+    model, _ = nominal_model(cell, "auto")
+    check_rows(model, observations_from_cell(cell, "calibration"))
+    # The plausibility check (lengths in mm declared as m, degrees read as radians) is called here:
+    # calib.identify.preflight(cell, model).
+
+
+@command("check", "validate a cell and summarise it (refuses what identify would refuse)")(_check_args)
 def check_cmd(args: argparse.Namespace) -> int:
     from calib.cell import joints_outside_limits, load_cell
 
@@ -24,4 +46,8 @@ def check_cmd(args: argparse.Namespace) -> int:
     outside = joints_outside_limits(cell)
     for row_id, joint, value in outside:
         print(f"warning: row {row_id}: joint {joint} = {value:.6g} is outside its limits", file=sys.stderr)
+    if cell.kind == "image":
+        print("note: an image cell: its poses are measured from the images before identification", file=sys.stderr)
+    else:
+        identify_would_refuse(cell)
     return 0

@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from calib.cli import command
-from calib.cli._common import add_noise_args, noise_from_args, progress_bar
+from calib.cli._common import add_noise_args, check_output, noise_from_args, progress_bar
 
 if TYPE_CHECKING:
     from tqdm import tqdm
@@ -18,7 +18,7 @@ def _identify_args(p: argparse.ArgumentParser) -> None:
     from calib.identify import LOSSES, SCALINGS, SUBSETS
     from calib.models import CONVENTIONS
 
-    p.add_argument("cell", type=Path, help="cell directory")
+    p.add_argument("cell", type=Path, help="cell directory (or its cell.json)")
     p.add_argument("--model", default="auto", choices=["auto", *CONVENTIONS],
                    help="kinematic convention to identify in (auto: CPC, or URDF where CPC is singular)")
     p.add_argument("--params", default="complete",
@@ -45,7 +45,11 @@ def identify_cmd(args: argparse.Namespace) -> int:
     from calib.io import save_json_atomic, write_text_atomic
     from calib.models import urdf_from_model
 
+    check_output(args.out, "--out")
+    check_output(args.export_urdf, "--export-urdf")
     cell = load_cell(args.cell)
+    cell_dir = cell.path  # the directory, also when args.cell names its cell.json
+    assert cell_dir is not None
     noise = noise_from_args(cell, args)
     bars: dict[str, tqdm] = {}
 
@@ -66,10 +70,10 @@ def identify_cmd(args: argparse.Namespace) -> int:
     finally:
         for bar in bars.values():
             bar.close()
-    result = run_to_json(run, cell_path=str(args.cell))
+    result = run_to_json(run, cell_path=str(cell_dir))
     save_json_atomic(args.out, result)
     if not args.no_record:
-        record_in_cell(args.cell, result)
+        record_in_cell(cell_dir, result)
     if args.export_urdf:
         after = run.after
         write_text_atomic(args.export_urdf, urdf_from_model(after.world_urdf_model(),

@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from calib.cli import command
+from calib.cli._common import check_output
 from calib.errors import CalibrationError
 
 
@@ -26,6 +27,8 @@ def report_cmd(args: argparse.Namespace) -> int:
     from calib.io import write_text_atomic
     from calib.report import build_pdf, build_report
 
+    check_output(args.out, "--out")
+    check_output(args.pdf, "--pdf")
     scene = None
     if args.scene_html is not None:
         try:

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from calib.cli import command
-from calib.cli._common import add_noise_args, noise_from_args, progress_bar
+from calib.cli._common import add_noise_args, check_output, noise_from_args, progress_bar
 
 
 def _select_args(p: argparse.ArgumentParser) -> None:
@@ -54,6 +54,8 @@ def select_cmd(args: argparse.Namespace) -> int:
     from calib.io import save_json_atomic, write_text_atomic
     from calib.select import AnnealSettings, plan_csv_text, select_for_cell, selection_to_json, write_selection_to_cell
 
+    check_output(args.out, "--out")
+    check_output(args.plan_csv, "--plan-csv")
     cell = load_cell(args.cell)
     noise = noise_from_args(cell, args)
     settings = AnnealSettings(G=args.G, chi0=args.chi0, k_s=args.ks, max_chains=args.chains, restarts=args.restarts)
@@ -74,7 +76,7 @@ def select_cmd(args: argparse.Namespace) -> int:
                               n_subsets=args.subsets, filters=args.filters, progress=progress)
     finally:
         bar.close()
-    data = selection_to_json(sel, cell_path=str(args.cell))
+    data = selection_to_json(sel, cell_path=str(cell.path))
     save_json_atomic(args.out, data)
     r = sel.result
     for step in sel.pool.steps:

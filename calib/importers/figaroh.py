@@ -48,9 +48,28 @@ import numpy as np
 import numpy.typing as npt
 
 from calib import se3
-from calib.cell import CELL_JSON, RESULT_FILE, SELECTION_FILE, Cell, Kind, joints_outside_limits, new_cell, save_cell
+from calib.cell import (
+    CELL_JSON,
+    MAX_ANGLE_RAD,
+    MAX_LENGTH_M,
+    RESULT_FILE,
+    SELECTION_FILE,
+    Cell,
+    Kind,
+    joints_outside_limits,
+    new_cell,
+    save_cell,
+)
 from calib.errors import CellError, ModelError
-from calib.io import NUMBER, load_urdf_checked, parse_number, write_bytes_atomic
+from calib.io import (
+    NUMBER,
+    check_comma_separated,
+    check_magnitude,
+    field_count_message,
+    load_urdf_checked,
+    parse_number,
+    write_bytes_atomic,
+)
 from calib.models import urdf_model_from_urdf
 
 Array = npt.NDArray[np.float64]
@@ -138,7 +157,8 @@ def _marker_columns(marker: int, kind: str) -> list[str]:
 
 
 def read_figaroh_csv(path: str | os.PathLike[str], *, joint_names: Sequence[str], other_joints: Sequence[str] = (),
-                     marker: int | None = None, label: str | None = None) -> FigarohTable:
+                     marker: int | None = None, label: str | None = None,
+                     joint_kinds: Sequence[str] = ()) -> FigarohTable:
     """Read and check a FIGAROH calibration CSV (see the module docstring for the columns).
 
     Args:
@@ -147,6 +167,8 @@ def read_figaroh_csv(path: str | os.PathLike[str], *, joint_names: Sequence[str]
         other_joints: the URDF's actuated joints outside the chain; their columns are kept verbatim.
         marker: the marker to import; None takes the only one and refuses a file with several.
         label: the file name used in error messages; default the path as given.
+        joint_kinds: (n,) "revolute" or "prismatic" per chain joint (default all revolute), for the
+            plausibility limits of the readings.
 
     Raises:
         CellError: naming the file, the 1-based data row (header row 0) and the column, and what to do.
@@ -162,6 +184,7 @@ def read_figaroh_csv(path: str | os.PathLike[str], *, joint_names: Sequence[str]
         raise CellError(f"is empty; a FIGAROH calibration file has a header line ({example}) and one line per "
                         "configuration", file=label)
     header = [h.strip() for h in records[0]]
+    check_comma_separated(header, label)
     if len(header) == 1:
         raise CellError(f"the header has a single column ({header[0][:60]!r}); FIGAROH files are comma-separated: "
                         f"{example}", file=label, row=0)
@@ -243,15 +266,20 @@ def read_figaroh_csv(path: str | os.PathLike[str], *, joint_names: Sequence[str]
     marker_cols = _marker_columns(marker, kind)
     extra_names = [j for j in others if j in seen]
 
+    # SI throughout: metres for the marker and prismatic joints, radians for its angles and revolute joints.
+    limits = {c: (MAX_LENGTH_M, "m") for c in marker_cols[:3]}
+    kinds = list(joint_kinds) or ["revolute"] * len(chain)
+    limits |= {c: (MAX_LENGTH_M, "m") for c, k in zip(joint_columns, kinds, strict=True) if k == "prismatic"}
     values: list[list[float]] = []
     extras: dict[str, list[str]] = {j: [] for j in extra_names}
     for row, record in enumerate(records[1:], start=1):
         if not "".join(record).strip():
             continue  # blank lines (a trailing newline) carry nothing
         if len(record) != len(header):
-            raise CellError(f"has {len(record)} fields but the header has {len(header)}; check for a missing value, "
-                            "a stray comma or a decimal comma", file=label, row=row)
+            raise CellError(field_count_message(record, len(header)), file=label, row=row)
         values.append([_parse_number(record[col[c]].strip(), label, row, c) for c in (*marker_cols, *joint_columns)])
+        for c, v in zip((*marker_cols, *joint_columns), values[-1], strict=True):
+            check_magnitude(v, *limits.get(c, (MAX_ANGLE_RAD, "rad")), label, row, c)
         for j in extra_names:
             extras[j].append(record[col[j]].strip())
     if not values:
@@ -500,7 +528,7 @@ def import_figaroh(csv_path: str | os.PathLike[str], urdf_path: str | os.PathLik
         raise CellError(f"{exc}; check --base-link and --tool-link", file=urdf_label) from exc
     others = [j for j in urdf.actuated_joint_names if j not in model.joint_names]
     table = read_figaroh_csv(csv_file, joint_names=model.joint_names, other_joints=others, marker=marker,
-                             label=str(csv_path))
+                             label=str(csv_path), joint_kinds=[j.kind for j in model.joints])
     N = len(table)
     splits = np.full(N, "calibration", dtype=object)
     splits[verification_rows(N, verify_fraction, generator)] = "verification"

@@ -14,8 +14,8 @@ import numpy as np
 
 from calib.errors import CalibrationError
 from calib.report import _plots
-from calib.report._format import deg, mm, number_or_none, sig
-from calib.report._inputs import ReportInputs
+from calib.report._format import deg, get_key, mm, number_or_none, sig
+from calib.report._inputs import ReportInputs, result_mismatches
 
 #: |r| above which two identified parameters are listed as strongly correlated (as calib.identify warns).
 CORRELATION_LIMIT = 0.9
@@ -31,12 +31,6 @@ AXIS_LABELS = {"x": ("x", "m"), "y": ("y", "m"), "z": ("z", "m"),
                "gamma": ("\u03b3 (about x)", "rad")}
 
 
-def _get(d: Any, *keys: str, default: Any = None) -> Any:
-    for k in keys:
-        if not isinstance(d, dict) or k not in d:
-            return default
-        d = d[k]
-    return d
 
 
 # --------------------------------------------------------------------------------------------------
@@ -44,7 +38,7 @@ def _get(d: Any, *keys: str, default: Any = None) -> Any:
 
 
 def _robot_title(inputs: ReportInputs) -> str:
-    key = _get(inputs.cell.truth, "robot")
+    key = get_key(inputs.cell.truth, "robot")
     if isinstance(key, str):
         from calib.models.robots import ROBOTS
 
@@ -91,12 +85,12 @@ def cell_section(inputs: ReportInputs) -> dict[str, Any]:
         "bound": model.complete_count(), "joints": joints, "kind": cell.kind,
         "csv_units": f"{length_unit}, {angle_unit}", "noise_position_m": number_or_none(noise.get("position_m")),
         "noise_orientation_rad": number_or_none(noise.get("orientation_rad")), "noise_given": bool(noise.get("given")),
-        "noise_note": _get(cell.config, "measurement", "noise", "note"),
+        "noise_note": get_key(cell.config, "measurement", "noise", "note"),
         "simulated": cell.truth is not None, "camera": camera,
-        "initial": {"method": _get(result, "initial_base_tool", "method"),
-                    "position_rms_m": number_or_none(_get(result, "initial_base_tool", "position_rms_m"))},
+        "initial": {"method": get_key(result, "initial_base_tool", "method"),
+                    "position_rms_m": number_or_none(get_key(result, "initial_base_tool", "position_rms_m"))},
         "n_points": _points_per_pose(inputs),
-        "operator": cell.config.get("operator"), "world_frame": _get(cell.config, "measurement", "world_frame"),
+        "operator": cell.config.get("operator"), "world_frame": get_key(cell.config, "measurement", "world_frame"),
     }
 
 
@@ -188,8 +182,8 @@ def data_section(inputs: ReportInputs) -> dict[str, Any]:
         "non_unit_weights": non_unit, "zero_weights": zero, "calibration_n": cal.get("n"),
         "verification_n": ver.get("n", 0),
         "calibration_rms": {"after": (cal.get("position_rms_m"), cal.get("orientation_rms_rad")),
-                            "before": (_get(cal, "before", "position_rms_m"),
-                                       _get(cal, "before", "orientation_rms_rad"))},
+                            "before": (get_key(cal, "before", "position_rms_m"),
+                                       get_key(cal, "before", "orientation_rms_rad"))},
     }
 
 
@@ -207,12 +201,12 @@ def verification_section(result: dict[str, Any]) -> dict[str, Any]:
     before, after = v.get("before") or {}, v.get("after") or {}
     axes = []
     for key, (label, unit) in AXIS_LABELS.items():
-        b, a = _get(before, "per_axis", key), _get(after, "per_axis", key)
+        b, a = get_key(before, "per_axis", key), get_key(after, "per_axis", key)
         if a is None and b is None:
             continue
         axes.append({"label": label, "unit": unit,
-                     "before": [_get(b, k) for k in ("mean_abs", "max_abs", "rms", "std")],
-                     "after": [_get(a, k) for k in ("mean_abs", "max_abs", "rms", "std")]})
+                     "before": [get_key(b, k) for k in ("mean_abs", "max_abs", "rms", "std")],
+                     "after": [get_key(a, k) for k in ("mean_abs", "max_abs", "rms", "std")]})
     per_pose = v.get("per_pose") or {}
     pb, pa = list(per_pose.get("before") or []), list(per_pose.get("after") or [])
     by_id = {str(r.get("id")): r for r in pb}
@@ -235,9 +229,9 @@ def cross_validation_section(result: dict[str, Any]) -> dict[str, Any] | None:
     if not isinstance(cv, dict) or not cv.get("results"):
         return None
     rows = [{"subset": r.get("subset"), "n_parameters": r.get("n_parameters"), "folds": r.get("folds"),
-             "held_out": {k: _get(r, "held_out", k)
+             "held_out": {k: get_key(r, "held_out", k)
                           for k in ("position_rms_m", "position_max_m", "orientation_rms_rad")},
-             "in_sample": {"position_rms_m": _get(r, "in_sample", "position_rms_m")},
+             "in_sample": {"position_rms_m": get_key(r, "in_sample", "position_rms_m")},
              "failed_folds": list(r.get("failed_folds") or [])} for r in cv["results"] if isinstance(r, dict)]
     return {"results": rows, "recommended": cv.get("recommended"), "reason": cv.get("reason"),
             "overfitting": list(cv.get("overfitting") or []), "used": result.get("subset")}
@@ -321,22 +315,9 @@ def _points_per_pose(inputs: ReportInputs) -> int:
 
 
 def consistency_warnings(inputs: ReportInputs) -> list[str]:
-    """Does the result belong to this cell as it is now?"""
-    out = []
-    cell, result = inputs.cell, inputs.result
-    name = _get(result, "cell", "name")
-    if isinstance(name, str) and name != cell.name:
-        out.append(f"the identification result was computed for a cell named {name!r}, not {cell.name!r}")
-    ver_ids = {cell.ids[i] for i in cell.indices("verification")}
-    reported = {str(r.get("id")) for r in _get(result, "verification", "per_pose", "after", default=[]) or []}
-    if reported and reported != ver_ids:
-        out.append(f"the result's verification rows ({len(reported)}) are not the cell's current verification rows "
-                   f"({len(ver_ids)}): measurements.csv changed after identification; re-run robocal identify")
-    n_cal = _get(result, "calibration", "n")
-    if isinstance(n_cal, int) and n_cal != len(cell.indices("calibration")):
-        out.append(f"the result used {n_cal} calibration rows, the cell now has {len(cell.indices('calibration'))}:"
-                   " measurements.csv changed after identification; re-run robocal identify")
-    return out
+    """Does the cell's recorded result belong to the cell as it is now?"""
+    return [f"{m}: measurements.csv or cell.json changed after identification; re-run robocal identify"
+            for m in result_mismatches(inputs.cell, inputs.result)]
 
 
 def summary_section(inputs: ReportInputs, ident: dict[str, Any], ident_ok: dict[str, Any],
@@ -379,11 +360,11 @@ def summary_section(inputs: ReportInputs, ident: dict[str, Any], ident_ok: dict[
         figures_title = f"verification ({n} poses)"
     else:
         level = "unverified"
-        figures_title = f"calibration rows, in-sample ({_get(result, 'calibration', 'n')} poses)"
+        figures_title = f"calibration rows, in-sample ({get_key(result, 'calibration', 'n')} poses)"
         cal = result.get("calibration") or {}
         for label, key, fmt, unit in (("position RMS", "position_rms_m", mm, "mm"),
                                       ("orientation RMS", "orientation_rms_rad", deg, "deg")):
-            bv, av = number_or_none(_get(cal, "before", key)), number_or_none(cal.get(key))
+            bv, av = number_or_none(get_key(cal, "before", key)), number_or_none(cal.get(key))
             if bv is None and av is None:
                 continue
             change = (av - bv) / bv if bv and av is not None else None
@@ -393,8 +374,9 @@ def summary_section(inputs: ReportInputs, ident: dict[str, Any], ident_ok: dict[
                     "model; add verification rows (split = verification) and re-run robocal identify.")
         used = next((r for r in (cv or {}).get("results", []) if r.get("subset") == result.get("subset")), None)
         if used is not None:
+            held_out_m = get_key(used, "held_out", "position_rms_m")
             notes.append(f"Cross-validation estimates the held-out position RMS of the {used['subset']} subset at "
-                         f"{mm(_get(used, 'held_out', 'position_rms_m'))} mm ({used.get('folds')} folds; section 8).")
+                         f"{mm(held_out_m)} mm ({used.get('folds')} folds; section 8).")
     if inputs.cell.truth is not None:
         notes.append("This is a simulated cell: truth.json holds the true parameters. This report does not use "
                      "them; every figure comes from the measured rows, as for a real cell.")
@@ -407,11 +389,11 @@ def summary_section(inputs: ReportInputs, ident: dict[str, Any], ident_ok: dict[
 def _verdict(result: dict[str, Any], b: dict[str, Any], a: dict[str, Any], floor_p: float | None,
              floor_r: float | None, notes: list[str]) -> tuple[str, str]:
     before_p, after_p = number_or_none(b.get("position_rms_m")), number_or_none(a.get("position_rms_m"))
-    n = _get(result, "verification", "n")
+    n = get_key(result, "verification", "n")
     if after_p is None:
         return "unverified", "No verification figures in the result."
     if not result.get("converged", True):
-        return "poor", (f"Not usable: the identification did not converge ({_get(result, 'convergence', 'reason')})."
+        return "poor", (f"Not usable: the identification did not converge ({get_key(result, 'convergence', 'reason')})."
                         " Check the data and the parameter subset, then re-run.")
     change = f"from {mm(before_p)} mm to {mm(after_p)} mm" if before_p is not None else f"{mm(after_p)} mm"
     if before_p is not None and after_p >= before_p:

@@ -82,3 +82,13 @@ def in_unit(value: Any, unit: str, decimals: int | None = None, sci: bool = Fals
 
 FILTERS = {"mm": mm, "deg": deg, "sig": sig, "fixed": fixed, "percent": percent, "in_unit": in_unit,
            "display_unit": display_unit}
+
+
+def get_key(d: Any, *keys: str, default: Any = None) -> Any:
+    """d[k1][k2]..., or `default` where a key is missing or a level is not an object (results are JSON from
+    files, of any version)."""
+    for k in keys:
+        if not isinstance(d, dict) or k not in d:
+            return default
+        d = d[k]
+    return d

@@ -14,6 +14,7 @@ from typing import Any
 
 from calib.cell import CELL_JSON, RESULT_FILE, SELECTION_FILE, Cell, load_cell
 from calib.errors import CalibrationError, CellError
+from calib.report._format import get_key
 
 
 @dataclass(frozen=True, eq=False)
@@ -85,6 +86,37 @@ def _check_result(result: dict[str, Any], label: str) -> None:
             raise CellError(f'"{key}" must be an object', file=label)
 
 
+def result_mismatches(cell: Cell, result: dict[str, Any]) -> list[str]:
+    """How an identification result differs from `cell` as it is now: its name, its robot (the parameter
+    names and nominal values) and its rows (calibration count, verification ids); empty when it fits."""
+    from calib.identify import nominal_model
+
+    out = []
+    name = get_key(result, "cell", "name")
+    if isinstance(name, str) and name != cell.name:
+        out.append(f"the result was computed for a cell named {name!r}, not {cell.name!r}")
+    params = [p for p in result["parameters"] if isinstance(p.get("name"), str) and isinstance(p.get("nominal"),
+                                                                                                int | float)]
+    try:
+        model, _ = nominal_model(cell, str(result["model"]))
+        nominal = dict(zip(model.param_names, model.nominal, strict=True))
+    except CalibrationError:
+        nominal = {}
+    if [p["name"] for p in params] != list(nominal) or any(
+            abs(p["nominal"] - nominal[p["name"]]) > 1e-9 for p in params):
+        out.append(f"its robot is not this cell's (the nominal {result['model']} parameters differ)")
+    ver_ids = {cell.ids[i] for i in cell.indices("verification")}
+    per_pose = get_key(result, "verification", "per_pose", "after")
+    reported = {str(r.get("id")) for r in per_pose if isinstance(r, dict)} if isinstance(per_pose, list) else set()
+    if reported and reported != ver_ids:
+        out.append(f"its verification rows ({len(reported)}) are not the cell's current verification rows "
+                   f"({len(ver_ids)})")
+    n_cal = get_key(result, "calibration", "n")
+    if isinstance(n_cal, int) and n_cal != len(cell.indices("calibration")):
+        out.append(f"it used {n_cal} calibration rows, the cell now has {len(cell.indices('calibration'))}")
+    return out
+
+
 def load_inputs(cell_dir: str | Path, *, result: str | Path | None = None) -> ReportInputs:
     """Load a cell, its identification result and its selection for a report.
 
@@ -115,6 +147,14 @@ def load_inputs(cell_dir: str | Path, *, result: str | Path | None = None) -> Re
                                    f"{directory} --out result.json first")
     data = read_json_object(result_path, label)
     _check_result(data, label)
+    if result is not None:
+        # A result file named on the command line may be another cell's: refuse rather than mix the two.
+        mismatches = result_mismatches(cell, data)
+        if mismatches:
+            theirs = f"{get_key(data, 'cell', 'name')!r} ({get_key(data, 'cell', 'path') or 'path not recorded'})"
+            raise CalibrationError(f"{label} is not the identification of this cell {cell.name!r} ({directory}) but "
+                                   f"of cell {theirs}: {'; '.join(mismatches)}; report that cell with it, or run "
+                                   f"robocal identify {directory} --out result.json")
     selection_key = cell.config.get("latest_selection", SELECTION_FILE)
     selection_path = _inside(directory, selection_key, "latest_selection")
     selection = read_json_object(selection_path, selection_path.name) if selection_path.is_file() else None
