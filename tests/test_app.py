@@ -288,6 +288,63 @@ def test_upload_refuses_non_zip_oversize_and_bad_cells(cell_dir: Path, tmp_path:
         cellio.unpack_cell_zip(_zip(_cell_files(cell_dir)), ws, "x")
 
 
+def _damaged_deflate(good: bytes) -> bytes:
+    """`good` with the compressed bytes of its first member overwritten (the zip directory intact)."""
+    body = bytearray(good)
+    with zipfile.ZipFile(io.BytesIO(good)) as z:
+        info = z.infolist()[0]
+    start = info.header_offset + 30 + len(info.filename.encode()) + len(info.extra)
+    body[start:start + 8] = b"\xff" * 8
+    return bytes(body)
+
+
+def _flagged(good: bytes, flag: int) -> bytes:
+    """`good` with a general-purpose flag bit set on every member (bit 0: encrypted, bit 6: strong encryption)."""
+    body = bytearray(good)
+    for signature, offset in ((b"PK\x03\x04", 6), (b"PK\x01\x02", 8)):
+        k = body.find(signature)
+        while k >= 0:
+            body[k + offset] |= flag
+            k = body.find(signature, k + 4)
+    return bytes(body)
+
+
+@pytest.mark.parametrize(("damage", "match"), [
+    ("deflate", "the zip is damaged or uses what cannot be read here"),
+    ("encrypted", "the zip is damaged or uses what cannot be read here"),
+    ("strong encryption", "the zip is damaged or uses what cannot be read here"),
+    ("truncated", "not a zip file"),
+    ("control character", "with control characters"),
+])
+def test_upload_refuses_damaged_and_unsupported_zips(cell_dir: Path, tmp_path: Path, damage: str, match: str) -> None:
+    """zlib errors, encryption and unsupported features used to escape as tracebacks (zlib.error,
+    NotImplementedError, RuntimeError)."""
+    ws = tmp_path / "ws"
+    ws.mkdir()
+    files = _cell_files(cell_dir)
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED) as z:
+        for name, data in files.items():
+            z.writestr(name, data)
+    good = buf.getvalue()
+    upload = {"deflate": lambda: _damaged_deflate(good), "encrypted": lambda: _flagged(good, 0x01),
+              "strong encryption": lambda: _flagged(good, 0x40), "truncated": lambda: good[: len(good) // 2],
+              "control character": lambda: _zip({**files, "notes\x07.txt": "x"})}[damage]()
+    with pytest.raises(cellio.UploadError, match=match):
+        cellio.unpack_cell_zip(upload, ws, "x")
+    assert list(ws.iterdir()) == [], "a refused upload left files in the workspace"
+
+
+def test_api_upload_of_a_damaged_zip_is_a_400(client: TestClient, cell_dir: Path) -> None:
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED) as z:
+        for name, data in _cell_files(cell_dir).items():
+            z.writestr(name, data)
+    r = client.post("/api/upload?name=damaged", content=_damaged_deflate(buf.getvalue()),
+                    headers={"Content-Type": "application/zip"})
+    assert r.status_code == 400 and "the zip is damaged" in r.json()["detail"]
+
+
 def test_shipped_cells_are_opened_as_a_reused_working_copy(tmp_path: Path) -> None:
     ws = tmp_path / "ws"
     ws.mkdir()

@@ -49,10 +49,10 @@ from calib.cell._format import AngleUnit as AngleUnit
 from calib.cell._format import Kind as Kind
 from calib.cell._format import LengthUnit as LengthUnit
 from calib.cell._format import Split as Split
+from calib.cell._format import check_noise as check_noise
 from calib.cell._format import measurement_columns as measurement_columns
 from calib.cell._format import tool_points_from_config as tool_points_from_config
 from calib.cell._read import Measurements as Measurements
-from calib.cell._read import check_noise as check_noise
 from calib.cell._read import load_cell as load_cell
 from calib.cell._read import read_measurements_csv as read_measurements_csv
 from calib.cell._write import measurements_csv_text as measurements_csv_text

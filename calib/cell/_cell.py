@@ -22,6 +22,8 @@ from calib.cell._format import (
     CELL_FORMAT,
     KINDS,
     LENGTH_UNITS,
+    MAX_ANGLE_RAD,
+    MAX_LENGTH_M,
     QUATERNION_NORM_TOL,
     SPLITS,
     AngleUnit,
@@ -29,6 +31,7 @@ from calib.cell._format import (
     Kind,
     LengthUnit,
     Split,
+    check_noise,
     from_si,
     units_of,
 )
@@ -157,13 +160,19 @@ class Cell:
         if self.joint_kinds and (len(self.joint_kinds) != len(self.joint_names)
                                  or set(self.joint_kinds) - {"revolute", "prismatic"}):
             raise CellError(f"cell joint_kinds: expected one of revolute/prismatic per joint, got {self.joint_kinds}")
-        if not np.all(np.isfinite(self.q)):
-            raise CellError("cell q: joint readings must be finite in every row, candidates included")
+        check_noise(self.config.get("measurement"))
+        # MAX_LENGTH_M and MAX_ANGLE_RAD are both 1e3: one bound for revolute and prismatic readings.
+        if not np.all(np.isfinite(self.q)) or np.any(np.abs(self.q) > MAX_ANGLE_RAD):
+            raise CellError(f"cell q: joint readings must be finite and within +-{MAX_ANGLE_RAD:g} (rad or m) in every "
+                            "row, candidates included")
         if not np.all(np.isfinite(self.weights)) or np.any(self.weights < 0):
             raise CellError("cell weights must be finite and non-negative")
         measured = self.splits_array != "candidate"
         if self.kind != "image" and not np.all(np.isfinite(self.positions[measured])):
             raise CellError("cell positions: every calibration and verification row needs a finite position")
+        if np.any(np.abs(self.positions) > MAX_LENGTH_M) or (
+                self.points is not None and np.any(np.abs(self.points) > MAX_LENGTH_M)):
+            raise CellError(f"cell positions: a coordinate is beyond any cell ({MAX_LENGTH_M:g} m); check its units")
         if self.quaternions is not None:
             Q = self.quaternions[measured]
             if not np.all(np.isfinite(Q)):

@@ -6,6 +6,7 @@ at the CSV boundary by :func:`to_si` and :func:`from_si`.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any, Literal, get_args
 
@@ -84,6 +85,30 @@ MAX_LENGTH_M = 1e3
 MAX_ANGLE_RAD = 1e3
 #: Row weights are relative; a weight beyond this is a mistake (it would drown every other row).
 MAX_WEIGHT = 1e6
+
+
+def check_noise(measurement: Any) -> None:
+    """cell.json measurement.noise, when given: {"position_m": s, "orientation_rad": s}, standard deviations.
+
+    Raises:
+        CellError: naming cell.json and the key, for a missing, non-numeric or implausible value.
+    """
+    noise = measurement.get("noise") if isinstance(measurement, dict) else None
+    if noise is None:
+        return
+    example = '{"position_m": 5e-05, "orientation_rad": 0.0003} (standard deviations in m and rad)'
+    if not isinstance(noise, dict):
+        raise CellError(f"measurement.noise must be an object such as {example}, got {noise!r}", file=CELL_JSON)
+    for key, unit, high, required in (("position_m", "m", 1.0, True), ("orientation_rad", "rad", math.pi, False)):
+        if key not in noise and not required:
+            continue
+        value = noise.get(key)
+        # bool is an int to Python, and a string such as "0.05mm" is what a hand-edited file holds.
+        if isinstance(value, bool) or not isinstance(value, int | float) or not 1e-12 <= value <= high:
+            what = "is missing" if key not in noise else f"is {value!r}"
+            raise CellError(f"measurement.noise.{key} {what}: it must be a number of {unit} between 1e-12 and "
+                            f"{high:.4g} with no unit in the text (0.05 mm is 5e-05); such as {example}",
+                            file=CELL_JSON)
 
 
 def units_of(config: dict[str, Any]) -> tuple[str, str]:

@@ -13,7 +13,7 @@ import os
 from collections.abc import Collection, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, cast
+from typing import cast
 
 import numpy as np
 
@@ -38,6 +38,7 @@ from calib.cell._format import (
     Array,
     Kind,
     LengthUnit,
+    check_noise,
     measurement_columns,
     to_si,
     tool_points_from_config,
@@ -245,30 +246,6 @@ def _check_image(image: str, root: Path, label: str, row: int) -> None:
     if not (root / image).is_file():
         raise CellError(f"image file {image!r} not found in the cell directory; copy it there or fix the path",
                         file=label, row=row, column="image")
-
-
-def check_noise(measurement: dict[str, Any]) -> None:
-    """cell.json measurement.noise, when given: {"position_m": s, "orientation_rad": s}, standard deviations.
-
-    Raises:
-        CellError: naming cell.json and the key, for a missing, non-numeric or implausible value.
-    """
-    noise = measurement.get("noise")
-    if noise is None:
-        return
-    example = '{"position_m": 5e-05, "orientation_rad": 0.0003} (standard deviations in m and rad)'
-    if not isinstance(noise, dict):
-        raise CellError(f"measurement.noise must be an object such as {example}, got {noise!r}", file=CELL_JSON)
-    for key, unit, high, required in (("position_m", "m", 1.0, True), ("orientation_rad", "rad", math.pi, False)):
-        if key not in noise and not required:
-            continue
-        value = noise.get(key)
-        # bool is an int to Python, and a string such as "0.05mm" is what a hand-edited file holds.
-        if isinstance(value, bool) or not isinstance(value, int | float) or not 1e-12 <= value <= high:
-            what = "is missing" if key not in noise else f"is {value!r}"
-            raise CellError(f"measurement.noise.{key} {what}: it must be a number of {unit} between 1e-12 and "
-                            f"{high:.4g} with no unit in the text (0.05 mm is 5e-05); such as {example}",
-                            file=CELL_JSON)
 
 
 def load_cell(path: str | os.PathLike[str]) -> Cell:

@@ -40,6 +40,8 @@ def check_cmd(args: argparse.Namespace) -> int:
     from calib.cell import joints_outside_limits, load_cell
 
     cell = load_cell(args.cell)
+    if cell.kind != "image":
+        identify_would_refuse(cell)
     counts = cell.split_counts()
     print(f"{args.cell}: {cell.name}; kind {cell.kind}; {len(cell.joint_names)} joints; "
           + ", ".join(f"{n} {s}" for s, n in counts.items()))
@@ -48,6 +50,4 @@ def check_cmd(args: argparse.Namespace) -> int:
         print(f"warning: row {row_id}: joint {joint} = {value:.6g} is outside its limits", file=sys.stderr)
     if cell.kind == "image":
         print("note: an image cell: its poses are measured from the images before identification", file=sys.stderr)
-    else:
-        identify_would_refuse(cell)
     return 0

@@ -12,6 +12,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from calib.cell import CELL_JSON, RESULT_FILE, SELECTION_FILE, Cell, load_cell
 from calib.errors import CalibrationError, CellError
 from calib.report._format import get_key
@@ -87,30 +89,48 @@ def _check_result(result: dict[str, Any], label: str) -> None:
 
 
 def result_mismatches(cell: Cell, result: dict[str, Any]) -> list[str]:
-    """How an identification result differs from `cell` as it is now: its name, its robot (the parameter
-    names and nominal values) and its rows (calibration count, verification ids); empty when it fits."""
+    """How an identification result differs from `cell` as it is now; empty when it is this cell's.
+
+    Compared: the cell name, the robot (parameter names and nominal values in the result's convention),
+    the rows (calibration count, verification ids) and the measurements themselves: the identified
+    model's prediction of each verification row, subtracted from the cell's measurement, must give the
+    per-pose error the result recorded (exactly, up to round-off).
+    """
     from calib.identify import nominal_model
 
     out = []
     name = get_key(result, "cell", "name")
     if isinstance(name, str) and name != cell.name:
         out.append(f"the result was computed for a cell named {name!r}, not {cell.name!r}")
-    params = [p for p in result["parameters"] if isinstance(p.get("name"), str) and isinstance(p.get("nominal"),
-                                                                                                int | float)]
+    params = result["parameters"]
     try:
-        model, _ = nominal_model(cell, str(result["model"]))
-        nominal = dict(zip(model.param_names, model.nominal, strict=True))
+        model, _ = nominal_model(cell, str(result.get("model")))
     except CalibrationError:
-        nominal = {}
-    if [p["name"] for p in params] != list(nominal) or any(
-            abs(p["nominal"] - nominal[p["name"]]) > 1e-9 for p in params):
-        out.append(f"its robot is not this cell's (the nominal {result['model']} parameters differ)")
+        model = None
+    same_robot = model is not None and [p.get("name") for p in params] == list(model.param_names) and all(
+        isinstance(p.get("nominal"), int | float) and abs(p["nominal"] - v) <= 1e-9
+        for p, v in zip(params, model.nominal, strict=True))
+    if not same_robot:
+        out.append(f"its robot is not this cell's (the nominal {result.get('model')} parameters differ)")
     ver_ids = {cell.ids[i] for i in cell.indices("verification")}
     per_pose = get_key(result, "verification", "per_pose", "after")
-    reported = {str(r.get("id")) for r in per_pose if isinstance(r, dict)} if isinstance(per_pose, list) else set()
+    rows = [r for r in per_pose if isinstance(r, dict)] if isinstance(per_pose, list) else []
+    reported = {str(r.get("id")) for r in rows}
     if reported and reported != ver_ids:
         out.append(f"its verification rows ({len(reported)}) are not the cell's current verification rows "
                    f"({len(ver_ids)})")
+    elif same_robot and model is not None and rows and cell.kind in ("pose", "position"):
+        world = [p.get("identified_world") for p in params]
+        try:
+            errors = np.array([[r["dx_m"], r["dy_m"], r["dz_m"]] for r in rows], dtype=np.float64)
+            params_world = np.array(world, dtype=np.float64)
+        except (KeyError, TypeError, ValueError):  # an older or partial result: nothing to compare
+            errors = params_world = None
+        if errors is not None and params_world is not None and np.all(np.isfinite(params_world)):
+            k = cell.rows_of([str(r["id"]) for r in rows])
+            predicted = model.fk(params_world, cell.q[k])[:, :3, 3]
+            if not np.allclose(cell.positions[k] - predicted, errors, rtol=1e-9, atol=1e-9):
+                out.append("its verification errors are not those of this cell's measurements")
     n_cal = get_key(result, "calibration", "n")
     if isinstance(n_cal, int) and n_cal != len(cell.indices("calibration")):
         out.append(f"it used {n_cal} calibration rows, the cell now has {len(cell.indices('calibration'))}")
