@@ -6,6 +6,7 @@ at the CSV boundary by :func:`to_si` and :func:`from_si`.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any, Literal, get_args
 
@@ -65,10 +66,49 @@ def tool_points_from_config(config: dict[str, Any]) -> Array:
         raise CellError('a points cell needs "measurement": {"kind": "points", "points": [[x, y, z], ...]}: the '
                         "known points in the measured frame, in the cell's length unit, at least one",
                         file=CELL_JSON)
-    return to_si(pts, units_of(config)[0])
+    pts = to_si(pts, units_of(config)[0])
+    if np.any(np.abs(pts) > MAX_LENGTH_M):
+        raise CellError(f"measurement.points: a coordinate is {np.abs(pts).max():.3g} m, beyond any cell "
+                        f"({MAX_LENGTH_M:g} m); check the numbers and units.length", file=CELL_JSON)
+    return pts
 
-#: How far a quaternion's norm may be from 1 before the row is rejected (the contract's tolerance).
+
+#: A cell's quaternions are unit to this tolerance (the contract's); a Cell refuses anything further off.
 QUATERNION_NORM_TOL = 1e-6
+#: A quaternion read from measurements.csv whose norm is off 1 by less than this (rounded output, float32
+#: loggers) is normalised with a warning; one further off is refused as a wrong or mistyped value.
+QUATERNION_RENORMALISE_TOL = 1e-3
+#: No calibration cell is a kilometre across: a coordinate (or prismatic reading) beyond this many metres,
+#: or a revolute reading beyond this many radians (160 turns), is a wrong unit or a mistyped exponent, and
+#: refused before it overflows the solver.
+MAX_LENGTH_M = 1e3
+MAX_ANGLE_RAD = 1e3
+#: Row weights are relative; a weight beyond this is a mistake (it would drown every other row).
+MAX_WEIGHT = 1e6
+
+
+def check_noise(measurement: Any) -> None:
+    """cell.json measurement.noise, when given: {"position_m": s, "orientation_rad": s}, standard deviations.
+
+    Raises:
+        CellError: naming cell.json and the key, for a missing, non-numeric or implausible value.
+    """
+    noise = measurement.get("noise") if isinstance(measurement, dict) else None
+    if noise is None:
+        return
+    example = '{"position_m": 5e-05, "orientation_rad": 0.0003} (standard deviations in m and rad)'
+    if not isinstance(noise, dict):
+        raise CellError(f"measurement.noise must be an object such as {example}, got {noise!r}", file=CELL_JSON)
+    for key, unit, high, required in (("position_m", "m", 1.0, True), ("orientation_rad", "rad", math.pi, False)):
+        if key not in noise and not required:
+            continue
+        value = noise.get(key)
+        # bool is an int to Python, and a string such as "0.05mm" is what a hand-edited file holds.
+        if isinstance(value, bool) or not isinstance(value, int | float) or not 1e-12 <= value <= high:
+            what = "is missing" if key not in noise else f"is {value!r}"
+            raise CellError(f"measurement.noise.{key} {what}: it must be a number of {unit} between 1e-12 and "
+                            f"{high:.4g} with no unit in the text (0.05 mm is 5e-05); such as {example}",
+                            file=CELL_JSON)
 
 
 def units_of(config: dict[str, Any]) -> tuple[str, str]:
