@@ -304,3 +304,25 @@ def test_a_nearly_unit_quaternion_is_normalised_with_a_warning(tmp_path: Path,
     write_cell(tmp_path, f"{HEADER}\na,,0,0,0,0,0,{','.join(repr(float(v)) for v in q * (1 + 1e-3))}\n")
     with pytest.raises(CellError, match=where("measurements.csv", 1, "qw") + "norm 1.0014"):
         load_cell(tmp_path)
+
+
+def test_check_accepts_a_cell_that_is_only_planned(sim: Path, tmp_path: Path,
+                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    """Candidates without measurements are a valid cell to plan from, not one identify refuses for bad data."""
+    cell = _copy(sim, tmp_path)
+
+    def only_candidates(rows: list[list[str]]) -> None:
+        for r in rows[1:]:
+            r[1] = "candidate"
+            for k in range(rows[0].index("x"), len(r)):
+                r[k] = ""
+    _edit_csv(cell, only_candidates)
+    assert main(["check", str(cell)]) == 0
+    assert "no row is measured yet" in capsys.readouterr().err
+
+
+def test_check_refuses_implausible_units(sim: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Data in metres declared as mm: identify's plausibility check, refused by check too."""
+    cell = _copy(sim, tmp_path)
+    _edit_config(cell, lambda c: c.update(units={"length": "mm", "angle": "rad"}))
+    assert "look like metres" in _check_and_identify_refuse(capsys, cell, tmp_path)

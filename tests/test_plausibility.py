@@ -3,6 +3,7 @@ identified robots that moved further than a calibration can are refused after.""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 from pathlib import Path
@@ -11,7 +12,7 @@ import numpy as np
 import pytest
 
 from calib.cell import load_cell, save_cell
-from calib.errors import CalibrationError
+from calib.errors import CalibrationError, CellError
 from calib.identify import (
     ImplausibleDataError,
     calibrate_cell,
@@ -51,9 +52,18 @@ def test_metres_declared_as_millimetres_are_refused(tmp_path: Path) -> None:
 
 
 def test_millimetres_declared_as_metres_are_refused(tmp_path: Path) -> None:
-    cell = load_cell(_declare_units(tmp_path, save_length="mm", length="m"))
+    # A cell's millimetres read as metres pass 1000 (m) somewhere, and the loader refuses them as beyond
+    # any cell; measurements that stay below (a robot within a metre of the world origin) are named by
+    # the length scale.
+    with pytest.raises(CellError, match=r"beyond any calibration cell.*units"):
+        load_cell(_declare_units(tmp_path, save_length="mm", length="m"))
+    cell = load_cell(DATASETS / "scara-sim")
+    model, _ = nominal_model(cell, "auto")
+    obs = observations_from_cell(cell, "calibration")
+    T = np.array(obs.T_meas)
+    T[:, :3, 3] = (T[:, :3, 3] - T[:, :3, 3].mean(axis=0)) * 1e3
     with pytest.raises(ImplausibleDataError, match=r'look like millimetres.*set units.length to "mm"'):
-        calibrate_cell(cell, cross_validation="never")
+        preflight(model, dataclasses.replace(obs, T_meas=T))
 
 
 @pytest.mark.parametrize("robot", ["puma560-sim", "scara-sim"])

@@ -21,18 +21,16 @@ def identify_would_refuse(cell: Cell) -> None:
     """Run the checks `robocal identify` makes before it solves, so that `check` refuses the same cells.
 
     The cell loader has already refused bad files and values; these are the checks of the data as a
-    calibration: measured calibration rows exist, not all in one configuration, within the joint limits.
+    calibration: measured calibration rows exist, not all in one configuration, within the joint limits,
+    and plausible for the nominal robot (units, joint order; `calib.identify.preflight`).
 
     Raises:
         CalibrationError: the reason identify would give.
     """
-    from calib.identify import nominal_model, observations_from_cell
-    from calib.identify._solve import check_rows
+    from calib.identify import nominal_model, observations_from_cell, preflight
 
     model, _ = nominal_model(cell, "auto")
-    check_rows(model, observations_from_cell(cell, "calibration"))
-    # The plausibility check (lengths in mm declared as m, degrees read as radians) is called here:
-    # calib.identify.preflight(cell, model).
+    preflight(model, observations_from_cell(cell, "calibration"))
 
 
 @command("check", "validate a cell and summarise it (refuses what identify would refuse)")(_check_args)
@@ -40,7 +38,8 @@ def check_cmd(args: argparse.Namespace) -> int:
     from calib.cell import joints_outside_limits, load_cell
 
     cell = load_cell(args.cell)
-    if cell.kind != "image":
+    planning_only = not cell.measured.any()  # candidates to plan from: valid, nothing to identify yet
+    if cell.kind != "image" and not planning_only:
         identify_would_refuse(cell)
     counts = cell.split_counts()
     print(f"{args.cell}: {cell.name}; kind {cell.kind}; {len(cell.joint_names)} joints; "
@@ -48,6 +47,8 @@ def check_cmd(args: argparse.Namespace) -> int:
     outside = joints_outside_limits(cell)
     for row_id, joint, value in outside:
         print(f"warning: row {row_id}: joint {joint} = {value:.6g} is outside its limits", file=sys.stderr)
+    if planning_only:
+        print("note: no row is measured yet: plan and measure configurations, then identify", file=sys.stderr)
     if cell.kind == "image":
         print("note: an image cell: its poses are measured from the images before identification", file=sys.stderr)
     return 0

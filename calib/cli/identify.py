@@ -33,6 +33,8 @@ def _identify_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, type=Path, help="result JSON to write")
     p.add_argument("--export-urdf", type=Path, help="write the calibrated robot as a URDF")
     p.add_argument("--no-record", action="store_true", help="do not record the result in the cell")
+    p.add_argument("--allow-large-changes", action="store_true",
+                   help="accept kinematic parameters that move more than a calibration can (a modified robot)")
     p.add_argument("--pose-study", action="store_true",
                    help="also report verification error against the number of calibration poses (Fig. 13.3.2)")
 
@@ -66,7 +68,8 @@ def identify_cmd(args: argparse.Namespace) -> int:
     try:
         run = calibrate_cell(cell, convention=args.model, subset=args.params, loss=args.loss, scaling=args.scaling,
                              noise=noise, cross_validation=args.cross_validation, folds=args.folds, seed=args.seed,
-                             progress=progress, pose_study=args.pose_study)
+                             progress=progress, pose_study=args.pose_study,
+                             allow_large_changes=args.allow_large_changes)
     finally:
         for bar in bars.values():
             bar.close()
