@@ -33,7 +33,19 @@ from calib.identify._observations import (
     residual_jacobian,
     residuals,
 )
+from calib.identify._correlation import CorrelationGroup, correlation_groups, correlation_summary
+from calib.identify._prior import Prior
 from calib.identify._subsets import ParameterSelection, select_parameters
+from calib.identify._variance import MAX_ROUNDS as VCE_MAX_ROUNDS
+from calib.identify._variance import TOLERANCE as VCE_TOLERANCE
+from calib.identify._variance import (
+    NoiseEstimate,
+    component_groups,
+    group_factors,
+    noise_estimate,
+    redundancy_numbers,
+    updated_noise,
+)
 from calib.models import KinematicModel
 
 Array = npt.NDArray[np.float64]
@@ -104,14 +116,25 @@ class Identification:
         covariance: (t, t) of the identified parameters, SI units.
         std: (n_params,) standard deviations, NaN for held parameters.
         correlation: (t, t).
-        variance_factor: a-posteriori variance factor s0^2 = sum r^2 / (m - t) of the whitened residuals.
-        noise: the measurement noise used for whitening.
+        variance_factor: a-posteriori variance factor s0^2 = sum r^2 / redundancy of the whitened measurement
+            residuals (1 when the noise was estimated).
+        noise: the measurement noise used for whitening: declared, or estimated from the residuals.
         W: (4, 4) rotation of the measurement frame used internally: aligned = W . world.
         initial: the closed-form BASE/TOOL guess.
         outliers: rows far outside the noise model.
         warnings: correlation and other warnings, in words.
         loss: the loss function.
         calibration_rms: in-sample position RMS (m) and orientation RMS (rad).
+        calibration_ids: the rows fitted.
+        noise_estimate: where the noise came from: estimated per measurement type with its uncertainty,
+            or declared and tested against the residuals.
+        prior: the prior on deviations from nominal (a MAP fit), or None.
+        dof: equations minus identified parameters.
+        redundancy: the measurement rows' share of the degrees of freedom (dof without a prior; a prior
+            takes some).
+        flagged_rows: every row beyond the outlier threshold; `outliers` is empty when most rows are
+            flagged (then the model, not the rows, is wrong, and a warning says so).
+        correlation_groups: groups of strongly correlated parameters (one summary line in `warnings`).
     """
 
     model: KinematicModel
@@ -132,6 +155,12 @@ class Identification:
     loss: str
     calibration_rms: tuple[float, float]
     calibration_ids: tuple[str, ...] = field(default_factory=tuple)
+    noise_estimate: NoiseEstimate | None = None
+    prior: Prior | None = None
+    dof: int = 0
+    redundancy: float = float("nan")
+    flagged_rows: list[Outlier] = field(default_factory=list)
+    correlation_groups: list[CorrelationGroup] = field(default_factory=list)
 
     @property
     def free_names(self) -> list[str]:
@@ -211,7 +240,8 @@ def identify(model: KinematicModel, obs: Observations, *, subset: str | Sequence
              scaling: str = "unit", max_iterations: int = 100, jacobian: Literal["analytic", "fd"] = "analytic",
              progress: Callable[[Progress], None] | None = None,
              cancel: threading.Event | Callable[[], bool] | None = None,
-             start: npt.ArrayLike | None = None, outlier_probability: float = 0.999) -> Identification:
+             start: npt.ArrayLike | None = None, outlier_probability: float = 0.999,
+             prior: Prior | None = None) -> Identification:
     """Identify the parameters of `model` from calibration observations.
 
     Args:
@@ -220,8 +250,11 @@ def identify(model: KinematicModel, obs: Observations, *, subset: str | Sequence
         subset: "base-tool", "offsets-lengths", "complete" or a list of parameter names.
         loss: "linear" (Levenberg-Marquardt) or a robust loss of scipy ("soft_l1", "huber", "cauchy"),
             with `f_scale` in units of the noise standard deviation.
-        noise: measurement noise for whitening; a default when None (then the covariance is scaled by
-            the a-posteriori variance factor).
+        noise: measurement noise for whitening. Declared (`given`), it is used as it is and tested against
+            the a-posteriori variance factor (a warning when they disagree). Otherwise (and when None) it is
+            only the start of the estimation: one variance component per measurement type (position,
+            orientation) is estimated from the residuals (Helmert/Förstner, `_variance`), iterated with
+            the fit until it is consistent with them.
         scaling: column scaling for the observability figures ("none", "unit", "expected").
         max_iterations: iteration limit; reaching it is an error.
         jacobian: "analytic", or "fd" (scipy's finite differences, for comparison only).
@@ -229,6 +262,8 @@ def identify(model: KinematicModel, obs: Observations, *, subset: str | Sequence
         cancel: an Event or callable; when set, the solve stops with `Cancelled`.
         start: a start vector instead of the closed-form BASE/TOOL placement (in the world frame).
         outlier_probability: rows whose chi-square exceeds this quantile are reported as outliers.
+        prior: a prior on the deviations from the model's nominal parameters (`_prior`): the fit is then
+            maximum a posteriori and the covariance the posterior one.
 
     Raises:
         CalibrationError: too few rows for the parameters (6m > t for poses, 3m > t for positions),
@@ -270,8 +305,17 @@ def identify(model: KinematicModel, obs: Observations, *, subset: str | Sequence
             f"too few measurements: {len(obs)} rows give {m_eq} equations for {t} parameters ({per}m > t needs "
             f"m >= {need}); measure at least {need} configurations or identify a smaller subset (base-tool)")
 
+    sigma_prior = prior.sigma(model)[free] if prior is not None else np.full(t, np.inf)
+    prior_cols = np.flatnonzero(np.isfinite(sigma_prior))
+    prior_center = model.nominal[free][prior_cols]
+    prior_weight = 1.0 / sigma_prior[prior_cols]
+    n_prior = prior_cols.size
+    J_prior = np.zeros((n_prior, t))
+    J_prior[np.arange(n_prior), prior_cols] = prior_weight
+
     history: list[float] = []
-    counters = {"jac": 0, "fun": 0}
+    counters = {"jac": 0, "fun": 0, "round_jac": 0}
+    state: dict[str, Any] = {"noise": noise}
 
     def full(x: Array) -> Array:
         p = p0.copy()
@@ -284,58 +328,88 @@ def identify(model: KinematicModel, obs: Observations, *, subset: str | Sequence
         if should_stop(cancel):
             raise Cancelled("identification cancelled")
         counters["fun"] += 1
-        ev = evaluate(model, full(x), obs_a, noise)
+        ev = evaluate(model, full(x), obs_a, state["noise"])
         last["x"], last["ev"] = x.copy(), ev
-        return ev.residuals.reshape(-1)
+        return np.concatenate([ev.residuals.reshape(-1), (x[prior_cols] - prior_center) * prior_weight])
 
     def jac(x: Array) -> Array:
         counters["jac"] += 1
+        counters["round_jac"] += 1
         # The solver evaluates the residuals at x just before asking for the Jacobian there: reuse them.
         if not ("x" in last and np.array_equal(last["x"], x)):  # type: ignore[arg-type]
             fun(x)
         ev = last["ev"]
         assert isinstance(ev, Evaluation)
-        r = ev.residuals.reshape(-1)
+        r = np.concatenate([ev.residuals.reshape(-1), (x[prior_cols] - prior_center) * prior_weight])
         history.append(0.5 * float(r @ r))
         if progress is not None:
             progress(Progress(counters["jac"], history[-1], max_iterations))
-        if counters["jac"] > max_iterations:
+        if counters["round_jac"] > max_iterations:
             raise _IterationLimit
-        return residual_jacobian(model, ev.params, obs_a, noise, evaluation=ev, columns=free_idx).reshape(m_eq, -1)
+        Jm = residual_jacobian(model, ev.params, obs_a, state["noise"], evaluation=ev, columns=free_idx)
+        return np.vstack([Jm.reshape(m_eq, -1), J_prior])
 
     method = "lm" if loss == "linear" else "trf"
     kwargs: dict[str, Any] = {"method": method, "x_scale": "jac", "ftol": 1e-12, "xtol": 1e-10, "gtol": 1e-12,
                               "max_nfev": 50 * max_iterations}
     if loss != "linear":
         kwargs.update(loss=loss, f_scale=f_scale)
+    estimate = not noise.given
+    groups = component_groups(obs.kind, obs.equations_per_row)
+    x = p0[free]
     t_solve = time.perf_counter()
-    try:
-        sol = optimize.least_squares(fun, p0[free], jac=_jac_arg(jac if jacobian == "analytic" else "2-point"),
-                                     **kwargs)
-    except _IterationLimit:
-        raise ConvergenceError(
-            f"identification did not converge in {max_iterations} iterations (cost {history[-1]:.4g}); try more "
-            "or better-spread configurations, a smaller parameter subset (offsets-lengths or base-tool), a robust "
-            "loss (--loss soft_l1) if some rows are outliers, or check the joint order and units") from None
+    separate, converged_noise, rounds = True, True, 0
+    while True:
+        rounds += 1
+        counters["round_jac"] = 0
+        try:
+            sol = optimize.least_squares(fun, x, jac=_jac_arg(jac if jacobian == "analytic" else "2-point"), **kwargs)
+        except _IterationLimit:
+            raise ConvergenceError(
+                f"identification did not converge in {max_iterations} iterations (cost {history[-1]:.4g}); try "
+                "more or better-spread configurations, a smaller parameter subset (offsets-lengths or base-tool), a "
+                "robust loss (--loss soft_l1) if some rows are outliers, or check the joint order and units") from None
+        if sol.status <= 0:
+            raise ConvergenceError(f"identification failed: {sol.message}; try a smaller parameter subset or more "
+                                   "configurations")
+        x = sol.x
+        ev = evaluate(model, model.normalized(full(x)), obs_a, state["noise"])
+        Jw = residual_jacobian(model, ev.params, obs_a, state["noise"], evaluation=ev,
+                               columns=free_idx).reshape(m_eq, -1)
+        red = redundancy_numbers(Jw, J_prior).reshape(len(obs), -1)
+        factors = group_factors(ev.residuals, red, groups)
+        if not estimate:
+            break
+        new, separate = updated_noise(state["noise"], factors, groups)
+        change = max(abs(np.log(new.position_m / state["noise"].position_m)),
+                     abs(np.log(new.orientation_rad / state["noise"].orientation_rad)))
+        state["noise"] = new
+        if change < VCE_TOLERANCE or rounds >= VCE_MAX_ROUNDS:
+            converged_noise = change < VCE_TOLERANCE
+            # The step left the solution where it was to within the tolerance: evaluate at the final noise.
+            ev = evaluate(model, ev.params, obs_a, new)
+            Jw = residual_jacobian(model, ev.params, obs_a, new, evaluation=ev, columns=free_idx).reshape(m_eq, -1)
+            factors = group_factors(ev.residuals, red, groups)
+            break
     t_solve = time.perf_counter() - t_solve
-    if sol.status <= 0:
-        raise ConvergenceError(f"identification failed: {sol.message}; try a smaller parameter subset or more "
-                               "configurations")
-    params = model.normalized(full(sol.x))
-    ev = evaluate(model, params, obs_a, noise)  # residuals, Jacobian and predictions at the solution share it
+    noise = state["noise"]
+    params = ev.params
     r = ev.residuals
     history.append(0.5 * float(np.sum(r * r)))
     iterations = counters["jac"] if jacobian == "analytic" else int(sol.nfev) // (t + 1)
     convergence = Convergence(True, iterations, counters["fun"], history, str(sol.message), method, t_solve)
+    noise_report = noise_estimate(noise, factors, groups, len(obs), estimated=estimate, separate=separate,
+                                  rounds=rounds, converged=converged_noise)
 
-    Jw = residual_jacobian(model, params, obs_a, noise, evaluation=ev, columns=free_idx).reshape(m_eq, -1)
     dof = m_eq - t
-    s0 = float(np.sum(r * r) / dof)
+    s0 = float(np.sum(r * r) / max(float(red.sum()), 1e-300))
     # The SVD of the small triangular factor gives J's singular values and right vectors exactly,
-    # without forming the tall left factor.
-    _, s, Vt = np.linalg.svd(np.linalg.qr(Jw, mode="r"))
+    # without forming the tall left factor. With a prior, the normal matrix is J^T J + P^T P: the posterior.
+    _, s, Vt = np.linalg.svd(np.linalg.qr(np.vstack([Jw, J_prior]), mode="r"))
     inv_s2 = np.where(s > 1e-12 * s[0], 1.0 / (s * s), 0.0)
-    cov = (Vt.T * inv_s2) @ Vt * (1.0 if noise.given else s0)
+    # Declared noise is taken as it is (its test says whether it fits); estimated noise has s0 = 1 by
+    # construction, except when it is one pooled factor on a default ratio (then the covariance carries s0).
+    cov = (Vt.T * inv_s2) @ Vt * (1.0 if noise.given or separate else s0)
     std_free = np.sqrt(np.diag(cov))
     corr = cov / np.outer(std_free, std_free)
     std = np.full(model.n_params, np.nan)
@@ -343,24 +417,34 @@ def identify(model: KinematicModel, obs: Observations, *, subset: str | Sequence
     names = [n for n, f in zip(model.param_names, free, strict=True) if f]
     units = [u for u, f in zip(model.param_units, free, strict=True) if f]
     obsv = observability(Jw, names, units, scaling=scaling)
-    warnings_out = []
-    iu = np.triu_indices(t, 1)
-    high = np.abs(corr[iu]) > 0.9
-    for a, b in sorted(zip(iu[0][high], iu[1][high], strict=True), key=lambda ab: -abs(corr[ab]))[:12]:
-        warnings_out.append(f"{names[a]} and {names[b]} are strongly correlated ({corr[a, b]:+.3f}); their "
-                            "individual values are poorly determined by these configurations")
+    groups_corr = correlation_groups(corr, names, model, obs)
+    warnings_out = list(noise_report.warnings)
+    if groups_corr:
+        warnings_out.append(correlation_summary(groups_corr))
     if obsv.rank < t:
         warnings_out.append(f"the identified set is rank-deficient at the solution ({obsv.rank} of {t}): "
                             + "; ".join(obsv.unobservable[:3]))
 
     threshold = float(stats.chi2.ppf(outlier_probability, obs.equations_per_row))
-    outliers = _outliers(model, params, free, obs_a, noise, r, s0, threshold, loss)
+    scale = 1.0 if noise.given or separate else s0
+    flagged = _outliers(model, params, free, obs_a, noise, r, scale, threshold, loss)
+    outliers = flagged
+    if len(flagged) > max(2, len(obs) // 2):
+        # When most rows disagree with the fit, the model (or the data's units) is wrong, not the rows.
+        outliers = []
+        warnings_out.append(
+            f"{len(flagged)} of {len(obs)} rows are outside the noise model: the model, not the data, is likely "
+            "wrong: the parameter subset may be too small for this robot (try offsets-lengths or complete), the "
+            "kinematic convention, joint order or robot description may not match the robot, or the units of the "
+            "measurements (m vs mm, rad vs deg) may be wrong; the declared noise may also be too small")
     T_pred = ev.frames[:, -1]
     calib_rms = _rms_errors(obs_a, T_pred)
     return Identification(model=model, params=params, start=p0, selection=selection, convergence=convergence,
                           observability=obsv, covariance=cov, std=std, correlation=corr, variance_factor=s0,
                           noise=noise, W=W, initial=guess, outliers=outliers, warnings=warnings_out, loss=loss,
-                          calibration_rms=calib_rms, calibration_ids=obs.ids)
+                          calibration_rms=calib_rms, calibration_ids=obs.ids, noise_estimate=noise_report,
+                          prior=prior, dof=dof, redundancy=float(red.sum()), flagged_rows=flagged,
+                          correlation_groups=groups_corr)
 
 
 class _IterationLimit(Exception):
@@ -377,14 +461,15 @@ def _jac_arg(jac: Callable[[Array], Array] | str) -> Any:
 
 
 def _outliers(model: KinematicModel, params: Array, free: npt.NDArray[np.bool_], obs: Observations,
-              noise: MeasurementNoise, r: Array, s0: float, threshold: float, loss: str) -> list[Outlier]:
-    """Rows whose chi-square is beyond `threshold`, judged against a robust fit.
+              noise: MeasurementNoise, r: Array, scale: float, threshold: float, loss: str) -> list[Outlier]:
+    """Rows whose chi-square (whitened residuals over `scale`, the variance factor the noise lacks) is
+    beyond `threshold`, judged against a robust fit.
 
     A least-squares fit spreads one blunder over every row (swamping), so when the plain fit flags
     anything, the rows are judged on the residuals of a soft-L1 refit instead, which the blunder does
     not pull.
     """
-    scale = 1.0 if noise.given else max(s0, 1e-300)
+    scale = max(scale, 1e-300)
     chi2 = np.sum(r * r, axis=1) / scale
     if loss == "linear" and np.any(chi2 > threshold):
         p0 = params.copy()
