@@ -9,7 +9,7 @@ cross-validation of every subset with a recommendation.
 from __future__ import annotations
 
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -20,7 +20,8 @@ from calib import __version__
 from calib.cell import RESULT_FILE
 from calib.errors import CalibrationError, ConversionError
 from calib.identify._observations import MeasurementNoise, noise_from_cell, observations_from_cell
-from calib.identify._solve import Identification, Progress, identify
+from calib.identify._prior import PRIOR_STRENGTHS, prior_from_strength
+from calib.identify._solve import Identification, Outlier, Progress, identify
 from calib.identify._subsets import SUBSETS
 from calib.identify._verify import CrossValidation, cross_validate, error_versus_pose_count, recommend_subset, verify
 from calib.io import finite_or_none
@@ -29,6 +30,8 @@ from calib.models import KinematicModel, convert
 if TYPE_CHECKING:
     from calib.cell import Cell
 
+#: Cross-validation leaves one row out up to this many calibration rows, and uses 10 folds beyond.
+LOO_MAX_ROWS = 40
 
 
 @dataclass(frozen=True, eq=False)
@@ -67,30 +70,44 @@ def nominal_model(cell: Cell, convention: str) -> tuple[KinematicModel, list[str
 def calibrate_cell(cell: Cell, *, convention: str = "auto", subset: str = "complete", loss: str = "linear",
                    scaling: str = "unit", noise: MeasurementNoise | None = None, cross_validation: str = "auto",
                    folds: int | None = None, seed: int = 0, progress: Callable[[str, Progress], None] | None = None,
-                   cancel: Any = None, pose_study: bool = False, pose_study_repeats: int = 5) -> CalibrationRun:
+                   cancel: Any = None, pose_study: bool = False, pose_study_repeats: int = 5,
+                   prior: float | None = None,
+                   prior_strengths: Sequence[float | None] = PRIOR_STRENGTHS) -> CalibrationRun:
     """Identify a cell's robot and verify it.
 
     Args:
         cell: the cell.
         convention: "auto", "dh", "hayati", "cpc", "mcpc" or "urdf".
-        subset: "base-tool", "offsets-lengths", "complete", or comma-separated parameter names.
+        subset: "base-tool", "offsets-lengths", "complete", comma-separated parameter names, or "auto": the
+            candidate (subset and prior strength) cross-validation recommends.
         loss: "linear" or a robust loss.
         scaling: column scaling for the observability figures.
-        noise: measurement noise; default from cell.json measurement.noise, else a default.
+        noise: measurement noise; default from cell.json measurement.noise (declared: tested against the
+            residuals), else estimated from the residuals.
         cross_validation: "auto" (when the cell has fewer than 40 calibration rows, or no verification
             rows), "always" or "never".
-        folds: folds for cross-validation (None: leave-one-out).
+        folds: folds for cross-validation (None: leave-one-out up to 40 rows, 10 folds beyond).
         seed: seeds the folds.
-        progress: called with a stage name ("before", "after", "cv:<subset>") and the solver progress.
+        progress: called with a stage name ("before", "after", "cv:<candidate>") and the solver progress.
         cancel: an Event or callable that stops the run.
         pose_study: also fit random subsets of 2, 3, ... up to all calibration rows and verify each
             (book Fig. 13.3.2: verification error against the number of calibration poses).
         pose_study_repeats: random subsets per count.
+        prior: the strength of the prior on deviations from nominal of the "after" fit (a multiple of the
+            manufacturing tolerances of `calib.identify.TOLERANCES`), None for none; ignored with subset "auto".
+        prior_strengths: the prior strengths cross-validation tries with each subset but base-tool (which
+            has no parameters with a tolerance).
+
+    Raises:
+        CalibrationError: subset "auto" without cross-validation, and whatever identification raises.
     """
     model, notes = nominal_model(cell, convention)
     noise = noise or noise_from_cell(cell)
     cal = observations_from_cell(cell, "calibration")
     ver = observations_from_cell(cell, "verification")
+    if subset == "auto" and cross_validation == "never":
+        raise CalibrationError("subset auto takes the subset and prior that cross-validation recommends; allow "
+                               "cross-validation or name a subset")
 
     def stage(name: str) -> Callable[[Progress], None] | None:
         if progress is None:
@@ -100,25 +117,34 @@ def calibrate_cell(cell: Cell, *, convention: str = "auto", subset: str = "compl
 
     common = {"loss": loss, "noise": noise, "scaling": scaling, "cancel": cancel}
     before = identify(model, cal, subset="base-tool", progress=stage("before"), **common)
-    after = identify(model, cal, subset=subset, progress=stage("after"), **common)
-    v_before = verify(before, ver) if len(ver) else None
-    v_after = verify(after, ver) if len(ver) else None
     cv: list[CrossValidation] = []
     recommendation = None
-    run_cv = cross_validation == "always" or (cross_validation == "auto" and (len(cal) < 40 or len(ver) == 0))
+    run_cv = subset == "auto" or cross_validation == "always" or \
+        (cross_validation == "auto" and (len(cal) < 40 or len(ver) == 0))
     if run_cv:
         rng = np.random.default_rng(seed)
-        wanted = list(dict.fromkeys([*SUBSETS, subset] if subset in SUBSETS else [*SUBSETS]))
-        for sub in wanted:
-            try:
-                cv.append(cross_validate(model, cal, subset=sub, rng=rng, folds=folds,
-                                         progress=None if progress is None else
-                                         (lambda k, n, s=sub: progress(f"cv:{s}", Progress(k, 0.0, n))),
-                                         **common))
-            except CalibrationError as exc:
-                notes.append(f"cross-validation of {sub} failed: {exc}")
+        n_folds = folds if folds is not None or len(cal) <= LOO_MAX_ROWS else 10
+        for sub in SUBSETS:
+            for strength in [None] if sub == "base-tool" else dict.fromkeys(prior_strengths):
+                candidate = prior_from_strength(strength)
+                label = sub if candidate is None else f"{sub}, {candidate.label()}"
+                try:
+                    cv.append(cross_validate(model, cal, subset=sub, rng=rng, folds=n_folds, prior=candidate,
+                                             progress=None if progress is None else
+                                             (lambda k, n, s=label: progress(f"cv:{s}", Progress(k, 0.0, n))),
+                                             **common))
+                except CalibrationError as exc:
+                    notes.append(f"cross-validation of {label} failed: {exc}")
         if cv:
             recommendation = recommend_subset(cv)
+    if subset == "auto":
+        if recommendation is None:
+            raise CalibrationError("subset auto needs cross-validation, and it failed for every candidate: "
+                                   + "; ".join(notes))
+        subset, prior = recommendation["recommended"], recommendation["recommended_prior_strength"]
+    after = identify(model, cal, subset=subset, progress=stage("after"), prior=prior_from_strength(prior), **common)
+    v_before = verify(before, ver) if len(ver) else None
+    v_after = verify(after, ver) if len(ver) else None
     study = None
     if pose_study:
         if not len(ver):
@@ -127,7 +153,8 @@ def calibrate_cell(cell: Cell, *, convention: str = "auto", subset: str = "compl
         smallest = after.selection.n_expected // per + 1
         counts = sorted({int(c) for c in np.linspace(smallest, len(cal), min(8, len(cal) - smallest + 1))})
         study = error_versus_pose_count(model, cal, ver, counts=counts, repeats=pose_study_repeats,
-                                        rng=np.random.default_rng(seed + 1), subset=subset, **common)
+                                        rng=np.random.default_rng(seed + 1), subset=subset,
+                                        prior=prior_from_strength(prior), **common)
     return CalibrationRun(cell.name, model, before, after, v_before, v_after, cv, recommendation, notes, study, seed)
 
 
@@ -137,6 +164,10 @@ def _stats_keys(summary: dict[str, Any]) -> dict[str, Any]:
     return {k: summary[k] for k in keys}
 
 
+def _outlier(o: Outlier) -> dict[str, Any]:
+    return {"id": o.id, "chi2": o.chi2, "threshold": o.threshold}
+
+
 def run_to_json(run: CalibrationRun, *, cell_path: str | None = None) -> dict[str, Any]:
     """The result JSON: DESIGN.md section 4's keys, and more (SI units)."""
     a = run.after
@@ -144,6 +175,7 @@ def run_to_json(run: CalibrationRun, *, cell_path: str | None = None) -> dict[st
     world_params = a.world_model_params()
     nominal_world = run.before.world_model_params()
     obs = a.observability
+    prior_sigma = None if a.prior is None else a.prior.sigma(model)
     params = []
     for k, (name, unit) in enumerate(zip(model.param_names, model.param_units, strict=True)):
         entry = {"name": name, "unit": unit, "nominal": float(model.nominal[k]),
@@ -153,6 +185,8 @@ def run_to_json(run: CalibrationRun, *, cell_path: str | None = None) -> dict[st
                  "free": bool(a.selection.free[k])}
         if name in a.selection.removed:
             entry["held_because"] = a.selection.removed[name]
+        if prior_sigma is not None and entry["free"] and np.isfinite(prior_sigma[k]):
+            entry["prior_std"] = float(prior_sigma[k])
         params.append(entry)
     out: dict[str, Any] = {
         "format": "robocal-result/1",
@@ -170,11 +204,15 @@ def run_to_json(run: CalibrationRun, *, cell_path: str | None = None) -> dict[st
         "parameters": params,
         "held_parameters": a.selection.removed,
         "noise": {"position_m": a.noise.position_m, "orientation_rad": a.noise.orientation_rad,
-                  "given": a.noise.given},
+                  "given": a.noise.given, **(a.noise_estimate.as_dict() if a.noise_estimate else {})},
+        "prior": None if a.prior is None else a.prior.as_dict(model),
         "variance_factor": a.variance_factor,
+        "degrees_of_freedom": {"equations_minus_parameters": a.dof, "measurement_redundancy": a.redundancy},
         "correlation": {"names": a.free_names, "matrix": a.correlation.tolist()},
+        "correlation_groups": [g.as_dict() for g in a.correlation_groups],
         "warnings": a.warnings + run.notes,
-        "outliers": [{"id": o.id, "chi2": o.chi2, "threshold": o.threshold} for o in a.outliers],
+        "outliers": [_outlier(o) for o in a.outliers],
+        "flagged_rows": [_outlier(o) for o in a.flagged_rows],
         "initial_base_tool": {"method": a.initial.method, "position_rms_m": finite_or_none(a.initial.rms_m)},
         "T_world_base": a.T_world_base().tolist(),
         "measurement_frame_rotation": a.W[:3, :3].tolist(),

@@ -22,6 +22,7 @@ from scipy import optimize, stats
 
 from calib import se3
 from calib.errors import CalibrationError, ConversionError
+from calib.identify._correlation import CorrelationGroup, correlation_groups, correlation_summary
 from calib.identify._error_stats import pose_error_stats
 from calib.identify._initial import BaseToolGuess, frames_from_points, initial_from_poses, initial_from_positions
 from calib.identify._observability import Observability, observability
@@ -33,7 +34,6 @@ from calib.identify._observations import (
     residual_jacobian,
     residuals,
 )
-from calib.identify._correlation import CorrelationGroup, correlation_groups, correlation_summary
 from calib.identify._prior import Prior
 from calib.identify._subsets import ParameterSelection, select_parameters
 from calib.identify._variance import MAX_ROUNDS as VCE_MAX_ROUNDS
@@ -315,7 +315,7 @@ def identify(model: KinematicModel, obs: Observations, *, subset: str | Sequence
 
     history: list[float] = []
     counters = {"jac": 0, "fun": 0, "round_jac": 0}
-    state: dict[str, Any] = {"noise": noise}
+    state: dict[str, MeasurementNoise] = {"noise": noise}
 
     def full(x: Array) -> Array:
         p = p0.copy()

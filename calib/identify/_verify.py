@@ -16,11 +16,14 @@ import numpy.typing as npt
 
 from calib.errors import CalibrationError
 from calib.identify._error_stats import ErrorStats, pose_error_stats
-from calib.identify._observations import Observations
+from calib.identify._observations import MeasurementNoise, Observations
+from calib.identify._prior import Prior
 from calib.identify._solve import Identification, identify
 from calib.models import KinematicModel
 
 Array = npt.NDArray[np.float64]
+
+
 def verify(ident: Identification, obs: Observations) -> ErrorStats:
     """Forward verification: the identified model's predictions against rows it never saw."""
     overlap = set(ident.calibration_ids) & set(obs.ids)
@@ -32,7 +35,7 @@ def verify(ident: Identification, obs: Observations) -> ErrorStats:
 
 @dataclass(frozen=True)
 class CrossValidation:
-    """Held-out errors of one parameter subset.
+    """Held-out errors of one candidate fit: a parameter subset, with or without a prior.
 
     Attributes:
         subset: the subset.
@@ -41,6 +44,9 @@ class CrossValidation:
         in_sample_position_rms_m, in_sample_orientation_rms_rad: of the fit on all rows.
         n_parameters: parameters identified on all rows.
         failed_folds: folds whose fit failed (too few rows for the subset, say), with the reason.
+        prior: the prior on deviations from nominal, or None.
+        noise: the noise of the fit on all rows (estimated there, or declared); each fold estimates its
+            own from its training rows.
     """
 
     subset: str
@@ -50,10 +56,25 @@ class CrossValidation:
     in_sample_orientation_rms_rad: float
     n_parameters: int
     failed_folds: list[str] = field(default_factory=list)
+    prior: Prior | None = None
+    noise: MeasurementNoise | None = None
+
+    @property
+    def prior_strength(self) -> float | None:
+        return None if self.prior is None else self.prior.strength
+
+    @property
+    def label(self) -> str:
+        """The candidate in words: "complete" or "complete, prior x1"."""
+        return self.subset if self.prior is None else f"{self.subset}, {self.prior.label()}"
 
     def as_dict(self) -> dict[str, Any]:
         s = self.held_out.summary()
-        return {"subset": self.subset, "folds": self.folds, "n_parameters": self.n_parameters,
+        noise = None if self.noise is None else {"position_m": self.noise.position_m,
+                                                 "orientation_rad": self.noise.orientation_rad,
+                                                 "given": self.noise.given}
+        return {"subset": self.subset, "prior_strength": self.prior_strength, "label": self.label,
+                "folds": self.folds, "n_parameters": self.n_parameters, "noise": noise,
                 "held_out": {k: s[k] for k in ("n", "position_rms_m", "position_max_m", "orientation_rms_rad",
                                                "orientation_max_rad")},
                 "in_sample": {"position_rms_m": self.in_sample_position_rms_m,
@@ -74,8 +95,17 @@ def fold_indices(n: int, folds: int | None, rng: np.random.Generator) -> list[np
 def cross_validate(model: KinematicModel, obs: Observations, *, subset: str | Sequence[str], rng: np.random.Generator,
                    folds: int | None = None, progress: Callable[[int, int], None] | None = None,
                    **identify_kwargs: Any) -> CrossValidation:
-    """k-fold (or leave-one-out) cross-validation of one subset: each row predicted by a fit without it."""
+    """k-fold (or leave-one-out) cross-validation of one subset: each row predicted by a fit without it.
+
+    Noise that is not declared is estimated in each fold from its training rows alone (the held-out rows
+    never inform their own prediction); the estimate on all rows only starts each fold's iteration,
+    which converges to the same fixed point from any start.
+    """
     full = identify(model, obs, subset=subset, **identify_kwargs)
+    noise = identify_kwargs.get("noise")
+    if noise is None or not noise.given:
+        identify_kwargs = {**identify_kwargs, "noise": MeasurementNoise(full.noise.position_m,
+                                                                         full.noise.orientation_rad, given=False)}
     sets = fold_indices(len(obs), folds, rng)
     position = np.full((len(obs), 3), np.nan)
     rotation = np.full((len(obs), 3), np.nan) if obs.kind == "pose" else np.zeros((0, 3))
@@ -103,12 +133,14 @@ def cross_validate(model: KinematicModel, obs: Observations, *, subset: str | Se
     return CrossValidation(subset=full.selection.subset, folds=len(sets), held_out=held_out,
                            in_sample_position_rms_m=full.calibration_rms[0],
                            in_sample_orientation_rms_rad=full.calibration_rms[1],
-                           n_parameters=full.selection.n_free, failed_folds=failed)
+                           n_parameters=full.selection.n_free, failed_folds=failed, prior=full.prior,
+                           noise=full.noise)
 
 
 def recommend_subset(results: Sequence[CrossValidation]) -> dict[str, Any]:
-    """The subset with the lowest held-out position RMS (orientation breaks near-ties), and over-fitting
-    flags: a subset with more parameters that fits better in-sample but worse held-out than a smaller one."""
+    """The candidate (subset and prior) with the lowest held-out position RMS (orientation breaks near-ties),
+    over-fitting flags (a subset with more parameters that fits better in-sample but worse held-out than a
+    smaller one, both without a prior), and a closing note with every candidate's held-out figures."""
     if not results:
         raise CalibrationError("no cross-validation results to compare")
 
@@ -118,8 +150,9 @@ def recommend_subset(results: Sequence[CrossValidation]) -> dict[str, Any]:
 
     best = min(results, key=key)
     flags = []
-    for big in results:
-        for small in results:
+    plain = [r for r in results if r.prior is None]
+    for big in plain:
+        for small in plain:
             if big.n_parameters <= small.n_parameters:
                 continue
             b, s = big.held_out.summary(), small.held_out.summary()
@@ -129,8 +162,21 @@ def recommend_subset(results: Sequence[CrossValidation]) -> dict[str, Any]:
                              f"rows better than {small.subset} ({big.in_sample_position_rms_m * 1e3:.3f} vs "
                              f"{small.in_sample_position_rms_m * 1e3:.3f} mm) but predicts held-out rows worse "
                              f"({b['position_rms_m'] * 1e3:.3f} vs {s['position_rms_m'] * 1e3:.3f} mm)")
-    return {"recommended": best.subset, "overfitting": flags,
-            "reason": f"lowest held-out position RMS ({best.held_out.summary()['position_rms_m'] * 1e3:.3f} mm)"}
+    kind = "leave-one-out" if best.folds == best.held_out.n else f"{best.folds}-fold"
+    figures = "; ".join(f"{r.label} {_figures(r)}" for r in results)
+    why = f"lowest held-out position RMS ({_figures(best)}, {kind})"
+    if best.prior is not None:
+        why += (f"; the prior at {best.prior.strength:g} times the manufacturing tolerances keeps the poorly "
+                "determined parameters near nominal")
+    return {"recommended": best.subset, "recommended_prior_strength": best.prior_strength,
+            "recommended_label": best.label, "overfitting": flags, "reason": why,
+            "note": f"held-out ({kind}, pooled RMS over {best.held_out.n} rows): {figures}"}
+
+
+def _figures(r: CrossValidation) -> str:
+    s = r.held_out.summary()
+    o = s["orientation_rms_rad"]
+    return f"{s['position_rms_m'] * 1e3:.3f} mm" + ("" if o is None else f" / {np.rad2deg(o):.3f} deg")
 
 
 def error_versus_pose_count(model: KinematicModel, calibration: Observations, verification: Observations, *,
