@@ -1,5 +1,5 @@
 """Kinematic identification (book chapters 5 and 13): error-model Jacobians, observability, solvers,
-uncertainty and held-out verification."""
+measurement noise from the data, a prior on deviations from nominal, uncertainty and held-out verification."""
 
 from calib.identify._calibrate import RESULT_FILE as RESULT_FILE
 from calib.identify._calibrate import CalibrationRun as CalibrationRun
@@ -7,6 +7,7 @@ from calib.identify._calibrate import calibrate_cell as calibrate_cell
 from calib.identify._calibrate import nominal_model as nominal_model
 from calib.identify._calibrate import record_in_cell as record_in_cell
 from calib.identify._calibrate import run_to_json as run_to_json
+from calib.identify._correlation import CorrelationGroup as CorrelationGroup
 from calib.identify._error_stats import ErrorStats as ErrorStats
 from calib.identify._error_stats import pose_error_stats as pose_error_stats
 from calib.identify._initial import BaseToolGuess as BaseToolGuess
@@ -28,6 +29,9 @@ from calib.identify._observations import observations_from_cell as observations_
 from calib.identify._observations import residual_jacobian as residual_jacobian
 from calib.identify._observations import residuals as residuals
 from calib.identify._observations import whitened_jacobian as whitened_jacobian
+from calib.identify._prior import PRIOR_STRENGTHS as PRIOR_STRENGTHS
+from calib.identify._prior import TOLERANCES as TOLERANCES
+from calib.identify._prior import Prior as Prior
 from calib.identify._solve import LOSSES as LOSSES
 from calib.identify._solve import Cancelled as Cancelled
 from calib.identify._solve import ConvergenceError as ConvergenceError
@@ -38,6 +42,9 @@ from calib.identify._solve import should_stop as should_stop
 from calib.identify._subsets import SUBSETS as SUBSETS
 from calib.identify._subsets import ParameterSelection as ParameterSelection
 from calib.identify._subsets import select_parameters as select_parameters
+from calib.identify._variance import NoiseEstimate as NoiseEstimate
+from calib.identify._variance import VarianceComponent as VarianceComponent
+from calib.identify._variance import VarianceTest as VarianceTest
 from calib.identify._verify import CrossValidation as CrossValidation
 from calib.identify._verify import cross_validate as cross_validate
 from calib.identify._verify import error_versus_pose_count as error_versus_pose_count

@@ -372,8 +372,8 @@ def identify(model: KinematicModel, obs: Observations, *, subset: str | Sequence
         if sol.status <= 0:
             raise ConvergenceError(f"identification failed: {sol.message}; try a smaller parameter subset or more "
                                    "configurations")
-        x = sol.x
-        ev = evaluate(model, model.normalized(full(x)), obs_a, state["noise"])
+        ev = evaluate(model, model.normalized(full(sol.x)), obs_a, state["noise"])
+        x = ev.params[free]
         Jw = residual_jacobian(model, ev.params, obs_a, state["noise"], evaluation=ev,
                                columns=free_idx).reshape(m_eq, -1)
         red = redundancy_numbers(Jw, J_prior).reshape(len(obs), -1)
