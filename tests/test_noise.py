@@ -4,6 +4,7 @@ nominal (MAP fit), the correlation summary and the wrong-model message (issue 9)
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -154,3 +155,74 @@ def test_the_posterior_covariance_is_honest_when_the_truth_follows_the_prior() -
         nees.append(float(e @ np.linalg.solve(res.covariance, e)))
     t = res.selection.n_free
     assert abs(np.mean(nees) / t - 1.0) < 0.10, (np.mean(nees), t)
+
+
+def test_correlated_parameters_make_one_summary_line_with_the_groups() -> None:
+    # Positions only, 20 rows: many strongly correlated pairs, one warning line, and groups that are
+    # exactly the connected components of the |r| > 0.9 pairs.
+    rng = np.random.default_rng(8)
+    model, truth = robots.puma560_cpc_nominal(), robots.puma560_cpc_actual()
+    qs = random_qs(model, 20, rng)
+    obs = Observations("position", tuple(f"r{i}" for i in range(20)), qs,
+                       p_meas=NOISE.apply_to_points(truth.fk(None, qs)[:, :3, 3], rng))
+    res = identify(model, obs, start=truth.nominal)
+    lines = [w for w in res.warnings if "strongly correlated" in w]
+    assert len(lines) == 1 and len(res.correlation_groups) >= 2
+    names = res.free_names
+    strong = {(names[a], names[b]) for a in range(len(names)) for b in range(a + 1, len(names))
+              if abs(res.correlation[a, b]) > 0.9}
+    listed = {(a, b) for g in res.correlation_groups for a, b, _ in g.pairs}
+    assert listed == strong
+    members = [set(g.parameters) for g in res.correlation_groups]
+    assert sum(map(len, members)) == len(set().union(*members))  # disjoint
+    for g in res.correlation_groups:
+        assert g.hold in g.parameters and f"holding {g.hold}" in lines[0]
+        assert "orientation measurements" in g.advice()  # position rows: orientations would separate them
+
+
+def test_most_rows_flagged_mean_a_wrong_model_in_one_message() -> None:
+    # The measurements come from a robot whose link 2 is 20 mm longer, but only BASE and TOOL are
+    # identified, with the (right) declared noise: every row disagrees. One message blames the model.
+    rng = np.random.default_rng(4)
+    model = robots.puma560_cpc_nominal()
+    p = model.nominal.copy()
+    p[model.index("link2.lx")] += 0.02
+    qs = random_qs(model, 15, rng)
+    obs = Observations("pose", tuple(f"r{i}" for i in range(15)), qs,
+                       T_meas=NOISE.apply_to_poses(model.fk(p, qs), rng))
+    res = identify(model, obs, subset="base-tool", noise=MeasurementNoise(NOISE.position_std_m,
+                                                                          NOISE.orientation_std_rad, True))
+    assert res.outliers == [] and len(res.flagged_rows) > 15 // 2
+    assert sum("the model, not the data" in w for w in res.warnings) == 1
+    # One blunder among good rows is still reported by row.
+    T = model.fk(None, qs)
+    T[3, :3, 3] += 0.01
+    one = identify(model, Observations("pose", obs.ids, qs, T_meas=NOISE.apply_to_poses(T, rng)), subset="base-tool",
+                   noise=MeasurementNoise(NOISE.position_std_m, NOISE.orientation_std_rad, True))
+    assert [o.id for o in one.outliers] == ["r3"] and not any("the model, not" in w for w in one.warnings)
+
+
+def test_calibrate_cell_auto_fits_the_recommended_candidate_and_reports_it(tmp_path: Path) -> None:
+    from calib.cell import load_cell
+    from calib.identify import calibrate_cell, run_to_json
+    from calib.sim import noise_preset, simulate, write_simulated_cell
+
+    sim = simulate("puma560", n_calibration=16, n_verification=4, n_candidates=0, noise=noise_preset("II"),
+                   rng=np.random.default_rng(6))
+    write_simulated_cell(sim, tmp_path / "c")
+    cell = load_cell(tmp_path / "c")
+    run = calibrate_cell(cell, subset="auto", folds=4, prior_strengths=(None, 1.0))
+    rec = run.recommendation
+    assert rec is not None
+    assert [cv.label for cv in run.cross_validation] == ["base-tool", "offsets-lengths", "offsets-lengths, prior x1",
+                                                         "complete", "complete, prior x1"]
+    assert (run.after.selection.subset, run.after.prior and run.after.prior.strength) == \
+        (rec["recommended"], rec["recommended_prior_strength"])
+    r = run_to_json(run)
+    assert r["subset"] == rec["recommended"] and r["cross_validation"]["recommended_label"] == rec["recommended_label"]
+    assert all(c["label"] in r["cross_validation"]["note"] for c in r["cross_validation"]["results"])
+    # The simulated cell declares its noise: it is used, tested, and passes.
+    assert r["noise"]["source"] == "declared" and r["noise"]["test"]["passed"]
+    assert {c["name"] for c in r["noise"]["components"]} == {"position", "orientation"}
+    with_prior = [p for p in r["parameters"] if "prior_std" in p]
+    assert (r["prior"] is None) == (not with_prior)
