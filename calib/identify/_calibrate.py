@@ -3,7 +3,8 @@
 `calibrate_cell` runs what `robocal identify` promises: the nominal model in the chosen convention, the
 "before" fit (nominal with only BASE and TOOL identified) and the "after" fit (the chosen subset) on
 the calibration rows, forward verification of both on the verification rows, and for small data sets
-cross-validation of every subset with a recommendation.
+cross-validation of every candidate (subset, and prior strength for all but base-tool) with a
+recommendation; subset "auto" fits the recommended candidate.
 """
 
 from __future__ import annotations

@@ -4,8 +4,12 @@ From the nominal model, BASE and TOOL are first placed from the data in closed f
 measurements are expressed in a frame rotated so that this BASE has no rotation (every convention's
 BASE form is then far from its singularities; the rotation is undone in every reported pose), the
 identifiable parameters of the chosen subset are selected (`_subsets`), and Levenberg-Marquardt
-(scipy's MINPACK `lm`, or `trf` for a robust loss) refines them with the analytic Jacobian. The
-covariance, standard deviations and correlations come from the whitened Jacobian at the solution.
+(scipy's MINPACK `lm`, or `trf` for a robust loss) refines them with the analytic Jacobian. Noise the
+cell does not declare is estimated from the residuals, one variance component per measurement type,
+alternating with the fit (`_variance`); declared noise is tested against them. An optional prior on
+the deviations from nominal (`_prior`) adds one row per parameter: a MAP fit. The covariance (the
+posterior one with a prior), standard deviations and correlations come from the whitened Jacobian at
+the solution.
 """
 
 from __future__ import annotations
@@ -76,9 +80,11 @@ class Convergence:
 
     Attributes:
         converged: whether a tolerance was met.
-        iterations: Jacobian evaluations, one per Levenberg-Marquardt iteration.
+        iterations: Jacobian evaluations, one per Levenberg-Marquardt iteration (of every round, when the
+            noise is estimated: each round re-solves with the noise of the previous one).
         evaluations: residual evaluations.
-        cost_history: 0.5 * sum of squared whitened residuals at each iteration's start, and at the end.
+        cost_history: 0.5 * sum of squared whitened residuals (and prior rows) at each iteration's start, and at
+            the end; it jumps between rounds of the noise estimation, which whiten differently.
         reason: the stopping reason in words.
         method: "lm" or "trf".
         solve_seconds: wall time of the least-squares solve alone (start point to solution).
