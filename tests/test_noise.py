@@ -31,8 +31,9 @@ def _poses(n: int, rng: np.random.Generator, truth: object = None) -> tuple[obje
 def test_estimated_noise_keeps_the_covariance_honest_monte_carlo() -> None:
     # 120 seeded trials, 30 poses, the 30 CPC parameters of the PUMA, noise not given: each trial
     # estimates the two variance components from its own residuals and whitens with them. The mean NEES
-    # e^T C^-1 e must be within 10 % of 30 (its standard error over 120 trials is about 2.4 %; with the
-    # default ratio instead of the estimated one it is several times 30). The estimated sigmas must
+    # e^T C^-1 e must be within 10 % of 30 (its standard error over 120 trials is about 2.4 %; whitening
+    # with the default ratio and scaling by the variance factor, as before issue 9, gives about 50). The
+    # estimated sigmas must
     # average to the truth within 3 standard errors, and their reported std must match their spread
     # within 25 % (the spread of 120 samples is known to about 7 %).
     start = time.perf_counter()
