@@ -34,8 +34,8 @@ class MeasurementNoise:
     Attributes:
         position_m: per position component, m.
         orientation_rad: per rotation-vector component, rad.
-        given: True when the user (or cell) stated them; False when they are a default, in which case the
-            covariance is scaled by the a-posteriori variance factor.
+        given: True when the user (or cell) stated them (identification tests them against the residuals);
+            False when they are only a start: identification estimates them from the residuals.
     """
 
     position_m: float = 1e-4
@@ -163,7 +163,8 @@ def observations_from_cell(cell: Cell, split: str) -> Observations:
 
 
 def noise_from_cell(cell: Cell) -> MeasurementNoise:
-    """The cell's stated noise (cell.json measurement.noise, standard deviations), else a default."""
+    """The cell's stated noise (cell.json measurement.noise, standard deviations), else a default start for
+    the estimation from the residuals."""
     spec = cell.config.get("measurement", {}).get("noise")
     if isinstance(spec, dict) and "position_m" in spec:
         return MeasurementNoise(float(spec["position_m"]), float(spec.get("orientation_rad", 1e-3)), given=True)
