@@ -97,6 +97,12 @@ def test_position_rows_have_one_component_and_noise_free_data_do_not_break_the_e
                    start=truth.nominal)
     assert res.noise_estimate is not None and [c.name for c in res.noise_estimate.components] == ["position"]
     assert res.noise.position_m == pytest.approx(NOISE.position_std_m, rel=0.3)
+    # Three pose rows for the 12 BASE and TOOL parameters: too little redundancy to estimate the position
+    # component alone, so one factor scales the default ratio (10 mrad per mm), and it says so.
+    T3 = NOISE.apply_to_poses(truth.fk(None, qs[:3]), rng)
+    few = identify(model, Observations("pose", ("a", "b", "c"), qs[:3], T_meas=T3), subset="base-tool")
+    assert few.noise_estimate is not None and few.noise_estimate.source == "pooled"
+    assert few.noise.orientation_rad / few.noise.position_m == pytest.approx(10.0, rel=1e-9)
     # Noise-free: the residuals are round-off; the estimate bottoms out at its floor and the truth is recovered.
     T = truth.fk(None, qs)
     exact = identify(model, Observations("pose", tuple(f"r{i}" for i in range(20)), qs, T_meas=T))

@@ -364,7 +364,7 @@ def identify(model: KinematicModel, obs: Observations, *, subset: str | Sequence
     groups = component_groups(obs.kind, obs.equations_per_row)
     x = p0[free]
     t_solve = time.perf_counter()
-    separate, converged_noise, rounds = True, True, 0
+    separate, converged_noise, rounds, change = True, True, 0, 0.0
     while True:
         rounds += 1
         counters["round_jac"] = 0
@@ -425,6 +425,9 @@ def identify(model: KinematicModel, obs: Observations, *, subset: str | Sequence
     obsv = observability(Jw, names, units, scaling=scaling)
     groups_corr = correlation_groups(corr, names, model, obs)
     warnings_out = list(noise_report.warnings)
+    if not noise_report.converged:
+        warnings_out.append(f"the noise estimate did not settle in {rounds} rounds (last change {change:.2g}); its "
+                            "values and the covariance are approximate: declare the noise in cell.json")
     if groups_corr:
         warnings_out.append(correlation_summary(groups_corr))
     if obsv.rank < t:
