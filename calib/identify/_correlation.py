@@ -17,6 +17,7 @@ import numpy as np
 import numpy.typing as npt
 
 from calib.identify._observations import Observations
+from calib.identify._prior import parameter_kind
 from calib.models import KinematicModel
 
 Array = npt.NDArray[np.float64]
@@ -34,6 +35,8 @@ class CorrelationGroup:
         pairs: (a, b, r) of every strongly correlated pair in the group.
         hold: the parameter to hold to separate the rest (largest variance inflation factor).
         joints: (joint name, share of its range the data cover) of the joints the group's links move with.
+        position_only: the rows measured positions only.
+        hold_has_tolerance: `hold` has a manufacturing tolerance, so a prior can hold it softly.
     """
 
     parameters: tuple[str, ...]
@@ -41,6 +44,7 @@ class CorrelationGroup:
     hold: str
     joints: tuple[tuple[str, float], ...]
     position_only: bool = False
+    hold_has_tolerance: bool = False
 
     def advice(self) -> str:
         ways = []
@@ -51,7 +55,8 @@ class CorrelationGroup:
             ways.append("configurations that move " + ", ".join(j for j, _ in self.joints) + " independently")
         if self.position_only:
             ways.append("orientation measurements (pose rows)")
-        ways.append(f"holding {self.hold} at nominal (a prior does this softly)")
+        ways.append(f"holding {self.hold} at nominal" + (" (a prior does this softly)" if self.hold_has_tolerance
+                                                         else ""))
         return " or ".join(ways)
 
     def as_dict(self) -> dict[str, object]:
@@ -89,9 +94,10 @@ def correlation_groups(corr: Array, names: list[str], model: KinematicModel,
     for idx in sorted(members.values(), key=lambda g: -len(g)):
         pairs = tuple((names[a], names[b], float(corr[a, b])) for a in idx for b in idx if a < b and strong[a, b])
         joints = sorted({j for i in idx for j in _joints_of(model, names[i])})
-        out.append(CorrelationGroup(tuple(names[i] for i in idx), pairs, names[max(idx, key=lambda i: vif[i])],
+        hold = names[max(idx, key=lambda i: vif[i])]
+        out.append(CorrelationGroup(tuple(names[i] for i in idx), pairs, hold,
                                     tuple((model.joint_names[j], float(min(used[j], 1.0))) for j in joints),
-                                    obs.kind == "position"))
+                                    obs.kind == "position", parameter_kind(model, hold) != "base-tool"))
     return out
 
 
