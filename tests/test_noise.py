@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from calib.identify import MeasurementNoise, Observations, Prior, identify, residual_jacobian, residuals
-from calib.identify._prior import parameter_kind
+from calib.identify._prior import parameter_kinds
 from calib.models import robots
 from calib.sim import NoiseModel
 from tests.helpers import random_qs
@@ -120,7 +120,7 @@ def test_the_map_fit_is_the_optimum_of_the_augmented_problem() -> None:
     free = res.selection.free
     sigma = prior.sigma(model)[free]
     has = np.isfinite(sigma)
-    kinds = [parameter_kind(model, n) for n in np.array(model.param_names)[free]]
+    kinds = [parameter_kinds(model)[n] for n in np.array(model.param_names)[free]]
     assert has.any() and [k == "base-tool" for k in kinds] == list(~has)
     aligned = obs.rotated(res.W)
     r = residuals(model, res.params, aligned, noise).reshape(-1)

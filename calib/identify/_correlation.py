@@ -17,7 +17,7 @@ import numpy as np
 import numpy.typing as npt
 
 from calib.identify._observations import Observations
-from calib.identify._prior import parameter_kind
+from calib.identify._prior import parameter_kinds
 from calib.models import KinematicModel
 
 Array = npt.NDArray[np.float64]
@@ -90,6 +90,7 @@ def correlation_groups(corr: Array, names: list[str], model: KinematicModel,
     lim = model.joint_limits
     span = lim[:, 1] - lim[:, 0]
     used = np.ptp(obs.qs, axis=0) / np.where(np.isfinite(span) & (span > 0), span, np.inf)
+    kinds = parameter_kinds(model)
     out = []
     for idx in sorted(members.values(), key=lambda g: -len(g)):
         pairs = tuple((names[a], names[b], float(corr[a, b])) for a in idx for b in idx if a < b and strong[a, b])
@@ -97,7 +98,7 @@ def correlation_groups(corr: Array, names: list[str], model: KinematicModel,
         hold = names[max(idx, key=lambda i: vif[i])]
         out.append(CorrelationGroup(tuple(names[i] for i in idx), pairs, hold,
                                     tuple((model.joint_names[j], float(min(used[j], 1.0))) for j in joints),
-                                    obs.kind == "position", parameter_kind(model, hold) != "base-tool"))
+                                    obs.kind == "position", kinds[hold] != "base-tool"))
     return out
 
 

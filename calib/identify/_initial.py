@@ -116,9 +116,9 @@ def initial_from_poses(F: Array, T_meas: Array) -> BaseToolGuess:
     if n < 2:
         raise CalibrationError(f"at least 2 measured poses are needed to place the base and tool, got {n}")
     # Rotation vectors of relative motions from the first pose (and between consecutive poses).
-    pairs = [(0, j) for j in range(1, n)] + [(j, j + 1) for j in range(1, n - 1)]
-    a = np.array([se3.rotation_log(T_meas[i, :3, :3] @ T_meas[j, :3, :3].T) for i, j in pairs])
-    b = np.array([se3.rotation_log(F[i, :3, :3] @ F[j, :3, :3].T) for i, j in pairs])
+    i, j = np.array([(0, j) for j in range(1, n)] + [(j, j + 1) for j in range(1, n - 1)]).T
+    a = se3.rotation_log(T_meas[i, :3, :3] @ np.swapaxes(T_meas[j, :3, :3], 1, 2))
+    b = se3.rotation_log(F[i, :3, :3] @ np.swapaxes(F[j, :3, :3], 1, 2))
     big = np.linalg.norm(b, axis=1) > 0.05
     if big.sum() < 2 or np.linalg.svd(b[big], compute_uv=False)[1] < 0.05:
         # Relative rotations too small or all about one axis: the rotation of X is not determined by them.

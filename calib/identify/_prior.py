@@ -48,14 +48,15 @@ _OFFSET_FIELDS = {"dh": ("theta",), "hayati": ("theta",), "urdf": ("offset",), "
                   "mcpc": ("beta",)}
 
 
-def parameter_kind(model: KinematicModel, name: str) -> str:
-    """"base-tool", "length", "offset" or "angle": the tolerance class of parameter `name`."""
-    block, field = name.rsplit(".", 1)
-    if block in ("base", "tool"):
-        return "base-tool"
-    if field in _OFFSET_FIELDS.get(model.convention, ()):
-        return "offset"
-    return "length" if model.param_units[model.index(name)] == "m" else "angle"
+def parameter_kinds(model: KinematicModel) -> dict[str, str]:
+    """The tolerance class of every parameter: "base-tool", "length", "offset" or "angle"."""
+    offsets = _OFFSET_FIELDS.get(model.convention, ())
+    out = {}
+    for name, unit in zip(model.param_names, model.param_units, strict=True):
+        block, field = name.rsplit(".", 1)
+        out[name] = ("base-tool" if block in ("base", "tool") else "offset" if field in offsets
+                     else "length" if unit == "m" else "angle")
+    return out
 
 
 @dataclass(frozen=True)
@@ -80,8 +81,7 @@ class Prior:
     def sigma(self, model: KinematicModel) -> Array:
         """(n_params,) the prior standard deviation of each parameter, SI; inf where there is no prior."""
         tol = dict(self.tolerances)
-        kinds = [parameter_kind(model, n) for n in model.param_names]
-        return np.array([self.strength * tol[k] if k in tol else np.inf for k in kinds])
+        return np.array([self.strength * tol[k] if k in tol else np.inf for k in parameter_kinds(model).values()])
 
     def as_dict(self, model: KinematicModel) -> dict[str, object]:
         """The prior as the result JSON shows it."""
