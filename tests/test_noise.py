@@ -207,6 +207,10 @@ def test_most_rows_flagged_mean_a_wrong_model_in_one_message() -> None:
     one = identify(model, Observations("pose", obs.ids, qs, T_meas=NOISE.apply_to_poses(T, rng)), subset="base-tool",
                    noise=MeasurementNoise(NOISE.position_std_m, NOISE.orientation_std_rad, True))
     assert [o.id for o in one.outliers] == ["r3"] and not any("the model, not" in w for w in one.warnings)
+    # With the noise estimated, the blunder is still found, and the warning says it inflated the estimate.
+    est = identify(model, Observations("pose", obs.ids, qs, T_meas=NOISE.apply_to_poses(T, rng)), subset="base-tool")
+    assert [o.id for o in est.outliers] == ["r3"]
+    assert sum("outlier row(s) in, which inflate it" in w for w in est.warnings) == 1
 
 
 def test_calibrate_cell_auto_fits_the_recommended_candidate_and_reports_it(tmp_path: Path) -> None:

@@ -445,7 +445,13 @@ def identify(model: KinematicModel, obs: Observations, *, subset: str | Sequence
             f"{len(flagged)} of {len(obs)} rows are outside the noise model: the model, not the data, is likely "
             "wrong: the parameter subset may be too small for this robot (try offsets-lengths or complete), the "
             "kinematic convention, joint order or robot description may not match the robot, or the units of the "
-            "measurements (m vs mm, rad vs deg) may be wrong; the declared noise may also be too small")
+            "measurements (m vs mm, rad vs deg) may be wrong" + ("; the declared noise may also be too small"
+                                                                 if noise.given else ""))
+    elif outliers and estimate:
+        warnings_out.append(
+            f"the noise was estimated with the {len(outliers)} outlier row(s) in, which inflate it (position "
+            f"{noise.position_m * 1e3:.3g} mm per component): remove or re-measure them, or declare the noise in "
+            "cell.json")
     T_pred = ev.frames[:, -1]
     calib_rms = _rms_errors(obs_a, T_pred)
     return Identification(model=model, params=params, start=p0, selection=selection, convergence=convergence,
