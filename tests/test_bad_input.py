@@ -326,3 +326,16 @@ def test_check_refuses_implausible_units(sim: Path, tmp_path: Path, capsys: pyte
     cell = _copy(sim, tmp_path)
     _edit_config(cell, lambda c: c.update(units={"length": "mm", "angle": "rad"}))
     assert "look like metres" in _check_and_identify_refuse(capsys, cell, tmp_path)
+
+
+def test_check_refuses_too_few_rows_for_the_subset(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """4 pose rows give 24 equations: enough for base and tool (12), not for the complete model (30)."""
+    out = tmp_path / "few"
+    assert main(["simulate", "--robot", "puma560", "--poses", "4", "--verify", "0", "--candidates", "0",
+                 "--seed", "3", "--out", str(out)]) == 0
+    capsys.readouterr()
+    checked = _refusal(capsys, "check", str(out))
+    assert checked.startswith("too few measurements: 4 rows give 24 equations for 30 parameters")
+    assert _refusal(capsys, "identify", str(out), "--cross-validation", "never", "--out",
+                    str(tmp_path / "r.json")) == checked
+    assert main(["check", str(out), "--params", "base-tool"]) == 0

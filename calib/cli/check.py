@@ -15,22 +15,37 @@ if TYPE_CHECKING:
 
 def _check_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("cell", type=Path, help="cell directory (or its cell.json)")
+    p.add_argument("--params", default="complete",
+                   help="the parameter subset identify will be asked for (its row count is checked; default complete)")
 
 
-def identify_would_refuse(cell: Cell) -> None:
+def identify_would_refuse(cell: Cell, subset: str = "complete") -> None:
     """Run the checks `robocal identify` makes before it solves, so that `check` refuses the same cells.
 
     The cell loader has already refused bad files and values; these are the checks of the data as a
     calibration: measured calibration rows exist, not all in one configuration, within the joint limits,
-    and plausible for the nominal robot (units, joint order; `calib.identify.preflight`).
+    plausible for the nominal robot (units, joint order; `calib.identify.preflight`), and enough of them
+    for the parameters of `subset`.
 
     Raises:
         CalibrationError: the reason identify would give.
     """
-    from calib.identify import nominal_model, observations_from_cell, preflight
+    from calib.identify import (
+        MeasurementNoise,
+        check_row_count,
+        nominal_model,
+        observations_from_cell,
+        preflight,
+        select_parameters,
+        whitened_jacobian,
+    )
 
     model, _ = nominal_model(cell, "auto")
-    preflight(model, observations_from_cell(cell, "calibration"))
+    obs = observations_from_cell(cell, "calibration")
+    preflight(model, obs)
+    if subset != "auto":  # auto chooses among the subsets the rows allow
+        J = whitened_jacobian(model, model.nominal, obs.qs, obs.kind, MeasurementNoise(), points_tool=obs.points_tool)
+        check_row_count(obs, select_parameters(model, J.reshape(-1, model.n_params), subset))
 
 
 @command("check", "validate a cell and summarise it (refuses what identify would refuse)")(_check_args)
@@ -40,7 +55,7 @@ def check_cmd(args: argparse.Namespace) -> int:
     cell = load_cell(args.cell)
     planning_only = not cell.measured.any()  # candidates to plan from: valid, nothing to identify yet
     if cell.kind != "image" and not planning_only:
-        identify_would_refuse(cell)
+        identify_would_refuse(cell, args.params)
     counts = cell.split_counts()
     print(f"{args.cell}: {cell.name}; kind {cell.kind}; {len(cell.joint_names)} joints; "
           + ", ".join(f"{n} {s}" for s, n in counts.items()))

@@ -14,6 +14,18 @@ if TYPE_CHECKING:
     from tqdm import tqdm
 
 
+def _prior_strength(text: str) -> float | None:
+    if text.strip().lower() == "none":
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number or none, got {text!r}") from None
+    if not (value > 0 and value < float("inf")):
+        raise argparse.ArgumentTypeError(f"expected a positive number or none, got {text!r}")
+    return value
+
+
 def _identify_args(p: argparse.ArgumentParser) -> None:
     from calib.identify import LOSSES, SCALINGS, SUBSETS
     from calib.models import CONVENTIONS
@@ -22,13 +34,18 @@ def _identify_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", default="auto", choices=["auto", *CONVENTIONS],
                    help="kinematic convention to identify in (auto: CPC, or URDF where CPC is singular)")
     p.add_argument("--params", default="complete",
-                   help=f"parameter subset: {', '.join(SUBSETS)}, or comma-separated parameter names")
+                   help=f"parameter subset: {', '.join(SUBSETS)}, comma-separated parameter names, or auto (the "
+                        "subset and prior strength that cross-validation recommends)")
+    p.add_argument("--prior", default="none", type=_prior_strength, metavar="STRENGTH|none",
+                   help="a prior on deviations from nominal of STRENGTH times the manufacturing tolerances "
+                        "(1 mm, 0.1 deg; a MAP fit), or none (ignored with --params auto, which chooses it)")
     p.add_argument("--loss", default="linear", choices=LOSSES, help="linear (Levenberg-Marquardt) or robust")
     p.add_argument("--scaling", default="unit", choices=SCALINGS, help="Jacobian column scaling for observability")
     add_noise_args(p)
     p.add_argument("--cross-validation", default="auto", choices=["auto", "always", "never"],
                    help="compare subsets on held-out rows (auto: for fewer than 40 calibration rows)")
-    p.add_argument("--folds", type=int, help="cross-validation folds (default: leave-one-out)")
+    p.add_argument("--folds", type=int,
+                   help="cross-validation folds (default: leave-one-out up to 40 rows, 10 folds beyond)")
     p.add_argument("--seed", type=int, default=0, help="seed of the cross-validation folds")
     p.add_argument("--out", required=True, type=Path, help="result JSON to write")
     p.add_argument("--export-urdf", type=Path, help="write the calibrated robot as a URDF")
@@ -69,7 +86,7 @@ def identify_cmd(args: argparse.Namespace) -> int:
         run = calibrate_cell(cell, convention=args.model, subset=args.params, loss=args.loss, scaling=args.scaling,
                              noise=noise, cross_validation=args.cross_validation, folds=args.folds, seed=args.seed,
                              progress=progress, pose_study=args.pose_study,
-                             allow_large_changes=args.allow_large_changes)
+                             allow_large_changes=args.allow_large_changes, prior=args.prior)
     finally:
         for bar in bars.values():
             bar.close()
@@ -91,6 +108,13 @@ def _print_result(r: dict) -> None:
     print(f"{r['model']} model, {r['subset']} subset: {obs['n_parameters']} parameters identified "
           f"(rank {obs['rank']}, cond {cond} with {obs['scaling']} scaling, O1 {obs['O1']:.4g}); "
           f"{r['iterations']} iterations, {r['convergence']['reason']}")
+    choice = r.get("model_choice")
+    if choice:
+        print(f"model: {choice['reason']}")
+    prior = r.get("prior")
+    print("prior: none" if not prior else f"prior: {prior['strength']:g} times the manufacturing tolerances "
+          "(deviations from nominal held softly: a MAP fit)")
+    _print_noise(r["noise"])
     c = r["calibration"]
     orient = "" if c["orientation_rms_rad"] is None else f", {c['orientation_rms_rad'] * 1e3:.4f} mrad"
     print(f"calibration ({c['n']} rows): {c['position_rms_m'] * 1e3:.4f} mm RMS{orient}")
@@ -107,10 +131,11 @@ def _print_result(r: dict) -> None:
         for res in cv["results"]:
             h = res["held_out"]
             o = "" if h["orientation_rms_rad"] is None else f", {h['orientation_rms_rad'] * 1e3:.4f} mrad"
-            print(f"cross-validation {res['subset']:16s} ({res['folds']} folds, {res['n_parameters']} params): "
+            print(f"cross-validation {res.get('label', res['subset']):27s} ({res['folds']} folds, "
+                  f"{res['n_parameters']} params): "
                   f"held-out {h['position_rms_m'] * 1e3:.4f} mm{o}; in-sample "
                   f"{res['in_sample']['position_rms_m'] * 1e3:.4f} mm")
-        print(f"recommended subset: {cv['recommended']} ({cv['reason']})")
+        print(f"recommended: {cv.get('recommended_label', cv['recommended'])} ({cv['reason']})")
         for flag in cv["overfitting"]:
             print(f"warning: {flag}", file=sys.stderr)
     for row in r.get("pose_study", []):
@@ -122,3 +147,21 @@ def _print_result(r: dict) -> None:
     for o in r["outliers"]:
         print(f"warning: row {o['id']} is an outlier (chi2 {o['chi2']:.1f} > {o['threshold']:.1f}); check it or "
               "use --loss soft_l1", file=sys.stderr)
+
+
+def _print_noise(noise: dict) -> None:
+    """One line per variance component: declared and tested, or estimated with its uncertainty."""
+    scale = {"m": (1e3, "mm"), "rad": (1e3, "mrad")}
+    for c in noise.get("components", []):
+        k, unit = scale.get(c["unit"], (1.0, c["unit"]))
+        if noise.get("source") == "declared":
+            test = c.get("test") or {}
+            verdict = "" if not test else (f"; the residuals agree (variance factor {test['variance_factor']:.3g})"
+                                           if test["passed"] else
+                                           f"; the residuals disagree (variance factor {test['variance_factor']:.3g}, "
+                                           f"99 % range {test['lower']:.3g}-{test['upper']:.3g})")
+            print(f"noise {c['name']}: {c['sigma'] * k:.4g} {unit} declared{verdict}")
+        else:
+            std = "" if c.get("sigma_std") is None else f" +- {c['sigma_std'] * k:.2g}"
+            print(f"noise {c['name']}: {c['sigma'] * k:.4g}{std} {unit} estimated from the residuals "
+                  f"(redundancy {c['redundancy']:.1f} of {c['n_equations']} equations)")

@@ -218,6 +218,18 @@ def check_rows(model: KinematicModel, obs: Observations) -> None:
             "(rad vs deg) and the joint order, or correct the limits in the robot description")
 
 
+def check_row_count(obs: Observations, selection: ParameterSelection) -> None:
+    """Refuse fewer equations than the selected parameters need (6m > t for poses, 3m > t for positions)."""
+    per = obs.equations_per_row
+    m_eq = len(obs) * per
+    t = max(selection.n_free, selection.n_expected)
+    if m_eq <= t:
+        need = t // per + 1
+        raise CalibrationError(
+            f"too few measurements: {len(obs)} rows give {m_eq} equations for {t} parameters ({per}m > t needs "
+            f"m >= {need}); measure at least {need} configurations or identify a smaller subset (base-tool)")
+
+
 def _initial_guess(model: KinematicModel, obs: Observations) -> BaseToolGuess:
     F = model.fk(None, obs.qs)
     if obs.kind == "pose":
@@ -302,14 +314,7 @@ def identify(model: KinematicModel, obs: Observations, *, subset: str | Sequence
     free_idx = np.flatnonzero(free)
     t = selection.n_free
     m_eq = J0.shape[0]
-    t_needed = max(t, selection.n_expected)
-    if m_eq <= t_needed:
-        per = obs.equations_per_row
-        t = t_needed
-        need = t // per + 1
-        raise CalibrationError(
-            f"too few measurements: {len(obs)} rows give {m_eq} equations for {t} parameters ({per}m > t needs "
-            f"m >= {need}); measure at least {need} configurations or identify a smaller subset (base-tool)")
+    check_row_count(obs, selection)
 
     sigma_prior = prior.sigma(model)[free] if prior is not None else np.full(t, np.inf)
     prior_cols = np.flatnonzero(np.isfinite(sigma_prior))
