@@ -37,11 +37,11 @@ from calib.identify._prior import TOLERANCES as TOLERANCES
 from calib.identify._prior import Prior as Prior
 from calib.identify._solve import LOSSES as LOSSES
 from calib.identify._solve import Cancelled as Cancelled
-from calib.identify._solve import check_row_count as check_row_count
-from calib.identify._solve import check_rows as check_rows
 from calib.identify._solve import ConvergenceError as ConvergenceError
 from calib.identify._solve import Identification as Identification
 from calib.identify._solve import Progress as Progress
+from calib.identify._solve import check_row_count as check_row_count
+from calib.identify._solve import check_rows as check_rows
 from calib.identify._solve import identify as identify
 from calib.identify._solve import should_stop as should_stop
 from calib.identify._subsets import SUBSETS as SUBSETS
