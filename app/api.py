@@ -13,13 +13,23 @@ Routes (all JSON errors are `{"detail": "<what is wrong and what to do>"}`):
 - `POST /api/select-pose` with `{"id": "<row id>"}`: show that row (any split) in the 3-D view of every
   browser, as the pose list does; 404 for an id the cell does not have.
 
-Access token: when the workbench listens beyond this machine (or `--token` is given), every request
-must carry the token: `?token=...` (the printed URL has it; the response then sets the
-`robocal_token` cookie, so links and the page's own requests carry it from then on), an
-`Authorization: Bearer ...` header, or that cookie. viser itself has no hook to refuse a websocket,
-so in that mode viser listens on 127.0.0.1 only and :func:`create_gateway` serves it on the public
-address: the gateway checks the token on the page and on the websocket handshake and forwards both to
-viser, byte for byte.
+Who may use it (Jupyter's model; :class:`Guard`, in front of this service and of the view):
+
+- Host: a request's `Host` must name this machine as the server knows it (the address it listens on,
+  localhost, 127.0.0.1, [::1]) with one of the workbench's ports; anything else (a DNS-rebinding page)
+  gets 403.
+- Origin: a state-changing request (any method but GET/HEAD/OPTIONS) and a websocket handshake that
+  carry `Origin` must come from the workbench's own pages (the view or this service); 403 otherwise.
+- Token: every request carries the access token: `?token=...` (the printed URL has it; the response
+  then sets an HttpOnly cookie named after the port, so the page's own requests carry it from then on),
+  an `Authorization: Bearer ...` header, or that cookie; 401 otherwise. `robocal serve --no-token`
+  drops this on 127.0.0.1 only.
+- Content type: POST /api/upload takes application/zip (or application/octet-stream), POST
+  /api/select-pose application/json; 415 otherwise.
+
+viser has no hook to refuse a websocket, so viser listens on 127.0.0.1 only, on a port of its own that
+refuses every request without the gateway's secret (app.server), and :func:`create_gateway` serves
+the view: the same guard, then the page and the websocket forwarded to viser byte for byte.
 """
 
 from __future__ import annotations
@@ -29,21 +39,27 @@ import contextlib
 import functools
 import gzip
 import hmac
+import ipaddress
 import logging
 import pkgutil
+import socket
 import threading
 import time
+import urllib.parse
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from fastapi import FastAPI, HTTPException, Request, WebSocket
 from fastapi.responses import HTMLResponse, JSONResponse, Response
-from starlette.middleware.base import BaseHTTPMiddleware, RequestResponseEndpoint
+from starlette.requests import HTTPConnection
+from starlette.types import Message, Receive, Scope, Send
 
 from app import cellio
 from app.charts import PER_POSE_PAGE, PerPoseFeed, strict_json
 from app.exports import DOWNLOADS, make_download
 from app.jobs import JobBusy
+from app.state import STEPS
 from app.status import step_statuses
 from calib.errors import CalibrationError
 
@@ -55,46 +71,159 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-COOKIE = "robocal_token"
+UPSTREAM_HEADER = "X-Robocal-Gateway"  # the gateway's secret, which viser's own port requires
+_SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 
 
-def token_of(request_headers: Any, query: Any, cookies: Any) -> str | None:
+def cookie_name(port: int | None) -> str:
+    """The token cookie of the server on `port`: cookies ignore ports, so two workbenches on one machine
+    (or the view and its API) would otherwise overwrite each other's."""
+    return "robocal_token" if port is None else f"robocal_token_{port}"
+
+
+def token_of(request_headers: Any, query: Any, cookies: Any, cookie: str) -> str | None:
     """The token a request carries (query, bearer header or cookie), or None."""
     if query.get("token"):
         return str(query["token"])
     auth = request_headers.get("authorization", "")
     if auth.lower().startswith("bearer "):
         return auth[7:].strip()
-    return cookies.get(COOKIE)
+    return cookies.get(cookie)
 
 
 def token_ok(given: str | None, token: str | None) -> bool:
     return token is None or (given is not None and hmac.compare_digest(given.encode(), token.encode()))
 
 
-class _TokenMiddleware(BaseHTTPMiddleware):
-    """Refuse HTTP requests without the token; remember a token given in the URL in a cookie."""
+@dataclass(frozen=True)
+class Origins:
+    """The names and ports under which the browser reaches the workbench (the view and the API).
 
-    def __init__(self, app: Any, token: str | None) -> None:
-        super().__init__(app)
-        self._token = token
+    Attributes:
+        hosts: host names and IP literals (lower case, IPv6 without brackets) a `Host` or `Origin` may name.
+        ports: the view's and the API's ports; a `Host` or `Origin` must name one of them.
+        any_ip: the server listens on every address (0.0.0.0, ::): any IP literal is accepted too. A
+            DNS-rebinding page reaches the server under a name its attacker controls, never under an IP
+            literal, and an IP literal that reaches the server is one of this machine's addresses.
+    """
 
-    async def dispatch(self, request: Request, call_next: RequestResponseEndpoint) -> Any:
-        if self._token is None:
-            return await call_next(request)
-        given = token_of(request.headers, request.query_params, request.cookies)
-        if not token_ok(given, self._token):
-            return JSONResponse({"detail": "an access token is required: open the URL that `robocal serve` printed "
-                                           "(it ends in ?token=...), or send Authorization: Bearer <token>"},
-                                status_code=401)
-        response = await call_next(request)
-        if request.query_params.get("token"):
-            response.set_cookie(COOKIE, self._token, httponly=True, samesite="strict")
-        return response
+    hosts: frozenset[str]
+    ports: tuple[int, ...]
+    any_ip: bool = False
+
+    @classmethod
+    def serving(cls, host: str, ports: tuple[int, ...]) -> Origins:
+        """The origins of a workbench listening on `host` (as given to `robocal serve --host`) and `ports`."""
+        names = {"localhost", "127.0.0.1", "::1", host.strip("[]").lower()}
+        wildcard = host in ("", "0.0.0.0", "::")
+        if wildcard:  # the printed URL names the machine (app.server.Workbench._url)
+            names |= {socket.gethostname().lower(), socket.getfqdn().lower()}
+        return cls(frozenset(names - {"", "0.0.0.0", "::"}), ports, any_ip=wildcard)
+
+    def _ok(self, hostname: str | None, port: int | None) -> bool:
+        if hostname is None or port not in self.ports:
+            return False
+        if hostname in self.hosts:
+            return True
+        if not self.any_ip:
+            return False
+        try:
+            ipaddress.ip_address(hostname)
+        except ValueError:
+            return False
+        return True
+
+    def host_ok(self, host: str) -> bool:
+        """A `Host` header ("127.0.0.1:8080", "[::1]:8080", "localhost") names this server."""
+        try:
+            parts = urllib.parse.urlsplit("//" + host)
+            return self._ok(parts.hostname, parts.port or 80)
+        except ValueError:  # a port that is not a number
+            return False
+
+    def origin_ok(self, origin: str) -> bool:
+        """An `Origin` header ("http://127.0.0.1:8080") is one of the workbench's own pages ("null" is not)."""
+        try:
+            parts = urllib.parse.urlsplit(origin)
+            return parts.scheme == "http" and self._ok(parts.hostname, parts.port or 80)
+        except ValueError:
+            return False
 
 
-def create_app(session: Session, jobs: JobRunner, *, token: str | None = None,
-               scene_html: Callable[[], str] | None = None, select_pose: Callable[[int], None] | None = None,
+class Guard:
+    """ASGI middleware: the Host, Origin and token rules of the module docstring, on HTTP and websockets.
+
+    Args:
+        app: the application to guard.
+        token: the access token, or None (`--no-token`).
+        origins: the workbench's names and ports, or None to skip the Host and Origin checks (an app
+            served by no browser-facing address, as in unit tests of its routes).
+        port: this server's port, which names its token cookie.
+    """
+
+    def __init__(self, app: Any, *, token: str | None, origins: Origins | None, port: int | None = None) -> None:
+        self.app, self.token, self.origins, self.cookie = app, token, origins, cookie_name(port)
+
+    def refusal(self, conn: HTTPConnection, method: str) -> tuple[int, str] | None:
+        """(status, message) for a request the rules refuse, or None."""
+        if self.origins is not None:
+            host = conn.headers.get("host", "")
+            if not self.origins.host_ok(host):
+                return 403, (f"this workbench does not answer to the host name {host!r} (a web page may be trying to "
+                             "reach it under a name of its own): open the URL that `robocal serve` printed")
+            origin = conn.headers.get("origin")
+            if origin is not None and method not in _SAFE_METHODS and not self.origins.origin_ok(origin):
+                return 403, (f"requests from {origin!r} are refused: only the workbench's own pages may change "
+                             "it; open the URL that `robocal serve` printed")
+        if not token_ok(token_of(conn.headers, conn.query_params, conn.cookies, self.cookie), self.token):
+            return 401, ("an access token is required: open the URL that `robocal serve` printed (it ends in "
+                         "?token=...), or send Authorization: Bearer <token>")
+        return None
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        kind = scope["type"]
+        if kind not in ("http", "websocket"):
+            await self.app(scope, receive, send)
+            return
+        conn = HTTPConnection(scope)
+        # A websocket handshake is a GET, but it opens a channel that changes state: Origin is checked.
+        refused = self.refusal(conn, scope["method"] if kind == "http" else "WEBSOCKET")
+        if refused is not None:
+            status, detail = refused
+            log.warning("refused %s %s: %s", kind, scope.get("path"), detail)
+            response = JSONResponse({"detail": detail}, status_code=status)
+            if kind == "http":
+                await response(scope, receive, send)
+            elif "websocket.http.response" in scope.get("extensions", {}):
+                await WebSocket(scope, receive, send).send_denial_response(response)
+            else:
+                await WebSocket(scope, receive, send).close(code=1008, reason=detail[:120])
+            return
+        if kind == "http" and self.token is not None and conn.query_params.get("token"):
+            cookie = f"{self.cookie}={self.token}; HttpOnly; SameSite=Strict; Path=/"
+
+            async def send_with_cookie(message: Message) -> None:
+                if message["type"] == "http.response.start":
+                    message = {**message, "headers": [*message.get("headers", []),
+                                                      (b"set-cookie", cookie.encode("latin-1"))]}
+                await send(message)
+
+            await self.app(scope, receive, send_with_cookie)
+            return
+        await self.app(scope, receive, send)
+
+
+def media_type(request: Request) -> str:
+    """The request's content type without its parameters, lower case ("" when absent)."""
+    return request.headers.get("content-type", "").split(";")[0].strip().lower()
+
+
+UPLOAD_TYPES = ("application/zip", "application/octet-stream")
+
+
+def create_app(session: Session, jobs: JobRunner, *, token: str | None = None, origins: Origins | None = None,
+               port: int | None = None, scene_html: Callable[[], str] | None = None,
+               select_pose: Callable[[int], None] | None = None,
                current_pose: Callable[[], int | None] | None = None) -> FastAPI:
     """The FastAPI application of a workbench session.
 
@@ -102,6 +231,8 @@ def create_app(session: Session, jobs: JobRunner, *, token: str | None = None,
         session: the shared session.
         jobs: its job runner.
         token: the access token every request must carry, or None.
+        origins: the workbench's names and ports (the Host and Origin checks), or None to skip them.
+        port: the port this app is served on (it names the token cookie).
         scene_html: viser's offline export of the 3-D scene, for the report download.
         select_pose: shows a row (index into the cell) in the 3-D view of every browser; None: the
             select-pose route answers 503. It is called from the service's thread pool, as viser calls
@@ -109,13 +240,13 @@ def create_app(session: Session, jobs: JobRunner, *, token: str | None = None,
         current_pose: the row the 3-D view shows, or None.
     """
     app = FastAPI(title="robocal workbench", docs_url=None, redoc_url=None, openapi_url=None)
-    app.add_middleware(_TokenMiddleware, token=token)
+    app.add_middleware(Guard, token=token, origins=origins, port=port)
     feed = PerPoseFeed(session)
 
     @app.get("/api/state")
     def state() -> dict[str, Any]:
         snap = session.snapshot()
-        snap["steps"] = {str(k): s.as_dict() for k, s in step_statuses(session).items()}
+        snap["steps"] = {str(k): {"title": STEPS[k - 1], **s.as_dict()} for k, s in step_statuses(session).items()}
         snap["job"]["busy"] = jobs.busy
         return snap
 
@@ -166,6 +297,8 @@ def create_app(session: Session, jobs: JobRunner, *, token: str | None = None,
 
     @app.post("/api/select-pose")
     async def select_pose_route(request: Request) -> dict[str, Any]:
+        if media_type(request) != "application/json":
+            raise HTTPException(415, 'send JSON {"id": "<row id>"} with Content-Type: application/json')
         try:
             body = await request.json()
         except ValueError:
@@ -208,9 +341,10 @@ def _plotly_js_gzip() -> bytes:
 
 async def _read_upload(request: Request) -> tuple[bytes, str]:
     """The uploaded bytes (the raw request body) and a name (?name=), refusing more than the limit."""
-    if request.headers.get("content-type", "").startswith("multipart/"):
-        raise HTTPException(415, "send the zip itself as the request body (curl --data-binary @cell.zip "
-                                 "-H 'Content-Type: application/zip' .../api/upload?name=mycell), not a form")
+    if media_type(request) not in UPLOAD_TYPES:
+        raise HTTPException(415, "send the zip itself as the request body, with Content-Type: application/zip "
+                                 "(curl --data-binary @cell.zip -H 'Content-Type: application/zip' "
+                                 ".../api/upload?name=mycell), not a form")
     limit = cellio.MAX_UPLOAD_BYTES
     declared = request.headers.get("content-length")
     if declared and declared.isdigit() and int(declared) > limit:
@@ -225,29 +359,35 @@ async def _read_upload(request: Request) -> tuple[bytes, str]:
 
 
 # ----------------------------------------------------------------------------------------------
-# The token gate in front of viser.
+# The gateway in front of viser.
 
 
-def create_gateway(upstream_port: int, token: str) -> FastAPI:
-    """Serve the viser page and websocket at 127.0.0.1:`upstream_port` to callers holding the token."""
+def create_gateway(upstream_port: int, upstream_secret: str, *, token: str | None, origins: Origins | None,
+                   port: int | None = None) -> FastAPI:
+    """Serve viser's page and websocket (viser at 127.0.0.1:`upstream_port`) behind :class:`Guard`.
+
+    Args:
+        upstream_port: viser's own port on 127.0.0.1.
+        upstream_secret: the value of the UPSTREAM_HEADER that viser's port requires (app.server).
+        token, origins, port: as for :func:`create_app`; `port` is the gateway's (the view's) port.
+    """
     import urllib.error
     import urllib.request
 
     import websockets.asyncio.client
 
     app = FastAPI(docs_url=None, redoc_url=None, openapi_url=None)
+    app.add_middleware(Guard, token=token, origins=origins, port=port)
     upstream = f"127.0.0.1:{upstream_port}"
+    secret = {UPSTREAM_HEADER: upstream_secret}
 
     @app.websocket("/{path:path}")
     async def proxy_ws(ws: WebSocket, path: str) -> None:
-        if not token_ok(token_of(ws.headers, ws.query_params, ws.cookies), token):
-            await ws.close(code=1008, reason="access token required")
-            return
         protocols = [p.strip() for p in ws.headers.get("sec-websocket-protocol", "").split(",") if p.strip()]
         try:
             remote = await websockets.asyncio.client.connect(
                 f"ws://{upstream}/{path}", subprotocols=protocols or None,  # type: ignore[arg-type]
-                max_size=None, compression=None)
+                additional_headers=secret, max_size=None, compression=None)
         except OSError:
             await ws.close(code=1011, reason="the workbench is not reachable")
             return
@@ -280,21 +420,21 @@ def create_gateway(upstream_port: int, token: str) -> FastAPI:
 
     @app.get("/{path:path}")
     async def proxy_http(request: Request, path: str) -> Response:
-        if not token_ok(token_of(request.headers, request.query_params, request.cookies), token):
-            return JSONResponse({"detail": "an access token is required: open the URL that `robocal serve` printed "
-                                           "(it ends in ?token=...)"}, status_code=401)
-        def fetch() -> tuple[int, bytes, str]:
-            try:  # the upstream is viser on 127.0.0.1, serving its client files (no gzip asked for)
-                with urllib.request.urlopen(f"http://{upstream}/{path}", timeout=10) as r:  # noqa: S310
-                    return r.status, r.read(), r.headers.get("content-type", "application/octet-stream")
-            except urllib.error.HTTPError as exc:
-                return exc.code, exc.read(), exc.headers.get("content-type", "text/plain")
+        # viser gzips its (one, 0.8 MB) page when asked: ask for what the browser accepts, pass it on as is.
+        headers = {**secret, "Accept-Encoding": request.headers.get("accept-encoding", "identity")}
 
-        status, body, media_type = await asyncio.to_thread(fetch)
-        response = Response(body, status_code=status, media_type=media_type)
-        if request.query_params.get("token"):
-            response.set_cookie(COOKIE, token, httponly=True, samesite="strict")
-        return response
+        def fetch() -> tuple[int, bytes, Any]:
+            req = urllib.request.Request(f"http://{upstream}/{path}", headers=headers)
+            try:
+                with urllib.request.urlopen(req, timeout=10) as r:  # noqa: S310 (viser on 127.0.0.1)
+                    return r.status, r.read(), r.headers
+            except urllib.error.HTTPError as exc:
+                return exc.code, exc.read(), exc.headers
+
+        status, body, got = await asyncio.to_thread(fetch)
+        encoding = got.get("content-encoding")
+        return Response(body, status_code=status, headers={"Content-Encoding": encoding} if encoding else None,
+                        media_type=got.get("content-type", "application/octet-stream"))
 
     return app
 

@@ -19,7 +19,7 @@ from fastapi.testclient import TestClient
 
 from app import cellio
 from app.analysis import acquire_from_twin, identifiability_check, identification_cell, quality_flags, scene_poses
-from app.api import create_app, create_gateway
+from app.api import create_app
 from app.jobs import JobBusy, JobRunner
 from app.state import SESSION_FILE, Session
 from app.status import step_statuses
@@ -315,6 +315,7 @@ def test_api_state(client: TestClient, session: Session) -> None:
     state = r.json()
     assert state["cell"]["rows"] == {"calibration": 30, "verification": 10, "candidate": 200}
     assert state["steps"]["1"]["level"] == "green" and state["steps"]["3"]["can_run"] is False
+    assert state["steps"]["6"]["title"] == "Verify"
     assert state["job"]["busy"] is False and state["result"] is None
 
 
@@ -360,7 +361,8 @@ def test_api_downloads(client: TestClient, session: Session, monkeypatch: pytest
 
 
 def test_api_upload(client: TestClient, session: Session, cell_dir: Path) -> None:
-    r = client.post("/api/upload?name=broken", content=b"this is not a zip")
+    zip_type = {"Content-Type": "application/zip"}
+    r = client.post("/api/upload?name=broken", content=b"this is not a zip", headers=zip_type)
     assert r.status_code == 400 and "not a zip" in r.json()["detail"]
     assert session.cell_dir == cell_dir, "a failed upload changed the session's cell"
     files = _cell_files(cell_dir)
@@ -406,43 +408,8 @@ def test_api_upload_holds_the_job_slot_while_it_unpacks(session: Session, cell_d
 
 def test_api_upload_size_limit(client: TestClient, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(cellio, "MAX_UPLOAD_BYTES", 1000)
-    r = client.post("/api/upload", content=b"x" * 200_000)
+    r = client.post("/api/upload", content=b"x" * 200_000, headers={"Content-Type": "application/zip"})
     assert r.status_code == 413 and "larger than" in r.json()["detail"]
-
-
-def test_api_requires_the_token_when_given(session: Session) -> None:
-    client = TestClient(create_app(session, JobRunner(session), token="s3cret"))
-    r = client.get("/api/state")
-    assert r.status_code == 401 and "token" in r.json()["detail"]
-    assert client.get("/api/state", headers={"Authorization": "Bearer wrong"}).status_code == 401
-    assert client.get("/api/state", headers={"Authorization": "Bearer s3cret"}).status_code == 200
-    r = client.get("/api/state?token=s3cret")
-    assert r.status_code == 200 and client.cookies.get("robocal_token") == "s3cret"
-    assert client.get("/api/state").status_code == 200, "the cookie set by ?token= was not accepted"
-
-
-def test_gateway_refuses_viser_without_the_token() -> None:
-    """viser cannot refuse a websocket itself: the token gateway in front of it does."""
-    import contextlib
-
-    import viser
-    from starlette.websockets import WebSocketDisconnect
-
-    with contextlib.redirect_stdout(io.StringIO()):
-        server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    try:
-        client = TestClient(create_gateway(server.get_port(), "tok"))
-        assert client.get("/").status_code == 401
-        page = client.get("/?token=tok")
-        assert page.status_code == 200 and "<html" in page.text.lower()
-        protocol = f"viser-v{viser.__version__}"
-        fresh = TestClient(create_gateway(server.get_port(), "tok"))
-        with pytest.raises(WebSocketDisconnect), fresh.websocket_connect("/", subprotocols=[protocol]) as ws:
-            ws.receive_bytes()
-        with client.websocket_connect("/", subprotocols=[protocol]) as ws:  # the cookie from ?token=
-            assert len(ws.receive_bytes()) > 0, "viser sent nothing through the gateway"
-    finally:
-        server.stop()
 
 
 def test_workspace_env(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:

@@ -108,7 +108,8 @@ def test_select_pose_drives_the_view(session: Session, identified: dict[str, Any
 
     r = client.post("/api/select-pose", json={"id": "no-such-pose"})
     assert r.status_code == 404 and "no row 'no-such-pose'" in r.json()["detail"]
-    for bad in ({"content": b"not json"}, {"json": {"row": 3}}, {"json": ["ver"]}):
+    for bad in ({"content": b"not json", "headers": {"Content-Type": "application/json"}}, {"json": {"row": 3}},
+                {"json": ["ver"]}):
         r = client.post("/api/select-pose", **bad)  # type: ignore[arg-type]
         assert r.status_code == 400 and '{"id"' in r.json()["detail"]
     assert view.shown == [cell.ids.index(target)], "a refused request moved the robot"
