@@ -449,8 +449,10 @@ class BackgroundServer:
     def __init__(self, app: FastAPI, host: str, port: int) -> None:
         import uvicorn
 
+        # No per-message deflate: compressing the scene's mesh messages in Python would slow the gateway's
+        # relay of viser's websocket (viser turns compression off for the same reason).
         config = uvicorn.Config(app, host=host, port=port, log_level="warning", lifespan="off", access_log=False,
-                                ws="websockets-sansio")
+                                ws="websockets-sansio", ws_per_message_deflate=False)
         self._server: uvicorn.Server = uvicorn.Server(config)
         self._thread = threading.Thread(target=self._server.run, name=f"robocal-http-{port}", daemon=True)
         self.host, self.port = host, port
