@@ -116,7 +116,7 @@ class Workbench:
     def __init__(self, cell_dir: str | Path, *, host: str = "127.0.0.1", port: int = 8080, token: str | None = None,
                  no_token: bool = False, workspace: str | Path | None = None) -> None:
         if no_token and not is_loopback(host):
-            raise ServeError(f"--no-token is allowed on 127.0.0.1 only, not on {host}: anyone who can reach {host} "
+            raise ServeError(f"--no-token is allowed on 127.0.0.1 only, not on {host}: there anyone on the network "
                              "could drive the workbench; drop --no-token (the token is in the printed URL)")
         if no_token and token:
             raise ServeError("give either --token or --no-token, not both")
@@ -129,8 +129,7 @@ class Workbench:
         self.host = host
         self.token = None if no_token else (token or secrets.token_urlsafe(18))
         if no_token:
-            log.warning("serving without an access token: every program and user of this machine can drive the "
-                        "workbench")
+            log.info("serving without an access token (127.0.0.1 only)")
         secret = secrets.token_urlsafe(24)
         self.viser = server = guarded_viser(secret)
         self._http: list[BackgroundServer] = []
