@@ -73,6 +73,7 @@ log = logging.getLogger(__name__)
 
 UPSTREAM_HEADER = "X-Robocal-Gateway"  # the gateway's secret, which viser's own port requires
 _SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
+UPLOAD_TYPES = ("application/zip", "application/octet-stream")  # POST /api/upload; any other type gets 415
 
 
 def cookie_name(port: int | None) -> str:
@@ -216,9 +217,6 @@ class Guard:
 def media_type(request: Request) -> str:
     """The request's content type without its parameters, lower case ("" when absent)."""
     return request.headers.get("content-type", "").split(";")[0].strip().lower()
-
-
-UPLOAD_TYPES = ("application/zip", "application/octet-stream")
 
 
 def create_app(session: Session, jobs: JobRunner, *, token: str | None = None, origins: Origins | None = None,
