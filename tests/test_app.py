@@ -408,7 +408,7 @@ def test_api_upload_holds_the_job_slot_while_it_unpacks(session: Session, cell_d
 
 def test_api_upload_size_limit(client: TestClient, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(cellio, "MAX_UPLOAD_BYTES", 1000)
-    r = client.post("/api/upload", content=b"x" * 200_000, headers={"Content-Type": "application/zip"})
+    r = client.post("/api/upload", content=b"x" * 200_000, headers={"Content-Type": "application/octet-stream"})
     assert r.status_code == 413 and "larger than" in r.json()["detail"]
 
 
