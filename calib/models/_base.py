@@ -86,6 +86,63 @@ def _frozen_array(values: npt.ArrayLike) -> Array:
 
 
 @dataclass(frozen=True, eq=False)
+class FramePlacement:
+    """The frames a conversion chose where the book leaves them free, so that the model is regular.
+
+    Attributes:
+        senses: (n_joints,) +1 or -1, or () for all +1: the model's z axis of joint i points along (+1)
+            or against (-1) the joint's axis as the joint readings define it, and the joint moves by
+            Rz(sense * q) for reading q, so readings stay those of the URDF / controller.
+        base_rotation: (3, 3) fixed rotation before the BASE block (T_world_base0, no parameters), or None:
+            the BASE block then describes frame 0 from this intermediate frame.
+        tool_rotation: (3, 3) fixed rotation after the TOOL block (T_tool0_tool), or None.
+        choices: what was chosen and why, in plain words, for the CLI, the result and the workbench.
+    """
+
+    senses: tuple[int, ...] = ()
+    base_rotation: Array | None = None
+    tool_rotation: Array | None = None
+    choices: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "senses", tuple(int(s) for s in self.senses))
+        object.__setattr__(self, "choices", tuple(self.choices))
+        if any(s not in (1, -1) for s in self.senses):
+            raise ModelError(f"joint senses must be +1 or -1, got {self.senses}")
+        for name in ("base_rotation", "tool_rotation"):
+            R = getattr(self, name)
+            if R is None:
+                continue
+            R = _frozen_array(R)[:3, :3]
+            if R.shape != (3, 3) or not np.allclose(R.T @ R, np.eye(3), atol=1e-9) or np.linalg.det(R) < 0:
+                raise ModelError(f"frame placement {name} must be a 3x3 rotation matrix")
+            object.__setattr__(self, name, R)
+
+    def is_default(self) -> bool:
+        return (all(s == 1 for s in self.senses) and self.base_rotation is None and self.tool_rotation is None
+                and not self.choices)
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-ready form, for model.json."""
+        return {"senses": list(self.senses),
+                "base_rotation": None if self.base_rotation is None else self.base_rotation.tolist(),
+                "tool_rotation": None if self.tool_rotation is None else self.tool_rotation.tolist(),
+                "choices": list(self.choices)}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> FramePlacement:
+        return cls(senses=tuple(data.get("senses") or ()), base_rotation=data.get("base_rotation"),
+                   tool_rotation=data.get("tool_rotation"), choices=tuple(data.get("choices") or ()))
+
+
+def _fixed_rotation_op(R: Array) -> Op:
+    rotvec = se3.rotation_log(R)
+    angle = float(np.linalg.norm(rotvec))
+    axis = rotvec / angle if angle > 0 else np.array([0.0, 0.0, 1.0])
+    return Op("raxis", -1, value=angle, axis=(float(axis[0]), float(axis[1]), float(axis[2])))
+
+
+@dataclass(frozen=True, eq=False)
 class KinematicModel(abc.ABC):
     """A serial-chain kinematic model with BASE and TOOL transforms.
 
@@ -96,6 +153,7 @@ class KinematicModel(abc.ABC):
 
     joints: tuple[Joint, ...]
     nominal: Array = None  # type: ignore[assignment]  # None: all zeros, for building from names
+    placement: FramePlacement = dataclasses.field(default_factory=FramePlacement)
 
     #: The convention tag used in model.json, results and the CLI ("dh", "hayati", "cpc", "mcpc", "urdf").
     convention: ClassVar[str]
@@ -114,6 +172,8 @@ class KinematicModel(abc.ABC):
         if not np.all(np.isfinite(nominal)):
             raise ModelError(f"{type(self).__name__}: nominal parameters must be finite")
         object.__setattr__(self, "nominal", nominal)
+        if self.placement.senses and len(self.placement.senses) != len(self.joints):
+            raise ModelError(f"expected {len(self.joints)} joint senses, got {len(self.placement.senses)}")
 
     # ----------------------------------------------------------------------------------------------
     # Structure to be provided by each convention.
@@ -140,12 +200,23 @@ class KinematicModel(abc.ABC):
         return frozenset()
 
     @abc.abstractmethod
+    def _free_block_values(self, block: str, T: Array) -> Array:
+        """The "base" or "tool" block's parameters whose own factors (the fixed placement rotation
+        excluded) make T."""
+
     def block_values(self, block: str, T: npt.ArrayLike) -> Array:
         """The parameter values of the "base" or "tool" block that make its own transform equal T.
 
         Raises:
             ConversionError: where T has no representation in this block's form (a singularity).
         """
+        T = np.array(T, dtype=np.float64)
+        R = self.placement.base_rotation if block == "base" else self.placement.tool_rotation
+        if R is not None:
+            F = np.eye(4)
+            F[:3, :3] = R
+            T = F.T @ T if block == "base" else T @ F.T
+        return self._free_block_values(block, T)
 
     def block_transform(self, params: npt.ArrayLike, block: str) -> Array:
         """The transform of the "base" or "tool" block alone (for most conventions S_0 or S_n)."""
@@ -167,8 +238,12 @@ class KinematicModel(abc.ABC):
         return []
 
     def motion_axes(self) -> Array:
-        """(n_joints, 3) joint axis directions in the frame before each motion; the local z by default."""
-        return np.tile([0.0, 0.0, 1.0], (self.n_joints, 1))
+        """(n_joints, 3) joint axis directions in the frame before each motion; the local z by default,
+        or -z for a joint whose sense the placement flipped."""
+        axes = np.tile([0.0, 0.0, 1.0], (self.n_joints, 1))
+        if self.placement.senses:
+            axes[:, 2] = self.placement.senses
+        return axes
 
     def normalized(self, params: npt.ArrayLike) -> Array:
         """The canonical form of a parameter vector (CPC renormalises b); the identity by default."""
@@ -183,7 +258,12 @@ class KinematicModel(abc.ABC):
 
     @functools.cached_property
     def _compiled(self) -> CompiledPrograms:
-        return CompiledPrograms(self.programs(), self.n_params)
+        programs = list(self.programs())
+        if self.placement.base_rotation is not None:
+            programs[0] = (_fixed_rotation_op(self.placement.base_rotation), *programs[0])
+        if self.placement.tool_rotation is not None:
+            programs[-1] = (*programs[-1], _fixed_rotation_op(self.placement.tool_rotation))
+        return CompiledPrograms(tuple(programs), self.n_params)
 
     def shapes(self, params: npt.ArrayLike) -> Array:
         """The fixed factors S_0..S_n, shape (n_joints + 1, 4, 4), for the parameter vector `params`."""
@@ -286,11 +366,13 @@ class KinematicModel(abc.ABC):
         out = np.empty((*q.shape, 4, 4))
         for i, joint in enumerate(self.joints):
             axis = axes[i]
-            on_z = axis[0] == 0.0 and axis[1] == 0.0 and axis[2] == 1.0
+            on_z = axis[0] == 0.0 and axis[1] == 0.0 and abs(axis[2]) == 1.0
             if joint.kind == "revolute":
-                out[..., i, :, :] = se3.rot_z(q[..., i]) if on_z else se3.axis_angle_rotation(axis, q[..., i])
+                out[..., i, :, :] = se3.rot_z(axis[2] * q[..., i]) if on_z else \
+                    se3.axis_angle_rotation(axis, q[..., i])
             else:
-                out[..., i, :, :] = se3.trans_z(q[..., i]) if on_z else se3.translation(q[..., i, None] * axis)
+                out[..., i, :, :] = se3.trans_z(axis[2] * q[..., i]) if on_z else \
+                    se3.translation(q[..., i, None] * axis)
         return out
 
     def link_frames(self, params: npt.ArrayLike | None, qs: npt.ArrayLike) -> Array:

@@ -21,18 +21,18 @@ import numpy.typing as npt
 
 from calib import se3
 from calib.errors import ConversionError, ModelError
-from calib.models._base import Array, KinematicModel
+from calib.models._base import Array, FramePlacement, KinematicModel
 from calib.models._cpc import (
     CPCModel,
     MCPCModel,
     cpc_from_matrix,
-    cpc_rotation,
     cpc_shape,
     mcpc_from_matrix,
     mcpc_shape,
 )
 from calib.models._dh import DHModel, HayatiModel, LinkForm, six_form_from_matrix
-from calib.models._urdf import URDFModel, pose_vector
+from calib.models._program import cpc_rotation
+from calib.models._urdf import urdf_model_from_model
 
 Convention = Literal["dh", "hayati", "cpc", "mcpc", "urdf"]
 CONVENTIONS: tuple[str, ...] = ("dh", "hayati", "cpc", "mcpc", "urdf")
@@ -46,14 +46,17 @@ def _align_z(axis: Array) -> Array:
     return se3.rot_x(np.pi) @ se3.make_transform(cpc_rotation(se3.rot_x(np.pi)[:3, :3] @ a), np.zeros(3))
 
 
-def z_chain_shapes(model: KinematicModel, params: npt.ArrayLike | None = None) -> Array:
-    """Shapes (n + 1, 4, 4) of an FK-equal chain whose joints all move about or along local z.
+def z_chain_shapes(model: KinematicModel, params: npt.ArrayLike | None = None,
+                   senses: npt.ArrayLike | None = None) -> Array:
+    """Shapes (n + 1, 4, 4) of an FK-equal chain whose joint j moves by Rz(s_j q_j) (or Tz(s_j q_j)).
 
-    With C_j a rotation taking e_z to joint j's axis, R(a_j, q) = C_j Rz(q) C_j^T, so
-    S'_0 = S_0 C_1, S'_j = C_j^T S_j C_{j+1} and S'_n = C_n^T S_n.
+    With a_j joint j's axis (the motion for reading q is R(a_j, q)) and C_j a rotation taking e_z to
+    s_j a_j, R(a_j, q) = C_j Rz(s_j q) C_j^T, so S'_0 = S_0 C_1, S'_j = C_j^T S_j C_{j+1} and
+    S'_n = C_n^T S_n. `senses` s_j are +1 (default) or -1: -1 puts local z against the axis.
     """
     S = model.shapes(model.nominal if params is None else np.asarray(params, dtype=np.float64))
-    axes = model.motion_axes()
+    s = np.ones(model.n_joints) if senses is None else np.asarray(senses, dtype=np.float64)
+    axes = model.motion_axes() * s[:, None]
     if np.allclose(axes, [0.0, 0.0, 1.0], atol=0.0):
         return S
     C = [_align_z(a) for a in axes]
@@ -65,54 +68,148 @@ def z_chain_shapes(model: KinematicModel, params: npt.ArrayLike | None = None) -
     return out
 
 
-def _motion_z(kind: str, q: float) -> Array:
-    return se3.rot_z(q) if kind == "revolute" else se3.trans_z(q)
+def _zero_frames(S: Array) -> Array:
+    """World poses at q = 0 of the frames after S_0, S_0 S_1, ..., the last one the tool: (n + 1, 4, 4)."""
+    out = np.empty_like(S)
+    T = np.eye(4)
+    for i, shape in enumerate(S):
+        T = T @ shape
+        out[i] = T
+    return out
+
+
+def _block_name(model: KinematicModel, i: int) -> str:
+    return "base" if i == 0 else ("tool" if i == model.n_joints else f"link{i}")
+
+
+def _rotation(R: Array) -> Array:
+    T = np.eye(4)
+    T[:3, :3] = R[:3, :3]
+    return T
+
+
+#: Below these the BASE/TOOL forms are re-placed (a fixed rotation, `FramePlacement`): 1 + b_z for CPC,
+#: |z . z_prev| for the D-H six-parameter form, |(b_y, b_z)| for the MCPC rotation.
+REPLACE_BELOW = 0.5
+
+
+def cpc_senses(model: KinematicModel, params: npt.ArrayLike | None = None) -> tuple[tuple[int, ...], list[str]]:
+    """Joint senses that keep every CPC 1 + b_z >= `REPLACE_BELOW`, far from the singularity b_z = -1
+    (book lines 1872, 1993).
+
+    Frame 0's z is joint 1's axis and must not point down the world z; each next z must not point
+    against the previous one, so a joint whose axis (as its readings define it) does is taken with
+    sense -1: its model z points the other way and its model angle is minus the reading. The last
+    joint's sense serves the tool frame's z instead where its own link is regular either way.
+
+    Returns:
+        The senses (n_joints,) and one plain sentence per flipped joint.
+    """
+    F = _zero_frames(model.shapes(model.nominal if params is None else np.asarray(params, dtype=np.float64)))
+    axes = model.motion_axes()
+    n = model.n_joints
+    senses: list[int] = []
+    choices: list[str] = []
+    previous = np.array([0.0, 0.0, 1.0])
+    for j, joint in enumerate(model.joints):
+        axis = F[j, :3, :3] @ axes[j]
+        along = float(previous @ axis)
+        sense = -1 if along < -REPLACE_BELOW else 1
+        against = "the world z" if j == 0 else f"joint {j}'s z"
+        if j == n - 1 and abs(along) < REPLACE_BELOW:
+            # The last link is regular either way: let the sense keep the tool's b_z >= 0 instead.
+            tool_along = float(axis @ F[n, :3, 2])
+            sense = -1 if tool_along < -REPLACE_BELOW else 1
+            along, against = tool_along, "the tool frame's z"
+        if sense < 0:
+            choices.append(f"{_block_name(model, j)}: joint {joint.name}'s axis points against {against} "
+                           f"(b_z = {along:+.3f}); its model z is taken the other way (model angle = -reading), "
+                           f"so b_z = {-along:+.3f}, clear of the CPC singularity b_z = -1")
+        senses.append(sense)
+        previous = sense * axis
+    return tuple(senses), choices
 
 
 def cpc_from_model(model: KinematicModel, params: npt.ArrayLike | None = None, *,
                    canonical: bool = True) -> CPCModel:
     """The CPC model FK-equal to `model` at `params` (book eq. 3.5.4: B_i = A_i, then extraction).
 
+    The frames are placed away from the singularity b_z = -1: joint senses by `cpc_senses`, and where
+    the tool frame's z points against the last joint axis (1 + b_z < `REPLACE_BELOW`) the TOOL block
+    ends in a fixed frame turned like the nominal tool. Both are recorded in the model's `placement`.
     With `canonical`, beta_i and l_iz of links 0..n-1 are pushed downstream (notes 3.9), leaving them
     zero as the book's tables have them; the TOOL keeps its beta and l_z.
-
-    Raises:
-        ConversionError: where a link's z axis points against the previous one (b_z = -1).
     """
-    S = z_chain_shapes(model, params)
+    senses, choices = cpc_senses(model, params)
+    S = z_chain_shapes(model, params, senses)
     rows = []
     carry = np.eye(4)
+    tool_rotation = None
     for i in range(model.n_joints + 1):
-        what = "base" if i == 0 else ("tool" if i == model.n_joints else f"link{i}")
-        b, beta, l = cpc_from_matrix(carry @ S[i], kind=None, what=what)
+        V = carry @ S[i]
+        if i == model.n_joints and 1.0 + V[2, 2] < REPLACE_BELOW:
+            tool_rotation = V[:3, :3].copy()
+            choices.append(f"tool: the tool frame's z points against joint {model.n_joints}'s axis (b_z = "
+                           f"{V[2, 2]:+.3f}); the TOOL block ends in a fixed frame turned like the nominal tool, "
+                           "so its b_z = +1")
+            V = V @ _rotation(tool_rotation).T
+        b, beta, l = cpc_from_matrix(V, kind=None, what=_block_name(model, i))
         if canonical and i < model.n_joints:
             # V = R(b) Tr(Rz(beta) (lx, ly, 0)) . Rz(beta) Tz(lz), and the last factor commutes with Q_{i+1}.
             lxy = se3.rot_z(beta)[:3, :3] @ np.array([l[0], l[1], 0.0])
             carry = se3.rot_z(beta) @ se3.trans_z(l[2])
             beta, l = 0.0, lxy
         rows.append([*b, beta, *l])
-    return CPCModel(joints=model.joints, nominal=np.array(rows).reshape(-1))
+    placement = FramePlacement(senses=senses if -1 in senses else (), tool_rotation=tool_rotation, choices=tuple(choices))
+    return CPCModel(joints=model.joints, nominal=np.array(rows).reshape(-1), placement=placement)
+
+
+def _perpendicular_x(c: Array, eps: float = 1e-9) -> float:
+    """The angle phi nearest 0 for which (cos phi, sin phi, 0) is perpendicular to c, or 0 when c is along z."""
+    if np.hypot(c[0], c[1]) < eps:
+        return 0.0
+    phi = float(np.arctan2(c[0], -c[1]))
+    other = phi - np.pi if phi > 0 else phi + np.pi
+    return phi if abs(phi) <= abs(other) else other
 
 
 def mcpc_from_model(model: KinematicModel, params: npt.ArrayLike | None = None, *,
                     canonical: bool = True) -> MCPCModel:
-    """The MCPC model FK-equal to `model`; with `canonical`, gamma_i and l_iz of links 0..n-1 are zero.
+    """The MCPC model FK-equal to `model`, its frames placed away from the singularity of section 3.12.
 
-    Raises:
-        ConversionError: where a next axis lies along the previous x axis (the MCPC singularity).
+    Each frame's x axis (free in the book: the held gamma_i) is turned about its z to be perpendicular
+    to the next joint axis (or the tool's z), so every b_x = 0 and |cos beta| = 1; where joint 1's axis
+    lies near the world x axis, the BASE block starts from a fixed frame whose z is that axis. With
+    `canonical`, l_iz of links 0..n-1 is zero and gamma_i is that turn (zero for D-H-placed frames).
     """
     S = z_chain_shapes(model, params)
+    n = model.n_joints
+    choices: list[str] = []
+    base_rotation = None
+    if np.hypot(S[0][1, 2], S[0][2, 2]) < REPLACE_BELOW:
+        base_rotation = _align_z(S[0][:3, 2])[:3, :3]
+        choices.append("base: joint 1's axis lies near the world x axis (the MCPC singularity); the BASE block "
+                       "starts from a fixed frame whose z is that axis")
     rows = []
-    carry = np.eye(4)
-    for i in range(model.n_joints + 1):
-        what = "base" if i == 0 else ("tool" if i == model.n_joints else f"link{i}")
+    carry = np.eye(4) if base_rotation is None else _rotation(base_rotation).T
+    for i in range(n + 1):
+        what = _block_name(model, i)
         alpha, beta, gamma, lx, ly, lz = mcpc_from_matrix(carry @ S[i], what=what)
-        if canonical and i < model.n_joints:
-            lxy = se3.rot_z(gamma)[:3, :3] @ np.array([lx, ly, 0.0])
-            carry = se3.rot_z(gamma) @ se3.trans_z(lz)
-            gamma, lx, ly, lz = 0.0, lxy[0], lxy[1], 0.0
+        if canonical and i < n:
+            # The x axis of this frame may turn about z (gamma is held): make it perpendicular to the next axis.
+            c = se3.rot_z(gamma)[:3, :3] @ S[i + 1][:3, 2]
+            phi = _perpendicular_x(c)
+            if abs(phi) > 1e-9 and np.hypot(c[1], c[2]) < REPLACE_BELOW:
+                nxt = "the tool's z" if i + 1 == n else f"joint {i + 2}'s axis"
+                choices.append(f"{what}: x turned by {np.rad2deg(phi):+.1f} deg about z to be perpendicular to "
+                               f"{nxt}, which lay {np.rad2deg(np.arccos(min(1.0, abs(c[0])))):.1f} deg from x "
+                               "(the MCPC singularity, book section 3.12)")
+            lxy = se3.rot_z(gamma - phi)[:3, :3] @ np.array([lx, ly, 0.0])
+            carry = se3.rot_z(gamma - phi) @ se3.trans_z(lz)
+            gamma, lx, ly, lz = phi, lxy[0], lxy[1], 0.0
         rows.append([alpha, beta, gamma, lx, ly, lz])
-    return MCPCModel(joints=model.joints, nominal=np.array(rows).reshape(-1))
+    placement = FramePlacement(base_rotation=base_rotation, choices=tuple(choices))
+    return MCPCModel(joints=model.joints, nominal=np.array(rows).reshape(-1), placement=placement)
 
 
 def _dh_link(u0: Array, u1: Array, p_prev: Array, p_next: Array, w_i: Array, n_prev: Array,
@@ -169,9 +266,12 @@ def dh_family_from_model(model: KinematicModel, params: npt.ArrayLike | None = N
     planes); step 3 reads off the parameters. BASE is the frame of joint 1's axis in the six-parameter form
     (3.3.4) and TOOL the rest in form (3.3.5).
 
+    Where frame 0's z or the tool's z is near horizontal relative to the frame before it (|z . z_prev| <
+    `REPLACE_BELOW`), the six-parameter form has no regular value; BASE then starts from (TOOL ends in)
+    a fixed rotation recorded in the model's `placement`.
+
     Raises:
-        ConversionError: if the BASE or TOOL frame has a horizontal z axis (no six-parameter form), or a
-            Hayati link is requested on non-parallel axes.
+        ConversionError: if a Hayati link is requested on non-parallel axes.
     """
     n = model.n_joints
     forms = forms if forms is not None else ("dh",) * (n - 1)
@@ -180,7 +280,14 @@ def dh_family_from_model(model: KinematicModel, params: npt.ArrayLike | None = N
     for i in range(1, n):
         F.append(F[-1] @ S[i])
     tool_zero = F[-1] @ S[n]
-    base = six_form_from_matrix(F[0], what="base")
+    choices: list[str] = []
+    base_rotation = tool_rotation = None
+    if abs(F[0][2, 2]) < REPLACE_BELOW:
+        # Frame 0's z (joint 1's axis) near horizontal: start BASE from a fixed frame whose z is that axis.
+        base_rotation = _align_z(F[0][:3, 2])[:3, :3]
+        choices.append("base: joint 1's axis is near horizontal, where the six-parameter BASE has no regular form; "
+                       "the BASE block starts from a fixed frame whose z is that axis")
+    base = six_form_from_matrix(F[0] if base_rotation is None else _rotation(base_rotation).T @ F[0], what="base")
     D = F[0].copy()
     links: list[Array] = []
     for i in range(1, n):
@@ -195,10 +302,17 @@ def dh_family_from_model(model: KinematicModel, params: npt.ArrayLike | None = N
             if not np.allclose(D[:3, 3], w_next, atol=1e-6 * max(1.0, np.linalg.norm(w_next))):
                 raise ConversionError(f"link{i}: D-H frame construction failed to land on joint {i + 1}'s axis")
         links.append(v)
-    tool = six_form_from_matrix(se3.inverse(D) @ tool_zero, what="tool")
+    tool_in_last = se3.inverse(D) @ tool_zero
+    if abs(tool_in_last[2, 2]) < REPLACE_BELOW:
+        tool_rotation = tool_in_last[:3, :3].copy()
+        choices.append(f"tool: the tool frame's z is near perpendicular to joint {n}'s axis, where the six-parameter "
+                       "TOOL has no regular form; the TOOL block ends in a fixed frame turned like the nominal tool")
+        tool_in_last = tool_in_last @ _rotation(tool_rotation).T
+    tool = six_form_from_matrix(tool_in_last, what="tool")
     nominal = np.concatenate([base, *links, tool])
     cls = HayatiModel if "hayati" in forms else DHModel
-    return cls(joints=model.joints, nominal=nominal, forms=forms)
+    placement = FramePlacement(base_rotation=base_rotation, tool_rotation=tool_rotation, choices=tuple(choices))
+    return cls(joints=model.joints, nominal=nominal, forms=forms, placement=placement)
 
 
 def hayati_from_model(model: KinematicModel, params: npt.ArrayLike | None = None, *,
@@ -215,21 +329,8 @@ def hayati_from_model(model: KinematicModel, params: npt.ArrayLike | None = None
                       and model.joints[i - 1].kind == "revolute" else "dh" for i in range(1, model.n_joints))
     out = dh_family_from_model(model, params, forms=forms)
     if not isinstance(out, HayatiModel):
-        out = HayatiModel(joints=out.joints, nominal=out.nominal, forms=out.forms)
+        out = HayatiModel(joints=out.joints, nominal=out.nominal, forms=out.forms, placement=out.placement)
     return out
-
-
-def urdf_model_from_model(model: KinematicModel, params: npt.ArrayLike | None = None) -> URDFModel:
-    """The URDF joint-origin model FK-equal to `model`: BASE = S_0, joint origins S_1..S_{n-1}, TOOL = S_n."""
-    if isinstance(model, URDFModel):
-        return model.with_nominal(model.nominal if params is None else params)  # type: ignore[return-value]
-    S = model.shapes(model.nominal if params is None else np.asarray(params, dtype=np.float64))
-    blocks = [pose_vector(S[0])]
-    blocks.append(np.zeros(7))  # joint 1 moves in the BASE frame itself
-    for i in range(1, model.n_joints):
-        blocks.append(np.concatenate([pose_vector(S[i]), [0.0]]))
-    blocks.append(pose_vector(S[-1]))
-    return URDFModel(joints=model.joints, nominal=np.concatenate(blocks), axes=model.motion_axes())
 
 
 def convert(model: KinematicModel, convention: str, params: npt.ArrayLike | None = None) -> KinematicModel:
@@ -256,4 +357,4 @@ def max_fk_difference(a: KinematicModel, b: KinematicModel, qs: npt.ArrayLike, *
 
 
 __all__ = ["CONVENTIONS", "convert", "cpc_from_model", "cpc_shape", "dh_family_from_model", "hayati_from_model",
-           "max_fk_difference", "mcpc_from_model", "mcpc_shape", "urdf_model_from_model", "z_chain_shapes"]
+           "max_fk_difference", "mcpc_from_model", "mcpc_shape", "z_chain_shapes"]

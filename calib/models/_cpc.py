@@ -21,7 +21,7 @@ import numpy.typing as npt
 from calib import se3
 from calib.errors import ConversionError
 from calib.models._base import Array, Block, KinematicModel, Singularity, euler_gimbal_check
-from calib.models._program import Op
+from calib.models._program import Op, cpc_rotation
 
 CPC_FIELDS: tuple[tuple[str, str], ...] = (
     ("bx", "1"), ("by", "1"), ("bz", "1"), ("beta", "rad"), ("lx", "m"), ("ly", "m"), ("lz", "m"))
@@ -30,28 +30,6 @@ MCPC_FIELDS: tuple[tuple[str, str], ...] = (
 
 #: 1 + b_z below this is treated as the CPC singularity b = -e_z.
 CPC_ANTIPARALLEL_EPS = 1e-9
-
-
-def cpc_rotation(b: npt.ArrayLike) -> Array:
-    """R(b) of book eq. 3.4.5: the rotation taking e_z to the unit vector b about e_z x b, (*batch, 3, 3).
-
-    Defined for b_z > -1; R(e_z) = I. `b` is normalised first.
-    """
-    v = np.asarray(b, dtype=np.float64)
-    v = v / np.linalg.norm(v, axis=-1, keepdims=True)
-    bx, by, bz = v[..., 0], v[..., 1], v[..., 2]
-    k = 1.0 / (1.0 + bz)
-    R = np.empty((*v.shape[:-1], 3, 3))
-    R[..., 0, 0] = 1.0 - bx * bx * k
-    R[..., 0, 1] = -bx * by * k
-    R[..., 0, 2] = bx
-    R[..., 1, 0] = -bx * by * k
-    R[..., 1, 1] = 1.0 - by * by * k
-    R[..., 1, 2] = by
-    R[..., 2, 0] = -bx
-    R[..., 2, 1] = -by
-    R[..., 2, 2] = bz
-    return R
 
 
 def cpc_shape(b: npt.ArrayLike, beta: float, l: npt.ArrayLike) -> Array:
@@ -159,7 +137,7 @@ class CPCModel(KinematicModel):
         return tuple((Op("rb", indices=(7 * i, 7 * i + 1, 7 * i + 2)), Op("rz", 7 * i + 3), Op("tx", 7 * i + 4),
                       Op("ty", 7 * i + 5), Op("tz", 7 * i + 6)) for i in range(self.n_joints + 1))
 
-    def block_values(self, block: str, T: npt.ArrayLike) -> Array:
+    def _free_block_values(self, block: str, T: Array) -> Array:
         b, beta, l = cpc_from_matrix(T, kind=None, what=block)
         return np.array([*b, beta, *l])
 
@@ -212,7 +190,7 @@ class MCPCModel(KinematicModel):
     def redundant(self) -> dict[str, str]:
         return _shape_redundancy(self, "gamma")
 
-    def block_values(self, block: str, T: npt.ArrayLike) -> Array:
+    def _free_block_values(self, block: str, T: Array) -> Array:
         return mcpc_from_matrix(T, what=block)
 
     def singularities(self, params: npt.ArrayLike | None = None, *, tol: float = 1e-3) -> list[Singularity]:

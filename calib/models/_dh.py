@@ -117,7 +117,7 @@ class DHModel(KinematicModel):
     def structure(self) -> dict[str, Any]:
         return {"forms": list(self.forms)}
 
-    def block_values(self, block: str, T: npt.ArrayLike) -> Array:
+    def _free_block_values(self, block: str, T: Array) -> Array:
         return six_form_from_matrix(T, what=block)
 
     def redundant(self) -> dict[str, str]:

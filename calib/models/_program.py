@@ -56,13 +56,33 @@ _KIND_CODE = {k: i for i, k in enumerate(("rx", "ry", "rz", "tx", "ty", "tz", "r
 _LOCAL_AXIS = {"rx": 0, "ry": 1, "rz": 2, "tx": 0, "ty": 1, "tz": 2}
 
 
+def cpc_rotation(b: npt.ArrayLike) -> Array:
+    """R(b) of book eq. 3.4.5: the rotation taking e_z to the unit vector b about e_z x b, (*batch, 3, 3).
+
+    Defined for b_z > -1; R(e_z) = I. `b` is normalised first.
+    """
+    v = np.asarray(b, dtype=np.float64)
+    v = v / np.linalg.norm(v, axis=-1, keepdims=True)
+    bx, by, bz = v[..., 0], v[..., 1], v[..., 2]
+    k = 1.0 / (1.0 + bz)
+    R = np.empty((*v.shape[:-1], 3, 3))
+    R[..., 0, 0] = 1.0 - bx * bx * k
+    R[..., 0, 1] = -bx * by * k
+    R[..., 0, 2] = bx
+    R[..., 1, 0] = -bx * by * k
+    R[..., 1, 1] = 1.0 - by * by * k
+    R[..., 1, 2] = by
+    R[..., 2, 0] = -bx
+    R[..., 2, 1] = -by
+    R[..., 2, 2] = bz
+    return R
+
+
 def _rb_dR(b_raw: Array) -> tuple[Array, Array]:
     """R(b^) and its derivatives with respect to the raw components, (m, 3, 3) and (m, 3, 3, 3).
 
     FK uses b^ = b / |b|, so dR/db_c = sum_k dR/db^_k (I - b^ b^^T)_kc / |b|.
     """
-    from calib.models._cpc import cpc_rotation
-
     norm = np.linalg.norm(b_raw, axis=-1)
     b = b_raw / norm[:, None]
     x, y, z = b[:, 0], b[:, 1], b[:, 2]
@@ -162,8 +182,6 @@ class CompiledPrograms:
         if sel.any():
             M[sel, :3, 3] = v[sel][:, None] * self.axis[sel]
         if self.rb.size:
-            from calib.models._cpc import cpc_rotation
-
             M[self.rb, :3, :3] = cpc_rotation(p[self.rb_indices])
         return M
 

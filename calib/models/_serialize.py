@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 
 from calib.errors import ModelError
-from calib.models._base import Joint, KinematicModel
+from calib.models._base import FramePlacement, Joint, KinematicModel
 from calib.models._cpc import CPCModel, MCPCModel
 from calib.models._dh import DHModel, HayatiModel
 from calib.models._urdf import URDFModel
@@ -25,6 +25,7 @@ def model_to_dict(model: KinematicModel, params: Any = None, *, name: str = "") 
         "convention": model.convention,
         "joints": [{"name": j.name, "type": j.kind, "lower": j.lower, "upper": j.upper} for j in model.joints],
         **model.structure(),
+        **({} if model.placement.is_default() else {"placement": model.placement.as_dict()}),
         "parameters": model.params_dict(params),
         "units": dict(zip(model.param_names, model.param_units, strict=True)),
     }
@@ -49,6 +50,11 @@ def model_from_dict(data: dict[str, Any], *, where: str = "model.json") -> Kinem
         raise ModelError(f"{where}: malformed joints or parameters ({exc})") from exc
     cls = _CLASSES[conv]
     extra: dict[str, Any] = {}
+    if data.get("placement"):
+        try:
+            extra["placement"] = FramePlacement.from_dict(data["placement"])
+        except (TypeError, ValueError, AttributeError) as exc:
+            raise ModelError(f"{where}: malformed 'placement' ({exc})") from exc
     if cls in (DHModel, HayatiModel):
         extra["forms"] = tuple(data.get("forms", ()))
     if cls is URDFModel:

@@ -68,6 +68,10 @@ class URDFModel(KinematicModel):
         axes = axes / norms[:, None]
         axes.setflags(write=False)
         object.__setattr__(self, "axes", axes)
+        if self.placement.senses or self.placement.base_rotation is not None \
+                or self.placement.tool_rotation is not None:
+            raise ModelError("the URDF joint-origin model carries its frames in its origins and axes; it takes no "
+                             "joint senses or fixed BASE/TOOL rotations")
         if {"base", "tool"} & {j.name for j in self.joints}:
             raise ModelError("joint names 'base' and 'tool' are reserved for the BASE and TOOL blocks")
         super().__post_init__()
@@ -106,7 +110,7 @@ class URDFModel(KinematicModel):
     def structure(self) -> dict[str, Any]:
         return {"axes": self.axes.tolist()}
 
-    def block_values(self, block: str, T: npt.ArrayLike) -> Array:
+    def _free_block_values(self, block: str, T: Array) -> Array:
         return pose_vector(T)
 
     def block_transform(self, params: npt.ArrayLike, block: str) -> Array:
@@ -141,6 +145,19 @@ class URDFModel(KinematicModel):
                     f"{block}: roll-pitch-yaw is at gimbal lock (pitch = {np.rad2deg(pitch):.3f} deg): roll and "
                     "yaw cannot be told apart; identify this block in a CPC model instead"))
         return found
+
+
+def urdf_model_from_model(model: KinematicModel, params: npt.ArrayLike | None = None) -> URDFModel:
+    """The URDF joint-origin model FK-equal to `model`: BASE = S_0, joint origins S_1..S_{n-1}, TOOL = S_n."""
+    if isinstance(model, URDFModel):
+        return model.with_nominal(model.nominal if params is None else params)  # type: ignore[return-value]
+    S = model.shapes(model.nominal if params is None else np.asarray(params, dtype=np.float64))
+    blocks = [pose_vector(S[0])]
+    blocks.append(np.zeros(7))  # joint 1 moves in the BASE frame itself
+    for i in range(1, model.n_joints):
+        blocks.append(np.concatenate([pose_vector(S[i]), [0.0]]))
+    blocks.append(pose_vector(S[-1]))
+    return URDFModel(joints=model.joints, nominal=np.concatenate(blocks), axes=model.motion_axes())
 
 
 # --------------------------------------------------------------------------------------------------
@@ -259,8 +276,6 @@ def urdf_from_model(model: KinematicModel, params: npt.ArrayLike | None = None, 
     cylinders along each joint axis and between joint origins so that a viewer can draw it. Joint
     offsets are folded into the following origin, since URDF has no offset field.
     """
-    from calib.models._convert import urdf_model_from_model
-
     um = model if isinstance(model, URDFModel) and params is None else urdf_model_from_model(model, params)
     p = um.nominal
     n = um.n_joints
