@@ -160,7 +160,8 @@ def cpc_from_model(model: KinematicModel, params: npt.ArrayLike | None = None, *
             carry = se3.rot_z(beta) @ se3.trans_z(l[2])
             beta, l = 0.0, lxy
         rows.append([*b, beta, *l])
-    placement = FramePlacement(senses=senses if -1 in senses else (), tool_rotation=tool_rotation, choices=tuple(choices))
+    placement = FramePlacement(senses=senses if -1 in senses else (), tool_rotation=tool_rotation,
+                               choices=tuple(choices))
     return CPCModel(joints=model.joints, nominal=np.array(rows).reshape(-1), placement=placement)
 
 
