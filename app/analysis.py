@@ -27,7 +27,7 @@ from calib.identify import (
     select_parameters,
     whitened_jacobian,
 )
-from calib.models import KinematicModel, random_configurations, urdf_from_model
+from calib.models import KinematicModel, choose_model, random_configurations, urdf_from_model
 
 Array = npt.NDArray[np.float64]
 
@@ -44,6 +44,15 @@ RESIDUAL_FACTOR = 4.0
 # Step 2: the identifiability check, before anything is measured.
 
 
+def model_choice(cell: Cell, convention: str) -> dict[str, Any]:
+    """What identification will use for `convention` on this cell and why (`ModelChoice.as_dict`).
+
+    Raises:
+        CalibrationError: the robot cannot be written in that convention.
+    """
+    return choose_model(cell.robot_model(), convention).as_dict()
+
+
 def identifiability_check(cell: Cell, convention: str, subset: str, *, seed: int = 0) -> dict[str, Any]:
     """Rank, spectrum and the named unobservable combinations of a parameter subset (notes 5, step 3).
 
@@ -53,7 +62,8 @@ def identifiability_check(cell: Cell, convention: str, subset: str, *, seed: int
     Raises:
         CalibrationError: the convention cannot represent the robot, or no parameter is observable.
     """
-    model, notes = nominal_model(cell, convention)
+    choice = choose_model(cell.robot_model(), convention)
+    model, notes = choice.model, list(choice.warnings)
     bound = model.complete_count()  # the book's 4N - 2P + 6 (section 13.2, Q2)
     needed = int(bound / 2 + 0.5)
     qs = np.asarray(cell.q, dtype=np.float64)
@@ -100,7 +110,7 @@ def identifiability_check(cell: Cell, convention: str, subset: str, *, seed: int
         "rank": obs_measures.rank, "cond": obs_measures.cond, "O1": obs_measures.O1,
         "singular_values": obs_measures.singular_values.tolist(),
         "held_by_rule": by_rule, "held_numerically": numerical, "unobservable": problems,
-        "notes": notes, "level": level, "summary": summary,
+        "notes": notes, "level": level, "summary": summary, "model_choice": choice.as_dict(),
     }
 
 

@@ -22,7 +22,7 @@ from hypothesis import strategies as st
 
 from calib import se3
 from calib.cell import new_cell
-from calib.identify import calibrate_cell
+from calib.identify import calibrate_cell, run_to_json
 from calib.models import (
     CONVENTIONS,
     Joint,
@@ -205,3 +205,20 @@ def test_random_axis_robots_convert_round_trip_and_export(nominal: URDFModel) ->
     qs = random_configurations(nominal, 6, np.random.default_rng(0))
     for convention in CONVENTIONS:
         _check_convention(nominal, convention, qs)
+
+
+def test_dh_on_parallel_axes_says_so_first_and_auto_names_its_choice() -> None:
+    """Issue 9: `--model dh` on the KR16 (joints 2 and 3 parallel) states the D-H limitation as its first
+    warning and in model_choice; `auto` names CPC, why, and the frames it placed."""
+    cell, floor = _simulated_cell("kr16_2", seed=11)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        dh = run_to_json(calibrate_cell(cell, convention="dh", cross_validation="never"))
+    choice = dh["model_choice"]
+    assert choice["convention"] == "dh" and choice["requested"] == "dh"
+    assert choice["warnings"][0].startswith("D-H cannot represent a tilt between parallel joint axes (joints 2 and 3")
+    assert choice["warnings"][0] in dh["warnings"]
+    assert dh["verification"]["after"]["position_rms_m"] > 2 * floor  # what the warning is about
+    auto = run_to_json(calibrate_cell(cell, convention="auto", cross_validation="never"))["model_choice"]
+    assert auto["convention"] == "cpc" and auto["requested"] == "auto" and auto["warnings"] == []
+    assert auto["reason"].startswith("auto picked CPC") and len(auto["frame_choices"]) == 2

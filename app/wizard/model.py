@@ -6,10 +6,11 @@ from typing import Any
 
 from viser import Icon
 
-from app.analysis import identifiability_check
+from app.analysis import identifiability_check, model_choice
 from app.charts import figure
 from app.status import StepStatus
 from app.wizard._base import LazyPlotly, StepPanel
+from calib.errors import CalibrationError
 from calib.identify import SUBSETS
 from calib.models import CONVENTIONS
 from calib.report._format import sig  # the report's display formatters
@@ -20,6 +21,17 @@ CONVENTION_LABELS = {"auto": "auto (CPC, else URDF)", "cpc": "CPC", "mcpc": "MCP
 SUBSET_HINT = ("complete: every independent parameter; offsets-lengths: joint offsets and link lengths plus base "
                "and tool; base-tool: only the base and tool frames (what any controller accepts); custom: "
                "comma-separated parameter names")
+
+
+def choice_lines(choice: dict[str, Any]) -> list[str]:
+    """Markdown paragraphs naming the model identification will use and why (`ModelChoice.as_dict`):
+    this convention's limitation first, then the reason and the frames the converter placed."""
+    lines = [f"**{w}**" for w in choice.get("warnings", [])]
+    if choice.get("reason"):
+        lines.append(f"Model: {choice['reason']}.")
+    if choice.get("frame_choices"):
+        lines.append("Frames placed by the converter:\n" + "\n".join(f"- {c}" for c in choice["frame_choices"]))
+    return lines
 
 
 class ModelPanel(StepPanel):
@@ -81,16 +93,22 @@ class ModelPanel(StepPanel):
             return
         check = self._session.identifiability
         if check is None:
-            self._report.content = ("The check samples the cell's configurations (candidates included; nothing "
-                                    "needs to be measured yet) and runs the SVD rank test of the identification "
-                                    "Jacobian at the nominal robot.")
+            intro = ("The check samples the cell's configurations (candidates included; nothing needs to be "
+                     "measured yet) and runs the SVD rank test of the identification Jacobian at the nominal robot.")
+            try:
+                choice = model_choice(self._session.cell, self._session.settings("model")["convention"])
+            except CalibrationError as exc:
+                self._report.content = f"**{exc}**\n\n{intro}"
+            else:
+                self._report.content = "\n\n".join([*choice_lines(choice), intro])
             self._plot.show(None)
             return
         held = [f"- `{n}`: {why}" for n, why in check["held_numerically"].items()]
+        choice = check.get("model_choice") or {}
         reasons = set(check["held_numerically"].values())
         unobs = [f"- {u}" for u in check["unobservable"] if u not in reasons]
         rule = ", ".join(check["held_by_rule"]) or "none"
-        lines = [
+        lines = [*choice_lines(choice), 
             f"**{check['convention'].upper()}**, subset *{check['subset']}*: bound 4N − 2P + 6 = **{check['bound']}** "
             f"(N = {check['n_joints']}, P = {check['n_prismatic']}).",
             f"SVD rank test on {check['configurations']} configurations: rank **{check['rank']}** of "
@@ -102,8 +120,7 @@ class ModelPanel(StepPanel):
             lines.append("**Not separately observable (held at nominal):**\n" + "\n".join(held))
         if unobs:
             lines.append("**Unobservable combinations:**\n" + "\n".join(unobs))
-        for note in check.get("notes", []):
-            lines.append(f"*{note}*")
+        lines += [f"*{note}*" for note in check.get("notes", []) if note not in choice.get("warnings", [])]
         self._report.content = "\n\n".join(lines)
         spec = spectrum_figure(check["singular_values"], scaling="unit", rank=check["rank"])
         self._plot.show(figure(spec, title="Singular values (unit column scaling)", height=220))

@@ -18,13 +18,13 @@ import numpy as np
 
 from calib import __version__
 from calib.cell import RESULT_FILE
-from calib.errors import CalibrationError, ConversionError
+from calib.errors import CalibrationError
 from calib.identify._observations import MeasurementNoise, noise_from_cell, observations_from_cell
 from calib.identify._solve import Identification, Progress, identify
 from calib.identify._subsets import SUBSETS
 from calib.identify._verify import CrossValidation, cross_validate, error_versus_pose_count, recommend_subset, verify
 from calib.io import finite_or_none
-from calib.models import KinematicModel, convert
+from calib.models import KinematicModel, ModelChoice, choose_model
 
 if TYPE_CHECKING:
     from calib.cell import Cell
@@ -46,22 +46,18 @@ class CalibrationRun:
     notes: list[str]
     pose_study: list[dict[str, Any]] | None = None
     seed: int = 0
+    choice: ModelChoice | None = None
 
 
 def nominal_model(cell: Cell, convention: str) -> tuple[KinematicModel, list[str]]:
-    """The cell's nominal robot in `convention` ("auto": CPC, or the URDF model where CPC is singular)."""
-    base = cell.robot_model()
-    notes: list[str] = []
-    if convention == "auto":
-        try:
-            return convert(base, "cpc"), notes
-        except ConversionError as exc:
-            notes.append(f"CPC is singular for this robot ({exc}); using the URDF joint-origin model")
-            return convert(base, "urdf"), notes
-    try:
-        return convert(base, convention), notes
-    except ConversionError as exc:
-        raise CalibrationError(f"this robot cannot be written in the {convention} convention: {exc}") from exc
+    """The cell's nominal robot in `convention` ("auto": CPC, or the URDF model where CPC is singular) and
+    its warnings (`calib.models.choose_model` says why, and which frames it placed).
+
+    Raises:
+        CalibrationError: the robot cannot be written in the requested convention.
+    """
+    choice = choose_model(cell.robot_model(), convention)
+    return choice.model, list(choice.warnings)
 
 
 def calibrate_cell(cell: Cell, *, convention: str = "auto", subset: str = "complete", loss: str = "linear",
@@ -87,7 +83,8 @@ def calibrate_cell(cell: Cell, *, convention: str = "auto", subset: str = "compl
             (book Fig. 13.3.2: verification error against the number of calibration poses).
         pose_study_repeats: random subsets per count.
     """
-    model, notes = nominal_model(cell, convention)
+    choice = choose_model(cell.robot_model(), convention)
+    model, notes = choice.model, list(choice.warnings)
     noise = noise or noise_from_cell(cell)
     cal = observations_from_cell(cell, "calibration")
     ver = observations_from_cell(cell, "verification")
@@ -128,7 +125,8 @@ def calibrate_cell(cell: Cell, *, convention: str = "auto", subset: str = "compl
         counts = sorted({int(c) for c in np.linspace(smallest, len(cal), min(8, len(cal) - smallest + 1))})
         study = error_versus_pose_count(model, cal, ver, counts=counts, repeats=pose_study_repeats,
                                         rng=np.random.default_rng(seed + 1), subset=subset, **common)
-    return CalibrationRun(cell.name, model, before, after, v_before, v_after, cv, recommendation, notes, study, seed)
+    return CalibrationRun(cell.name, model, before, after, v_before, v_after, cv, recommendation, notes, study, seed,
+                          choice)
 
 
 def _stats_keys(summary: dict[str, Any]) -> dict[str, Any]:
@@ -159,6 +157,7 @@ def run_to_json(run: CalibrationRun, *, cell_path: str | None = None) -> dict[st
         "software": {"robocal": __version__},
         "cell": {"name": run.cell_name, "path": cell_path},
         "model": model.convention,
+        "model_choice": None if run.choice is None else run.choice.as_dict(),
         "subset": a.selection.subset,
         "loss": a.loss,
         "seeds": {"cross_validation": run.seed},

@@ -7,6 +7,8 @@ from calib.models._base import FramePlacement as FramePlacement
 from calib.models._base import Joint as Joint
 from calib.models._base import KinematicModel as KinematicModel
 from calib.models._base import Singularity as Singularity
+from calib.models._choice import ModelChoice as ModelChoice
+from calib.models._choice import choose_model as choose_model
 from calib.models._convert import CONVENTIONS as CONVENTIONS
 from calib.models._convert import convert as convert
 from calib.models._convert import cpc_from_model as cpc_from_model

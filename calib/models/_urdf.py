@@ -43,12 +43,16 @@ def _pose_matrix(v: npt.ArrayLike) -> Array:
 def pose_vector(T: npt.ArrayLike) -> Array:
     """(x, y, z, roll, pitch, yaw) of a transform, URDF origin convention.
 
-    Yaw first, then roll and pitch from Rz(-yaw) R = Ry(pitch) Rx(roll): near pitch = +-pi/2 the yaw is
-    ill-determined but roll then absorbs its error, so the angles reproduce R to round-off (the textbook
-    atan2 of two tiny entries lost 1e-9 near that gimbal lock, which URDF origins of CPC frames reach).
+    Within 1e-4 of pitch = +-pi/2 (which URDF origins of CPC frames reach), the textbook atan2 of two
+    tiny entries loses up to 1e-9 in roll; there yaw comes first and roll and pitch from
+    Rz(-yaw) R = Ry(pitch) Rx(roll), so that roll absorbs the ill-determined yaw and the angles reproduce
+    R to round-off. (Elsewhere, and at the lock itself where roll is set to 0, the textbook form, which
+    written URDFs keep digit for digit.)
     """
     T = np.asarray(T, dtype=np.float64)
     R = T[:3, :3]
+    if not 1e-12 <= np.hypot(R[0, 0], R[1, 0]) <= 1e-4:
+        return np.concatenate([T[:3, 3], se3.rpy_from_matrix(T)])
     yaw = float(np.arctan2(R[1, 0], R[0, 0]))
     M = se3.rot_z(-yaw)[:3, :3] @ R
     return np.array([*T[:3, 3], np.arctan2(-M[1, 2], M[1, 1]), np.arctan2(-M[2, 0], M[0, 0]), yaw])
