@@ -91,3 +91,30 @@ def test_shared_ur10_urdf_loads_and_round_trips() -> None:
         other = convert(model, convention)
         dp, dr = max_fk_difference(model, other, qs)
         assert dp < 1e-10 and dr < 1e-10
+
+
+_LIMIT = '<limit lower="-1" upper="1" effort="1" velocity="1"/>'
+
+
+def _joint(name: str, parent: str, child: str) -> str:
+    return (f'<joint name="{name}" type="revolute"><parent link="{parent}"/><child link="{child}"/>'
+            f'<origin xyz="0 0 0.3"/><axis xyz="0 1 0"/>{_LIMIT}</joint>')
+
+
+def test_closed_loop_and_branching_urdfs_are_named() -> None:
+    """Issue 9: a loop-closing joint used to be walked as if serial (the cell then asked for a column named
+    after it); a second parent of a chain link is now named, and a tool link off the chain lists the ends."""
+    links = "".join(f'<link name="{n}"/>' for n in ("base_link", "a", "b", "tool0", "finger"))
+    serial = _joint("j1", "base_link", "a") + _joint("j2", "a", "b") + _joint("j3", "b", "tool0")
+    loop = f'<robot name="r">{links}{serial}{_joint("loop", "base_link", "b")}</robot>'
+    with pytest.raises(ModelError, match=r"link 'b' has 2 parent joints \('j2' from 'a', 'loop' from 'base_link'\): "
+                                         "the URDF describes a closed loop"):
+        urdf_model_from_urdf(loop, "base_link", "tool0")
+    branch = f'<robot name="r">{links}{serial}{_joint("grip", "a", "finger")}</robot>'
+    assert urdf_model_from_urdf(branch, "base_link", "tool0").joint_names == ("j1", "j2", "j3")
+    with pytest.raises(ModelError, match="does not descend from 'b' in the URDF; the chains from 'b' end at: tool0"):
+        urdf_model_from_urdf(branch, "b", "finger")
+    cycle = "".join((_joint("j1", "a", "b"), _joint("j2", "b", "a"), _joint("j3", "b", "tool0")))
+    cycle = f'<robot name="r">{links}{cycle}</robot>'
+    with pytest.raises(ModelError, match="the URDF's joints run in a cycle through link 'b' \\(joint 'j2'\\)"):
+        urdf_model_from_urdf(cycle, "base_link", "tool0")

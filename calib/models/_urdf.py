@@ -211,15 +211,28 @@ def urdf_model_from_urdf(urdf: Any, base_link: str, tool_link: str) -> URDFModel
     for role, name in (("base", base_link), ("tool", tool_link)):
         if name not in links:
             raise ModelError(f"{role} link {name!r} is not in the URDF; its links are: {', '.join(sorted(links))}")
-    parent_joint = {j.child: j for j in robot.joints}
+    parents: dict[str, list[Any]] = {}
+    for j in robot.joints:
+        parents.setdefault(j.child, []).append(j)
     chain = []
     link = tool_link
+    visited = {link}
     while link != base_link:
-        if link not in parent_joint:
-            raise ModelError(f"link {tool_link!r} does not descend from {base_link!r} in the URDF")
-        joint = parent_joint[link]
+        if link not in parents:
+            raise ModelError(f"link {tool_link!r} does not descend from {base_link!r} in the URDF; the chains from "
+                             f"{base_link!r} end at: {', '.join(_chain_ends(robot, base_link)) or 'none'}")
+        if len(parents[link]) > 1:
+            named = ", ".join(f"{j.name!r} from {j.parent!r}" for j in parents[link])
+            raise ModelError(f"link {link!r} has {len(parents[link])} parent joints ({named}): the URDF describes a "
+                             f"closed loop between {base_link!r} and {tool_link!r}, which a serial-chain model "
+                             "cannot represent; remove the loop-closing joint and load it again")
+        joint = parents[link][0]
         chain.append(joint)
         link = joint.parent
+        if link in visited:
+            raise ModelError(f"the URDF's joints run in a cycle through link {link!r} (joint {joint.name!r}); a URDF "
+                             "must be a tree: fix the parent/child links of that joint")
+        visited.add(link)
     chain.reverse()
 
     joints: list[Joint] = []
@@ -250,6 +263,22 @@ def urdf_model_from_urdf(urdf: Any, base_link: str, tool_link: str) -> URDFModel
     nominal += [np.concatenate([pose_vector(o), [0.0]]) for o in origins]
     nominal.append(pose_vector(pending))
     return URDFModel(joints=tuple(joints), nominal=np.concatenate(nominal), axes=np.array(axes))
+
+
+def _chain_ends(robot: Any, base_link: str) -> list[str]:
+    """The leaf links below `base_link` (the tool links a serial chain from it can end at), sorted."""
+    children: dict[str, list[str]] = {}
+    for j in robot.joints:
+        children.setdefault(j.parent, []).append(j.child)
+    ends, stack, seen = [], [base_link], {base_link}
+    while stack:
+        link = stack.pop()
+        below = [c for c in children.get(link, []) if c not in seen]
+        if not children.get(link):
+            ends.append(link)
+        seen.update(below)
+        stack.extend(below)
+    return sorted(e for e in ends if e != base_link)
 
 
 # --------------------------------------------------------------------------------------------------
