@@ -1,6 +1,7 @@
 """Every convention on every serial robot a URDF describes (issue 9): the industrial URDFs of rtb-data
-(ABB IRB140, KUKA KR16/KR120/KR210/iiwa, PUMA 560, AL5D) and the shared UR10, and random robots with
-joint axes along every sign.
+(ABB IRB140, KUKA KR16/KR120/KR210/iiwa, PUMA 560, AL5D, and its Franka Panda xacro through the xacro
+package) and the shared UR10, and random robots with joint axes along every sign. rtb-data has no
+Staubli arm.
 
 Each convention converts (the converters place the frames away from its singularity and say so),
 reproduces the URDF's FK to 1e-10 for the URDF's own joint readings, survives model.json, exports a URDF
@@ -51,26 +52,34 @@ ROBOTS = [
     ("lbr_iiwa_14_r820", "kuka_description/kuka_lbr_iiwa/urdf/lbr_iiwa_14_r820.urdf", "base_link", "tool0"),
     ("puma560", "unimation_puma560_description/urdf/puma560_robot.urdf", "link1", "link7"),
     ("al5d", "lynxmotion_al5d_description/urdf/al5d_robot.urdf", "base", "link4"),
+    ("panda", "qut_frankie_description/robots/panda_arm.urdf.xacro", "panda_link0", "panda_link8"),
     ("ur10", str(SHARED_UR10), "base_link", "tool0"),
 ]
 #: Robots with nominally parallel consecutive axes, where D-H cannot represent a tilt between them.
 PARALLEL = {"irb140", "irb140QT", "kr16_2", "kr120r2500pro", "kr210l150", "puma560", "al5d", "ur10"}
 
 
-def _urdf_path(label: str) -> Path:
+def _urdf_text(label: str) -> str:
     _, rel, _, _ = next(r for r in ROBOTS if r[0] == label)
     if label == "ur10":
         if not SHARED_UR10.exists():
             pytest.skip("shared UR10 data set not present")
-        return SHARED_UR10
+        return SHARED_UR10.read_text()
     if RTB_XACRO is None:
         pytest.skip("rtb-data is not installed (pip install rtb-data)")
-    return RTB_XACRO / rel
+    if not rel.endswith(".xacro"):
+        return (RTB_XACRO / rel).read_text()
+    xacro = pytest.importorskip("xacro")
+    # rtb-data ships the Franka Panda as xacro; $(find PKG) needs a ROS package index, so it is resolved here.
+    package = rel.split("/")[0]
+    doc = xacro.parse((RTB_XACRO / rel).read_text().replace(f"$(find {package})", str(RTB_XACRO / package)))
+    xacro.process_doc(doc)
+    return doc.toxml()
 
 
 def _nominal(label: str) -> tuple[str, URDFModel, str, str]:
     _, _, base, tool = next(r for r in ROBOTS if r[0] == label)
-    text = _urdf_path(label).read_text()
+    text = _urdf_text(label)
     return text, urdf_model_from_urdf(text, base, tool), base, tool
 
 
