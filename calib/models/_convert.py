@@ -178,10 +178,11 @@ def mcpc_from_model(model: KinematicModel, params: npt.ArrayLike | None = None, 
                     canonical: bool = True) -> MCPCModel:
     """The MCPC model FK-equal to `model`, its frames placed away from the singularity of section 3.12.
 
-    Each frame's x axis (free in the book: the held gamma_i) is turned about its z to be perpendicular
-    to the next joint axis (or the tool's z), so every b_x = 0 and |cos beta| = 1; where joint 1's axis
-    lies near the world x axis, the BASE block starts from a fixed frame whose z is that axis. With
-    `canonical`, l_iz of links 0..n-1 is zero and gamma_i is that turn (zero for D-H-placed frames).
+    Where the next joint axis (or the tool's z) lies within 60 deg of a frame's x axis (|cos beta| <
+    `REPLACE_BELOW`), that x (free in the book: the held gamma_i) is turned about z to be perpendicular
+    to it, so its b_x = 0 and |cos beta| = 1; where joint 1's axis lies near the world x axis, the BASE
+    block starts from a fixed frame whose z is that axis. Both are recorded in the model's `placement`.
+    With `canonical`, l_iz of links 0..n-1 is zero and gamma_i is that turn (zero elsewhere).
     """
     S = z_chain_shapes(model, params)
     n = model.n_joints
@@ -199,8 +200,8 @@ def mcpc_from_model(model: KinematicModel, params: npt.ArrayLike | None = None, 
         if canonical and i < n:
             # The x axis of this frame may turn about z (gamma is held): make it perpendicular to the next axis.
             c = se3.rot_z(gamma)[:3, :3] @ S[i + 1][:3, 2]
-            phi = _perpendicular_x(c)
-            if abs(phi) > 1e-9 and np.hypot(c[1], c[2]) < REPLACE_BELOW:
+            phi = _perpendicular_x(c) if np.hypot(c[1], c[2]) < REPLACE_BELOW else 0.0
+            if abs(phi) > 1e-9:
                 nxt = "the tool's z" if i + 1 == n else f"joint {i + 2}'s axis"
                 choices.append(f"{what}: x turned by {np.rad2deg(phi):+.1f} deg about z to be perpendicular to "
                                f"{nxt}, which lay {np.rad2deg(np.arccos(min(1.0, abs(c[0])))):.1f} deg from x "
