@@ -149,24 +149,24 @@ def test_kuka_frame_choices_are_stated() -> None:
     assert any(c.startswith("link2: x turned by") for c in mcpc.placement.choices)
 
 
-def _simulated_cell(label: str, seed: int):
+def _simulated_cell(label: str, seed: int, noise_name: str = "II"):
     """A pose cell of the URDF robot: joint origins perturbed by up to 1 mm / 2 mrad, unknown base and
-    tool, Type II noise (0.1 mm, 0.5 mrad), 40 calibration and 20 verification rows. Returns the cell
-    and the noise floor: the true robot's position RMS on the verification rows."""
+    tool, Type II noise (0.1 mm, 0.5 mrad) by default, 40 calibration and 20 verification rows. Returns
+    the cell and the noise floor: the true robot's position RMS on the verification rows."""
     text, nominal, base, tool = _nominal(label)
     rng = np.random.default_rng(seed)
     true = perturb_parameters(nominal, rng, length_m=0.001, angle_rad=0.002)
     T_world_base, T_tool_marker = random_placement(rng), random_tool(rng)
     qs = random_configurations(nominal, 60, rng)
     exact = T_world_base @ nominal.fk(true, qs) @ T_tool_marker
-    noise = noise_preset("II")
+    noise = noise_preset(noise_name)
     measured = noise.apply_to_poses(exact, rng)
     floor = float(np.sqrt(np.mean(np.sum((measured[40:, :3, 3] - exact[40:, :3, 3]) ** 2, axis=1))))
     cell = new_cell(name=f"{label} (simulated)", kind="pose", q=qs, positions=measured[:, :3, 3],
                     quaternions=se3.quat_from_matrix(measured), splits=["calibration"] * 40 + ["verification"] * 20,
                     urdf=text, base_link=base, tool_link=tool,
-                    config={"measurement": {"noise": {"position_m": noise.position_std_m,
-                                                      "orientation_rad": noise.orientation_std_rad}}})
+                    config={"measurement": {"noise": {"position_m": noise.position_std_m or 1e-6,
+                                                      "orientation_rad": noise.orientation_std_rad or 1e-6}}})
     return cell, floor
 
 
@@ -216,6 +216,18 @@ def test_random_axis_robots_convert_round_trip_and_export(nominal: URDFModel) ->
         _check_convention(nominal, convention, qs)
 
 
+@pytest.mark.parametrize("convention", ["cpc", "mcpc", "hayati"])
+def test_noise_free_identification_is_exact_through_placed_frames(convention: str) -> None:
+    """KR210 (Hayati: fixed TOOL rotation; MCPC: turned x axes) and KR16 (CPC: flipped senses), noise-free:
+    the identified robot predicts the verification poses to 1e-8 m (the solver's tolerance)."""
+    cell, _ = _simulated_cell("kr16_2" if convention == "cpc" else "kr210l150", seed=5, noise_name="none")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        run = calibrate_cell(cell, convention=convention, cross_validation="never")
+    assert run.model.placement.choices
+    assert run.verification_after.summary()["position_rms_m"] < 1e-8
+
+
 def test_dh_on_parallel_axes_says_so_first_and_auto_names_its_choice() -> None:
     """Issue 9: `--model dh` on the KR16 (joints 2 and 3 parallel) states the D-H limitation as its first
     warning and in model_choice; `auto` names CPC, why, and the frames it placed."""
@@ -231,3 +243,24 @@ def test_dh_on_parallel_axes_says_so_first_and_auto_names_its_choice() -> None:
     auto = run_to_json(calibrate_cell(cell, convention="auto", cross_validation="never"))["model_choice"]
     assert auto["convention"] == "cpc" and auto["requested"] == "auto" and auto["warnings"] == []
     assert auto["reason"].startswith("auto picked CPC") and len(auto["frame_choices"]) == 2
+
+
+def test_placed_frames_keep_the_analytic_jacobian_exact() -> None:
+    """Flipped senses (KR16 CPC), a fixed TOOL rotation (KR210 D-H) and a fixed BASE rotation (MCPC of a
+    robot whose first axis is the world x): the analytic identification Jacobian equals central
+    differences (rtol 1e-6, the step-size error of 1e-6 steps on unit-scale parameters)."""
+    from calib.identify import pose_jacobian, pose_jacobian_central
+
+    _, kr16, _, _ = _nominal("kr16_2")
+    _, kr210, _, _ = _nominal("kr210l150")
+    sideways = URDFModel(joints=(Joint("a"), Joint("b"), Joint("c")),
+                         nominal=np.concatenate([np.zeros(6), [0, 0, 0.3, 0, 0, 0, 0], [0.4, 0, 0, 0, 0, 0, 0],
+                                                 [0.3, 0, 0, 0, 0, 0, 0], [0.1, 0, 0, 0, 0, 0]]),
+                         axes=np.array([[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]]))
+    models = [convert(kr16, "cpc"), convert(kr210, "dh"), convert(sideways, "mcpc")]
+    assert models[0].placement.senses and models[1].placement.tool_rotation is not None
+    assert models[2].placement.base_rotation is not None
+    for model in models:
+        qs = random_configurations(model, 5, np.random.default_rng(4))
+        J = pose_jacobian(model, model.nominal, qs)
+        np.testing.assert_allclose(J, pose_jacobian_central(model, model.nominal, qs), rtol=1e-6, atol=1e-8)
