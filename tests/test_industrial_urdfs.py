@@ -149,21 +149,31 @@ def test_kuka_frame_choices_are_stated() -> None:
     assert any(c.startswith("link2: x turned by") for c in mcpc.placement.choices)
 
 
+#: Rows of the simulated cells. With t ~ 30 parameters from 6m equations the held-out RMS exceeds the floor
+#: by about sqrt(1 + t / 6m), a random excess with a relative spread of sqrt(2 / t): for m = 40 that is
+#: 1.06 +- 0.05 (1.03 to 1.18 over six seeds), for m = 60 1.04 +- 0.03, so 1.15 tests the model, not the
+#: draw. 200 verification rows make the floor itself vary by a few per cent only (20 rows: 10 %).
+N_CALIBRATION = 60
+N_VERIFICATION = 200
+
+
 def _simulated_cell(label: str, seed: int, noise_name: str = "II"):
     """A pose cell of the URDF robot: joint origins perturbed by up to 1 mm / 2 mrad, unknown base and
-    tool, Type II noise (0.1 mm, 0.5 mrad) by default, 40 calibration and 20 verification rows. Returns
+    tool, Type II noise (0.1 mm, 0.5 mrad) by default, N_CALIBRATION and N_VERIFICATION rows. Returns
     the cell and the noise floor: the true robot's position RMS on the verification rows."""
     text, nominal, base, tool = _nominal(label)
     rng = np.random.default_rng(seed)
     true = perturb_parameters(nominal, rng, length_m=0.001, angle_rad=0.002)
     T_world_base, T_tool_marker = random_placement(rng), random_tool(rng)
-    qs = random_configurations(nominal, 60, rng)
+    qs = random_configurations(nominal, N_CALIBRATION + N_VERIFICATION, rng)
     exact = T_world_base @ nominal.fk(true, qs) @ T_tool_marker
     noise = noise_preset(noise_name)
     measured = noise.apply_to_poses(exact, rng)
-    floor = float(np.sqrt(np.mean(np.sum((measured[40:, :3, 3] - exact[40:, :3, 3]) ** 2, axis=1))))
+    ver = slice(N_CALIBRATION, None)
+    floor = float(np.sqrt(np.mean(np.sum((measured[ver, :3, 3] - exact[ver, :3, 3]) ** 2, axis=1))))
     cell = new_cell(name=f"{label} (simulated)", kind="pose", q=qs, positions=measured[:, :3, 3],
-                    quaternions=se3.quat_from_matrix(measured), splits=["calibration"] * 40 + ["verification"] * 20,
+                    quaternions=se3.quat_from_matrix(measured),
+                    splits=["calibration"] * N_CALIBRATION + ["verification"] * N_VERIFICATION,
                     urdf=text, base_link=base, tool_link=tool,
                     config={"measurement": {"noise": {"position_m": noise.position_std_m or 1e-6,
                                                       "orientation_rad": noise.orientation_std_rad or 1e-6}}})
@@ -172,8 +182,8 @@ def _simulated_cell(label: str, seed: int, noise_name: str = "II"):
 
 @pytest.mark.parametrize("label", [r[0] for r in ROBOTS])
 def test_identification_reaches_the_noise_floor(label: str) -> None:
-    """CPC, MCPC and Hayati reach the floor within 1.15 (the expected excess is sqrt(1 + t / 6m) ~ 1.06 for
-    t ~ 30 parameters and m = 40 poses); D-H does too where no consecutive axes are parallel."""
+    """CPC, MCPC and Hayati reach the floor within 1.15 (see N_CALIBRATION for the expected excess); D-H
+    does too where no consecutive axes are parallel."""
     cell, floor = _simulated_cell(label, seed=7)
     conventions = ["cpc", "mcpc", "hayati", *([] if label in PARALLEL else ["dh"])]
     for convention in conventions:
