@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import sys
 
-from tests.bench import bench_app, bench_identify, bench_select
+from tests.bench import bench_app, bench_identify, bench_models, bench_select
 
 
 def main() -> int:
     ok = True
-    for bench in (bench_identify, bench_select, bench_app):
+    for bench in (bench_identify, bench_select, bench_app, bench_models):
         print(f"== {bench.__name__}")
         ok &= bench.run()
     return 0 if ok else 1
