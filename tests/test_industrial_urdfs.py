@@ -157,14 +157,16 @@ N_CALIBRATION = 60
 N_VERIFICATION = 200
 
 
-def _simulated_cell(label: str, seed: int, noise_name: str = "II"):
+def _simulated_cell(label: str, seed: int, noise_name: str = "II", T_tool_marker: np.ndarray | None = None):
     """A pose cell of the URDF robot: joint origins perturbed by up to 1 mm / 2 mrad, unknown base and
     tool, Type II noise (0.1 mm, 0.5 mrad) by default, N_CALIBRATION and N_VERIFICATION rows. Returns
-    the cell and the noise floor: the true robot's position RMS on the verification rows."""
+    the cell and the noise floor: the true robot's position RMS on the verification rows. The measured
+    frame is a random one near the tool link unless `T_tool_marker` places it."""
     text, nominal, base, tool = _nominal(label)
     rng = np.random.default_rng(seed)
     true = perturb_parameters(nominal, rng, length_m=0.001, angle_rad=0.002)
-    T_world_base, T_tool_marker = random_placement(rng), random_tool(rng)
+    T_world_base, marker = random_placement(rng), random_tool(rng)
+    T_tool_marker = marker if T_tool_marker is None else T_tool_marker
     qs = random_configurations(nominal, N_CALIBRATION + N_VERIFICATION, rng)
     exact = T_world_base @ nominal.fk(true, qs) @ T_tool_marker
     noise = noise_preset(noise_name)
@@ -224,6 +226,23 @@ def test_random_axis_robots_convert_round_trip_and_export(nominal: URDFModel) ->
     qs = random_configurations(nominal, 6, np.random.default_rng(0))
     for convention in CONVENTIONS:
         _check_convention(nominal, convention, qs)
+
+
+@pytest.mark.parametrize(("label", "turn"), [("kr16_2", se3.rot_x(np.pi)), ("kr210l150", se3.rot_x(np.pi / 2))])
+def test_measured_frame_turned_from_the_tool_still_reaches_the_floor(label: str, turn: np.ndarray) -> None:
+    """A board facing the flange (z against the tool's) or turned by 90 deg: the converters place the TOOL
+    for the measured frame the calibration poses fit (CPC's b_z = -1 otherwise, and a held b component
+    near 0 that left the KR210's CPC tool a direction short: 1.34x the floor before)."""
+    cell, floor = _simulated_cell(label, seed=3, T_tool_marker=turn @ se3.translation([0.01, 0.02, 0.05]))
+    for convention in ("cpc", "mcpc", "hayati"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            run = calibrate_cell(cell, convention=convention, cross_validation="never")
+        ratio = run.verification_after.summary()["position_rms_m"] / floor
+        assert ratio <= 1.15, (label, convention, ratio)
+        if label == "kr16_2" and convention == "cpc":
+            assert any("the measured frame's z points against joint 6's axis" in c
+                       for c in run.model.placement.choices), run.model.placement.choices
 
 
 @pytest.mark.parametrize("convention", ["cpc", "mcpc", "hayati"])

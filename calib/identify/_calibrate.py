@@ -19,6 +19,7 @@ import numpy as np
 from calib import __version__
 from calib.cell import RESULT_FILE
 from calib.errors import CalibrationError
+from calib.identify._initial import initial_from_poses
 from calib.identify._observations import MeasurementNoise, noise_from_cell, observations_from_cell
 from calib.identify._solve import Identification, Progress, identify
 from calib.identify._subsets import SUBSETS
@@ -49,14 +50,33 @@ class CalibrationRun:
     choice: ModelChoice | None = None
 
 
+def _measured_tool(cell: Cell) -> np.ndarray | None:
+    """The measured frame in the robot's tool frame, fitted to the cell's calibration poses, or None
+    (not a pose cell, fewer than 3 rows, or a fit the data cannot make)."""
+    if cell.kind != "pose":
+        return None
+    obs = observations_from_cell(cell, "calibration")
+    if len(obs) < 3:
+        return None
+    try:
+        return initial_from_poses(cell.robot_model().fk(None, obs.qs), np.asarray(obs.T_meas)).T_tool_measured
+    except CalibrationError:
+        return None
+
+
+def _choice(cell: Cell, convention: str) -> ModelChoice:
+    return choose_model(cell.robot_model(), convention, T_tool_measured=_measured_tool(cell))
+
+
 def nominal_model(cell: Cell, convention: str) -> tuple[KinematicModel, list[str]]:
     """The cell's nominal robot in `convention` ("auto": CPC, or the URDF model where CPC is singular) and
-    its warnings (`calib.models.choose_model` says why, and which frames it placed).
+    its warnings (`calib.models.choose_model` says why, and which frames it placed: they keep the TOOL
+    regular for the measured frame too, as the calibration poses place it).
 
     Raises:
         CalibrationError: the robot cannot be written in the requested convention.
     """
-    choice = choose_model(cell.robot_model(), convention)
+    choice = _choice(cell, convention)
     return choice.model, list(choice.warnings)
 
 
@@ -83,7 +103,7 @@ def calibrate_cell(cell: Cell, *, convention: str = "auto", subset: str = "compl
             (book Fig. 13.3.2: verification error against the number of calibration poses).
         pose_study_repeats: random subsets per count.
     """
-    choice = choose_model(cell.robot_model(), convention)
+    choice = _choice(cell, convention)
     model, notes = choice.model, list(choice.warnings)
     noise = noise or noise_from_cell(cell)
     cal = observations_from_cell(cell, "calibration")

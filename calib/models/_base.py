@@ -96,12 +96,15 @@ class FramePlacement:
         base_rotation: (3, 3) fixed rotation before the BASE block (T_world_base0, no parameters), or None:
             the BASE block then describes frame 0 from this intermediate frame.
         tool_rotation: (3, 3) fixed rotation after the TOOL block (T_tool0_tool), or None.
+        measured_rotation: (3, 3) the orientation of the measured frame in the tool frame that the TOOL was
+            placed for (identification sets TOOL to TOOL . T_tool_measured), or None for the tool frame.
         choices: what was chosen and why, in plain words, for the CLI, the result and the workbench.
     """
 
     senses: tuple[int, ...] = ()
     base_rotation: Array | None = None
     tool_rotation: Array | None = None
+    measured_rotation: Array | None = None
     choices: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
@@ -109,7 +112,7 @@ class FramePlacement:
         object.__setattr__(self, "choices", tuple(self.choices))
         if any(s not in (1, -1) for s in self.senses):
             raise ModelError(f"joint senses must be +1 or -1, got {self.senses}")
-        for name in ("base_rotation", "tool_rotation"):
+        for name in ("base_rotation", "tool_rotation", "measured_rotation"):
             R = getattr(self, name)
             if R is None:
                 continue
@@ -120,19 +123,21 @@ class FramePlacement:
 
     def is_default(self) -> bool:
         return (all(s == 1 for s in self.senses) and self.base_rotation is None and self.tool_rotation is None
-                and not self.choices)
+                and self.measured_rotation is None and not self.choices)
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready form, for model.json."""
         return {"senses": list(self.senses),
                 "base_rotation": None if self.base_rotation is None else self.base_rotation.tolist(),
                 "tool_rotation": None if self.tool_rotation is None else self.tool_rotation.tolist(),
+                "measured_rotation": None if self.measured_rotation is None else self.measured_rotation.tolist(),
                 "choices": list(self.choices)}
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> FramePlacement:
         return cls(senses=tuple(data.get("senses") or ()), base_rotation=data.get("base_rotation"),
-                   tool_rotation=data.get("tool_rotation"), choices=tuple(data.get("choices") or ()))
+                   tool_rotation=data.get("tool_rotation"), measured_rotation=data.get("measured_rotation"),
+                   choices=tuple(data.get("choices") or ()))
 
 
 def _fixed_rotation_op(R: Array) -> Op:

@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+import numpy.typing as npt
+
 from calib.errors import CalibrationError, ConversionError
 from calib.models._base import KinematicModel
 from calib.models._convert import convert
@@ -53,18 +55,25 @@ def dh_parallel_warning(model: KinematicModel) -> str | None:
             "hayati, cpc or mcpc, or auto (CPC)")
 
 
-def choose_model(base: KinematicModel, convention: str) -> ModelChoice:
+def choose_model(base: KinematicModel, convention: str, *,
+                 T_tool_measured: npt.ArrayLike | None = None) -> ModelChoice:
     """`base` (a cell's nominal robot) in `convention`, with why and the frames the converter placed.
 
     "auto" picks CPC, which converts for every serial geometry now that its frames are placed (joint
     senses, a fixed TOOL rotation), and falls back to the URDF joint-origin model should it not.
+
+    Args:
+        base: the nominal robot.
+        convention: "auto" or one of CONVENTIONS.
+        T_tool_measured: (4, 4) the measured frame in the robot's tool frame where the data give it, so
+            that the TOOL frame is placed regular for it too (see `convert`).
 
     Raises:
         CalibrationError: the robot cannot be written in the requested convention.
     """
     if convention == "auto":
         try:
-            model = convert(base, "cpc")
+            model = convert(base, "cpc", T_tool_measured=T_tool_measured)
             reason = ("auto picked CPC, the book's complete and parametrically continuous model (section 3.5): "
                       "its parameters stay small and continuous under small errors for every robot geometry, "
                       "once its frames are placed clear of its singularity b_z = -1"
@@ -74,7 +83,7 @@ def choose_model(base: KinematicModel, convention: str) -> ModelChoice:
             reason = f"auto picked the URDF joint-origin model: CPC cannot represent this robot ({exc})"
     else:
         try:
-            model = convert(base, convention)
+            model = convert(base, convention, T_tool_measured=T_tool_measured)
         except ConversionError as exc:
             raise CalibrationError(f"this robot cannot be written in the {convention} convention: {exc}") from exc
         reason = f"{CONVENTION_NAMES.get(convention, convention)}, as requested"

@@ -130,29 +130,58 @@ def cpc_senses(model: KinematicModel, params: npt.ArrayLike | None = None) -> tu
     return tuple(senses), choices
 
 
+def _tool_placement(V: Array, T_tool_measured: Array | None, *, signed: bool) -> Array:
+    """The fixed rotation F after a TOOL block V (frame before it to the tool) whose z keeps both the nominal
+    tool and the measured frame regular: F's z, seen from the frame before TOOL, lies midway between the
+    two frames' z axes (for D-H, `signed` False, between z and -z of the measured one where that is nearer).
+
+    TOOL's own z (its b) is then R_V F^T e_z = the frame before's z in F's terms, so with u = F^T e_z, the
+    nominal b_z = (R_V u)_z and the measured one (R_V R_m u)_z; u bisects R_V^T e_z and (R_V R_m)^T e_z.
+    """
+    w = [V[:3, :3].T[:, 2]]
+    if T_tool_measured is not None:
+        w.append((V[:3, :3] @ T_tool_measured[:3, :3]).T[:, 2])
+    u = w[0]
+    if len(w) == 2:
+        other = w[1] if signed or w[0] @ w[1] >= 0 else -w[1]
+        mid = w[0] + other
+        # Opposite z axes (a board facing the flange): any u perpendicular to both gives b_z = 0 for both.
+        u = mid if np.linalg.norm(mid) > 1e-6 else np.cross(w[0], [1.0, 0, 0] if abs(w[0][0]) < 0.9 else [0, 1.0, 0])
+        u = u / np.linalg.norm(u)
+    return _align_z(u)[:3, :3].T
+
+
 def cpc_from_model(model: KinematicModel, params: npt.ArrayLike | None = None, *,
-                   canonical: bool = True) -> CPCModel:
+                   canonical: bool = True, T_tool_measured: npt.ArrayLike | None = None) -> CPCModel:
     """The CPC model FK-equal to `model` at `params` (book eq. 3.5.4: B_i = A_i, then extraction).
 
     The frames are placed away from the singularity b_z = -1: joint senses by `cpc_senses`, and where
-    the tool frame's z points against the last joint axis (1 + b_z < `REPLACE_BELOW`) the TOOL block
-    ends in a fixed frame turned like the nominal tool. Both are recorded in the model's `placement`.
-    With `canonical`, beta_i and l_iz of links 0..n-1 are pushed downstream (notes 3.9), leaving them
-    zero as the book's tables have them; the TOOL keeps its beta and l_z.
+    the tool frame's z (or the measured frame's) points against the last joint axis (1 + b_z <
+    `REPLACE_BELOW`) the TOOL block ends in a fixed rotation (`_tool_placement`). Both are recorded in
+    the model's `placement`. With `canonical`, beta_i and l_iz of links 0..n-1 are pushed downstream
+    (notes 3.9), leaving them zero as the book's tables have them; the TOOL keeps its beta and l_z.
+
+    Args:
+        T_tool_measured: (4, 4) the measured frame in the tool frame, as identification will fit it
+            (its TOOL becomes TOOL . T_tool_measured); None: the tool frame is measured.
     """
     senses, choices = cpc_senses(model, params)
     S = z_chain_shapes(model, params, senses)
+    T_m = None if T_tool_measured is None else np.asarray(T_tool_measured, dtype=np.float64)
     rows = []
     carry = np.eye(4)
     tool_rotation = None
     for i in range(model.n_joints + 1):
         V = carry @ S[i]
-        if i == model.n_joints and 1.0 + V[2, 2] < REPLACE_BELOW:
-            tool_rotation = V[:3, :3].copy()
-            choices.append(f"tool: the tool frame's z points against joint {model.n_joints}'s axis (b_z = "
-                           f"{V[2, 2]:+.3f}); the TOOL block ends in a fixed frame turned like the nominal tool, "
-                           "so its b_z = +1")
-            V = V @ _rotation(tool_rotation).T
+        if i == model.n_joints:
+            b_z = [V[2, 2]] + ([] if T_m is None else [(V @ T_m)[2, 2]])
+            if 1.0 + min(b_z) < REPLACE_BELOW:
+                tool_rotation = _tool_placement(V, T_m, signed=True)
+                which = "tool frame's" if 1.0 + b_z[0] < REPLACE_BELOW else "measured frame's"
+                kept = "its b_z" if T_m is None else "the tool's and the measured frame's b_z"
+                choices.append(f"tool: the {which} z points against joint {model.n_joints}'s axis (b_z = "
+                               f"{min(b_z):+.3f}); the TOOL block ends in a fixed rotation that keeps {kept} >= 0")
+                V = V @ _rotation(tool_rotation).T
         b, beta, l = cpc_from_matrix(V, kind=None, what=_block_name(model, i))
         if canonical and i < model.n_joints:
             # V = R(b) Tr(Rz(beta) (lx, ly, 0)) . Rz(beta) Tz(lz), and the last factor commutes with Q_{i+1}.
@@ -161,7 +190,7 @@ def cpc_from_model(model: KinematicModel, params: npt.ArrayLike | None = None, *
             beta, l = 0.0, lxy
         rows.append([*b, beta, *l])
     placement = FramePlacement(senses=senses if -1 in senses else (), tool_rotation=tool_rotation,
-                               choices=tuple(choices))
+                               measured_rotation=None if T_m is None else T_m[:3, :3], choices=tuple(choices))
     return CPCModel(joints=model.joints, nominal=np.array(rows).reshape(-1), placement=placement)
 
 
@@ -175,7 +204,7 @@ def _perpendicular_x(c: Array, eps: float = 1e-9) -> float:
 
 
 def mcpc_from_model(model: KinematicModel, params: npt.ArrayLike | None = None, *,
-                    canonical: bool = True) -> MCPCModel:
+                    canonical: bool = True, T_tool_measured: npt.ArrayLike | None = None) -> MCPCModel:
     """The MCPC model FK-equal to `model`, its frames placed away from the singularity of section 3.12.
 
     Where the next joint axis (or the tool's z) lies within 60 deg of a frame's x axis (|cos beta| <
@@ -183,9 +212,11 @@ def mcpc_from_model(model: KinematicModel, params: npt.ArrayLike | None = None, 
     to it, so its b_x = 0 and |cos beta| = 1; where joint 1's axis lies near the world x axis, the BASE
     block starts from a fixed frame whose z is that axis. Both are recorded in the model's `placement`.
     With `canonical`, l_iz of links 0..n-1 is zero and gamma_i is that turn (zero elsewhere).
+    `T_tool_measured` (see `cpc_from_model`) adds the measured frame's z to the last frame's choice.
     """
     S = z_chain_shapes(model, params)
     n = model.n_joints
+    T_m = None if T_tool_measured is None else np.asarray(T_tool_measured, dtype=np.float64)
     choices: list[str] = []
     base_rotation = None
     if np.hypot(S[0][1, 2], S[0][2, 2]) < REPLACE_BELOW:
@@ -199,13 +230,19 @@ def mcpc_from_model(model: KinematicModel, params: npt.ArrayLike | None = None, 
         alpha, beta, gamma, lx, ly, lz = mcpc_from_matrix(carry @ S[i], what=what)
         if canonical and i < n:
             # The x axis of this frame may turn about z (gamma is held): make it perpendicular to the next axis.
-            c = se3.rot_z(gamma)[:3, :3] @ S[i + 1][:3, 2]
-            phi = _perpendicular_x(c) if np.hypot(c[1], c[2]) < REPLACE_BELOW else 0.0
+            nexts = [S[i + 1]] if i + 1 < n or T_m is None else [S[n], S[n] @ T_m]
+            cs = [se3.rot_z(gamma)[:3, :3] @ T[:3, 2] for T in nexts]
+            c = cs[0] if len(cs) == 1 else cs[0] + (cs[1] if cs[0] @ cs[1] >= 0 else -cs[1])
+            if np.linalg.norm(c) < 1e-6:
+                c = cs[0]  # opposite z axes: x perpendicular to one is perpendicular to both
+            phi = _perpendicular_x(c) if min(np.hypot(v[1], v[2]) for v in cs) < REPLACE_BELOW else 0.0
             if abs(phi) > 1e-9:
                 nxt = "the tool's z" if i + 1 == n else f"joint {i + 2}'s axis"
+                if len(cs) == 2:
+                    nxt = "the tool's and the measured frame's z"
+                near = min(np.rad2deg(np.arccos(min(1.0, abs(v[0] / np.linalg.norm(v))))) for v in cs)
                 choices.append(f"{what}: x turned by {np.rad2deg(phi):+.1f} deg about z to be perpendicular to "
-                               f"{nxt}, which lay {np.rad2deg(np.arccos(min(1.0, abs(c[0])))):.1f} deg from x "
-                               "(the MCPC singularity, book section 3.12)")
+                               f"{nxt}, which lay {near:.1f} deg from x (the MCPC singularity, book section 3.12)")
             lxy = se3.rot_z(gamma - phi)[:3, :3] @ np.array([lx, ly, 0.0])
             carry = se3.rot_z(gamma - phi) @ se3.trans_z(lz)
             gamma, lx, ly, lz = phi, lxy[0], lxy[1], 0.0
@@ -261,16 +298,18 @@ def _hayati_link(u0: Array, u1: Array, p_next: Array, D_prev: Array, eps: float)
 
 
 def dh_family_from_model(model: KinematicModel, params: npt.ArrayLike | None = None, *,
-                         forms: tuple[LinkForm, ...] | None = None, eps: float = 1e-9) -> DHModel:
+                         forms: tuple[LinkForm, ...] | None = None, eps: float = 1e-9,
+                         T_tool_measured: npt.ArrayLike | None = None) -> DHModel:
     """The D-H (or, with Hayati `forms`, Hayati) model FK-equal to `model` (notes 3.10.2, corrected).
 
     Step 1 takes the joint-axis lines at q = 0 from the z-chain; step 2 the common normals (or Hayati's
     planes); step 3 reads off the parameters. BASE is the frame of joint 1's axis in the six-parameter form
     (3.3.4) and TOOL the rest in form (3.3.5).
 
-    Where frame 0's z or the tool's z is near horizontal relative to the frame before it (|z . z_prev| <
-    `REPLACE_BELOW`), the six-parameter form has no regular value; BASE then starts from (TOOL ends in)
-    a fixed rotation recorded in the model's `placement`.
+    Where frame 0's z or the tool's (or measured frame's, `T_tool_measured` as in `cpc_from_model`) z is
+    near horizontal relative to the frame before it (|z . z_prev| < `REPLACE_BELOW`), the six-parameter
+    form has no regular value; BASE then starts from (TOOL ends in) a fixed rotation recorded in the
+    model's `placement`.
 
     Raises:
         ConversionError: if a Hayati link is requested on non-parallel axes.
@@ -305,10 +344,15 @@ def dh_family_from_model(model: KinematicModel, params: npt.ArrayLike | None = N
                 raise ConversionError(f"link{i}: D-H frame construction failed to land on joint {i + 1}'s axis")
         links.append(v)
     tool_in_last = se3.inverse(D) @ tool_zero
-    if abs(tool_in_last[2, 2]) < REPLACE_BELOW:
-        tool_rotation = tool_in_last[:3, :3].copy()
-        choices.append(f"tool: the tool frame's z is near perpendicular to joint {n}'s axis, where the six-parameter "
-                       "TOOL has no regular form; the TOOL block ends in a fixed frame turned like the nominal tool")
+    T_m = None if T_tool_measured is None else np.asarray(T_tool_measured, dtype=np.float64)
+    b_z = [tool_in_last[2, 2]] + ([] if T_m is None else [(tool_in_last @ T_m)[2, 2]])
+    if min(abs(v) for v in b_z) < REPLACE_BELOW:
+        tool_rotation = _tool_placement(tool_in_last, T_m, signed=False)
+        which = "tool frame's" if abs(b_z[0]) < REPLACE_BELOW else "measured frame's"
+        kept = "its z along" if T_m is None else "the tool's and the measured frame's z within 45 deg of"
+        choices.append(f"tool: the {which} z is near perpendicular to joint {n}'s axis, where the six-parameter "
+                       f"TOOL has no regular form; the TOOL block ends in a fixed rotation that keeps {kept} "
+                       "that axis")
         tool_in_last = tool_in_last @ _rotation(tool_rotation).T
     tool = six_form_from_matrix(tool_in_last, what="tool")
     nominal = np.concatenate([base, *links, tool])
@@ -318,7 +362,8 @@ def dh_family_from_model(model: KinematicModel, params: npt.ArrayLike | None = N
 
 
 def hayati_from_model(model: KinematicModel, params: npt.ArrayLike | None = None, *,
-                      forms: tuple[LinkForm, ...] | None = None, tol_deg: float = 5.0) -> HayatiModel:
+                      forms: tuple[LinkForm, ...] | None = None, tol_deg: float = 5.0,
+                      T_tool_measured: npt.ArrayLike | None = None) -> HayatiModel:
     """Hayati's model: Hayati's form on links whose axes i, i+1 are nominally parallel (within `tol_deg`)
     and revolute, the D-H form elsewhere (book section 3.4: a per-link switch)."""
     if forms is None:
@@ -329,22 +374,28 @@ def hayati_from_model(model: KinematicModel, params: npt.ArrayLike | None = None
         cos_tol = np.cos(np.deg2rad(tol_deg))
         forms = tuple("hayati" if abs(F[i - 1][:3, 2] @ F[i][:3, 2]) > cos_tol
                       and model.joints[i - 1].kind == "revolute" else "dh" for i in range(1, model.n_joints))
-    out = dh_family_from_model(model, params, forms=forms)
+    out = dh_family_from_model(model, params, forms=forms, T_tool_measured=T_tool_measured)
     if not isinstance(out, HayatiModel):
         out = HayatiModel(joints=out.joints, nominal=out.nominal, forms=out.forms, placement=out.placement)
     return out
 
 
-def convert(model: KinematicModel, convention: str, params: npt.ArrayLike | None = None) -> KinematicModel:
-    """`model` (at `params`, default nominal) rewritten in `convention`, FK-equal for every joint reading."""
+def convert(model: KinematicModel, convention: str, params: npt.ArrayLike | None = None, *,
+            T_tool_measured: npt.ArrayLike | None = None) -> KinematicModel:
+    """`model` (at `params`, default nominal) rewritten in `convention`, FK-equal for every joint reading.
+
+    Args:
+        T_tool_measured: (4, 4) the frame identification will measure, in the tool frame (a data fit),
+            so that the converter places the TOOL frame regular for it too; None: the tool frame itself.
+    """
     if convention == "cpc":
-        return cpc_from_model(model, params)
+        return cpc_from_model(model, params, T_tool_measured=T_tool_measured)
     if convention == "mcpc":
-        return mcpc_from_model(model, params)
+        return mcpc_from_model(model, params, T_tool_measured=T_tool_measured)
     if convention == "dh":
-        return dh_family_from_model(model, params)
+        return dh_family_from_model(model, params, T_tool_measured=T_tool_measured)
     if convention == "hayati":
-        return hayati_from_model(model, params)
+        return hayati_from_model(model, params, T_tool_measured=T_tool_measured)
     if convention == "urdf":
         return urdf_model_from_model(model, params)
     raise ModelError(f"unknown convention {convention!r}; choose one of {', '.join(CONVENTIONS)}")

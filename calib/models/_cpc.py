@@ -154,7 +154,14 @@ class CPCModel(KinematicModel):
 
     def dependent_parameters(self) -> frozenset[str]:
         # b is a unit vector: drop its largest component, as chapter 5 does (the smallest would be singular).
-        p = self.nominal.reshape(self.n_joints + 1, 7)
+        # The TOOL's is taken where identification starts, with the measured frame the TOOL was placed for:
+        # there its b may point elsewhere, and a component near 0 held would leave b a degree of freedom short.
+        p = self.nominal.reshape(self.n_joints + 1, 7).copy()
+        R_m = self.placement.measured_rotation
+        if R_m is not None:
+            T_m = np.eye(4)
+            T_m[:3, :3] = R_m
+            p[-1] = self.block_values("tool", self.block_transform(self.nominal, "tool") @ T_m)
         return frozenset(f"{block}.b{'xyz'[int(np.argmax(np.abs(row[0:3])))]}"
                          for block, row in zip(_shape_block_names(self.n_joints), p, strict=True))
 
