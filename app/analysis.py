@@ -18,6 +18,7 @@ from calib import se3
 from calib.cell import Cell, joints_outside_limits, tool_points_from_config
 from calib.errors import CalibrationError
 from calib.identify import (
+    cell_model_choice,
     frames_from_points,
     initial_from_poses,
     initial_from_positions,
@@ -27,7 +28,7 @@ from calib.identify import (
     select_parameters,
     whitened_jacobian,
 )
-from calib.models import KinematicModel, choose_model, random_configurations, urdf_from_model
+from calib.models import KinematicModel, random_configurations, urdf_from_model
 
 Array = npt.NDArray[np.float64]
 
@@ -50,7 +51,7 @@ def model_choice(cell: Cell, convention: str) -> dict[str, Any]:
     Raises:
         CalibrationError: the robot cannot be written in that convention.
     """
-    return choose_model(cell.robot_model(), convention).as_dict()
+    return cell_model_choice(cell, convention).as_dict()
 
 
 def identifiability_check(cell: Cell, convention: str, subset: str, *, seed: int = 0) -> dict[str, Any]:
@@ -62,7 +63,7 @@ def identifiability_check(cell: Cell, convention: str, subset: str, *, seed: int
     Raises:
         CalibrationError: the convention cannot represent the robot, or no parameter is observable.
     """
-    choice = choose_model(cell.robot_model(), convention)
+    choice = cell_model_choice(cell, convention)
     model, notes = choice.model, list(choice.warnings)
     bound = model.complete_count()  # the book's 4N - 2P + 6 (section 13.2, Q2)
     needed = int(bound / 2 + 0.5)

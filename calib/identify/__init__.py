@@ -4,6 +4,7 @@ uncertainty and held-out verification."""
 from calib.identify._calibrate import RESULT_FILE as RESULT_FILE
 from calib.identify._calibrate import CalibrationRun as CalibrationRun
 from calib.identify._calibrate import calibrate_cell as calibrate_cell
+from calib.identify._calibrate import cell_model_choice as cell_model_choice
 from calib.identify._calibrate import nominal_model as nominal_model
 from calib.identify._calibrate import record_in_cell as record_in_cell
 from calib.identify._calibrate import run_to_json as run_to_json

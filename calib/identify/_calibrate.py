@@ -64,19 +64,24 @@ def _measured_tool(cell: Cell) -> np.ndarray | None:
         return None
 
 
-def _choice(cell: Cell, convention: str) -> ModelChoice:
+def cell_model_choice(cell: Cell, convention: str) -> ModelChoice:
+    """`calib.models.choose_model` for the cell's robot, its TOOL placed for the measured frame that the
+    calibration poses fit (so that identification, starting there, is regular too).
+
+    Raises:
+        CalibrationError: the robot cannot be written in the requested convention.
+    """
     return choose_model(cell.robot_model(), convention, T_tool_measured=_measured_tool(cell))
 
 
 def nominal_model(cell: Cell, convention: str) -> tuple[KinematicModel, list[str]]:
     """The cell's nominal robot in `convention` ("auto": CPC, or the URDF model where CPC is singular) and
-    its warnings (`calib.models.choose_model` says why, and which frames it placed: they keep the TOOL
-    regular for the measured frame too, as the calibration poses place it).
+    its warnings (`cell_model_choice` says why, and which frames it placed).
 
     Raises:
         CalibrationError: the robot cannot be written in the requested convention.
     """
-    choice = _choice(cell, convention)
+    choice = cell_model_choice(cell, convention)
     return choice.model, list(choice.warnings)
 
 
@@ -103,7 +108,7 @@ def calibrate_cell(cell: Cell, *, convention: str = "auto", subset: str = "compl
             (book Fig. 13.3.2: verification error against the number of calibration poses).
         pose_study_repeats: random subsets per count.
     """
-    choice = _choice(cell, convention)
+    choice = cell_model_choice(cell, convention)
     model, notes = choice.model, list(choice.warnings)
     noise = noise or noise_from_cell(cell)
     cal = observations_from_cell(cell, "calibration")
