@@ -108,7 +108,8 @@ class ModelPanel(StepPanel):
         reasons = set(check["held_numerically"].values())
         unobs = [f"- {u}" for u in check["unobservable"] if u not in reasons]
         rule = ", ".join(check["held_by_rule"]) or "none"
-        lines = [*choice_lines(choice), 
+        lines = [
+            *choice_lines(choice),
             f"**{check['convention'].upper()}**, subset *{check['subset']}*: bound 4N − 2P + 6 = **{check['bound']}** "
             f"(N = {check['n_joints']}, P = {check['n_prismatic']}).",
             f"SVD rank test on {check['configurations']} configurations: rank **{check['rank']}** of "

@@ -51,8 +51,8 @@ def dh_parallel_warning(model: KinematicModel) -> str | None:
     pairs = ", ".join(f"{i} and {i + 1}" for i in links)
     return (f"D-H cannot represent a tilt between parallel joint axes (joints {pairs} here): their common normal "
             "is undefined, so a small real tilt needs a huge jump of link d, and this fit stays well above the "
-            "noise floor, flagging many rows as outliers (the model is at fault, not the data). Use --model "
-            "hayati, cpc or mcpc, or auto (CPC)")
+            "noise floor, flagging many rows as outliers (the model is at fault, not the data). Use Hayati, CPC "
+            "or MCPC instead (--model hayati, cpc or mcpc), or auto (CPC)")
 
 
 def choose_model(base: KinematicModel, convention: str, *,
