@@ -344,3 +344,25 @@ def test_bad_model_input_is_refused() -> None:
     with pytest.raises(ModelError, match="unknown robot"):
         robots.robot("nope")
     assert isinstance(robots.puma560_mcpc(), MCPCModel)
+
+
+def test_models_modules_import_one_way() -> None:
+    """Issue 9: the import cycles inside calib.models (_base -> _program -> _cpc -> _base, _urdf <-> _convert,
+    closed by imports inside functions) are gone: the graph of every import, at any depth, is acyclic."""
+    import ast
+    from graphlib import CycleError, TopologicalSorter
+    from pathlib import Path
+
+    package = Path(__file__).resolve().parents[1] / "calib" / "models"
+    graph: dict[str, set[str]] = {}
+    for path in package.glob("*.py"):
+        deps = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("calib.models."):
+                deps.add(node.module.rsplit(".", 1)[1])
+        graph[path.stem] = deps
+    try:
+        order = list(TopologicalSorter(graph).static_order())
+    except CycleError as exc:
+        pytest.fail(f"calib.models imports in a cycle: {exc.args[1]}")
+    assert order.index("_program") < order.index("_base") < order.index("_cpc")
