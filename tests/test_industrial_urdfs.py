@@ -293,3 +293,19 @@ def test_placed_frames_keep_the_analytic_jacobian_exact() -> None:
         qs = random_configurations(model, 5, np.random.default_rng(4))
         J = pose_jacobian(model, model.nominal, qs)
         np.testing.assert_allclose(J, pose_jacobian_central(model, model.nominal, qs), rtol=1e-6, atol=1e-8)
+
+
+def test_result_placement_rebuilds_the_identified_model() -> None:
+    """model_choice.placement in the result JSON, with the parameters, gives back the identified robot."""
+    cell, _ = _simulated_cell("kr16_2", seed=3, T_tool_marker=se3.rot_x(np.pi) @ se3.translation([0.0, 0.0, 0.05]))
+    run = calibrate_cell(cell, convention="cpc", cross_validation="never")
+    result = run_to_json(run)
+    rebuilt = model_from_dict({"format": "robocal-model/1", "convention": result["model"],
+                               "joints": [{"name": j.name, "type": j.kind, "lower": j.lower, "upper": j.upper}
+                                          for j in run.model.joints],
+                               "placement": result["model_choice"]["placement"],
+                               "parameters": {p["name"]: p["identified"] for p in result["parameters"]}})
+    qs = random_configurations(run.model, 5, np.random.default_rng(0))
+    dp, dr = max_fk_difference(rebuilt, run.model, qs, params_b=run.after.params)
+    assert dp < 1e-12 and dr < 1e-12
+    assert rebuilt.placement.tool_rotation is not None

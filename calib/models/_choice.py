@@ -36,9 +36,11 @@ class ModelChoice:
     warnings: tuple[str, ...] = ()
 
     def as_dict(self) -> dict[str, Any]:
-        """The result JSON's `model_choice`."""
+        """The result JSON's `model_choice`; `placement` holds the placed frames exactly (model.json's form),
+        so a reader can rebuild the very model the parameters belong to."""
         return {"convention": self.model.convention, "requested": self.requested, "reason": self.reason,
-                "frame_choices": list(self.frame_choices), "warnings": list(self.warnings)}
+                "frame_choices": list(self.frame_choices), "warnings": list(self.warnings),
+                "placement": self.model.placement.as_dict()}
 
 
 def dh_parallel_warning(model: KinematicModel) -> str | None:
