@@ -19,7 +19,8 @@ import numpy as np
 
 from calib import __version__
 from calib.cell import RESULT_FILE
-from calib.errors import CalibrationError, ConversionError
+from calib.errors import CalibrationError
+from calib.identify._initial import initial_from_poses
 from calib.identify._observations import MeasurementNoise, noise_from_cell, observations_from_cell
 from calib.identify._plausibility import check_changes, preflight
 from calib.identify._prior import PRIOR_STRENGTHS, prior_from_strength
@@ -27,7 +28,7 @@ from calib.identify._solve import Identification, Outlier, Progress, identify
 from calib.identify._subsets import SUBSETS
 from calib.identify._verify import CrossValidation, cross_validate, error_versus_pose_count, recommend_subset, verify
 from calib.io import finite_or_none
-from calib.models import KinematicModel, convert
+from calib.models import KinematicModel, ModelChoice, choose_model
 
 if TYPE_CHECKING:
     from calib.cell import Cell
@@ -51,22 +52,42 @@ class CalibrationRun:
     notes: list[str]
     pose_study: list[dict[str, Any]] | None = None
     seed: int = 0
+    choice: ModelChoice | None = None
+
+
+def _measured_tool(cell: Cell) -> np.ndarray | None:
+    """The measured frame in the robot's tool frame, fitted to the cell's calibration poses, or None
+    (not a pose cell, fewer than 3 rows, or a fit the data cannot make)."""
+    if cell.kind != "pose":
+        return None
+    obs = observations_from_cell(cell, "calibration")
+    if len(obs) < 3:
+        return None
+    try:
+        return initial_from_poses(cell.robot_model().fk(None, obs.qs), np.asarray(obs.T_meas)).T_tool_measured
+    except CalibrationError:
+        return None
+
+
+def cell_model_choice(cell: Cell, convention: str) -> ModelChoice:
+    """`calib.models.choose_model` for the cell's robot, its TOOL placed for the measured frame that the
+    calibration poses fit (so that identification, starting there, is regular too).
+
+    Raises:
+        CalibrationError: the robot cannot be written in the requested convention.
+    """
+    return choose_model(cell.robot_model(), convention, T_tool_measured=_measured_tool(cell))
 
 
 def nominal_model(cell: Cell, convention: str) -> tuple[KinematicModel, list[str]]:
-    """The cell's nominal robot in `convention` ("auto": CPC, or the URDF model where CPC is singular)."""
-    base = cell.robot_model()
-    notes: list[str] = []
-    if convention == "auto":
-        try:
-            return convert(base, "cpc"), notes
-        except ConversionError as exc:
-            notes.append(f"CPC is singular for this robot ({exc}); using the URDF joint-origin model")
-            return convert(base, "urdf"), notes
-    try:
-        return convert(base, convention), notes
-    except ConversionError as exc:
-        raise CalibrationError(f"this robot cannot be written in the {convention} convention: {exc}") from exc
+    """The cell's nominal robot in `convention` ("auto": CPC, or the URDF model where CPC is singular) and
+    its warnings (`cell_model_choice` says why, and which frames it placed).
+
+    Raises:
+        CalibrationError: the robot cannot be written in the requested convention.
+    """
+    choice = cell_model_choice(cell, convention)
+    return choice.model, list(choice.warnings)
 
 
 def calibrate_cell(cell: Cell, *, convention: str = "auto", subset: str = "complete", loss: str = "linear",
@@ -107,7 +128,8 @@ def calibrate_cell(cell: Cell, *, convention: str = "auto", subset: str = "compl
             before solving, or the identified robot is not a calibration of the nominal one.
         CalibrationError: subset "auto" without cross-validation, and whatever identification raises.
     """
-    model, notes = nominal_model(cell, convention)
+    choice = cell_model_choice(cell, convention)
+    model, notes = choice.model, list(choice.warnings)
     noise = noise or noise_from_cell(cell)
     cal = observations_from_cell(cell, "calibration")
     ver = observations_from_cell(cell, "verification")
@@ -165,7 +187,8 @@ def calibrate_cell(cell: Cell, *, convention: str = "auto", subset: str = "compl
         study = error_versus_pose_count(model, cal, ver, counts=counts, repeats=pose_study_repeats,
                                         rng=np.random.default_rng(seed + 1), subset=subset,
                                         prior=prior_from_strength(prior), **common)
-    return CalibrationRun(cell.name, model, before, after, v_before, v_after, cv, recommendation, notes, study, seed)
+    return CalibrationRun(cell.name, model, before, after, v_before, v_after, cv, recommendation, notes, study, seed,
+                          choice)
 
 
 def _stats_keys(summary: dict[str, Any]) -> dict[str, Any]:
@@ -203,6 +226,7 @@ def run_to_json(run: CalibrationRun, *, cell_path: str | None = None) -> dict[st
         "software": {"robocal": __version__},
         "cell": {"name": run.cell_name, "path": cell_path},
         "model": model.convention,
+        "model_choice": None if run.choice is None else run.choice.as_dict(),
         "subset": a.selection.subset,
         "loss": a.loss,
         "seeds": {"cross_validation": run.seed},

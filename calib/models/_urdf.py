@@ -41,9 +41,21 @@ def _pose_matrix(v: npt.ArrayLike) -> Array:
 
 
 def pose_vector(T: npt.ArrayLike) -> Array:
-    """(x, y, z, roll, pitch, yaw) of a transform, URDF origin convention."""
+    """(x, y, z, roll, pitch, yaw) of a transform, URDF origin convention.
+
+    Within 1e-4 of pitch = +-pi/2 (which URDF origins of CPC frames reach), the textbook atan2 of two
+    tiny entries loses up to 1e-9 in roll; there yaw comes first and roll and pitch from
+    Rz(-yaw) R = Ry(pitch) Rx(roll), so that roll absorbs the ill-determined yaw and the angles reproduce
+    R to round-off. (Elsewhere, and at the lock itself where roll is set to 0, the textbook form, which
+    written URDFs keep digit for digit.)
+    """
     T = np.asarray(T, dtype=np.float64)
-    return np.concatenate([T[:3, 3], se3.rpy_from_matrix(T)])
+    R = T[:3, :3]
+    if not 1e-12 <= np.hypot(R[0, 0], R[1, 0]) <= 1e-4:
+        return np.concatenate([T[:3, 3], se3.rpy_from_matrix(T)])
+    yaw = float(np.arctan2(R[1, 0], R[0, 0]))
+    M = se3.rot_z(-yaw)[:3, :3] @ R
+    return np.array([*T[:3, 3], np.arctan2(-M[1, 2], M[1, 1]), np.arctan2(-M[2, 0], M[0, 0]), yaw])
 
 
 @dataclass(frozen=True, eq=False)
@@ -68,6 +80,10 @@ class URDFModel(KinematicModel):
         axes = axes / norms[:, None]
         axes.setflags(write=False)
         object.__setattr__(self, "axes", axes)
+        if self.placement.senses or self.placement.base_rotation is not None \
+                or self.placement.tool_rotation is not None:
+            raise ModelError("the URDF joint-origin model carries its frames in its origins and axes; it takes no "
+                             "joint senses or fixed BASE/TOOL rotations")
         if {"base", "tool"} & {j.name for j in self.joints}:
             raise ModelError("joint names 'base' and 'tool' are reserved for the BASE and TOOL blocks")
         super().__post_init__()
@@ -106,7 +122,7 @@ class URDFModel(KinematicModel):
     def structure(self) -> dict[str, Any]:
         return {"axes": self.axes.tolist()}
 
-    def block_values(self, block: str, T: npt.ArrayLike) -> Array:
+    def _free_block_values(self, block: str, T: Array) -> Array:
         return pose_vector(T)
 
     def block_transform(self, params: npt.ArrayLike, block: str) -> Array:
@@ -141,6 +157,19 @@ class URDFModel(KinematicModel):
                     f"{block}: roll-pitch-yaw is at gimbal lock (pitch = {np.rad2deg(pitch):.3f} deg): roll and "
                     "yaw cannot be told apart; identify this block in a CPC model instead"))
         return found
+
+
+def urdf_model_from_model(model: KinematicModel, params: npt.ArrayLike | None = None) -> URDFModel:
+    """The URDF joint-origin model FK-equal to `model`: BASE = S_0, joint origins S_1..S_{n-1}, TOOL = S_n."""
+    if isinstance(model, URDFModel):
+        return model.with_nominal(model.nominal if params is None else params)  # type: ignore[return-value]
+    S = model.shapes(model.nominal if params is None else np.asarray(params, dtype=np.float64))
+    blocks = [pose_vector(S[0])]
+    blocks.append(np.zeros(7))  # joint 1 moves in the BASE frame itself
+    for i in range(1, model.n_joints):
+        blocks.append(np.concatenate([pose_vector(S[i]), [0.0]]))
+    blocks.append(pose_vector(S[-1]))
+    return URDFModel(joints=model.joints, nominal=np.concatenate(blocks), axes=model.motion_axes())
 
 
 # --------------------------------------------------------------------------------------------------
@@ -182,15 +211,28 @@ def urdf_model_from_urdf(urdf: Any, base_link: str, tool_link: str) -> URDFModel
     for role, name in (("base", base_link), ("tool", tool_link)):
         if name not in links:
             raise ModelError(f"{role} link {name!r} is not in the URDF; its links are: {', '.join(sorted(links))}")
-    parent_joint = {j.child: j for j in robot.joints}
+    parents: dict[str, list[Any]] = {}
+    for j in robot.joints:
+        parents.setdefault(j.child, []).append(j)
     chain = []
     link = tool_link
+    visited = {link}
     while link != base_link:
-        if link not in parent_joint:
-            raise ModelError(f"link {tool_link!r} does not descend from {base_link!r} in the URDF")
-        joint = parent_joint[link]
+        if link not in parents:
+            raise ModelError(f"link {tool_link!r} does not descend from {base_link!r} in the URDF; the chains from "
+                             f"{base_link!r} end at: {', '.join(_chain_ends(robot, base_link)) or 'none'}")
+        if len(parents[link]) > 1:
+            named = ", ".join(f"{j.name!r} from {j.parent!r}" for j in parents[link])
+            raise ModelError(f"link {link!r} has {len(parents[link])} parent joints ({named}): the URDF describes a "
+                             f"closed loop between {base_link!r} and {tool_link!r}, which a serial-chain model "
+                             "cannot represent; remove the loop-closing joint and load it again")
+        joint = parents[link][0]
         chain.append(joint)
         link = joint.parent
+        if link in visited:
+            raise ModelError(f"the URDF's joints run in a cycle through link {link!r} (joint {joint.name!r}); a URDF "
+                             "must be a tree: fix the parent/child links of that joint")
+        visited.add(link)
     chain.reverse()
 
     joints: list[Joint] = []
@@ -221,6 +263,22 @@ def urdf_model_from_urdf(urdf: Any, base_link: str, tool_link: str) -> URDFModel
     nominal += [np.concatenate([pose_vector(o), [0.0]]) for o in origins]
     nominal.append(pose_vector(pending))
     return URDFModel(joints=tuple(joints), nominal=np.concatenate(nominal), axes=np.array(axes))
+
+
+def _chain_ends(robot: Any, base_link: str) -> list[str]:
+    """The leaf links below `base_link` (the tool links a serial chain from it can end at), sorted."""
+    children: dict[str, list[str]] = {}
+    for j in robot.joints:
+        children.setdefault(j.parent, []).append(j.child)
+    ends, stack, seen = [], [base_link], {base_link}
+    while stack:
+        link = stack.pop()
+        below = [c for c in children.get(link, []) if c not in seen]
+        if not children.get(link):
+            ends.append(link)
+        seen.update(below)
+        stack.extend(below)
+    return sorted(e for e in ends if e != base_link)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -259,8 +317,6 @@ def urdf_from_model(model: KinematicModel, params: npt.ArrayLike | None = None, 
     cylinders along each joint axis and between joint origins so that a viewer can draw it. Joint
     offsets are folded into the following origin, since URDF has no offset field.
     """
-    from calib.models._convert import urdf_model_from_model
-
     um = model if isinstance(model, URDFModel) and params is None else urdf_model_from_model(model, params)
     p = um.nominal
     n = um.n_joints
