@@ -17,6 +17,7 @@ from app.analysis import identification_cell, pool_rows
 from app.planning import chosen_ids
 from calib.cell import joints_outside_limits
 from calib.errors import CalibrationError
+from calib.identify import points_per_pose, verdict
 from calib.select import cost_of
 
 if TYPE_CHECKING:
@@ -145,20 +146,12 @@ def _identify_status(session: Session) -> StepStatus:
 
 
 def _verify_status(session: Session) -> StepStatus:
+    """The one verdict (calib.identify.verdict, as the CLI and the report give it), as the step's light."""
     result = session.result
     if result is None:
         return StepStatus("red", "Identify in step 5 first.", False)
-    ver = result.get("verification") or {}
-    if not ver.get("n"):
-        return StepStatus("amber", "The cell has no verification rows: only the cross-validation below judges the "
-                          "model. Add verification poses for a proper check.", True)
-    before, after = ver["before"]["position_rms_m"], ver["after"]["position_rms_m"]
-    text = (f"Verification on {ver['n']} held-out poses: position RMS {1e3 * before:.3f} mm before, "
-            f"{1e3 * after:.3f} mm after calibration.")
-    if after < before:
-        return StepStatus("green", text, True)
-    return StepStatus("amber", text + " Calibration did not improve the held-out poses: check the data and the "
-                      "parameter subset.", True)
+    v = verdict(result, points_per_pose=points_per_pose(session.cell.config), workbench=True)
+    return StepStatus(v.light, f"{v.level.capitalize()} ({v.rule}). {v.text()}", True)
 
 
 def _report_status(session: Session) -> StepStatus:

@@ -99,6 +99,11 @@ def identify_cmd(args: argparse.Namespace) -> int:
         write_text_atomic(args.export_urdf, urdf_from_model(after.world_urdf_model(),
                                                             name=f"{cell.name} (calibrated)"))
     _print_result(result)
+    from calib.identify import points_per_pose, verdict
+    
+
+    v = verdict(result, points_per_pose=points_per_pose(cell.config))
+    print(f"verdict: {v.level} ({v.rule}): {v.text()}")
     return 0
 
 
@@ -108,9 +113,13 @@ def _print_result(r: dict) -> None:
     print(f"{r['model']} model, {r['subset']} subset: {obs['n_parameters']} parameters identified "
           f"(rank {obs['rank']}, cond {cond} with {obs['scaling']} scaling, O1 {obs['O1']:.4g}); "
           f"{r['iterations']} iterations, {r['convergence']['reason']}")
-    choice = r.get("model_choice")
+    choice = r.get("model_choice") or {}
+    for w in choice.get("warnings", []):  # first and plainly: a convention that cannot represent this robot
+        print(f"warning: {w}", file=sys.stderr)
     if choice:
         print(f"model: {choice['reason']}")
+        for c in choice.get("frame_choices", []):
+            print(f"  frame: {c}")
     prior = r.get("prior")
     print("prior: none" if not prior else f"prior: {prior['strength']:g} times the manufacturing tolerances "
           "(deviations from nominal held softly: a MAP fit)")
@@ -143,8 +152,15 @@ def _print_result(r: dict) -> None:
         print(f"pose study: {row['n_poses']:3d} poses -> verification position error "
               + ("failed" if mean is None else f"{mean * 1e3:.4f} +- {row['position_std_m'] * 1e3:.4f} mm"))
     for w in r["warnings"]:
-        print(f"warning: {w}", file=sys.stderr)
-    for o in r["outliers"]:
+        if w not in choice.get("warnings", []):
+            print(f"warning: {w}", file=sys.stderr)
+    outliers = r["outliers"]
+    if outliers and choice.get("warnings"):  # the convention's own limitation explains them
+        print(f"warning: {len(outliers)} rows are outside the noise model ({', '.join(o['id'] for o in outliers[:5])}"
+              f"{' ...' if len(outliers) > 5 else ''}): the model, not the data, is the likely cause (first warning)",
+              file=sys.stderr)
+        outliers = []
+    for o in outliers:
         print(f"warning: row {o['id']} is an outlier (chi2 {o['chi2']:.1f} > {o['threshold']:.1f}); check it or "
               "use --loss soft_l1", file=sys.stderr)
 

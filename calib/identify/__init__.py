@@ -51,6 +51,11 @@ from calib.identify._subsets import select_parameters as select_parameters
 from calib.identify._variance import NoiseEstimate as NoiseEstimate
 from calib.identify._variance import VarianceComponent as VarianceComponent
 from calib.identify._variance import VarianceTest as VarianceTest
+from calib.identify._verdict import Verdict as Verdict
+from calib.identify._verdict import fit_label as fit_label
+from calib.identify._verdict import noise_floor_m as noise_floor_m
+from calib.identify._verdict import points_per_pose as points_per_pose
+from calib.identify._verdict import verdict as verdict
 from calib.identify._verify import CrossValidation as CrossValidation
 from calib.identify._verify import cross_validate as cross_validate
 from calib.identify._verify import error_versus_pose_count as error_versus_pose_count

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from calib.errors import CalibrationError
+from calib.identify import fit_label, noise_floor_m, points_per_pose, verdict
 from calib.report import _plots
 from calib.report._format import deg, get_key, mm, number_or_none, sig
 from calib.report._inputs import ReportInputs, result_mismatches
@@ -21,8 +21,6 @@ from calib.report._inputs import ReportInputs, result_mismatches
 CORRELATION_LIMIT = 0.9
 #: A parameter change this large is flagged: it often means a rough base/tool was absorbed (notes 6.8).
 LARGE_DELTA = {"m": 5e-3, "rad": math.radians(1.0), "1": math.radians(1.0)}
-#: Verification RMS within this many times the noise-only RMS counts as "at the noise level".
-GOOD_RATIO, FAIR_RATIO = 2.0, 5.0
 #: Per-pose tables longer than this show only the worst poses.
 MAX_POSE_ROWS = 40
 
@@ -89,7 +87,7 @@ def cell_section(inputs: ReportInputs) -> dict[str, Any]:
         "simulated": cell.truth is not None, "camera": camera,
         "initial": {"method": get_key(result, "initial_base_tool", "method"),
                     "position_rms_m": number_or_none(get_key(result, "initial_base_tool", "position_rms_m"))},
-        "n_points": _points_per_pose(inputs),
+        "n_points": points_per_pose(inputs.cell.config),
         "operator": cell.config.get("operator"), "world_frame": get_key(cell.config, "measurement", "world_frame"),
     }
 
@@ -303,20 +301,9 @@ def _fmt_any(v: Any) -> str:
 # Summary and verdict.
 
 
-def _points_per_pose(inputs: ReportInputs) -> int:
-    if inputs.cell.kind != "points":
-        return 1
-    from calib.cell import tool_points_from_config
-
-    try:
-        return int(tool_points_from_config(inputs.cell.config).shape[0])
-    except CalibrationError:
-        return 1
-
-
 def consistency_warnings(inputs: ReportInputs) -> list[str]:
     """Does the cell's recorded result belong to the cell as it is now?"""
-    return [f"{m}: measurements.csv or cell.json changed after identification; re-run robocal identify"
+    return [f"{m}: measurements.csv or cell.json changed after identification; identify again"
             for m in result_mismatches(inputs.cell, inputs.result)]
 
 
@@ -326,12 +313,10 @@ def summary_section(inputs: ReportInputs, ident: dict[str, Any], ident_ok: dict[
     v = result.get("verification") or {}
     n = int(v.get("n") or 0)
     noise = result.get("noise") or {}
-    sigma_p, sigma_r = number_or_none(noise.get("position_m")), number_or_none(noise.get("orientation_rad"))
-    # Noise alone gives a position-error norm of RMS sigma*sqrt(3) (isotropic, per-axis std sigma).
-    floor_p = sigma_p * math.sqrt(3.0) if sigma_p else None
-    n_points = _points_per_pose(inputs)
-    if floor_p and n_points > 1:  # a points cell's position error is the mean over its k points
-        floor_p /= math.sqrt(n_points)
+    sigma_r = number_or_none(noise.get("orientation_rad"))
+    n_points = points_per_pose(inputs.cell.config)
+    floor_p = noise_floor_m(result, points_per_pose=n_points)
+    # Noise alone gives a rotation-error norm of RMS sigma*sqrt(3) (isotropic, per-axis std sigma).
     floor_r = sigma_r * math.sqrt(3.0) if sigma_r and inputs.cell.kind == "pose" else None
     notes: list[str] = []
     warnings = consistency_warnings(inputs)
@@ -340,9 +325,9 @@ def summary_section(inputs: ReportInputs, ident: dict[str, Any], ident_ok: dict[
                         "some parameter combinations are not observable from these poses")
     if result.get("outliers"):
         warnings.append(f"{len(result['outliers'])} calibration row(s) flagged as outliers (see Data summary)")
-    if cv and cv.get("recommended") and cv["recommended"] != result.get("subset"):
-        warnings.append(f"cross-validation recommends the {cv['recommended']} subset, the result used "
-                        f"{result.get('subset')}")
+    recommended = (cv or {}).get("recommended_label") or (cv or {}).get("recommended")
+    if recommended and recommended != fit_label(result):
+        warnings.append(f"cross-validation recommends the {recommended} fit, the result used {fit_label(result)}")
     warnings.extend(ident["warnings"])
     figures = []
     if n:
@@ -356,10 +341,14 @@ def summary_section(inputs: ReportInputs, ident: dict[str, Any], ident_ok: dict[
                 continue
             change = (av - bv) / bv if bv and av is not None else None
             figures.append({"label": label, "before": fmt(bv), "after": fmt(av), "unit": unit, "change": change})
-        level, headline = _verdict(result, b, a, floor_p, floor_r, notes)
+        before_r, after_r = number_or_none(b.get("orientation_rms_rad")), number_or_none(a.get("orientation_rms_rad"))
+        if after_r is not None:
+            text = f"Orientation RMS error: {deg(before_r)}\u00b0 before, {deg(after_r)}\u00b0 after"
+            if floor_r:
+                text += f" ({after_r / floor_r:.1f} times the noise-only {deg(floor_r)}\u00b0)"
+            notes.append(text + ".")
         figures_title = f"verification ({n} poses)"
     else:
-        level = "unverified"
         figures_title = f"calibration rows, in-sample ({get_key(result, 'calibration', 'n')} poses)"
         cal = result.get("calibration") or {}
         for label, key, fmt, unit in (("position RMS", "position_rms_m", mm, "mm"),
@@ -369,14 +358,17 @@ def summary_section(inputs: ReportInputs, ident: dict[str, Any], ident_ok: dict[
                 continue
             change = (av - bv) / bv if bv and av is not None else None
             figures.append({"label": label, "before": fmt(bv), "after": fmt(av), "unit": unit, "change": change})
-        headline = ("Not verified: the cell has no verification rows, so the identified model was not checked on "
-                    "poses it was not fitted to. The figures below are in-sample residuals, which flatter the "
-                    "model; add verification rows (split = verification) and re-run robocal identify.")
-        used = next((r for r in (cv or {}).get("results", []) if r.get("subset") == result.get("subset")), None)
+        used = next((r for r in (cv or {}).get("results", []) if r.get("label", r.get("subset")) == fit_label(result)),
+                    None)
         if used is not None:
             held_out_m = get_key(used, "held_out", "position_rms_m")
-            notes.append(f"Cross-validation estimates the held-out position RMS of the {used['subset']} subset at "
-                         f"{mm(held_out_m)} mm ({used.get('folds')} folds; section 8).")
+            notes.append(f"No verification rows: cross-validation estimates the held-out position RMS of the "
+                         f"{fit_label(result)} fit at {mm(held_out_m)} mm ({used.get('folds')} folds; section 8); "
+                         "the figures above are in-sample residuals, which flatter the model.")
+    judged = verdict(result, points_per_pose=n_points)
+    level, headline = judged.level, judged.headline
+    if judged.next_step:
+        notes.insert(0, judged.next_step)
     if inputs.cell.truth is not None:
         notes.append("This is a simulated cell: truth.json holds the true parameters. This report does not use "
                      "them; every figure comes from the measured rows, as for a real cell.")
@@ -384,41 +376,3 @@ def summary_section(inputs: ReportInputs, ident: dict[str, Any], ident_ok: dict[
             "figures_title": figures_title,
             "floor_position_m": floor_p, "floor_orientation_rad": floor_r,
             "noise_given": bool(noise.get("given"))}
-
-
-def _verdict(result: dict[str, Any], b: dict[str, Any], a: dict[str, Any], floor_p: float | None,
-             floor_r: float | None, notes: list[str]) -> tuple[str, str]:
-    before_p, after_p = number_or_none(b.get("position_rms_m")), number_or_none(a.get("position_rms_m"))
-    n = get_key(result, "verification", "n")
-    if after_p is None:
-        return "unverified", "No verification figures in the result."
-    if not result.get("converged", True):
-        return "poor", (f"Not usable: the identification did not converge ({get_key(result, 'convergence', 'reason')})."
-                        " Check the data and the parameter subset, then re-run.")
-    change = f"from {mm(before_p)} mm to {mm(after_p)} mm" if before_p is not None else f"{mm(after_p)} mm"
-    if before_p is not None and after_p >= before_p:
-        return "poor", (f"Calibration did not help: on {n} verification poses the position RMS error went {change}."
-                        " Do not deploy this model; check the measurements and the parameter subset.")
-    ratio_text = ""
-    level = "fair"
-    if floor_p:
-        ratio = after_p / floor_p
-        ratio_text = (f" That is {ratio:.1f} times the {mm(floor_p)} mm that the measurement noise alone would give"
-                      f"{'' if result.get('noise', {}).get('given') else ' (assumed noise level)'}")
-        if ratio <= GOOD_RATIO:
-            level = "good"
-            ratio_text += ": the identified model explains the held-out poses to within the measurement noise."
-        elif ratio <= FAIR_RATIO:
-            ratio_text += ": some error remains that the model or the noise level does not explain."
-        else:
-            ratio_text += (": much of the remaining error is not noise. Unmodelled effects (joint compliance, gear "
-                           "errors, a thermal drift) or bad rows are likely; see the verification section.")
-    words = {"good": "Good calibration.", "fair": "Calibration improved the robot, with reservations."}[level]
-    headline = f"{words} On {n} verification poses the position RMS error fell {change}.{ratio_text}"
-    before_r, after_r = number_or_none(b.get("orientation_rms_rad")), number_or_none(a.get("orientation_rms_rad"))
-    if after_r is not None:
-        text = f"Orientation RMS error: {deg(before_r)}\u00b0 before, {deg(after_r)}\u00b0 after"
-        if floor_r:
-            text += f" ({after_r / floor_r:.1f} times the noise-only {deg(floor_r)}\u00b0)"
-        notes.append(text + ".")
-    return level, headline
