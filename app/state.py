@@ -57,7 +57,7 @@ def default_settings() -> dict[str, Any]:
         "model": {"convention": "auto", "subset": "complete"},
         "plan": {"pool": "candidate", "margin_deg": 0.0, "method": "sa", "m": 12, "measure": "cond",
                  "iterations": 3000, "seed": 1},
-        "identify": {"data": "auto", "loss": "linear"},
+        "identify": {"data": "auto", "loss": "linear", "prior": "none"},
         "view": {"residual_scale": 20.0},
     }
 

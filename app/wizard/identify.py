@@ -17,6 +17,9 @@ from calib.report._plots import cost_figure
 
 DATA_LABELS = {"auto": "selected poses if measured, else all", "selection": "selected poses only",
                "all": "all measured calibration rows"}
+#: The prior on deviations from nominal (calib.identify.Prior): a multiple of the manufacturing tolerances.
+PRIOR_LABELS = {"none": "no prior", "3": "3 x the tolerances", "1": "1 x the tolerances (1 mm, 0.1 deg)",
+                "0.3": "0.3 x the tolerances (holds the model closest to nominal)"}
 #: Solver stages of calibrate_cell, and the share of the progress bar each takes.
 STAGES = {"before": (0.0, 0.15), "after": (0.15, 0.6)}
 
@@ -32,8 +35,12 @@ class IdentifyPanel(StepPanel):
                                       hint="; ".join(f"{k}: {v}" for k, v in DATA_LABELS.items()))
         self._loss = gui.add_dropdown("Loss", list(LOSSES), initial_value=settings["loss"],
                                       hint="linear: Levenberg-Marquardt; the others are robust losses (trf)")
+        self._prior = gui.add_dropdown("Prior", list(PRIOR_LABELS), initial_value=settings["prior"],
+                                       hint="a prior on deviations from the nominal robot (a MAP fit): "
+                                            + "; ".join(f"{k}: {v}" for k, v in PRIOR_LABELS.items()))
         self._data.on_update(self.guarded(self._changed))
         self._loss.on_update(self.guarded(self._changed))
+        self._prior.on_update(self.guarded(self._changed))
         run = self.run_button("Identify", icon=Icon.PLAYER_PLAY)
         run.on_click(self.guarded(self._run))
         self.job_controls("identify", "Cancel identification")
@@ -44,52 +51,23 @@ class IdentifyPanel(StepPanel):
             self._table = gui.add_markdown("")
 
     def _changed(self, _: Any) -> None:
-        self._session.update_settings("identify", data=self._data.value, loss=self._loss.value)
+        self._session.update_settings("identify", data=self._data.value, loss=self._loss.value,
+                                      prior=self._prior.value)
 
     def _run(self, _: Any) -> None:
-        session = self._session
-        model = session.settings("model")
-        settings = session.settings("identify")
-        data_cell, label = identification_cell(session.cell, session.selection, settings["data"])
-        cell_path = str(session.cell_dir)
-
-        def work(ctx: Any) -> dict[str, Any]:
-            def progress(stage: str, p: Any) -> None:
-                if stage.startswith("cv:"):
-                    frac = 0.6 + 0.4 * p.iteration / max(p.max_iterations, 1)
-                    ctx.progress(frac, f"cross-validation of {stage[3:]}: fold {p.iteration} of {p.max_iterations}")
-                    return
-                lo, width = STAGES.get(stage, (0.0, 0.6))
-                ctx.progress(lo + width * min(p.iteration / 12.0, 1.0),
-                             f"{stage} fit: iteration {p.iteration}, cost {p.cost:.4g}")
-
-            ctx.progress(0.0, f"identifying from {label}", force=True)
-            run = calibrate_cell(data_cell, convention=model["convention"], subset=model["subset"],
-                                 loss=settings["loss"], progress=progress, cancel=ctx.cancel)
-            result = run_to_json(run, cell_path=cell_path)
-            result["data"] = {"label": label, "calibration_ids": list(run.after.calibration_ids)}
-            return result
-
-        def done(result: dict[str, Any]) -> str:
-            session.set_result(result)
-            ver = result.get("verification") or {}
-            text = f"identified from {label}: converged in {result['iterations']} iterations"
-            if ver.get("n"):
-                text += (f"; verification RMS {mm(ver['before']['position_rms_m'])} mm before, "
-                         f"{mm(ver['after']['position_rms_m'])} mm after")
-            return text
-
-        self.start_job("identify", work, done, "identification")
+        start_identification(self)
 
     def update(self, topics: frozenset[str], status: StepStatus) -> None:
         if topics & {"settings.identify", "init"}:
             settings = self._session.settings("identify")
-            if self._data.value != settings["data"]:
-                self._data.value = settings["data"]
-            if self._loss.value != settings["loss"]:
-                self._loss.value = settings["loss"]
+            for handle, key in ((self._data, "data"), (self._loss, "loss"), (self._prior, "prior")):
+                if handle.value != settings[key]:
+                    handle.value = settings[key]
         if not topics & {"result", "cell", "init"}:
             return
+        self._show_result()
+
+    def _show_result(self) -> None:
         result = self._session.result
         if result is None:
             self._convergence.content = "No identification yet."
@@ -110,13 +88,13 @@ class IdentifyPanel(StepPanel):
             f"Calibration RMS: position {mm(before.get('position_rms_m'))} → **{mm(cal.get('position_rms_m'))} mm**, "
             f"orientation {deg(before.get('orientation_rms_rad'))} → **{deg(cal.get('orientation_rms_rad'))}°** "
             f"(nominal with base and tool fitted → identified). Rank {obs.get('rank')} of {obs.get('n_parameters')}, "
-            f"cond {sig(obs.get('cond'))}.")
+            f"cond {sig(obs.get('cond'))}.\n\n{noise_text(result)}")
         spec = cost_figure(conv.get("cost_history") or [])
         self._cost.show(figure(spec, title="Convergence: cost per iteration", height=190))
         notes = [f"- {w}" for w in result.get("warnings", [])]
         notes += [f"- outlier pose **{o['id']}**: chi² {o['chi2']:.1f} > {o['threshold']:.1f}; check it"
                   for o in result.get("outliers", [])]
-        self._warnings.content = ("**Warnings**\n\n" + "\n".join(notes)) if notes else "No correlation warnings."
+        self._warnings.content = ("**Warnings**\n\n" + "\n".join(notes)) if notes else "No warnings."
         rows = ["| parameter | nominal | identified | Δ | std |", "|---|---:|---:|---:|---:|"]
         for p in result.get("parameters", []):
             unit = p.get("unit", "")
@@ -128,3 +106,68 @@ class IdentifyPanel(StepPanel):
         self._table.content = ("Identified in the aligned measurement frame; grey rows are held at their start "
                                "value (std –).\n\n" + "\n".join(rows))
 
+
+
+def prior_strength(setting: str) -> float | None:
+    """The prior strength of the Identify step's setting ("none", "3", ...)."""
+    return None if setting == "none" else float(setting)
+
+
+def start_identification(panel: StepPanel) -> None:
+    """Identify with the session's settings (Model step's convention and subset, Identify step's data,
+    loss and prior) as a job of `panel`'s step."""
+    session = panel._session
+    model = session.settings("model")
+    settings = session.settings("identify")
+    data_cell, label = identification_cell(session.cell, session.selection, settings["data"])
+    cell_path = str(session.cell_dir)
+
+    def work(ctx: Any) -> dict[str, Any]:
+        def progress(stage: str, p: Any) -> None:
+            if stage.startswith("cv:"):
+                frac = 0.6 + 0.4 * p.iteration / max(p.max_iterations, 1)
+                ctx.progress(frac, f"cross-validation of {stage[3:]}: fold {p.iteration} of {p.max_iterations}")
+                return
+            lo, width = STAGES.get(stage, (0.0, 0.6))
+            ctx.progress(lo + width * min(p.iteration / 12.0, 1.0),
+                         f"{stage} fit: iteration {p.iteration}, cost {p.cost:.4g}")
+
+        ctx.progress(0.0, f"identifying from {label}", force=True)
+        run = calibrate_cell(data_cell, convention=model["convention"], subset=model["subset"],
+                             loss=settings["loss"], prior=prior_strength(settings["prior"]), progress=progress,
+                             cancel=ctx.cancel)
+        result = run_to_json(run, cell_path=cell_path)
+        result["data"] = {"label": label, "calibration_ids": list(run.after.calibration_ids)}
+        return result
+
+    def done(result: dict[str, Any]) -> str:
+        session.set_result(result)
+        ver = result.get("verification") or {}
+        text = f"identified from {label}: converged in {result['iterations']} iterations"
+        if ver.get("n"):
+            text += (f"; verification RMS {mm(ver['before']['position_rms_m'])} mm before, "
+                     f"{mm(ver['after']['position_rms_m'])} mm after")
+        return text
+
+    panel.start_job("identify", work, done, "identification")
+
+
+def noise_text(result: dict[str, Any]) -> str:
+    """The measurement noise the fit weighted by (declared and tested, or estimated) and the prior, in words."""
+    noise = result.get("noise") or {}
+    lines = []
+    for c in noise.get("components", []):
+        value = f"{mm(c['sigma'])} mm" if c["unit"] == "m" else f"{deg(c['sigma'])}°"
+        if noise.get("source") == "declared":
+            test = c.get("test") or {}
+            factor = sig(test.get("variance_factor"))
+            agree = "" if not test else (" (the residuals agree)" if test.get("passed") else
+                                         f" (**the residuals disagree**: variance factor {factor})")
+            lines.append(f"{c['name']} noise {value} declared{agree}")
+        else:
+            std = c.get("sigma_std")
+            spread = "" if std is None else (f" ± {mm(std)} mm" if c["unit"] == "m" else f" ± {deg(std)}°")
+            lines.append(f"{c['name']} noise {value}{spread} estimated from the residuals")
+    prior = result.get("prior")
+    lines.append("no prior" if not prior else f"prior: {prior['strength']:g} × the manufacturing tolerances")
+    return "Noise: " + "; ".join(lines) + "."

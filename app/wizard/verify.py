@@ -17,6 +17,8 @@ from viser import Icon
 from app.charts import PER_POSE_HEIGHT, PER_POSE_TITLE, figure, per_pose_chart
 from app.status import StepStatus
 from app.wizard._base import LazyPlotly, StepPanel
+from app.wizard.identify import PRIOR_LABELS, start_identification
+from calib.identify import SUBSETS, fit_label
 from calib.report._format import deg, mm  # the report's display formatters
 from calib.report._plots import histogram_figure
 
@@ -48,6 +50,20 @@ class VerifyPanel(StepPanel):
         self._histogram = LazyPlotly(self._server, self._folder, aspect=1.5)
         self._axes = gui.add_markdown("")
         self._cv = gui.add_markdown("")
+        self._use_recommended = gui.add_button("Use the recommended fit", icon=Icon.PLAYER_PLAY, visible=False,
+                                               hint="identify again with the subset and prior cross-validation "
+                                                    "recommends")
+        self._use_recommended.on_click(self.guarded(self._identify_recommended))
+        self._recommended: tuple[str, str] | None = None  # (subset, prior setting) of the recommended fit
+
+    def _identify_recommended(self, _: Any) -> None:
+        """Switch the Model step's subset and the Identify step's prior to the recommended fit, and identify."""
+        if self._recommended is None:
+            return
+        subset, prior = self._recommended
+        self._session.update_settings("model", subset=subset)
+        self._session.update_settings("identify", prior=prior)
+        start_identification(self)
 
     def _after(self) -> list[dict[str, Any]]:
         result = self._session.result or {}
@@ -107,14 +123,27 @@ class VerifyPanel(StepPanel):
                             f"{fmt(pb[axis]['max_abs'])} | {fmt(pa[axis]['max_abs'])} |")
             self._axes.content = "**Per axis** (|error|; ZYX angles α, β, γ):\n\n" + "\n".join(rows)
         cv = (result or {}).get("cross_validation")
+        self._recommended = None
+        self._use_recommended.visible = False
         if not cv:
             self._cv.content = ""
             return
-        rows = ["| subset | parameters | held-out RMS (mm) | in-sample RMS (mm) |", "|---|---:|---:|---:|"]
+        rows = ["| fit | parameters | held-out RMS (mm) | in-sample RMS (mm) |", "|---|---:|---:|---:|"]
+        used = fit_label(result or {})
         for r in cv.get("results", []):
-            rows.append(f"| {r['subset']} | {r['n_parameters']} | {mm(r['held_out']['position_rms_m'])} | "
+            label = r.get("label") or r["subset"]
+            shown = f"**{label}** (used)" if label == used else label
+            rows.append(f"| {shown} | {r['n_parameters']} | {mm(r['held_out']['position_rms_m'])} | "
                         f"{mm(r['in_sample']['position_rms_m'])} |")
         flags = "".join(f"\n- {f}" for f in cv.get("overfitting", []))
-        self._cv.content = ("**Cross-validation** (leave-one-out on the calibration poses, small data set):\n\n"
-                            + "\n".join(rows) + f"\n\nRecommended: **{cv.get('recommended')}** ({cv.get('reason')})."
+        recommended = cv.get("recommended_label") or cv.get("recommended")
+        self._cv.content = (f"**Cross-validation** ({cv['results'][0].get('folds')} folds over the calibration "
+                            "poses: each predicted by a fit without it):\n\n"
+                            + "\n".join(rows) + f"\n\nRecommended: **{recommended}** ({cv.get('reason')})."
                             + flags)
+        strength = cv.get("recommended_prior_strength")
+        prior = "none" if strength is None else f"{strength:g}"
+        if recommended != used and cv.get("recommended") in SUBSETS and prior in PRIOR_LABELS:
+            self._recommended = (str(cv["recommended"]), prior)
+            self._use_recommended.label = f"Use the recommended fit ({recommended})"
+            self._use_recommended.visible = True
