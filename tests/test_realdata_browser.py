@@ -1,0 +1,65 @@
+"""The workbench on the real UR10 import in headless chromium: identify the complete model, see the
+Verify light amber with cross-validation's recommendation, switch to the recommended fit with one
+click, and see the verdict change. Screenshots: tests/artifacts/ur10_step6_complete.png and
+ur10_step6_recommended.png."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from calib.cli import main
+from tests.workbench import ARTIFACTS, drawn, goto_step, screenshot_when, serve
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "datasets" / "ur10-figaroh"
+pytestmark = [pytest.mark.browser, pytest.mark.realdata,
+              pytest.mark.skipif(not (DATA / "calibration.csv").exists(), reason="shared UR10 data set not present")]
+
+
+def _wait_for(served: Any, ready: Any, timeout_s: float = 120.0) -> dict[str, Any]:
+    deadline = time.monotonic() + timeout_s
+    while True:
+        state = served.state()
+        if ready(state):
+            return state
+        assert time.monotonic() < deadline, f"timed out; last state: {state.get('job')}"
+        time.sleep(0.5)
+
+
+def test_ur10_verdict_follows_cross_validation(tmp_path: Path, chromium: Any) -> None:
+    cell = tmp_path / "ur10"
+    assert main(["import", "figaroh", str(DATA / "calibration.csv"), "--urdf", str(DATA / "urdf" / "ur10_robot.urdf"),
+                 "--base-link", "base_link", "--tool-link", "wrist_3_link", "--out", str(cell)]) == 0
+    with serve(cell, tmp_path / "ws") as served:
+        page = chromium.new_page(viewport={"width": 1280, "height": 800})
+        try:
+            page.goto(served.view_url)
+            page.wait_for_selector("canvas")
+            goto_step(page, 5)
+            page.get_by_role("button", name="Identify", exact=True).click()
+            state = _wait_for(served, lambda s: s.get("result") is not None)
+            assert state["result"]["subset"] == "complete"
+            goto_step(page, 6)
+            button = page.get_by_role("button", name="Use the recommended fit", exact=False)
+            button.wait_for(timeout=20000)
+            verify = state["steps"]["6"]
+            assert verify["level"] == "amber", verify  # was green for 4.99 -> 4.51 mm
+            assert "cross-validation prefers another fit" in verify["text"] and "Use the" in verify["text"]
+            page.get_by_text("Cross-validation", exact=False).first.scroll_into_view_if_needed()
+            screenshot_when(page, ARTIFACTS / "ur10_step6_complete.png", drawn)
+
+            recommended = button.inner_text()
+            button.click()
+            state = _wait_for(served, lambda s: s.get("result") is not None and
+                              (s["result"]["subset"], s["steps"]["6"]["text"]) != ("complete", verify["text"]))
+            new = state["steps"]["6"]
+            assert "cross-validation prefers another fit" not in new["text"], new
+            assert state["result"]["subset"] in recommended
+            page.get_by_text("(used)", exact=False).first.wait_for(timeout=20000)
+            page.get_by_text(new["text"][:40], exact=False).first.scroll_into_view_if_needed()
+            screenshot_when(page, ARTIFACTS / "ur10_step6_recommended.png", drawn)
+        finally:
+            page.close()
