@@ -4,6 +4,7 @@
 it, and a step whose status says `can_run=False` has its run button disabled. Green: the step is done
 and its result is sound. Amber: the step can run (or has run) but something deserves attention.
 Red: the step cannot run yet (an input is missing) or its result is unusable; the text says what to do.
+Grey: the cell does not need the step (planning and measuring a cell that is already measured).
 """
 
 from __future__ import annotations
@@ -63,6 +64,19 @@ def _model_status(session: Session) -> StepStatus:
         return StepStatus("amber", "Not checked yet: choose the convention and parameter subset, then press "
                           "'Check identifiability'.", True)
     return StepStatus(check["level"], str(check["summary"]), True)
+
+
+def _already_measured(session: Session) -> StepStatus | None:
+    """Plan and Measure are not needed for a cell whose calibration rows are measured and which has no
+    candidate configurations to plan from (a FIGAROH import, an uploaded measured cell)."""
+    cell = session.cell
+    if session.selection is not None or cell.split_counts()["candidate"]:
+        return None
+    measured = int(np.sum(cell.measured & (cell.splits_array == "calibration")))
+    if not measured:
+        return None
+    return StepStatus("grey", f"The cell's {measured} calibration rows are already measured and it has no candidate "
+                      "configurations to plan from: go on to step 5.", False)
 
 
 def _plan_status(session: Session) -> StepStatus:
@@ -166,4 +180,6 @@ _RULES = (_cell_status, _model_status, _plan_status, _measure_status, _identify_
 
 def step_statuses(session: Session) -> dict[int, StepStatus]:
     """Status of every step, 1..7."""
-    return {k + 1: rule(session) for k, rule in enumerate(_RULES)}
+    not_needed = _already_measured(session)
+    return {k + 1: not_needed if not_needed is not None and rule in (_plan_status, _measure_status) else rule(session)
+            for k, rule in enumerate(_RULES)}

@@ -24,7 +24,7 @@ from app.jobs import JobBusy, JobRunner
 from app.state import SESSION_FILE, Session
 from app.status import step_statuses
 from calib import se3
-from calib.cell import load_cell
+from calib.cell import load_cell, save_cell
 from calib.errors import CalibrationError, CellError
 from calib.identify import calibrate_cell, run_to_json
 from calib.sim import measure_with_truth
@@ -234,6 +234,19 @@ def test_steps_without_inputs_cannot_run(session: Session) -> None:
     assert st[3].level == "red" and "m of at least 6" in st[3].text
     session.update_settings("plan", m=12)
     assert step_statuses(session)[3].can_run
+
+
+def test_plan_and_measure_are_not_needed_on_a_measured_cell_without_candidates(session: Session,
+                                                                            tmp_path: Path) -> None:
+    """A FIGAROH import or an uploaded measured cell: nothing to plan from, nothing to measure (grey, not red)."""
+    assert step_statuses(session)[3].level == "red"  # the default cell has 200 candidates: planning applies
+    measured = session.cell.with_rows(np.flatnonzero(session.cell.splits_array != "candidate"))
+    out = tmp_path / "measured"
+    save_cell(measured, out)
+    st = step_statuses(Session(out, workspace=tmp_path / "ws"))
+    for k in (3, 4):
+        assert st[k].level == "grey" and not st[k].can_run and "already measured" in st[k].text, (k, st[k])
+    assert st[5].can_run and st[5].level == "amber"
 
 
 # ---------------------------------------------------------------------------------------------------

@@ -30,8 +30,9 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-LIGHT = {"green": ("#2f9e44", "#ebfbee"), "amber": ("#e8890c", "#fff4e6"), "red": ("#e03131", "#fff5f5")}
-LEVEL_WORDS = {"green": "good", "amber": "attention", "red": "cannot run yet"}
+LIGHT = {"green": ("#2f9e44", "#ebfbee"), "amber": ("#e8890c", "#fff4e6"), "red": ("#e03131", "#fff5f5"),
+         "grey": ("#adb5bd", "#f1f3f5")}
+LEVEL_WORDS = {"green": "good", "amber": "attention", "red": "cannot run yet", "grey": "not needed"}
 
 
 def light_html(level: str, text: str) -> str:

@@ -84,7 +84,7 @@ class IdentifyPanel(StepPanel):
             f"**{str(result.get('model', '')).upper()}**, subset *{result.get('subset')}*, loss {result.get('loss')}, "
             f"from {data}.\n\n"
             f"{'Converged' if result.get('converged') else 'Did not converge'} in **{result.get('iterations')}** "
-            f"iterations ({conv.get('method')}: {conv.get('reason')}).\n\n"
+            f"iterations: {str(conv.get('reason')).removeprefix('converged: ')}.\n\n"
             f"Calibration RMS: position {mm(before.get('position_rms_m'))} → **{mm(cal.get('position_rms_m'))} mm**, "
             f"orientation {deg(before.get('orientation_rms_rad'))} → **{deg(cal.get('orientation_rms_rad'))}°** "
             f"(nominal with base and tool fitted → identified). Rank {obs.get('rank')} of {obs.get('n_parameters')}, "

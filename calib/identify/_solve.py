@@ -57,6 +57,15 @@ Loss = Literal["linear", "soft_l1", "huber", "cauchy"]
 LOSSES: tuple[str, ...] = ("linear", "soft_l1", "huber", "cauchy")
 
 
+#: scipy's least_squares stopping statuses in plain words (its own messages name its tolerances).
+CONVERGED_BECAUSE = {
+    1: "converged: the gradient vanished",
+    2: "converged: the cost stopped decreasing (relative change below 1e-12)",
+    3: "converged: the parameters stopped changing (relative step below 1e-10)",
+    4: "converged: the cost and the parameters both stopped changing",
+}
+
+
 class ConvergenceError(CalibrationError):
     """The solver stopped without converging."""
 
@@ -408,7 +417,8 @@ def identify(model: KinematicModel, obs: Observations, *, subset: str | Sequence
     r = ev.residuals
     history.append(0.5 * float(np.sum(r * r)))
     iterations = counters["jac"] if jacobian == "analytic" else int(sol.nfev) // (t + 1)
-    convergence = Convergence(True, iterations, counters["fun"], history, str(sol.message), method, t_solve)
+    convergence = Convergence(True, iterations, counters["fun"], history,
+                              CONVERGED_BECAUSE.get(int(sol.status), str(sol.message)), method, t_solve)
     noise_report = noise_estimate(noise, factors, groups, len(obs), estimated=estimate, separate=separate,
                                   rounds=rounds, converged=converged_noise)
 
