@@ -11,13 +11,22 @@ Scene paths (README "Conventions"; `/world` is the measurement frame):
   registers it, without calibration).
 - `/world/robot_calibrated`: once identified, the calibrated robot, solid (a URDF generated from the
   identified parameters by :func:`calib.models.urdf_from_model`; its root link is the measurement frame).
-- `/world/poses/measured_calibration`, `/world/poses/measured_verification`: batched axes of the
-  measured frames (click one to select that pose); `/world/poses/predicted`: smaller axes where the
-  robot (calibrated, else nominal) predicts them; `/world/poses/residuals`: line segments from predicted
+- `/world/poses/measured_<split>` (split calibration or verification): batched axes of the measured
+  frames (click one to select that pose); `/world/poses/predicted_<split>`: smaller axes where the robot
+  (calibrated, else nominal) predicts them; `/world/poses/residuals_<split>`: line segments from predicted
   to measured origin, lengthened by the residual scale and coloured by the error size (green 0 mm,
   amber 0.5 mm, red 1 mm or more); `/world/poses/points_<split>`: origin points per split (blue
   calibration, green verification, grey candidates at their predicted positions); `/world/poses/selected`:
   the configuration selection (magenta rings); `/world/poses/current_*`: the selected pose.
+
+Layers (:data:`LAYERS`, switched by :meth:`SceneView.set_layers`): the nominal ghost, the calibrated robot,
+the calibration and verification poses, their predicted frames and residual lines (shown for the splits
+that are shown), the candidates with the selection, and the cameras with board and target.
+
+The camera: opening a cell frames it (:mod:`app.framing`: the robot's drawn extent over the measured
+configurations and the poses in its reach; outliers, cameras and board only widen the view) in every
+connected browser and in viser's initial camera; :meth:`SceneView.frame` and :meth:`SceneView.zoom` move
+it on request.
 
 All drawing happens under one lock; `push_poses` is the hot path (about 1,000 poses in a few
 milliseconds: every array goes to viser in one message per node).
@@ -29,14 +38,15 @@ import logging
 import math
 import threading
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 import numpy.typing as npt
 
+from app import framing
 from app.analysis import ScenePoses, calibrated_urdf, scene_poses
 from app.planning import chosen_ids
-from app.robot import RobotDrawing, load_urdf, robot_drawing
+from app.robot import RobotDrawing, drawn_points, load_urdf, robot_drawing
 from calib import se3
 from calib.cell import Cell
 from calib.errors import CalibrationError
@@ -59,6 +69,26 @@ SELECTED_COLOR = (255, 0, 200)
 GHOST_COLOR = (0.62, 0.66, 0.74, 0.35)  # the nominal robot: translucent grey-blue
 #: Residual colour scale: green at 0, amber at half, red at and beyond this |d| (m).
 RESIDUAL_RED_M = 1e-3
+#: What the View panel switches on and off.
+LAYERS = ("nominal", "calibrated", "calibration", "verification", "predicted", "residuals", "candidates", "camera")
+#: The fixed-camera, hand-camera, board and target nodes of the "camera" layer.
+CAMERA_NODES = ("/world/camera", "/world/flange/camera", "/world/board", "/world/flange/target")
+
+
+def node_layers(name: str) -> tuple[str, ...]:
+    """The layers that must all be on for scene node `name` to show (none: always shown)."""
+    if name == "/world/robot_nominal":
+        return ("nominal",)
+    if name == "/world/robot_calibrated":
+        return ("calibrated",)
+    if name in CAMERA_NODES:
+        return ("camera",)
+    kind, _, split = name.removeprefix("/world/poses/").partition("_")
+    if name == "/world/poses/selected" or split == "candidate":
+        return ("candidates",)
+    if split in ("calibration", "verification"):
+        return (split,) if kind in ("measured", "points") else (kind, split)
+    return ()
 
 
 def residual_colors(norms_m: Array) -> npt.NDArray[np.uint8]:
@@ -97,16 +127,18 @@ class SceneView:
         self._session = session
         self._lock = threading.RLock()
         self._residual_scale = float(session.settings("view")["residual_scale"])
-        self._visible = {"nominal": True, "calibrated": True, "measured": True, "predicted": True,
-                         "residuals": True, "candidates": True}
+        self._visible: dict[str, bool] = dict.fromkeys(LAYERS, True)
         self._nominal: _Robot | None = None
         self._calibrated: _Robot | None = None
         self._calibrated_for: Any = None  # the result the calibrated robot was built from
         self._drawing: RobotDrawing | None = None
         self._poses: ScenePoses | None = None
         self._current: int | None = None
-        self._size = 1.0
+        self._size = 1.0  # the robot's size (m): frames and axes are drawn in proportion
+        self._axes_m = 0.06  # length of the measured frames' axes
+        self._robot_world: Array = np.zeros((0, 3))  # the robot's drawn extent over the measured configurations
         self._scene_extras: list[npt.NDArray[np.float64]] = []  # camera and board positions, for the framing
+        self._home: framing.View | None = None  # the view the cell opened with
         self._pose_listeners: list[Any] = []
         self._handles: dict[str, viser.SceneNodeHandle] = {}  # the pose layers, by scene path
         self._rows_of: dict[str, npt.NDArray[np.intp]] = {}
@@ -150,15 +182,15 @@ class SceneView:
             self._nominal = self._calibrated = self._calibrated_for = None
             self._current = None
             cell = self._session.cell
-            self._drawing = drawing = robot_drawing(cell)
-            lo, hi = np.asarray(drawing.urdf.scene.bounds, dtype=float)
-            self._size = size = max(float(np.linalg.norm(hi - lo)), 0.05)
-            self._server.scene.add_frame("/world", axes_length=0.15 * size, axes_radius=0.006 * size)
+            self._drawing = robot_drawing(cell)
             sp = scene_poses(cell, self._session.result)
+            self._measure_robot(sp)
+            size = self._size
+            self._server.scene.add_frame("/world", axes_length=0.15 * size, axes_radius=0.006 * size)
             self._place_robots(sp)
             self._update_poses(sp)
             self._draw_camera_and_board(cell)
-            self._frame_camera()
+            self._frame_home()
             if len(cell):
                 self.show_pose(0)
 
@@ -168,11 +200,49 @@ class SceneView:
             if self._poses is not None:
                 self._update_poses(self._poses)
 
-    def set_visible(self, layer: str, visible: bool) -> None:
-        """Show or hide a layer: nominal, calibrated, measured, predicted, residuals, candidates."""
-        with self._lock:
-            self._visible[layer] = visible
+    def set_layers(self, layers: dict[str, bool]) -> None:
+        """Show or hide layers (names in :data:`LAYERS`)."""
+        with self._lock, self._server.atomic():
+            unknown = set(layers) - set(LAYERS)
+            assert not unknown, f"unknown layers {sorted(unknown)}"
+            self._visible.update(layers)
             self._apply_visibility()
+
+    @property
+    def layers(self) -> dict[str, bool]:
+        with self._lock:
+            return dict(self._visible)
+
+    def frame(self, kind: Literal["all", "robot"], clients: list[viser.ClientHandle] | None = None) -> None:
+        """Move the browsers' cameras (every connected one unless `clients` is given) to frame the cell
+        ("all": the robot over its measured configurations and the poses, the view the cell opened with)
+        or the robot as it stands at the displayed pose ("robot")."""
+        with self._lock:
+            if kind == "robot":
+                sp = self._poses
+                q = sp.q[self._current] if sp is not None and self._current is not None else None
+                subject = self._robot_points(None if q is None else q[None])
+
+                def make(aspect: float) -> framing.View:
+                    return framing.frame_points(subject, aspect=aspect)
+            else:
+                make = self._home_view
+        targets = list(self._server.get_clients().values()) if clients is None else clients
+        for client in targets:
+            aspect = _known_aspect(client)
+            if aspect is not None:
+                _move_camera(client, make(aspect))
+
+    def zoom(self, factor: float, clients: list[viser.ClientHandle] | None = None) -> None:
+        """Dolly the browsers' cameras `factor` times as far from the point they orbit (< 1 zooms in)."""
+        targets = list(self._server.get_clients().values()) if clients is None else clients
+        for client in targets:
+            if _known_aspect(client) is not None:
+                camera = client.camera
+                with client.atomic():
+                    look_at = np.array(camera.look_at)
+                    camera.position = framing.zoomed(camera.position, look_at, factor)
+                    camera.look_at = look_at
 
     def show_pose(self, row: int | None) -> None:
         """Drive the robots to row `row`'s configuration and mark its measured and predicted frames."""
@@ -205,57 +275,51 @@ class SceneView:
         """Send every pose layer for `sp` (the hot path measured by tests/bench/bench_app.py)."""
         with self._lock, self._server.atomic():
             scene = self._server.scene
-            L = 0.06 * self._size
+            L = self._axes_m
             self._poses = sp
             splits = np.asarray(sp.splits)
             self._rows_of = {}
-            put = self._put
+            put, shown = self._put, self._shown
             for split in ("calibration", "verification"):
                 rows = np.flatnonzero(sp.measured & (splits == split))
                 self._rows_of[split] = rows
-                name = f"/world/poses/measured_{split}"
-                points = f"/world/poses/points_{split}"
+                names = [f"/world/poses/{kind}_{split}" for kind in ("measured", "points", "predicted", "residuals")]
                 if not len(rows):
-                    self._remove(name)
-                    self._remove(points)
+                    for name in names:
+                        self._remove(name)
                     continue
+                measured, points, predicted, residuals = names
                 T = sp.T_meas[rows]
-                axes = put(scene.add_batched_axes(name, se3.quat_from_matrix(T), T[:, :3, 3], axes_length=L,
-                                                  axes_radius=0.06 * L, visible=self._visible["measured"]))
+                axes = put(scene.add_batched_axes(measured, se3.quat_from_matrix(T), T[:, :3, 3], axes_length=L,
+                                                  axes_radius=0.06 * L, visible=shown(measured)))
                 axes.on_click(self._clicked(split))
                 put(scene.add_point_cloud(points, T[:, :3, 3], SPLIT_COLORS[split], point_size=0.18 * L,
-                                          point_shape="circle", precision="float32", visible=self._visible["measured"]))
-            measured = np.flatnonzero(sp.measured)
-            if len(measured):
-                T = sp.T_pred[measured]
-                put(scene.add_batched_axes("/world/poses/predicted", se3.quat_from_matrix(T), T[:, :3, 3],
-                                           axes_length=0.6 * L, axes_radius=0.03 * L,
-                                           visible=self._visible["predicted"]))
-                p_pred, p_meas = T[:, :3, 3], sp.T_meas[measured, :3, 3]
+                                          point_shape="circle", precision="float32", visible=shown(points)))
+                T_pred = sp.T_pred[rows]
+                put(scene.add_batched_axes(predicted, se3.quat_from_matrix(T_pred), T_pred[:, :3, 3],
+                                           axes_length=0.6 * L, axes_radius=0.03 * L, visible=shown(predicted)))
+                p_pred, p_meas = T_pred[:, :3, 3], T[:, :3, 3]
                 ends = p_pred + self._residual_scale * (p_meas - p_pred)
-                colors = residual_colors(np.linalg.norm(sp.error[measured, :3], axis=1))
-                put(scene.add_line_segments("/world/poses/residuals", np.stack([p_pred, ends], axis=1),
+                colors = residual_colors(np.linalg.norm(sp.error[rows, :3], axis=1))
+                put(scene.add_line_segments(residuals, np.stack([p_pred, ends], axis=1),
                                             np.repeat(colors[:, None, :], 2, axis=1), thickness=2.5,
-                                            thickness_units="screen",
-                                            visible=self._visible["residuals"]))
-            else:
-                for name in ("/world/poses/predicted", "/world/poses/residuals"):
-                    self._remove(name)
+                                            thickness_units="screen", visible=shown(residuals)))
             candidates = np.flatnonzero(splits == "candidate")
+            name = "/world/poses/points_candidate"
             if len(candidates):
-                put(scene.add_point_cloud("/world/poses/points_candidate", sp.T_pred[candidates, :3, 3],
-                                          SPLIT_COLORS["candidate"], point_size=0.1 * L, point_shape="circle",
-                                          visible=self._visible["candidates"]))
+                put(scene.add_point_cloud(name, sp.T_pred[candidates, :3, 3], SPLIT_COLORS["candidate"],
+                                          point_size=0.1 * L, point_shape="circle", visible=shown(name)))
             else:
-                self._remove("/world/poses/points_candidate")
+                self._remove(name)
             index = {rid: i for i, rid in enumerate(sp.ids)}  # sp need not be the session's cell (benchmarks)
             chosen = np.array([index[i] for i in selected_ids if i in index], dtype=np.intp)
+            name = "/world/poses/selected"
             if len(chosen):
                 where = np.where(sp.measured[chosen, None], sp.T_meas[chosen, :3, 3], sp.T_pred[chosen, :3, 3])
-                put(scene.add_point_cloud("/world/poses/selected", where, SELECTED_COLOR, point_size=0.25 * L,
-                                          point_shape="rounded", precision="float32"))
+                put(scene.add_point_cloud(name, where, SELECTED_COLOR, point_size=0.25 * L, point_shape="rounded",
+                                          precision="float32", visible=shown(name)))
             else:
-                self._remove("/world/poses/selected")
+                self._remove(name)
 
     def legend(self) -> str:
         """The scene's colours and what is drawn, in words (markdown)."""
@@ -291,6 +355,9 @@ class SceneView:
     def _put(self, handle: Any) -> Any:
         self._handles[handle.name] = handle
         return handle
+
+    def _shown(self, name: str) -> bool:
+        return all(self._visible[layer] for layer in node_layers(name))
 
     def _remove(self, name: str) -> None:
         handle = self._handles.pop(name, None)
@@ -341,16 +408,9 @@ class SceneView:
         self._apply_visibility()
 
     def _apply_visibility(self) -> None:
-        nodes = {"nominal": ["/world/robot_nominal"], "calibrated": ["/world/robot_calibrated"],
-                 "measured": ["/world/poses/measured_calibration", "/world/poses/measured_verification",
-                              "/world/poses/points_calibration", "/world/poses/points_verification"],
-                 "predicted": ["/world/poses/predicted"], "residuals": ["/world/poses/residuals"],
-                 "candidates": ["/world/poses/points_candidate"]}
-        for layer, names in nodes.items():
-            for name in names:
-                handle = self._handles.get(name)
-                if handle is not None:
-                    handle.visible = self._visible[layer]
+        for name, handle in self._handles.items():
+            if node_layers(name):
+                handle.visible = self._shown(name)
 
     def _draw_robot_frames(self, row: int) -> None:
         sp = self._poses
@@ -406,8 +466,9 @@ class SceneView:
         """A camera frame and frustum, `scale` times the robot's size deep."""
         s = self._size
         fov = 2 * math.atan(0.5 * camera.height_px / float(camera.K[1, 1]))
-        self._server.scene.add_frame(path, wxyz=se3.quat_from_matrix(T), position=T[:3, 3],
-                                     axes_length=0.08 * s, axes_radius=0.004 * s)
+        self._put(self._server.scene.add_frame(path, wxyz=se3.quat_from_matrix(T), position=T[:3, 3],
+                                               axes_length=0.08 * s, axes_radius=0.004 * s,
+                                               visible=self._shown(path)))
         self._server.scene.add_camera_frustum(f"{path}/frustum_00", fov=fov, aspect=camera.width_px / camera.height_px,
                                               scale=scale * s, color=(60, 60, 60))
 
@@ -416,48 +477,95 @@ class SceneView:
         """A thin box over a board or target, whose frame sits at a corner with the plate along +x and +y."""
         w, h = (float(v) for v in size_m)
         centre = T[:3, :3] @ np.array([w / 2, h / 2, 0.0]) + T[:3, 3]
-        self._server.scene.add_box(path, dimensions=(w, h, 0.004), color=color, wxyz=se3.quat_from_matrix(T),
-                                   position=centre)
+        self._put(self._server.scene.add_box(path, dimensions=(w, h, 0.004), color=color,
+                                             wxyz=se3.quat_from_matrix(T), position=centre, visible=self._shown(path)))
 
-    def _frame_camera(self) -> None:
-        """Look at the robot and every pose from the front right, above, from just far enough to see all.
+    def _robot_points(self, qs: Array | None = None) -> Array:
+        """(M, 3) the nominal robot's drawn extent in the world frame at configurations `qs` (N, n_joints),
+        or at zero joint values."""
+        drawing, robot = self._drawing, self._nominal
+        assert drawing is not None and robot is not None
+        cell = self._session.cell
+        if qs is None or not len(qs):
+            qs = np.zeros((1, len(cell.joint_names)))
+        T = robot.T_world_root
+        return drawn_points(drawing, cell.joint_names, qs) @ T[:3, :3].T + T[:3, 3]
 
-        Assumes a canvas at least 1.15 times as wide as tall (the GUI panel is docked beside it) and keeps
-        15 % free at the edges, where viser shows its notices and the orientation gizmo.
-        """
-        sp = self._poses
+    def _measure_robot(self, sp: ScenePoses) -> None:
+        """The robot's size (drawn at zero joint values: frames and axes are drawn in proportion) and the
+        length of the measured frames' axes, shorter where poses crowd (a third of their median spacing)."""
         drawing = self._drawing
-        assert drawing is not None and sp is not None and self._nominal is not None
-        lo, hi = np.asarray(drawing.urdf.scene.bounds, dtype=float)
-        corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-        T = self._nominal.T_world_root
-        points = [corners @ T[:3, :3].T + T[:3, 3], sp.T_pred[:, :3, 3]]
-        if sp.measured.any():
-            points.append(sp.T_meas[sp.measured, :3, 3])
-        pts = np.vstack(points)
-        pts = pts[np.all(np.isfinite(pts), axis=1)]
-        lo_p, hi_p = pts.min(axis=0), pts.max(axis=0)  # the robot and the poses: the view's centre
-        if self._scene_extras:  # the cameras and board only make the view wide enough to show them
-            pts = np.vstack([pts, *self._scene_extras])
-        extent = max(float(np.max(hi_p - lo_p)), self._size, 0.1)
-        cell_size = 10 ** math.floor(math.log10(extent / 4))  # a round number of metres
-        floor = float(min(lo_p[2], 0.0))
-        self._server.scene.add_grid("/world/grid", width=1.5 * extent, height=1.5 * extent,
-                                    position=(0.5 * (lo_p[0] + hi_p[0]), 0.5 * (lo_p[1] + hi_p[1]), floor),
-                                    cell_size=cell_size, section_size=5 * cell_size)
-        center = 0.5 * (lo_p + hi_p)
-        fov = math.radians(50.0)
-        direction = np.array([1.0, -0.8, 0.55]) / np.linalg.norm([1.0, -0.8, 0.55])
-        right = np.cross(-direction, [0.0, 0.0, 1.0])
-        right /= np.linalg.norm(right)
-        up = np.cross(right, -direction)
-        tan_v = 0.85 * math.tan(fov / 2)
-        tan_h = 1.15 * tan_v
-        rel = pts - center
-        distance = float(np.max(rel @ direction + np.maximum(np.abs(rel @ right) / tan_h, np.abs(rel @ up) / tan_v)))
-        distance = max(distance, 0.1 * extent, 0.1)
+        assert drawing is not None
+        names = self._session.cell.joint_names
+        at_zero = drawn_points(drawing, names, np.zeros((1, len(names))))
+        self._size = size = max(float(np.linalg.norm(np.ptp(at_zero, axis=0))), 0.05)
+        L = 0.06 * size
+        positions = sp.T_meas[sp.measured, :3, 3]
+        if len(positions) > 1:
+            from scipy.spatial import KDTree
+
+            spacing, _ = KDTree(positions).query(positions, k=2)
+            L = float(np.clip(np.median(spacing[:, 1]) / 3, 0.025 * size, L))
+        self._axes_m = L
+
+    def _home_view(self, aspect: float = 1.15) -> framing.View:
+        """The robot over the measured configurations (every configuration when none is measured) and the
+        poses in its reach; the rest of the poses and the cameras and board widen the view a little."""
+        sp = self._poses
+        assert sp is not None
+        rows = sp.measured if sp.measured.any() else np.ones(len(sp.q), dtype=bool)
+        qs = sp.q[rows]
+        if len(qs) > 60:  # the extent is what matters, not every row: an even subsample keeps this at ~1 ms
+            qs = qs[np.linspace(0, len(qs) - 1, 60).astype(int)]
+        self._robot_world = robot = self._robot_points(qs)
+        poses = np.vstack([sp.T_pred[:, :3, 3], sp.T_meas[sp.measured, :3, 3]])
+        extras = np.vstack(self._scene_extras) if self._scene_extras else None
+        return framing.frame_cell(robot, poses, extras=extras, aspect=aspect)
+
+    def _frame_home(self) -> None:
+        """Frame the new cell in viser's initial camera and in every connected browser; lay the grid under it."""
+        self._home = view = self._home_view()
         camera = self._server.initial_camera
-        camera.fov = fov
-        camera.look_at = tuple(center)
-        camera.position = tuple(center + distance * direction)
-        camera.near = 0.01 * extent
+        camera.fov = view.fov_rad
+        camera.look_at = tuple(view.look_at)
+        camera.position = tuple(view.position)
+        camera.near = view.near_m
+        self._draw_grid(view)
+        self.frame("all")
+
+    def _draw_grid(self, view: framing.View) -> None:
+        """A floor grid of round-numbered cells under the framed robot: at the lowest point of the drawn URDF
+        (the robot's support, when the URDF has one) unless that is far below the robot."""
+        drawing, robot = self._drawing, self._nominal
+        assert drawing is not None and robot is not None
+        extent = view.extent_m
+        lowest = float(self._robot_world[:, 2].min())
+        b = np.asarray(drawing.urdf.scene.bounds, dtype=float)  # the whole URDF at its loaded configuration
+        corners = np.array([[x, y, z] for x in b[:, 0] for y in b[:, 1] for z in b[:, 2]])
+        T = robot.T_world_root
+        support = float((corners @ T[2, :3] + T[2, 3]).min())
+        floor = max(min(lowest, support), lowest - 0.5 * extent)
+        cell_size = 10 ** math.floor(math.log10(extent / 4))  # a round number of metres
+        self._server.scene.add_grid("/world/grid", width=1.5 * extent, height=1.5 * extent,
+                                    position=(float(view.look_at[0]), float(view.look_at[1]), floor),
+                                    cell_size=cell_size, section_size=5 * cell_size)
+
+
+def _known_aspect(client: viser.ClientHandle) -> float | None:
+    """The client's canvas aspect once its camera has reported (viser asserts on a camera not heard from)."""
+    try:
+        camera = client.camera
+        return camera.aspect if camera.update_timestamp > 0 and camera.image_height > 0 else None
+    except AssertionError:
+        return None
+
+
+def _move_camera(client: viser.ClientHandle, view: framing.View) -> None:
+    camera = client.camera
+    with client.atomic():
+        camera.fov = view.fov_rad
+        camera.near = view.near_m
+        camera.up_direction = tuple(view.up)
+        camera.position = tuple(view.position)
+        camera.look_at = tuple(view.look_at)
+        camera.max_orbit_distance = 20 * view.distance_m  # the wheel cannot walk the robot out of sight

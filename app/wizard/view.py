@@ -1,4 +1,12 @@
-"""The View panel (beside the steps, always shown): what the 3-D scene draws, and the pose picker.
+"""The View panel (beside the steps, always shown): the camera, what the 3-D scene draws, and the pose picker.
+
+Camera: "Frame all" (the view the cell opened with: the robot over its measured configurations and the
+poses) and "Frame robot" (the robot at the displayed pose) move every connected browser's camera; the
+zoom buttons dolly the clicking browser's camera by :data:`app.framing.ZOOM_STEP`.
+
+Layers: their defaults follow the wizard's step (:data:`STEP_LAYERS`: candidates while planning, residuals
+while identifying and verifying); a switch the technician flips stays so until the step (or the cell)
+changes.
 
 Selecting a pose (from the list, the slider, a click on a measured frame in the scene, step 6's pose
 list, or a click on a bar of step 6's per-pose chart, POST /api/select-pose) drives the robot to that
@@ -7,10 +15,12 @@ configuration and shows that pose's errors.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from app.framing import ZOOM_STEP
+from app.scene import LAYERS
 from app.wizard._base import Context
 from calib.report._format import deg, mm  # the report's display formatters
 
@@ -18,8 +28,22 @@ if TYPE_CHECKING:
     import viser
 
 NONE = "(none)"
-LAYERS = {"nominal": "Nominal robot (ghost)", "calibrated": "Calibrated robot", "measured": "Measured frames",
-          "predicted": "Predicted frames", "residuals": "Residual lines", "candidates": "Candidates"}
+LAYER_LABELS = {"nominal": "Nominal robot (ghost)", "calibrated": "Calibrated robot",
+                "calibration": "Calibration poses", "verification": "Verification poses",
+                "predicted": "Predicted frames", "residuals": "Residual lines",
+                "candidates": "Candidates, selection", "camera": "Camera, board"}
+assert set(LAYER_LABELS) == set(LAYERS)
+_ROBOTS = frozenset({"nominal", "calibrated"})
+#: The layers on by default at each wizard step (app.state.STEPS): what that step is about.
+STEP_LAYERS: dict[int, frozenset[str]] = {
+    1: _ROBOTS | {"calibration", "verification", "camera"},  # Cell: what it holds
+    2: _ROBOTS | {"camera"},  # Model: the robot
+    3: _ROBOTS | {"candidates", "camera"},  # Plan poses: the pool and the selection, the camera's view
+    4: _ROBOTS | {"candidates", "calibration", "verification", "camera"},  # Measure: selected -> measured
+    5: _ROBOTS | {"calibration", "residuals"},  # Identify: the fit's residuals
+    6: _ROBOTS | {"verification", "residuals", "predicted"},  # Verify: held-out errors
+    7: _ROBOTS | {"calibration", "verification", "residuals"},  # Report
+}
 
 
 class ViewPanel:
@@ -29,8 +53,14 @@ class ViewPanel:
         self._server = server
         self._ctx = ctx
         self._syncing = False
+        self._layers_for: tuple[int, Any] | None = None  # (step, cell directory) the layer switches were last reset for
         gui = server.gui
         with gui.add_folder("View", expand_by_default=True):
+            frame = gui.add_button_group("Frame", ["All", "Robot"])
+            frame.on_click(lambda e: ctx.scene.frame("all" if e.target.value == "All" else "robot"))
+            zoom = gui.add_button_group("Zoom", ["In", "Out"])
+            zoom.on_click(lambda e: ctx.scene.zoom(1 / ZOOM_STEP if e.target.value == "In" else ZOOM_STEP,
+                                                   [e.client] if e.client is not None else None))
             self._pose = gui.add_dropdown("Pose", [NONE, *self._labels()], initial_value=NONE,
                                           hint="drive the robot to this row's configuration")
             self._slider = gui.add_slider("Pose #", min=0, max=1, step=1, initial_value=0)
@@ -39,16 +69,21 @@ class ViewPanel:
             self._scale = gui.add_slider("Residual scale", min=1.0, max=1000.0, step=1.0, initial_value=scale,
                                          hint="residual lines are drawn this many times their length")
             self._scale.on_update(lambda _: self._set_scale())
-            with gui.add_folder("Layers", expand_by_default=False):
-                for layer, label in LAYERS.items():
-                    box = gui.add_checkbox(label, True)
-                    box.on_update(lambda e, layer=layer: ctx.scene.set_visible(layer, bool(e.target.value)))
+            with gui.add_folder("Layers", expand_by_default=True):
+                self._boxes = {layer: gui.add_checkbox(label, ctx.scene.layers[layer])
+                               for layer, label in LAYER_LABELS.items()}
+            for layer, box in self._boxes.items():
+                box.on_update(lambda e, layer=layer: self._toggled(layer, bool(e.target.value)))
             self._legend = gui.add_markdown("")
         self._pose.on_update(lambda _: self._picked_from_list())
         self._slider.on_update(lambda _: self._picked_from_slider())
         ctx.scene.on_pose(self.select)
 
     def refresh(self, topics: frozenset[str]) -> None:
+        session = self._ctx.session
+        if (session.step, session.cell.path) != self._layers_for:  # a new step or another cell directory
+            self._layers_for = (session.step, session.cell.path)
+            self.set_layers(STEP_LAYERS[session.step])
         if not topics & {"cell", "cell-data", "result", "selection", "init"}:
             return
         labels = self._labels()
@@ -62,6 +97,21 @@ class ViewPanel:
         row = self._ctx.scene.current
         if row is not None:  # the scene redraws its pose itself: the widgets follow
             self._show_in_panel(row)
+
+    def set_layers(self, on: frozenset[str] | set[str]) -> None:
+        """Switch the layers in `on` on and the others off (the switches and the scene)."""
+        layers = {layer: layer in on for layer in LAYERS}
+        self._syncing = True
+        try:
+            for layer, box in self._boxes.items():
+                box.value = layers[layer]
+        finally:
+            self._syncing = False
+        self._ctx.scene.set_layers(layers)
+
+    def _toggled(self, layer: str, value: bool) -> None:
+        if not self._syncing:
+            self._ctx.scene.set_layers({layer: value})
 
     def _labels(self) -> list[str]:
         cell = self._ctx.session.cell
