@@ -1,0 +1,134 @@
+"""The 3-D view frames each cell it opens, in headless chromium: the robot is in view, centred and of a
+reasonable size, on a cell served directly (the SCARA) and on one uploaded into the running workbench
+(the real UR10 import; skipped when the shared data is absent); Zoom in and Frame all move the camera.
+
+The robot's pixels are those that change when the "Nominal robot (ghost)" layer is switched off (the
+ghost is a translucent grey that no colour threshold separates from the grid). Screenshots go to
+tests/artifacts/framing_*.png.
+"""
+
+from __future__ import annotations
+
+import io
+import shutil
+import time
+import urllib.request
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from tests.workbench import ARTIFACTS, REPO, saturated, serve
+
+pytestmark = pytest.mark.browser
+
+UR10 = Path(__file__).resolve().parents[2] / "shared" / "datasets" / "ur10-figaroh"
+GHOST = "Nominal robot (ghost)"
+CANVAS_RIGHT = 880  # the docked panel starts beyond this x (1280-wide page)
+
+
+def _canvas(png: bytes) -> np.ndarray:
+    """The 3-D view of a 1280x800 screenshot (BGR) left of the panel; the notices' corner blanked (toasts
+    come and go) and viser's orientation gizmo too."""
+    import cv2
+
+    image = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)[:, :CANVAS_RIGHT].astype(int)
+    image[:280, :330] = 0
+    image[700:, :90] = 0
+    return image
+
+
+def _settled(page: Any, path: Path, timeout_s: float = 10.0) -> np.ndarray:
+    """The canvas once drawn in full colour (the scene fades in) and still (two screenshots alike: the camera
+    has stopped moving); saved."""
+    deadline = time.monotonic() + timeout_s
+    last = None
+    while True:
+        page.mouse.move(640, 795)  # no hover tooltip
+        png = page.screenshot()
+        canvas = _canvas(png)
+        colourful = saturated(png) > 1000 and len(np.unique(canvas.reshape(-1, 3), axis=0)) > 200
+        if (colourful and last is not None and np.array_equal(canvas, last)) or time.monotonic() > deadline:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_bytes(png)
+            return canvas
+        last = canvas
+        page.wait_for_timeout(200)
+
+
+def _robot_box(page: Any, name: str) -> tuple[float, float, float, float]:
+    """(width, height, centre x, centre y) of the robot's pixels as fractions of the canvas: the difference
+    between the view with the ghost shown and hidden."""
+    with_robot = _settled(page, ARTIFACTS / f"framing_{name}.png")
+    page.get_by_label(GHOST, exact=True).uncheck()
+    hidden = _settled(page, ARTIFACTS / f"framing_{name}_no_robot.png")
+    page.get_by_label(GHOST, exact=True).check()
+    mask = np.abs(hidden - with_robot).sum(axis=2) > 40
+    assert mask.sum() > 2000, f"{name}: switching the robot off changed nothing: it is not in view"
+    ys, xs = np.nonzero(mask)
+    # The ghost's outline, robust to a stray pixel: the 1st to 99th percentiles of the changed pixels.
+    x0, x1 = np.percentile(xs, [1, 99])
+    y0, y1 = np.percentile(ys, [1, 99])
+    h, w = mask.shape
+    return (x1 - x0) / w, (y1 - y0) / h, (x0 + x1) / 2 / w, (y0 + y1) / 2 / h
+
+
+def _assert_framed(box: tuple[float, float, float, float], name: str) -> None:
+    width, height, cx, cy = box
+    assert max(width, height) > 0.3, f"{name}: the robot is too small in the view ({box})"
+    assert 0.2 < cx < 0.8 and 0.2 < cy < 0.8, f"{name}: the robot is not in the middle of the view ({box})"
+
+
+def _upload(served: Any, cell_dir: Path, name: str) -> None:
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w") as archive:
+        for path in cell_dir.rglob("*"):
+            if path.is_file():
+                archive.write(path, path.relative_to(cell_dir))
+    base = served.api_url.partition("/api/state")[0]
+    request = urllib.request.Request(f"{base}/api/upload?name={name}", data=buffer.getvalue(), method="POST",
+                                     headers={"Content-Type": "application/zip"})
+    with urllib.request.urlopen(request, timeout=10):  # noqa: S310 (local test server)
+        pass
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:
+        state = served.state()
+        if Path(state["cell"]["path"]).name.startswith(name) and state["job"]["state"] != "running":
+            return
+        time.sleep(0.2)
+    raise AssertionError(f"the uploaded cell {name} was not opened: {served.state()['job']}")
+
+
+def test_opened_and_uploaded_cells_frame_their_robot(tmp_path: Path, chromium) -> None:  # noqa: ANN001
+    scara = tmp_path / "scara-sim"
+    shutil.copytree(REPO / "datasets" / "scara-sim", scara)
+    with serve(scara, tmp_path / "ws") as served:
+        page = chromium.new_page(viewport={"width": 1280, "height": 800})
+        try:
+            page.goto(served.view_url)
+            page.wait_for_selector("canvas")
+            page.get_by_text("Intelledex SCARA", exact=False).first.wait_for()
+            framed = _robot_box(page, "scara")
+            _assert_framed(framed, "SCARA")
+
+            page.get_by_role("button", name="In", exact=True).click()
+            closer = _robot_box(page, "scara_zoomed_in")
+            assert 1.2 < max(closer[:2]) / max(framed[:2]) < 1.9, f"Zoom in: {framed} -> {closer}"
+            page.get_by_role("button", name="All", exact=True).click()
+            again = _robot_box(page, "scara_framed_again")
+            assert max(again[:2]) == pytest.approx(max(framed[:2]), rel=0.1), f"Frame all: {framed} -> {again}"
+
+            if not (UR10 / "calibration.csv").is_file():
+                pytest.skip(f"{UR10} is absent: the UR10 import was not tried")
+            from calib.figaroh import import_figaroh
+
+            ur10 = tmp_path / "ur10"
+            import_figaroh(UR10 / "calibration.csv", UR10 / "urdf" / "ur10_robot.urdf", base_link="base_link",
+                           tool_link="wrist_3_link", out_dir=ur10, rng=0)
+            _upload(served, ur10, "ur10")
+            page.get_by_text("ur10e (calibration.csv", exact=False).first.wait_for()
+            _assert_framed(_robot_box(page, "ur10"), "UR10 import")
+        finally:
+            page.close()
