@@ -316,7 +316,7 @@ class SceneView:
             name = "/world/poses/selected"
             if len(chosen):
                 where = np.where(sp.measured[chosen, None], sp.T_meas[chosen, :3, 3], sp.T_pred[chosen, :3, 3])
-                put(scene.add_point_cloud(name, where, SELECTED_COLOR, point_size=0.25 * L, point_shape="rounded",
+                put(scene.add_point_cloud(name, where, SELECTED_COLOR, point_size=0.4 * L, point_shape="rounded",
                                           precision="float32", visible=shown(name)))
             else:
                 self._remove(name)

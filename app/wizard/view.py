@@ -37,7 +37,7 @@ _ROBOTS = frozenset({"nominal", "calibrated"})
 #: The layers on by default at each wizard step (app.state.STEPS): what that step is about.
 STEP_LAYERS: dict[int, frozenset[str]] = {
     1: _ROBOTS | {"calibration", "verification", "camera"},  # Cell: what it holds
-    2: _ROBOTS | {"camera"},  # Model: the robot
+    2: _ROBOTS | {"calibration", "verification", "camera"},  # Model: the robot and the rows its check uses
     3: _ROBOTS | {"candidates", "camera"},  # Plan poses: the pool and the selection, the camera's view
     4: _ROBOTS | {"candidates", "calibration", "verification", "camera"},  # Measure: selected -> measured
     5: _ROBOTS | {"calibration", "residuals"},  # Identify: the fit's residuals
