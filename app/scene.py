@@ -333,6 +333,8 @@ class SceneView:
             text += " Grey ghost: the nominal robot (solid once identified)."
         else:
             text += " Grey ghost: nominal robot; solid: calibrated robot."
+        text += ("\n\nLayers follow the step (a switch you flip holds until the step changes). Mouse: drag to "
+                 "orbit, right-drag to pan, wheel to zoom; the buttons above frame the cell or the robot again.")
         return text
 
     # ------------------------------------------------------------------------------------------

@@ -1,6 +1,7 @@
 """The 3-D view frames each cell it opens, in headless chromium: the robot is in view, centred and of a
-reasonable size, on a cell served directly (the SCARA) and on one uploaded into the running workbench
-(the real UR10 import; skipped when the shared data is absent); Zoom in and Frame all move the camera.
+reasonable size, on a cell served directly (the SCARA: viser's initial camera) and on one uploaded into the
+running workbench (the real UR10 import, framed in the connected browser; skipped when the shared data is
+absent); Zoom in and Frame robot move the camera.
 
 The robot's pixels are those that change when the "Nominal robot (ghost)" layer is switched off (the
 ghost is a translucent grey that no colour threshold separates from the grid). Screenshots go to
@@ -40,9 +41,9 @@ def _canvas(png: bytes) -> np.ndarray:
     return image
 
 
-def _settled(page: Any, path: Path, timeout_s: float = 10.0) -> np.ndarray:
+def _settled(page: Any, path: Path, timeout_s: float = 40.0) -> np.ndarray:
     """The canvas once drawn in full colour (the scene fades in) and still (two screenshots alike: the camera
-    has stopped moving); saved."""
+    has stopped moving); saved. The first screenshot of a page can take 15 s in SwiftShader."""
     deadline = time.monotonic() + timeout_s
     last = None
     while True:
@@ -50,9 +51,11 @@ def _settled(page: Any, path: Path, timeout_s: float = 10.0) -> np.ndarray:
         png = page.screenshot()
         canvas = _canvas(png)
         colourful = saturated(png) > 1000 and len(np.unique(canvas.reshape(-1, 3), axis=0)) > 200
-        if (colourful and last is not None and np.array_equal(canvas, last)) or time.monotonic() > deadline:
+        done = colourful and last is not None and np.array_equal(canvas, last)
+        if done or time.monotonic() > deadline:
             path.parent.mkdir(parents=True, exist_ok=True)
             path.write_bytes(png)
+            assert done, f"{path.name}: the 3-D view was not drawn, or did not stop moving, in {timeout_s} s"
             return canvas
         last = canvas
         page.wait_for_timeout(200)
@@ -116,9 +119,11 @@ def test_opened_and_uploaded_cells_frame_their_robot(tmp_path: Path, chromium) -
             page.get_by_role("button", name="In", exact=True).click()
             closer = _robot_box(page, "scara_zoomed_in")
             assert 1.2 < max(closer[:2]) / max(framed[:2]) < 1.9, f"Zoom in: {framed} -> {closer}"
-            page.get_by_role("button", name="All", exact=True).click()
-            again = _robot_box(page, "scara_framed_again")
-            assert max(again[:2]) == pytest.approx(max(framed[:2]), rel=0.1), f"Frame all: {framed} -> {again}"
+            # Frame robot: the arm as it stands (not its sweep over the measured configurations) fills the view.
+            page.get_by_role("button", name="Robot", exact=True).click()
+            robot = _robot_box(page, "scara_frame_robot")
+            _assert_framed(robot, "SCARA, Frame robot")
+            assert max(robot[:2]) > 1.2 * max(framed[:2]), f"Frame robot: {framed} -> {robot}"
 
             if not (UR10 / "calibration.csv").is_file():
                 pytest.skip(f"{UR10} is absent: the UR10 import was not tried")
