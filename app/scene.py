@@ -136,9 +136,8 @@ class SceneView:
         self._current: int | None = None
         self._size = 1.0  # the robot's size (m): frames and axes are drawn in proportion
         self._axes_m = 0.06  # length of the measured frames' axes
-        self._robot_world: Array = np.zeros((0, 3))  # the robot's drawn extent over the measured configurations
+        self._robot_world: Array = np.zeros((0, 3))  # the robot's drawn extent (set by _home_view), for the grid
         self._scene_extras: list[npt.NDArray[np.float64]] = []  # camera and board positions, for the framing
-        self._home: framing.View | None = None  # the view the cell opened with
         self._pose_listeners: list[Any] = []
         self._handles: dict[str, viser.SceneNodeHandle] = {}  # the pose layers, by scene path
         self._rows_of: dict[str, npt.NDArray[np.intp]] = {}
@@ -526,7 +525,7 @@ class SceneView:
 
     def _frame_home(self) -> None:
         """Frame the new cell in viser's initial camera and in every connected browser; lay the grid under it."""
-        self._home = view = self._home_view()
+        view = self._home_view()
         camera = self._server.initial_camera
         camera.fov = view.fov_rad
         camera.look_at = tuple(view.look_at)
