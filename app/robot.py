@@ -8,7 +8,9 @@ from the kinematic model by :func:`calib.models.urdf_from_model`, and where the 
 `drawn_points(drawing, joint_names, qs)` is the robot's drawn extent over configurations: the origins and
 the visual-geometry bounding-box corners of the robot's links (the subtree of the chain's base link, so
 a URDF's support table, walls or world fixtures are not the robot), by a batched forward kinematics of
-the URDF's joint tree (:func:`link_poses`) that leaves the drawn URDF's own configuration alone.
+the URDF's joint tree (:func:`link_poses`) that leaves the drawn URDF's own configuration alone. Those
+fixtures' visuals are taken out of the URDF's scene into `RobotDrawing.fixtures`, one static mesh the scene
+draws fainter than the robot (the UR10 FIGAROH URDF stands its arm on a 1.0 x 1.2 x 0.88 m box).
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
+import trimesh
 
 from calib.cell import Cell
 from calib.errors import CellError
@@ -51,6 +54,8 @@ class RobotDrawing:
         link_corners: per link of the robot (the base link's subtree), the (K, 3) points in that link's
             frame that bound its visual geometry (the 8 corners of each geometry's bounding box, plus the
             link origin): what :func:`drawn_points` moves with the joints.
+        fixtures: the visual geometry of the URDF's other links (supports, tables: fixed, since only the
+            chain's joints move) in the URDF's root link, removed from `urdf.scene`; None when there is none.
     """
 
     urdf: yourdfpy.URDF
@@ -59,6 +64,7 @@ class RobotDrawing:
     tool_link: str
     T_root_model: np.ndarray
     link_corners: dict[str, np.ndarray]
+    fixtures: trimesh.Trimesh | None
 
 
 def robot_drawing(cell: Cell) -> RobotDrawing:
@@ -75,7 +81,7 @@ def robot_drawing(cell: Cell) -> RobotDrawing:
                                tool_link=MODEL_TOOL_LINK, world_link=MODEL_WORLD_LINK)
         urdf = load_urdf(text, label, mesh_dir=None)
         return RobotDrawing(urdf, f"{label} (drawn from the model)", MODEL_BASE_LINK, MODEL_TOOL_LINK,
-                            _transform(urdf, MODEL_WORLD_LINK), _link_corners(urdf, MODEL_BASE_LINK))
+                            _transform(urdf, MODEL_WORLD_LINK), *_split_links(urdf, MODEL_BASE_LINK))
     label = str(cell.robot["urdf"])
     text = cell.robot_text
     if text is None:  # a cell built in memory always has robot_text; one loaded from disk too
@@ -85,7 +91,7 @@ def robot_drawing(cell: Cell) -> RobotDrawing:
     mesh_dir = (cell.path / label).parent if cell.path is not None else None
     urdf = load_urdf(text, label, mesh_dir=mesh_dir)
     base_link, tool_link = str(cell.robot["base_link"]), str(cell.robot["tool_link"])
-    return RobotDrawing(urdf, label, base_link, tool_link, _transform(urdf, base_link), _link_corners(urdf, base_link))
+    return RobotDrawing(urdf, label, base_link, tool_link, _transform(urdf, base_link), *_split_links(urdf, base_link))
 
 
 def load_urdf(text: str, label: str, mesh_dir: Path | None) -> yourdfpy.URDF:
@@ -184,24 +190,34 @@ def _rotation(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
     return np.eye(3) + s * K + (1 - c) * (K @ K)
 
 
-def _link_corners(urdf: yourdfpy.URDF, base_link: str) -> dict[str, np.ndarray]:
-    """Per link of `base_link`'s subtree: its origin and its visual geometries' bounding-box corners, in the
-    link frame (read from the URDF's scene, which yourdfpy built at the URDF's loaded configuration)."""
+def _split_links(urdf: yourdfpy.URDF, base_link: str) -> tuple[dict[str, np.ndarray], trimesh.Trimesh | None]:
+    """The robot's link corners (see RobotDrawing.link_corners) and its fixtures' mesh, which leaves the
+    URDF's scene. Read from that scene, which yourdfpy built at the URDF's loaded configuration."""
     graph = urdf.scene.graph
     robot = {str(n) for n in graph.transforms.successors(base_link)} & set(urdf.link_map) \
         if base_link in graph.nodes else set()
     corners: dict[str, list[np.ndarray]] = {link: [np.zeros((1, 3))] for link in robot}
     parents = graph.transforms.parents
+    fixtures: dict[str, trimesh.Trimesh] = {}
     for node in graph.nodes_geometry:
         T_root_node, geom_name = graph.get(node)
         link = parents.get(node)
         while link is not None and link not in urdf.link_map:
             link = parents.get(link)
         geometry = urdf.scene.geometry.get(geom_name)
-        if link not in corners or geometry is None or geometry.bounds is None:
+        if geometry is None or geometry.bounds is None:
+            continue
+        if link not in corners:
+            if isinstance(geometry, trimesh.Trimesh):
+                fixtures[str(geom_name)] = geometry.copy().apply_transform(np.asarray(T_root_node, dtype=float))
             continue
         lo, hi = np.asarray(geometry.bounds, dtype=float)
         box = np.array([[x, y, z, 1.0] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
         T_link_node = np.linalg.inv(graph.get(link)[0]) @ np.asarray(T_root_node, dtype=float)
         corners[link].append((box @ T_link_node.T)[:, :3])
-    return {link: np.vstack(c) for link, c in corners.items()}
+    fixture_mesh = None
+    if robot and fixtures:  # a URDF whose base link is not in its scene keeps its drawing whole
+        urdf.scene.delete_geometry(set(fixtures))
+        mesh = trimesh.util.concatenate(list(fixtures.values()))
+        fixture_mesh = mesh if isinstance(mesh, trimesh.Trimesh) else None
+    return {link: np.vstack(c) for link, c in corners.items()}, fixture_mesh

@@ -8,7 +8,8 @@ Scene paths (README "Conventions"; `/world` is the measurement frame):
   `/world/flange/camera/frustum_00` (hand camera), `/world/board`, `/world/flange/target`.
 - `/world/robot_nominal`: the cell's own URDF (meshes if it has them) drawn as a grey ghost, placed in the
   measurement frame by a closed-form base/tool fit of the measured rows (the nominal robot as the cell
-  registers it, without calibration).
+  registers it, without calibration); `/world/robot_nominal/fixtures`: the URDF's links that are not the
+  robot (app.robot.RobotDrawing.fixtures), fainter.
 - `/world/robot_calibrated`: once identified, the calibrated robot, solid (a URDF generated from the
   identified parameters by :func:`calib.models.urdf_from_model`; its root link is the measurement frame).
 - `/world/poses/measured_<split>` (split calibration or verification): batched axes of the measured
@@ -67,6 +68,7 @@ Array = npt.NDArray[np.float64]
 SPLIT_COLORS = {"calibration": (40, 110, 255), "verification": (20, 170, 70), "candidate": (150, 150, 150)}
 SELECTED_COLOR = (255, 0, 200)
 GHOST_COLOR = (0.62, 0.66, 0.74, 0.35)  # the nominal robot: translucent grey-blue
+FIXTURE_OPACITY = 0.12  # the URDF's links that are not the robot (a support, a table): fainter still
 #: Residual colour scale: green at 0, amber at half, red at and beyond this |d| (m).
 RESIDUAL_RED_M = 1e-3
 #: What the View panel switches on and off.
@@ -384,6 +386,10 @@ class SceneView:
                                                    position=T_world_root[:3, 3]))
             viser_urdf = ViserUrdf(self._server, drawing.urdf, root_node_name="/world/robot_nominal",
                                    mesh_color_override=GHOST_COLOR)
+            if drawing.fixtures is not None:
+                self._server.scene.add_mesh_simple("/world/robot_nominal/fixtures", drawing.fixtures.vertices,
+                                                   drawing.fixtures.faces, color=GHOST_COLOR[:3],
+                                                   opacity=FIXTURE_OPACITY)
             self._nominal = _Robot(viser_urdf, drawing.urdf, T_world_root)
         else:  # the placement moves with the data: move the root frame only
             root = self._handles["/world/robot_nominal"]
@@ -535,17 +541,16 @@ class SceneView:
         self.frame("all")
 
     def _draw_grid(self, view: framing.View) -> None:
-        """A floor grid of round-numbered cells under the framed robot: at the lowest point of the drawn URDF
+        """A floor grid of round-numbered cells under the framed robot: at the bottom of the URDF's fixtures
         (the robot's support, when the URDF has one) unless that is far below the robot."""
         drawing, robot = self._drawing, self._nominal
         assert drawing is not None and robot is not None
         extent = view.extent_m
-        lowest = float(self._robot_world[:, 2].min())
-        b = np.asarray(drawing.urdf.scene.bounds, dtype=float)  # the whole URDF at its loaded configuration
-        corners = np.array([[x, y, z] for x in b[:, 0] for y in b[:, 1] for z in b[:, 2]])
-        T = robot.T_world_root
-        support = float((corners @ T[2, :3] + T[2, 3]).min())
-        floor = max(min(lowest, support), lowest - 0.5 * extent)
+        floor = lowest = float(self._robot_world[:, 2].min())
+        if drawing.fixtures is not None:
+            T = robot.T_world_root
+            support = float((drawing.fixtures.vertices @ T[2, :3] + T[2, 3]).min())
+            floor = max(min(lowest, support), lowest - 0.5 * extent)
         cell_size = 10 ** math.floor(math.log10(extent / 4))  # a round number of metres
         self._server.scene.add_grid("/world/grid", width=1.5 * extent, height=1.5 * extent,
                                     position=(float(view.look_at[0]), float(view.look_at[1]), floor),

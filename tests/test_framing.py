@@ -97,9 +97,12 @@ def test_drawn_extent_is_the_robot_not_its_fixtures(cells: dict[str, Cell]) -> N
     assert {"support_link", "wall_link", "world"}.isdisjoint(drawing.link_corners)
     assert {"base_link", "shoulder_link", "wrist_3_link"} <= set(drawing.link_corners)
     at_zero = drawn_points(drawing, cells["ur10"].joint_names, np.zeros((1, 6)))
-    whole = np.asarray(drawing.urdf.scene.bounds)
     assert at_zero[:, 2].min() > 0.8  # the arm stands at z = 0.9 m on the support, which reaches the floor
-    assert whole[0, 2] < 0.01
+    # The support (and its mounting plate) is drawn apart, fainter; the wall is collision geometry: not drawn.
+    assert drawing.fixtures is not None
+    np.testing.assert_allclose(drawing.fixtures.bounds, [[-0.9, -0.6, 0.0], [0.1, 0.6, 0.9]], atol=1e-9)
+    assert np.asarray(drawing.urdf.scene.bounds)[0, 2] > 0.8  # the support left the robot's own scene
+    assert robot_drawing(cells["puma"]).fixtures is None
     # The UR10e stretched out: a2 + a3 = 1.18 m from the shoulder, plus the wrist and the link radii.
     assert 1.2 < np.ptp(at_zero, axis=0).max() < 1.6
 

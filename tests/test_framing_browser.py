@@ -41,8 +41,13 @@ def _canvas(png: bytes) -> np.ndarray:
     return image
 
 
-def _settled(page: Any, path: Path, timeout_s: float = 40.0) -> np.ndarray:
-    """The canvas once drawn in full colour (the scene fades in) and still (two screenshots alike: the camera
+def _changed(a: np.ndarray, b: np.ndarray) -> bool:
+    return int((np.abs(a - b).sum(axis=2) > 40).sum()) > 2000
+
+
+def _settled(page: Any, path: Path, *, after: np.ndarray | None = None, timeout_s: float = 40.0) -> np.ndarray:
+    """The canvas once drawn in full colour (the scene fades in), changed from `after` (what an action is
+    to change: a camera move arrives a moment after the click) and still (two screenshots alike: the camera
     has stopped moving); saved. The first screenshot of a page can take 15 s in SwiftShader."""
     deadline = time.monotonic() + timeout_s
     last = None
@@ -51,34 +56,35 @@ def _settled(page: Any, path: Path, timeout_s: float = 40.0) -> np.ndarray:
         png = page.screenshot()
         canvas = _canvas(png)
         colourful = saturated(png) > 1000 and len(np.unique(canvas.reshape(-1, 3), axis=0)) > 200
-        done = colourful and last is not None and np.array_equal(canvas, last)
+        done = (colourful and last is not None and np.array_equal(canvas, last)
+                and (after is None or _changed(canvas, after)))
         if done or time.monotonic() > deadline:
             path.parent.mkdir(parents=True, exist_ok=True)
             path.write_bytes(png)
-            assert done, f"{path.name}: the 3-D view was not drawn, or did not stop moving, in {timeout_s} s"
+            assert done, f"{path.name}: the 3-D view was not drawn, did not change or kept moving for {timeout_s} s"
             return canvas
         last = canvas
         page.wait_for_timeout(200)
 
 
-def _robot_box(page: Any, name: str) -> tuple[float, float, float, float]:
-    """(width, height, centre x, centre y) of the robot's pixels as fractions of the canvas: the difference
-    between the view with the ghost shown and hidden."""
-    with_robot = _settled(page, ARTIFACTS / f"framing_{name}.png")
+def _robot_box(page: Any, name: str, *, after: np.ndarray | None = None) -> tuple[np.ndarray, tuple[float, ...]]:
+    """The canvas, and (width, height, centre x, centre y) of the robot's pixels in it as fractions of the
+    canvas: the difference between the view with the ghost shown and hidden. `after`: the canvas the view
+    must have changed from first."""
+    with_robot = _settled(page, ARTIFACTS / f"framing_{name}.png", after=after)
     page.get_by_label(GHOST, exact=True).uncheck()
-    hidden = _settled(page, ARTIFACTS / f"framing_{name}_no_robot.png")
+    hidden = _settled(page, ARTIFACTS / f"framing_{name}_no_robot.png", after=with_robot)
     page.get_by_label(GHOST, exact=True).check()
     mask = np.abs(hidden - with_robot).sum(axis=2) > 40
-    assert mask.sum() > 2000, f"{name}: switching the robot off changed nothing: it is not in view"
     ys, xs = np.nonzero(mask)
     # The ghost's outline, robust to a stray pixel: the 1st to 99th percentiles of the changed pixels.
     x0, x1 = np.percentile(xs, [1, 99])
     y0, y1 = np.percentile(ys, [1, 99])
     h, w = mask.shape
-    return (x1 - x0) / w, (y1 - y0) / h, (x0 + x1) / 2 / w, (y0 + y1) / 2 / h
+    return with_robot, ((x1 - x0) / w, (y1 - y0) / h, (x0 + x1) / 2 / w, (y0 + y1) / 2 / h)
 
 
-def _assert_framed(box: tuple[float, float, float, float], name: str) -> None:
+def _assert_framed(box: tuple[float, ...], name: str) -> None:
     width, height, cx, cy = box
     assert max(width, height) > 0.3, f"{name}: the robot is too small in the view ({box})"
     assert 0.2 < cx < 0.8 and 0.2 < cy < 0.8, f"{name}: the robot is not in the middle of the view ({box})"
@@ -113,15 +119,15 @@ def test_opened_and_uploaded_cells_frame_their_robot(tmp_path: Path, chromium) -
             page.goto(served.view_url)
             page.wait_for_selector("canvas")
             page.get_by_text("Intelledex SCARA", exact=False).first.wait_for()
-            framed = _robot_box(page, "scara")
+            canvas, framed = _robot_box(page, "scara")
             _assert_framed(framed, "SCARA")
 
             page.get_by_role("button", name="In", exact=True).click()
-            closer = _robot_box(page, "scara_zoomed_in")
+            canvas, closer = _robot_box(page, "scara_zoomed_in", after=canvas)
             assert 1.2 < max(closer[:2]) / max(framed[:2]) < 1.9, f"Zoom in: {framed} -> {closer}"
             # Frame robot: the arm as it stands (not its sweep over the measured configurations) fills the view.
             page.get_by_role("button", name="Robot", exact=True).click()
-            robot = _robot_box(page, "scara_frame_robot")
+            canvas, robot = _robot_box(page, "scara_frame_robot", after=canvas)
             _assert_framed(robot, "SCARA, Frame robot")
             assert max(robot[:2]) > 1.2 * max(framed[:2]), f"Frame robot: {framed} -> {robot}"
 
@@ -134,6 +140,6 @@ def test_opened_and_uploaded_cells_frame_their_robot(tmp_path: Path, chromium) -
                            tool_link="wrist_3_link", out_dir=ur10, rng=0)
             _upload(served, ur10, "ur10")
             page.get_by_text("ur10e (calibration.csv", exact=False).first.wait_for()
-            _assert_framed(_robot_box(page, "ur10"), "UR10 import")
+            _assert_framed(_robot_box(page, "ur10", after=canvas)[1], "UR10 import")
         finally:
             page.close()
