@@ -1,7 +1,7 @@
 """The 3-D view frames each cell it opens, in headless chromium: the robot is in view, centred and of a
 reasonable size, on a cell served directly (the SCARA: viser's initial camera) and on one uploaded into the
 running workbench (the real UR10 import, framed in the connected browser; skipped when the shared data is
-absent); Zoom in and Frame robot move the camera.
+absent); Frame robot and Zoom out move the camera.
 
 The robot's pixels are those that change when the "Nominal robot (ghost)" layer is switched off (the
 ghost is a translucent grey that no colour threshold separates from the grid). Screenshots go to
@@ -122,14 +122,15 @@ def test_opened_and_uploaded_cells_frame_their_robot(tmp_path: Path, chromium) -
             canvas, framed = _robot_box(page, "scara")
             _assert_framed(framed, "SCARA")
 
-            page.get_by_role("button", name="In", exact=True).click()
-            canvas, closer = _robot_box(page, "scara_zoomed_in", after=canvas)
-            assert 1.2 < max(closer[:2]) / max(framed[:2]) < 1.9, f"Zoom in: {framed} -> {closer}"
             # Frame robot: the arm as it stands (not its sweep over the measured configurations) fills the view.
             page.get_by_role("button", name="Robot", exact=True).click()
             canvas, robot = _robot_box(page, "scara_frame_robot", after=canvas)
             _assert_framed(robot, "SCARA, Frame robot")
             assert max(robot[:2]) > 1.2 * max(framed[:2]), f"Frame robot: {framed} -> {robot}"
+            # Zoom out (zooming in would push the framed arm past the edges, where its size is not seen).
+            page.get_by_role("button", name="Out", exact=True).click()
+            canvas, farther = _robot_box(page, "scara_zoomed_out", after=canvas)
+            assert 1.2 < max(robot[:2]) / max(farther[:2]) < 1.9, f"Zoom out: {robot} -> {farther}"
 
             if not (UR10 / "calibration.csv").is_file():
                 pytest.skip(f"{UR10} is absent: the UR10 import was not tried")
