@@ -50,7 +50,7 @@ def cells(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Cell]:
                    rng=np.random.default_rng(3), camera="fixed", seed=3)
     found["puma240"] = write_simulated_cell(sim, out / "puma240")
     if (UR10 / "calibration.csv").is_file():
-        from calib.figaroh import import_figaroh
+        from calib.importers import import_figaroh
 
         found["ur10"] = import_figaroh(UR10 / "calibration.csv", UR10 / "urdf" / "ur10_robot.urdf",
                                        base_link="base_link", tool_link="wrist_3_link", out_dir=out / "ur10", rng=0)

@@ -96,8 +96,9 @@ def _upload(served: Any, cell_dir: Path, name: str) -> None:
         for path in cell_dir.rglob("*"):
             if path.is_file():
                 archive.write(path, path.relative_to(cell_dir))
-    base = served.api_url.partition("/api/state")[0]
-    request = urllib.request.Request(f"{base}/api/upload?name={name}", data=buffer.getvalue(), method="POST",
+    base, _, query = served.api_url.partition("/api/state")  # the query carries the access token
+    request = urllib.request.Request(f"{base}/api/upload{query}&name={name}" if query else
+                                     f"{base}/api/upload?name={name}", data=buffer.getvalue(), method="POST",
                                      headers={"Content-Type": "application/zip"})
     with urllib.request.urlopen(request, timeout=10):  # noqa: S310 (local test server)
         pass
@@ -134,7 +135,7 @@ def test_opened_and_uploaded_cells_frame_their_robot(tmp_path: Path, chromium) -
 
             if not (UR10 / "calibration.csv").is_file():
                 pytest.skip(f"{UR10} is absent: the UR10 import was not tried")
-            from calib.figaroh import import_figaroh
+            from calib.importers import import_figaroh
 
             ur10 = tmp_path / "ur10"
             import_figaroh(UR10 / "calibration.csv", UR10 / "urdf" / "ur10_robot.urdf", base_link="base_link",
