@@ -148,7 +148,7 @@ def verdict(result: dict[str, Any], *, points_per_pose: int = 1,  # noqa: PLR091
                        "Check the data and the parameter subset, then " + redo + ".", floor_position_m=floor)
     flagged = result.get("flagged_rows") or []
     n_cal = int((result.get("calibration") or {}).get("n") or 0)
-    if flagged and not result.get("outliers") and len(flagged) * 2 > max(n_cal, 1):
+    if flagged and not result.get("outliers"):  # identify lists no outliers when most rows are flagged
         return Verdict("poor", "most rows disagree with the model",
                        f"{len(flagged)} of {n_cal} calibration rows are outside the noise model: the model, not the "
                        "data, is likely wrong.",
