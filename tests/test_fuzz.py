@@ -51,7 +51,9 @@ def _rows(text: str) -> list[list[str]]:
 
 def _csv_text(rows: list[list[str]]) -> str:
     out = io.StringIO()
-    csv.writer(out, lineterminator="\n").writerows(rows)
+    # CRLF, as a spreadsheet writes it: the writer then quotes a field holding a bare "\r" (with "\n" it
+    # would not, and the reader would see the row split in two, which is another file than the one meant).
+    csv.writer(out, lineterminator="\r\n").writerows(rows)
     return out.getvalue()
 
 
