@@ -252,14 +252,14 @@ def create_app(session: Session, jobs: JobRunner, *, token: str | None = None, o
     async def upload(request: Request) -> dict[str, Any]:
         data, name = await _read_upload(request)
         try:  # as the one job, like every cell switch: no running job can finish into the new cell
-            jobs.start("open", lambda ctx: cellio.unpack_cell_zip(data, session.workspace, name), step=1,
-                       on_done=cellio.opener(session), label=f"uploading {name}")
+            ctx = jobs.start("open", lambda ctx: cellio.unpack_cell_zip(data, session.workspace, name), step=1,
+                             on_done=cellio.opener(session), label=f"uploading {name}", report_failure=False)
         except JobBusy:
             raise HTTPException(409, "a job is running; wait for it to finish, then upload again") from None
         await asyncio.to_thread(jobs.wait)
-        job = session.job
-        if job.state != "done":
-            raise HTTPException(400, job.message)
+        # A failure is this caller's alone: the browsers neither keep it on every step nor as the job line.
+        if ctx.outcome is None or ctx.outcome.state != "done":
+            raise HTTPException(400, ctx.outcome.message if ctx.outcome is not None else "the upload did not finish")
         return {"opened": str(session.cell_dir), "cell": session.cell.name}
 
     @app.get("/api/download/{name}")

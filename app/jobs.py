@@ -42,6 +42,7 @@ class JobContext:
     cancel: threading.Event
     _runner: JobRunner = field(repr=False)
     _last: float = 0.0
+    outcome: Outcome | None = None  # set when the job has ended
 
     def progress(self, fraction: float, message: str = "", *, force: bool = False) -> None:
         """Report progress in [0, 1] with a message; cheap to call often (throttled)."""
@@ -88,7 +89,8 @@ class JobRunner:
             return self._active
 
     def start(self, name: str, work: Callable[[JobContext], Any], *, step: int,
-              on_done: Callable[[Any], str] | None = None, label: str | None = None) -> JobContext:
+              on_done: Callable[[Any], str] | None = None, label: str | None = None,
+              report_failure: bool = True) -> JobContext:
         """Run `work(ctx)` in a new thread; then `on_done(result)` (in that thread) returns the message.
 
         Args:
@@ -97,6 +99,10 @@ class JobRunner:
             step: the wizard step the job belongs to (its panel shows the outcome).
             on_done: stores the result in the session; returns the success message.
             label: the job in words, for messages ("configuration selection").
+            report_failure: False when the caller reports a failure itself (an HTTP API call answers it): a
+                failed or cancelled job then leaves the session's job status and step message as they were
+                and the listeners do not hear of it, so no browser keeps another client's failure. Read
+                it from the returned context's `outcome` once the job has ended.
 
         Raises:
             JobBusy: another job is running.
@@ -109,7 +115,9 @@ class JobRunner:
             ctx = JobContext(name, threading.Event(), self)
             self._context = ctx
             self._active = True
-            thread = self._thread = threading.Thread(target=self._run, args=(ctx, work, step, on_done, label),
+            previous = None if report_failure else self._session.job
+            thread = self._thread = threading.Thread(target=self._run, args=(ctx, work, step, on_done, label,
+                                                                             previous),
                                                      name=f"robocal-job-{name}", daemon=True)
         self._session.set_job(JobStatus(name, "running", 0.0, f"{label}: starting", now_iso(), ""))
         thread.start()
@@ -142,7 +150,7 @@ class JobRunner:
         self._session.set_job(job, persist=False)
 
     def _run(self, ctx: JobContext, work: Callable[[JobContext], Any], step: int,
-             on_done: Callable[[Any], str] | None, label: str) -> None:
+             on_done: Callable[[Any], str] | None, label: str, previous: JobStatus | None) -> None:
         try:
             # A job that returns is applied even when cancel was pressed: the searches answer a cancel with
             # the best set found so far, and a job that should stop raises Cancelled itself.
@@ -158,17 +166,23 @@ class JobRunner:
             state, level = "failed", "error"
             message = (f"{label} failed with an internal error ({type(exc).__name__}: {exc}); the session is "
                        "unchanged. Please report this with the server log.")
-        job = self._session.job
-        job.state, job.message, job.finished = state, message, now_iso()
-        if state == "done":
-            job.fraction = 1.0
+        outcome = ctx.outcome = Outcome(ctx.name, state, message, step)
+        if previous is not None and state != "done":  # the caller reports it: the session stays as it was
+            job, reported = previous, False
+        else:
+            job, reported = self._session.job, True
+            job.state, job.message, job.finished = state, message, now_iso()
+            if state == "done":
+                job.fraction = 1.0
         self._session.set_job(job)
         # Free the slot only once the outcome is recorded: a job started sooner would have its status
         # overwritten by this one's.
         with self._lock:
             self._active = False
+        if not reported:
+            log.info("%s (reported to the caller)", message)
+            return
         self._session.set_message(step, level, message)  # its notification sees the runner free
-        outcome = Outcome(ctx.name, state, message, step)
         for listener in list(self._listeners):
             try:
                 listener(outcome)

@@ -351,6 +351,9 @@ class Session:
         with self._changing("cell", "cell-data", "step", "settings", "identifiability", "selection", "measure",
                             "result", "job", "message", persist=False) as d:
             job = d.job
+            if job.running:  # the job ends in the new cell: the old cell's session must not keep it as running
+                d.job = JobStatus(job.name, "done", 1.0, f"opened another cell: {cell.path}", job.started, now_iso())
+                self._save()
             self._d = _Data(cell=cell)
             self._restore()
             if job.running:  # the worker thread still reports into the session

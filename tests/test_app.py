@@ -667,3 +667,42 @@ def test_the_job_slot_frees_only_after_the_outcome_is_recorded(session: Session,
     runner.start("first", lambda ctx: None, step=3)
     assert runner.wait(5)
     assert tried == ["refused"] and session.job.name == "first" and session.job.state == "done"
+
+
+# ---------------------------------------------------------------------------------------------------
+# Messages that stay true.
+
+
+def test_opening_another_cell_leaves_the_old_cell_with_a_finished_job(session: Session, cell_dir: Path,
+                                                                       tmp_path: Path) -> None:
+    """The job that opens another cell ends in the new cell's session; the old cell's saved session must not
+    keep it as running, or a restart on the old cell reports a finished job as interrupted."""
+    runner = JobRunner(session)
+    other = cellio.working_copy(cellio.DEFAULT_CELL, session.workspace)
+    runner.start("open", lambda ctx: other, step=1, on_done=cellio.opener(session), label="opening a copy")
+    assert runner.wait(10) and session.cell_dir == other and session.job.state == "done"
+    old = Session(cell_dir, workspace=tmp_path / "ws")
+    assert old.job.state == "done" and "interrupted" not in old.job.message, old.job
+    assert str(other) in old.job.message
+    assert Session(other, workspace=tmp_path / "ws").job.state == "done"
+
+
+def test_a_failed_api_upload_is_the_callers_to_report(session: Session, cell_dir: Path) -> None:
+    """The API caller gets the failure (a 400); the browsers get no step message, no job line and no
+    notification that would stay on every step."""
+    jobs = JobRunner(session)
+    client = TestClient(create_app(session, jobs))
+    heard: list[object] = []
+    jobs.on_finish(heard.append)
+    session.set_message(1, "info", "opened puma560-sim")
+    before = session.job
+    zip_type = {"Content-Type": "application/zip"}
+    r = client.post("/api/upload?name=broken", content=b"this is not a zip", headers=zip_type)
+    assert r.status_code == 400 and "not a zip" in r.json()["detail"]
+    assert heard == [] and session.job == before
+    msg = session.message(1)
+    assert msg is not None and msg.level == "info" and msg.text == "opened puma560-sim"
+    assert json.loads((cell_dir / SESSION_FILE).read_text())["job"] == before.as_dict()
+    good = _zip(_cell_files(cell_dir, "uploaded/"))
+    r = client.post("/api/upload?name=uploaded", content=good, headers={"Content-Type": "application/zip"})
+    assert r.status_code == 200 and session.job.state == "done" and [o.state for o in heard] == ["done"]  # type: ignore[attr-defined]
