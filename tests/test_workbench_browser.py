@@ -183,7 +183,7 @@ def test_wizard_walk_on_the_default_cell(tmp_path: Path, chromium: Any) -> None:
 
 def test_two_browsers_share_the_session_and_bad_input_is_a_message(tmp_path: Path, chromium: Any) -> None:
     cell = copy_default_cell(tmp_path)
-    bad = tmp_path / "broken.zip"
+    bad = tmp_path / f"broken_{'x' * 90}.zip"  # one long word in the message, which must wrap in the panel
     bad.write_bytes(b"PK\x03\x04 this is not a zip at all")
     with serve(cell, tmp_path / "ws") as served:
         a = chromium.new_context(viewport=VIEWPORT)
@@ -213,6 +213,14 @@ def test_two_browsers_share_the_session_and_bad_input_is_a_message(tmp_path: Pat
             for p in (pa, pb):
                 p.get_by_text("the upload is not a zip file").first.wait_for(timeout=20000)
                 assert "Traceback" not in p.inner_text("body")
+            # Only the failure: no "uploaded successfully" toast beside it, and the step's light is the
+            # problem (red), not the green "Cell ready"; the message wraps inside the panel.
+            assert pa.get_by_text("File uploaded successfully").count() == 0
+            light = pa.locator(".robocal-status:visible")
+            assert light.count() == 1 and "robocal-red" in (light.get_attribute("class") or "")
+            assert "the upload is not a zip file" in light.inner_text()
+            assert light.evaluate("e => e.scrollWidth <= e.clientWidth + 1"), "the message runs out of the panel"
+            screenshot_when(pa, ARTIFACTS / "bad_upload.png", drawn)
             screenshot_when(pb, ARTIFACTS / "bad_upload_other_browser.png", drawn)
             state = served.state()
             assert state["cell"]["path"] == str(cell) and state["steps"]["1"]["level"] == "green"

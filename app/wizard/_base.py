@@ -35,14 +35,19 @@ LIGHT = {"green": ("#2f9e44", "#ebfbee"), "amber": ("#e8890c", "#fff4e6"), "red"
 LEVEL_WORDS = {"green": "good", "amber": "attention", "red": "cannot run yet", "grey": "not needed"}
 
 
-def light_html(level: str, text: str) -> str:
-    """A coloured status light with its text (plain words), as HTML for viser's add_html."""
+def light_html(level: str, text: str, heading: str | None = None) -> str:
+    """A coloured status light with its text (plain words), as HTML for viser's add_html.
+
+    `heading` replaces the level's word ("Problem" for a failure). Long words (paths) wrap inside the panel.
+    """
     dot, background = LIGHT.get(level, ("#868e96", "#f1f3f5"))
+    heading = heading or LEVEL_WORDS.get(level, level).capitalize()
     return (f'<div class="robocal-status robocal-{level}" style="display:flex;gap:8px;align-items:flex-start;'
             f'padding:6px 8px;margin:2px 0 6px 0;border-radius:6px;background:{background};font-size:0.82rem;'
             f'line-height:1.35;color:#212529"><span style="flex:none;width:12px;height:12px;border-radius:50%;'
             f'margin-top:2px;background:{dot}" title="{LEVEL_WORDS.get(level, level)}"></span>'
-            f'<span><b>{LEVEL_WORDS.get(level, level).capitalize()}.</b> {html.escape(text)}</span></div>')
+            f'<span style="min-width:0;overflow-wrap:anywhere"><b>{html.escape(heading)}.</b> '
+            f'{html.escape(text)}</span></div>')
 
 
 def notify(server: viser.ViserServer, title: str, body: str, *, level: str = "info",
@@ -85,7 +90,7 @@ class StepPanel:
         self._folder = server.gui.add_folder(f"{self.step}. {self.title}", visible=False)
         with self._folder:
             self._light = server.gui.add_html(light_html("amber", "..."))
-            self._message = server.gui.add_markdown("", visible=False)
+            self._message = server.gui.add_html("", visible=False)
             self.build()
 
     # To be provided by each step.
@@ -106,14 +111,17 @@ class StepPanel:
         self._folder.visible = value
 
     def refresh(self, topics: frozenset[str], status: StepStatus) -> None:
-        self._light.content = light_html(status.level, status.text)
         msg = self._session.message(self.step)
-        if msg is None or msg.level == "info":  # successes are notifications; the light says the rest
-            self._message.visible = False
-        else:
-            prefix = {"error": "**Problem:** ", "warning": "**Note:** "}.get(msg.level, "")
-            self._message.content = prefix + msg.text
-            self._message.visible = True
+        error = msg if msg is not None and msg.level == "error" else None
+        note = msg if msg is not None and msg.level == "warning" else None
+        # A failure is the step's only word until the step runs again (the light beside it must not stay
+        # green); successes are notifications; a note goes below the light.
+        self._light.content = (light_html("red", error.text, heading="Problem") if error is not None
+                               else light_html(status.level, status.text))
+        self._message.visible = note is not None
+        if note is not None:
+            self._message.content = (f'<div style="font-size:0.82rem;line-height:1.35;overflow-wrap:anywhere;'
+                                     f'padding:0 8px 6px 8px"><b>Note:</b> {html.escape(note.text)}</div>')
         busy = self._ctx.jobs.busy
         for button in self._run_buttons:
             button.disabled = busy or not status.can_run

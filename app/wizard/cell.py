@@ -6,6 +6,7 @@ from typing import Any
 
 import numpy as np
 from viser import Icon
+from viser._messages import FileTransferStartUpload, RemoveNotificationMessage
 
 from app import cellio
 from app.status import StepStatus
@@ -35,6 +36,11 @@ class CellPanel(StepPanel):
                              f"{cellio.MAX_UPLOAD_BYTES // 2**20} MB.")
             self._upload = gui.add_upload_button("Upload cell zip", icon=Icon.UPLOAD, mime_type=".zip,application/zip")
             self._upload.on_upload(self.guarded(self._uploaded))
+            # viser's page says "File uploaded successfully." as soon as the bytes arrive, before the cell is
+            # unpacked and checked; that toast is hidden (per client, by the transfer's id) so that the job's
+            # outcome, the cell opened or what is wrong with the zip, is the only word on the upload.
+            self._upload_toasts: dict[int, str] = {}
+            self._server._websock_server.register_handler(FileTransferStartUpload, self._upload_started)
         with gui.add_folder("Import FIGAROH (CSV + URDF)", expand_by_default=False):
             self._fig_csv = gui.add_upload_button("FIGAROH CSV", icon=Icon.FILE_SPREADSHEET, mime_type=".csv,text/csv")
             self._fig_urdf = gui.add_upload_button("Robot URDF", icon=Icon.FILE_CODE, mime_type=".urdf,.xml")
@@ -88,7 +94,14 @@ class CellPanel(StepPanel):
             raise CalibrationError("no shipped cell is available in this installation")
         self._switch(lambda ctx: cellio.working_copy(cells[name], self._session.workspace), f"opening {name}")
 
-    def _uploaded(self, _: Any) -> None:
+    def _upload_started(self, client_id: int, message: FileTransferStartUpload) -> None:
+        if message.source_component_uuid == self._upload._impl.uuid:
+            self._upload_toasts[client_id] = f"upload-{message.transfer_uuid}"  # the page's id for its toast
+
+    def _uploaded(self, event: Any) -> None:
+        toast = self._upload_toasts.pop(event.client_id, None)
+        if toast is not None and event.client is not None:
+            event.client._websock_connection.queue_message(RemoveNotificationMessage(toast))
         upload = self._upload.value
         name, data = upload.name, upload.content
         stem = name.rsplit(".", 1)[0] if name else "upload"
