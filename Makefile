@@ -1,7 +1,7 @@
 # Two commands set up everything on a fresh machine (see README.md):
 #   make serve   start the workbench on the embedded default cell (datasets/puma560-sim)
 #   make test    run the whole test suite, headless-browser tests included
-# Both create the local virtual environment .venv and install what they need into it.
+# Both create the local virtual environment .venv and install what they need into it (chromium too).
 
 VENV ?= .venv
 PYTHON ?= python3
@@ -18,7 +18,11 @@ $(BIN)/.installed: pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
 	touch $@
 
+# The Report step's PDF download prints with chromium: serve installs it as test does, but starts without it
+# (everything but the PDF works) when it cannot be installed here.
 serve: $(BIN)/.installed
+	@$(MAKE) --no-print-directory chromium || echo "robocal: chromium could not be installed, so the PDF" \
+	  "download will not work (everything else does): run 'sudo apt-get install chromium', then make serve again"
 	$(BIN)/robocal serve $(CELL) --host $(HOST) --port $(PORT)
 
 # The browser tests drive Debian's chromium (never a downloaded browser build).
