@@ -706,3 +706,37 @@ def test_a_failed_api_upload_is_the_callers_to_report(session: Session, cell_dir
     good = _zip(_cell_files(cell_dir, "uploaded/"))
     r = client.post("/api/upload?name=uploaded", content=good, headers={"Content-Type": "application/zip"})
     assert r.status_code == 200 and session.job.state == "done" and [o.state for o in heard] == ["done"]  # type: ignore[attr-defined]
+
+
+def test_a_step_that_failed_shows_the_failure_not_its_green_light(session: Session) -> None:
+    import contextlib
+
+    import viser
+
+    from app.status import StepStatus
+    from app.wizard._base import Context, StepPanel
+
+    class Panel(StepPanel):
+        step, title = 1, "Cell"
+
+        def build(self) -> None:
+            pass
+
+    with contextlib.redirect_stdout(io.StringIO()):
+        server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        panel = Panel(server, Context(session=session, jobs=JobRunner(session), scene=None))  # type: ignore[arg-type]
+        ready = StepStatus("green", "Cell ready: 30 calibration rows.", True)
+        panel.refresh(frozenset({"message"}), ready)
+        assert "robocal-green" in panel._light.content and not panel._message.visible
+        session.set_message(1, "error", "unpacking a<b>.zip failed: the upload is not a zip file")
+        panel.refresh(frozenset({"message"}), ready)
+        light = panel._light.content
+        assert "robocal-red" in light and "<b>Problem.</b>" in light and "Cell ready" not in light
+        assert "a&lt;b&gt;.zip" in light and "overflow-wrap:anywhere" in light and not panel._message.visible
+        session.set_message(1, "warning", "opening x was cancelled; nothing was changed")
+        panel.refresh(frozenset({"message"}), ready)
+        assert "robocal-green" in panel._light.content and panel._message.visible
+        assert "was cancelled" in panel._message.content
+    finally:
+        server.stop()
