@@ -257,9 +257,10 @@ def create_app(session: Session, jobs: JobRunner, *, token: str | None = None, o
         except JobBusy:
             raise HTTPException(409, "a job is running; wait for it to finish, then upload again") from None
         await asyncio.to_thread(jobs.wait)
-        # A failure is this caller's alone: the browsers neither keep it on every step nor as the job line.
-        if ctx.outcome is None or ctx.outcome.state != "done":
-            raise HTTPException(400, ctx.outcome.message if ctx.outcome is not None else "the upload did not finish")
+        outcome = ctx.outcome
+        assert outcome is not None, "jobs.wait() returns once the job has ended"
+        if outcome.state != "done":  # this caller's alone: no browser keeps it on every step nor as the job line
+            raise HTTPException(400, outcome.message)
         return {"opened": str(session.cell_dir), "cell": session.cell.name}
 
     @app.get("/api/download/{name}")
