@@ -252,14 +252,15 @@ def create_app(session: Session, jobs: JobRunner, *, token: str | None = None, o
     async def upload(request: Request) -> dict[str, Any]:
         data, name = await _read_upload(request)
         try:  # as the one job, like every cell switch: no running job can finish into the new cell
-            jobs.start("open", lambda ctx: cellio.unpack_cell_zip(data, session.workspace, name), step=1,
-                       on_done=cellio.opener(session), label=f"uploading {name}")
+            ctx = jobs.start("open", lambda ctx: cellio.unpack_cell_zip(data, session.workspace, name), step=1,
+                             on_done=cellio.opener(session), label=f"uploading {name}", report_failure=False)
         except JobBusy:
             raise HTTPException(409, "a job is running; wait for it to finish, then upload again") from None
         await asyncio.to_thread(jobs.wait)
-        job = session.job
-        if job.state != "done":
-            raise HTTPException(400, job.message)
+        outcome = ctx.outcome
+        assert outcome is not None, "jobs.wait() returns once the job has ended"
+        if outcome.state != "done":  # this caller's alone: no browser keeps it on every step nor as the job line
+            raise HTTPException(400, outcome.message)
         return {"opened": str(session.cell_dir), "cell": session.cell.name}
 
     @app.get("/api/download/{name}")
