@@ -18,7 +18,7 @@ from app.analysis import identification_cell, pool_rows
 from app.planning import chosen_ids
 from calib.cell import joints_outside_limits
 from calib.errors import CalibrationError
-from calib.identify import points_per_pose, verdict
+from calib.identify import cell_verdict
 from calib.select import cost_of
 
 if TYPE_CHECKING:
@@ -164,7 +164,7 @@ def _verify_status(session: Session) -> StepStatus:
     result = session.result
     if result is None:
         return StepStatus("red", "Identify in step 5 first.", False)
-    v = verdict(result, points_per_pose=points_per_pose(session.cell.config), workbench=True)
+    v = cell_verdict(result, session.cell.config, workbench=True)
     return StepStatus(v.light, f"{v.level.capitalize()} ({v.rule}). {v.text()}", True)
 
 

@@ -49,6 +49,7 @@ from calib.cell._format import AngleUnit as AngleUnit
 from calib.cell._format import Kind as Kind
 from calib.cell._format import LengthUnit as LengthUnit
 from calib.cell._format import Split as Split
+from calib.cell._format import check_accuracy_target as check_accuracy_target
 from calib.cell._format import check_noise as check_noise
 from calib.cell._format import measurement_columns as measurement_columns
 from calib.cell._format import tool_points_from_config as tool_points_from_config

@@ -31,6 +31,7 @@ from calib.cell._format import (
     Kind,
     LengthUnit,
     Split,
+    check_accuracy_target,
     check_noise,
     from_si,
     units_of,
@@ -161,6 +162,7 @@ class Cell:
                                  or set(self.joint_kinds) - {"revolute", "prismatic"}):
             raise CellError(f"cell joint_kinds: expected one of revolute/prismatic per joint, got {self.joint_kinds}")
         check_noise(self.config.get("measurement"))
+        check_accuracy_target(self.config)
         # MAX_LENGTH_M and MAX_ANGLE_RAD are both 1e3: one bound for revolute and prismatic readings.
         if not np.all(np.isfinite(self.q)) or np.any(np.abs(self.q) > MAX_ANGLE_RAD):
             raise CellError(f"cell q: joint readings must be finite and within +-{MAX_ANGLE_RAD:g} (rad or m) in every "

@@ -111,6 +111,34 @@ def check_noise(measurement: Any) -> None:
                             file=CELL_JSON)
 
 
+def check_accuracy_target(config: dict[str, Any]) -> None:
+    """cell.json accuracy_target, when given: {"position_m": t, "orientation_rad": t}, the held-out RMS errors
+    the calibration must reach (orientation optional).
+
+    Raises:
+        CellError: naming cell.json and the key, for a missing, non-numeric or implausible value.
+    """
+    target = config.get("accuracy_target")
+    if target is None:
+        return
+    example = '{"position_m": 0.0002, "orientation_rad": 0.001} (held-out RMS errors in m and rad)'
+    if not isinstance(target, dict):
+        raise CellError(f"accuracy_target must be an object such as {example}, got {target!r}", file=CELL_JSON)
+    unknown = sorted(set(target) - {"position_m", "orientation_rad"})
+    if unknown:
+        raise CellError(f"accuracy_target has unknown key(s) {', '.join(map(repr, unknown))}; it takes position_m "
+                        f"and optionally orientation_rad, such as {example}", file=CELL_JSON)
+    for key, unit, high, required in (("position_m", "m", 1.0, True), ("orientation_rad", "rad", math.pi, False)):
+        if key not in target and not required:
+            continue
+        value = target.get(key)
+        if isinstance(value, bool) or not isinstance(value, int | float) or not 1e-9 <= value <= high:
+            what = "is missing" if key not in target else f"is {value!r}"
+            raise CellError(f"accuracy_target.{key} {what}: it must be a number of {unit} between 1e-09 and "
+                            f"{high:.4g} with no unit in the text (0.2 mm is 0.0002); such as {example}, or remove "
+                            "accuracy_target for no target", file=CELL_JSON)
+
+
 def units_of(config: dict[str, Any]) -> tuple[str, str]:
     units = config.get("units", {})
     if not isinstance(units, dict):

@@ -38,6 +38,7 @@ from calib.cell._format import (
     Array,
     Kind,
     LengthUnit,
+    check_accuracy_target,
     check_noise,
     measurement_columns,
     to_si,
@@ -277,6 +278,7 @@ def load_cell(path: str | os.PathLike[str]) -> Cell:
                         f"{', '.join(KINDS)}", file=CELL_JSON)
     length_unit, angle_unit = units_of(config)
     check_noise(measurement)
+    check_accuracy_target(config)
     robot = check_robot(config.get("robot"))
     robot_label = robot_file(robot)
     robot_text = read_text(cell_file(directory, robot_label, robot_label), robot_label)

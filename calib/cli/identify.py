@@ -26,6 +26,16 @@ def _prior_strength(text: str) -> float | None:
     return value
 
 
+def _positive_mm(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number of mm such as 0.2, got {text!r}") from None
+    if not 1e-6 <= value <= 1000.0:
+        raise argparse.ArgumentTypeError(f"expected a number of mm between 1e-06 and 1000, got {text!r}")
+    return value
+
+
 def _identify_args(p: argparse.ArgumentParser) -> None:
     from calib.identify import LOSSES, SCALINGS, SUBSETS
     from calib.models import CONVENTIONS
@@ -52,6 +62,9 @@ def _identify_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-record", action="store_true", help="do not record the result in the cell")
     p.add_argument("--allow-large-changes", action="store_true",
                    help="accept kinematic parameters that move more than a calibration can (a modified robot)")
+    p.add_argument("--target-mm", type=_positive_mm, metavar="MM",
+                   help="judge the verdict against this held-out position RMS accuracy target, in mm, instead of "
+                        "the cell's accuracy_target")
     p.add_argument("--pose-study", action="store_true",
                    help="also report verification error against the number of calibration poses (Fig. 13.3.2)")
 
@@ -99,10 +112,10 @@ def identify_cmd(args: argparse.Namespace) -> int:
         write_text_atomic(args.export_urdf, urdf_from_model(after.world_urdf_model(),
                                                             name=f"{cell.name} (calibrated)"))
     _print_result(result)
-    from calib.identify import points_per_pose, verdict
-    
+    from calib.identify import cell_verdict
 
-    v = verdict(result, points_per_pose=points_per_pose(cell.config))
+    target_m = None if args.target_mm is None else args.target_mm / 1000.0
+    v = cell_verdict(result, cell.config, target_position_m=target_m)
     print(f"verdict: {v.level} ({v.rule}): {v.text()}")
     return 0
 

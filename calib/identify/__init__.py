@@ -52,6 +52,8 @@ from calib.identify._variance import NoiseEstimate as NoiseEstimate
 from calib.identify._variance import VarianceComponent as VarianceComponent
 from calib.identify._variance import VarianceTest as VarianceTest
 from calib.identify._verdict import Verdict as Verdict
+from calib.identify._verdict import accuracy_target as accuracy_target
+from calib.identify._verdict import cell_verdict as cell_verdict
 from calib.identify._verdict import fit_label as fit_label
 from calib.identify._verdict import noise_floor_m as noise_floor_m
 from calib.identify._verdict import points_per_pose as points_per_pose

@@ -8,7 +8,8 @@ decides names itself in `rule`, says what it found in `headline` and what to do 
    neither the result is unverified;
 3. the held-out error did not fall below the error before calibration (nominal robot, base and tool
    fitted): poor;
-4. an accuracy target set on the cell: pass (good) or fail (poor);
+4. an accuracy target set on the cell (cell.json accuracy_target: held-out position RMS, and orientation RMS
+   where the cell measures it): pass (good) or fail (poor);
 5. cross-validation prefers another fit by more than PREFER_MARGIN, or flags the used one as
    over-fitting: fair, with the recommended fit and its figures;
 6. too few held-out rows to judge on their own (fewer than MIN_HELD_OUT and no cross-validation): fair;
@@ -97,6 +98,24 @@ def points_per_pose(config: dict[str, Any]) -> int:
     return len(points) if isinstance(points, list) and points else 1
 
 
+def accuracy_target(config: dict[str, Any]) -> tuple[float | None, float | None]:
+    """The cell's accuracy target (cell.json accuracy_target, validated by the cell loader): the held-out
+    position RMS in m and orientation RMS in rad it must reach, None where not set."""
+    target = config.get("accuracy_target") or {}
+    return _num(target.get("position_m")), _num(target.get("orientation_rad"))
+
+
+def cell_verdict(result: dict[str, Any], config: dict[str, Any], *, target_position_m: float | None = None,
+                 workbench: bool = False) -> Verdict:
+    """The verdict on `result` for the cell whose cell.json is `config`: its points per row and its accuracy
+    target, which `target_position_m` (robocal identify --target-mm) replaces when given. The CLI, the
+    workbench and the report all judge through this, so they agree."""
+    position_m, orientation_rad = accuracy_target(config)
+    return verdict(result, points_per_pose=points_per_pose(config),
+                   target_position_m=position_m if target_position_m is None else target_position_m,
+                   target_orientation_rad=orientation_rad, workbench=workbench)
+
+
 def noise_floor_m(result: dict[str, Any], *, points_per_pose: int = 1) -> float | None:
     """The RMS position error norm the measurement noise alone gives (sigma sqrt(3), isotropic; a points
     row's error is the mean over its k points, so divided by sqrt(k))."""
@@ -128,13 +147,16 @@ def _held(row: dict[str, Any] | None) -> float | None:
 
 
 def verdict(result: dict[str, Any], *, points_per_pose: int = 1,  # noqa: PLR0911 (one return per rule)
-            target_position_m: float | None = None, workbench: bool = False) -> Verdict:
+            target_position_m: float | None = None, target_orientation_rad: float | None = None,
+            workbench: bool = False) -> Verdict:
     """The verdict on `result` (the identification result JSON).
 
     Args:
         result: the result JSON.
         points_per_pose: known points per row of a points cell (1 otherwise).
         target_position_m: the accuracy the cell must reach (held-out position RMS), if set.
+        target_orientation_rad: the held-out orientation RMS it must also reach, if set; judged only when
+            the result has orientation figures (a pose cell) and a position target is set.
         workbench: word the next steps for the workbench (its steps) rather than the command line.
     """
     redo = "identify again (step 5)" if workbench else "run robocal identify again"
@@ -163,10 +185,12 @@ def verdict(result: dict[str, Any], *, points_per_pose: int = 1,  # noqa: PLR091
     if n_ver:
         evidence, n_held = "verification", n_ver
         after = _num((ver.get("after") or {}).get("position_rms_m"))
+        after_rad = _num((ver.get("after") or {}).get("orientation_rms_rad"))
         before = _num((ver.get("before") or {}).get("position_rms_m"))
     elif used_cv is not None:
         evidence, n_held = "cross-validation", int((used_cv.get("held_out") or {}).get("n") or 0)
         after = _held(used_cv)
+        after_rad = _num(((used_cv or {}).get("held_out") or {}).get("orientation_rms_rad"))
         before = _held(cv_rows.get("base-tool"))
     else:
         return Verdict("unverified", "no held-out rows",
@@ -190,12 +214,19 @@ def verdict(result: dict[str, Any], *, points_per_pose: int = 1,  # noqa: PLR091
                        "Do not deploy this model; use the base-tool fit, check the measurements, or measure more "
                        "and better-spread poses.", **common)
     if target_position_m is not None:
-        if after <= target_position_m:
+        goal = _mm(target_position_m)
+        rotation = ""
+        met = after <= target_position_m
+        if target_orientation_rad is not None and after_rad is not None:
+            goal += f" and {math.degrees(target_orientation_rad):.4g} deg"
+            rotation = f"; orientation RMS {math.degrees(after_rad):.4g} deg"
+            met = met and after_rad <= target_orientation_rad
+        if met:
             return Verdict("good", "the accuracy target is met",
-                           f"Meets the {_mm(target_position_m)} accuracy target: position RMS {where} {figures}.",
+                           f"Pass: meets the {goal} accuracy target: position RMS {where} {figures}{rotation}.",
                            "", **common)
         return Verdict("poor", "the accuracy target is missed",
-                       f"Misses the {_mm(target_position_m)} accuracy target: position RMS {where} {figures}.",
+                       f"Fail: misses the {goal} accuracy target: position RMS {where} {figures}{rotation}.",
                        "Measure more and better-spread poses, or a larger parameter subset if cross-validation "
                        "supports it.", **common)
 

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from calib.identify import fit_label, noise_floor_m, points_per_pose, verdict
+from calib.identify import cell_verdict, fit_label, noise_floor_m, points_per_pose
 from calib.report import _plots
 from calib.report._format import deg, get_key, mm, number_or_none, sig
 from calib.report._inputs import ReportInputs, result_mismatches
@@ -365,7 +365,7 @@ def summary_section(inputs: ReportInputs, ident: dict[str, Any], ident_ok: dict[
             notes.append(f"No verification rows: cross-validation estimates the held-out position RMS of the "
                          f"{fit_label(result)} fit at {mm(held_out_m)} mm ({used.get('folds')} folds; section 8); "
                          "the figures above are in-sample residuals, which flatter the model.")
-    judged = verdict(result, points_per_pose=n_points)
+    judged = cell_verdict(result, inputs.cell.config)
     level, headline = judged.level, judged.headline
     if judged.next_step:
         notes.insert(0, judged.next_step)
