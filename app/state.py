@@ -326,6 +326,23 @@ class Session:
             d.measure = copy.deepcopy(measure)
             d.result_stale = d.result is not None
 
+    def set_accuracy_target(self, position_m: float | None) -> None:
+        """Set the cell's accuracy target (cell.json accuracy_target.position_m), or remove it with None,
+        saving cell.json atomically; its other keys (an orientation target, the result pointers) are kept.
+
+        Raises:
+            CellError: the value is out of range (nothing is changed).
+        """
+        with self._changing("accuracy-target") as d:  # an error inside leaves the session unsaved and unchanged
+            config = copy.deepcopy(d.cell.config)
+            if position_m is None:
+                config.pop("accuracy_target", None)
+            else:
+                config["accuracy_target"] = {**(config.get("accuracy_target") or {}), "position_m": position_m}
+            cell = d.cell.replace(config=config)  # validates before anything is written
+            save_json_atomic(self.cell_dir / CELL_JSON, config)
+            d.cell = cell
+
     def set_result(self, result: dict[str, Any]) -> None:
         """Store an identification result (identification.json via calib.identify.record_in_cell)."""
         from calib.identify import record_in_cell

@@ -10,6 +10,7 @@ import contextlib
 import json
 import os
 import queue
+import re
 import shutil
 import signal
 import socket
@@ -190,8 +191,10 @@ def screenshot_when(page: Any, path: Path, ready: Callable[[bytes], bool], timeo
 
 
 def goto_step(page: Any, step: int) -> None:
-    page.get_by_role("button", name=str(step), exact=True).click()
-    page.get_by_text(f"{step}. ", exact=False).first.wait_for()
+    """Click the step's button in the step list and wait for its panel (a folder of the same title) to open."""
+    title = re.compile(rf"^{step}\. ")
+    page.get_by_role("button", name=title).click()
+    page.get_by_text(title).nth(1).wait_for()
 
 
 # ---------------------------------------------------------------------------------------------------

@@ -2,7 +2,8 @@
 
     1 Cell  ->  2 Model  ->  3 Plan poses  ->  4 Measure  ->  5 Identify  ->  6 Verify  ->  7 Report and export
 
-:class:`Wizard` builds the header (the steps with their status lights, the step buttons, the job line),
+:class:`Wizard` builds the header (the step list: one button per step, coloured by its status light, that
+opens the step; the job line),
 the seven step panels (only the current one is shown) and the View panel, and forwards every session
 change to them. Everything is built on `server.gui`, so every connected browser sees the same wizard.
 """
@@ -16,7 +17,7 @@ from viser import Icon
 
 from app.state import STEPS
 from app.status import step_statuses
-from app.wizard._base import LIGHT, Context, StepPanel, notify
+from app.wizard._base import LEVEL_WORDS, LIGHT, Context, StepPanel, notify
 from app.wizard.cell import CellPanel
 from app.wizard.identify import IdentifyPanel
 from app.wizard.measure import MeasurePanel
@@ -34,7 +35,16 @@ if TYPE_CHECKING:
 PANELS: tuple[type[StepPanel], ...] = (CellPanel, ModelPanel, PlanPanel, MeasurePanel, IdentifyPanel, VerifyPanel,
                                        ReportPanel)
 ALL_TOPICS = frozenset({"init", "cell", "cell-data", "step", "settings", "settings.model", "settings.plan",
-                        "settings.identify", "identifiability", "selection", "measure", "result", "job", "message"})
+                        "settings.identify", "identifiability", "selection", "measure", "result", "accuracy-target",
+                        "job", "message"})
+
+#: The step list's icons: each light's meaning in a shape too; the current step has a chevron.
+STEP_ICONS = {"green": Icon.CIRCLE_CHECK, "amber": Icon.ALERT_TRIANGLE, "red": Icon.CIRCLE_X,
+              "grey": Icon.CIRCLE_MINUS}
+
+
+def _rgb(hex_colour: str) -> tuple[int, int, int]:
+    return (int(hex_colour[1:3], 16), int(hex_colour[3:5], 16), int(hex_colour[5:7], 16))
 
 
 class Wizard:
@@ -46,9 +56,10 @@ class Wizard:
         session = ctx.session
         gui = server.gui
         self._title = gui.add_markdown("")
-        self._stepper = gui.add_html("")
-        self._nav = gui.add_button_group("Step", [str(i) for i in range(1, len(STEPS) + 1)])
-        self._nav.on_click(lambda e: session.set_step(int(e.target.value)))
+        # viser's HTML and markdown report no clicks: the step list is a column of buttons.
+        self._steps = [gui.add_button(f"{k}. {name}") for k, name in enumerate(STEPS, start=1)]
+        for k, button in enumerate(self._steps, start=1):
+            button.on_click(lambda _, k=k: session.set_step(k))
         self._job = gui.add_html("", visible=False)
         self._cancel = gui.add_button("Cancel job", icon=Icon.PLAYER_STOP, color="red", visible=False)
         self._cancel.on_click(lambda _: self._cancel_job())
@@ -80,15 +91,11 @@ class Wizard:
         step = session.step
         cell = session.cell
         self._title.content = f"**robocal** · {html.escape(cell.name)}"
-        rows = []
-        for k, name in enumerate(STEPS, start=1):
-            dot = LIGHT[statuses[k].level][0]
-            weight = "700" if k == step else "400"
-            rows.append(f'<div style="display:flex;align-items:center;gap:6px;font-weight:{weight};'
-                        f'{"background:#e7f5ff;border-radius:4px;" if k == step else ""}padding:1px 4px">'
-                        f'<span style="width:10px;height:10px;border-radius:50%;background:{dot};flex:none"></span>'
-                        f"{k}. {html.escape(name)}</div>")
-        self._stepper.content = f'<div style="font-size:0.8rem;line-height:1.45">{"".join(rows)}</div>'
+        for k, button in enumerate(self._steps, start=1):
+            level = statuses[k].level
+            button.color = _rgb(LIGHT[level][0])
+            button.icon = Icon.CHEVRON_RIGHT if k == step else STEP_ICONS[level]
+            button.hint = f"{LEVEL_WORDS[level].capitalize()}: {statuses[k].text}"
         for k, panel in enumerate(self._panels, start=1):
             panel.visible = k == step
             panel.refresh(topics, statuses[k])

@@ -1,6 +1,7 @@
-"""Step 6, Verify: per-pose error bar chart and histogram of the held-out poses, per-axis before/after
-table, cross-validation for small data sets; picking a pose (the View panel's list, the worst-pose
-button, or a click on a bar of the per-pose chart) drives the robot there.
+"""Step 6, Verify: the cell's accuracy target (a number input saved in cell.json), per-pose error bar chart
+and histogram of the held-out poses, per-axis before/after table, cross-validation for small data sets;
+picking a pose (the View panel's list, the worst-pose button, or a click on a bar of the per-pose chart)
+drives the robot there.
 
 viser's plotly element reports no clicks, so with the HTTP API running the per-pose chart is the API's
 clickable page (GET /chart/per-pose, app/charts.py) in an iframe; without it (panels built in tests) it
@@ -18,7 +19,7 @@ from app.charts import PER_POSE_HEIGHT, PER_POSE_TITLE, figure, per_pose_chart
 from app.status import StepStatus
 from app.wizard._base import LazyPlotly, StepPanel
 from app.wizard.identify import PRIOR_LABELS, start_identification
-from calib.identify import SUBSETS, fit_label
+from calib.identify import SUBSETS, accuracy_target, fit_label
 from calib.report._format import deg, mm  # the report's display formatters
 from calib.report._plots import histogram_figure
 
@@ -32,6 +33,11 @@ class VerifyPanel(StepPanel):
 
     def build(self) -> None:
         gui = self._server.gui
+        self._target = gui.add_number("Accuracy target (mm)", self._target_mm(), min=0.0, max=1000.0, step=0.001,
+                                      hint="the held-out position RMS the calibration must reach; the verdict and "
+                                           "the report say pass or fail against it (0: no target). Saved in "
+                                           "cell.json.")
+        self._target.on_update(self.guarded(self._target_changed))
         self._summary = gui.add_markdown("")
         worst = gui.add_button("Show worst pose", icon=Icon.TARGET)
         worst.on_click(self.guarded(self._show_worst))
@@ -55,6 +61,16 @@ class VerifyPanel(StepPanel):
                                                     "recommends")
         self._use_recommended.on_click(self.guarded(self._identify_recommended))
         self._recommended: tuple[str, str] | None = None  # (subset, prior setting) of the recommended fit
+
+    def _target_mm(self) -> float:
+        position_m, _ = accuracy_target(self._session.cell.config)
+        return 0.0 if position_m is None else round(position_m * 1e3, 6)
+
+    def _target_changed(self, _: Any) -> None:
+        value = float(self._target.value or 0.0)
+        if value == self._target_mm():  # the panel showing the session's own value
+            return
+        self._session.set_accuracy_target(value / 1e3 if value > 0 else None)
 
     def _identify_recommended(self, _: Any) -> None:
         """Switch the Model step's subset and the Identify step's prior to the recommended fit, and identify."""
@@ -87,6 +103,8 @@ class VerifyPanel(StepPanel):
             self._per_pose.show(per_pose_chart(before, after))
 
     def update(self, topics: frozenset[str], status: StepStatus) -> None:
+        if topics & {"accuracy-target", "cell", "init"}:
+            self._target.value = self._target_mm()
         if not topics & {"result", "cell", "init"}:
             return
         result = self._session.result

@@ -1,0 +1,46 @@
+"""The step list in headless chromium: a click on a step's line ("6. Verify") opens that step, and the
+Verify step's accuracy target input saves cell.json. Screenshots: tests/artifacts/steplist_*.png."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from tests.workbench import ARTIFACTS, copy_default_cell, drawn, screenshot_when, serve
+
+pytestmark = pytest.mark.browser
+
+
+def test_a_click_on_a_step_in_the_list_opens_it(tmp_path: Path, chromium: Any) -> None:
+    cell = copy_default_cell(tmp_path)
+    with serve(cell, tmp_path / "ws") as served:
+        page = chromium.new_page(viewport={"width": 1280, "height": 800})
+        try:
+            page.goto(served.view_url)
+            page.wait_for_selector("canvas")
+            page.get_by_text("Cell ready").wait_for(timeout=20000)
+            assert served.state()["step"] == 1
+            screenshot_when(page, ARTIFACTS / "steplist_step1.png", drawn)
+            page.get_by_role("button", name="6. Verify", exact=True).click()
+            target = page.get_by_label("Accuracy target (mm)", exact=True)
+            target.wait_for(timeout=10000)  # step 6's panel is open
+            assert served.state()["step"] == 6
+            page.get_by_text("Identify in step 5 first").first.wait_for()
+            target.fill("0.2")
+            target.press("Enter")
+            for _ in range(40):
+                config = json.loads((cell / "cell.json").read_text())
+                if "accuracy_target" in config:
+                    break
+                page.wait_for_timeout(250)
+            assert config["accuracy_target"] == {"position_m": pytest.approx(2e-4, rel=1e-12)}
+            assert config["format"] == "robocal-cell/1" and config["measurement"]["noise"]  # the rest kept
+            screenshot_when(page, ARTIFACTS / "steplist_step6.png", drawn)
+            page.get_by_role("button", name="2. Model", exact=True).click()
+            page.get_by_role("button", name="Check identifiability").wait_for(timeout=10000)
+            assert served.state()["step"] == 2
+        finally:
+            page.close()
