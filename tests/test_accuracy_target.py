@@ -115,3 +115,27 @@ def test_the_target_survives_a_save(identified: tuple[Path, dict[str, Any]], tmp
     target = {"position_m": 2e-4, "orientation_rad": 1e-3}
     saved = save_cell(cell.replace(config={**cell.config, "accuracy_target": target}), tmp_path / "cell")
     assert load_cell(tmp_path / "cell").config["accuracy_target"] == target == saved.config["accuracy_target"]
+
+
+def test_the_workbench_sets_the_target_in_cell_json(identified: tuple[Path, dict[str, Any]], tmp_path: Path) -> None:
+    """Session.set_accuracy_target (the Verify step's input) rewrites only that key of cell.json, and the
+    Verify light follows; a bad value changes nothing."""
+    from app.state import Session
+    from app.status import step_statuses
+
+    cell, result = identified
+    session = Session(cell, workspace=tmp_path / "ws")
+    before = json.loads((cell / "cell.json").read_text())
+    assert "latest_identification" in before and "accuracy_target" not in before
+    after = result["verification"]["after"]["position_rms_m"]
+    session.set_accuracy_target(after / 2)
+    saved = json.loads((cell / "cell.json").read_text())
+    assert saved == {**before, "accuracy_target": {"position_m": after / 2}}
+    assert session.cell.config == saved
+    assert step_statuses(session)[6].text.startswith("Poor (the accuracy target is missed). Fail: ")
+    with pytest.raises(CellError, match="accuracy_target.position_m"):
+        session.set_accuracy_target(-1.0)
+    assert json.loads((cell / "cell.json").read_text()) == saved and session.cell.config == saved
+    session.set_accuracy_target(None)
+    assert json.loads((cell / "cell.json").read_text()) == before
+    assert "accuracy target" not in step_statuses(session)[6].text
