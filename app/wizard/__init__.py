@@ -43,8 +43,14 @@ STEP_ICONS = {"green": Icon.CIRCLE_CHECK, "amber": Icon.ALERT_TRIANGLE, "red": I
               "grey": Icon.CIRCLE_MINUS}
 
 
-def _rgb(hex_colour: str) -> tuple[int, int, int]:
-    return (int(hex_colour[1:3], 16), int(hex_colour[3:5], 16), int(hex_colour[5:7], 16))
+#: The other steps' buttons are the light's colour this much mixed into white; the current step's is the full colour.
+STEP_TINT = 0.35
+
+
+def _rgb(hex_colour: str, amount: float = 1.0) -> tuple[int, int, int]:
+    """"#rrggbb" as RGB, mixed `amount` into white (1: the colour itself)."""
+    r, g, b = (round(255 - amount * (255 - int(hex_colour[i:i + 2], 16))) for i in (1, 3, 5))
+    return r, g, b
 
 
 class Wizard:
@@ -93,7 +99,7 @@ class Wizard:
         self._title.content = f"**robocal** · {html.escape(cell.name)}"
         for k, button in enumerate(self._steps, start=1):
             level = statuses[k].level
-            button.color = _rgb(LIGHT[level][0])
+            button.color = _rgb(LIGHT[level][0], 1.0 if k == step else STEP_TINT)
             button.icon = Icon.CHEVRON_RIGHT if k == step else STEP_ICONS[level]
             button.hint = f"{LEVEL_WORDS[level].capitalize()}: {statuses[k].text}"
         for k, panel in enumerate(self._panels, start=1):
