@@ -190,7 +190,7 @@ def verdict(result: dict[str, Any], *, points_per_pose: int = 1,  # noqa: PLR091
     elif used_cv is not None:
         evidence, n_held = "cross-validation", int((used_cv.get("held_out") or {}).get("n") or 0)
         after = _held(used_cv)
-        after_rad = _num(((used_cv or {}).get("held_out") or {}).get("orientation_rms_rad"))
+        after_rad = _num((used_cv.get("held_out") or {}).get("orientation_rms_rad"))
         before = _held(cv_rows.get("base-tool"))
     else:
         return Verdict("unverified", "no held-out rows",
