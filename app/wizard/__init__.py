@@ -86,7 +86,8 @@ class Wizard:
         if self._job.visible:
             color = {"running": "#1c7ed6", "failed": "#e03131", "interrupted": "#e8890c"}.get(job.state, "#495057")
             pct = f" {100 * job.fraction:.0f} %" if running else ""
-            self._job.content = (f'<div style="font-size:0.8rem;color:{color};margin:2px 0;overflow-wrap:anywhere">Job <b>'
+            self._job.content = (f'<div style="font-size:0.8rem;color:{color};margin:2px 0;overflow-wrap:anywhere">'
+                                 f'Job <b>'
                                  f"{html.escape(job.name)}</b>: {html.escape(job.state)}{pct}: "
                                  f"{html.escape(job.message)}</div>")
         if topics == {"job-progress"}:  # progress ticks: only the current step's bars
