@@ -322,3 +322,26 @@ def test_a_result_with_only_the_contract_keys(cell: Path, tmp_path: Path) -> Non
     page = build_report(c)
     assert f"{mm(minimal['verification']['after']['position_rms_m'])} mm" in page
     assert "Cross-validation" in page and "Not run for this result" in page
+
+
+def test_a_result_from_the_selected_poses_is_this_cells(tmp_path: Path) -> None:
+    """The workbench identifies from the selected poses (12 of the 30 calibration rows) and records their
+    ids: the report must not warn that the cell 'now has 30' rows (it did), nor refuse the result."""
+    from app.analysis import identification_cell
+    from calib.cell import load_cell
+    from calib.identify import calibrate_cell, record_in_cell, run_to_json
+    from calib.report._inputs import result_mismatches
+
+    cell_dir = tmp_path / "cell"
+    shutil.copytree(Path(__file__).resolve().parents[1] / "datasets" / "puma560-sim", cell_dir)
+    cell = load_cell(cell_dir)
+    chosen = [cell.ids[i] for i in cell.indices("calibration")[:12]]
+    data_cell, _ = identification_cell(cell, {"chosen_ids": chosen}, "selection")
+    run = calibrate_cell(data_cell, cross_validation="never")
+    result = run_to_json(run, cell_path=str(cell_dir))
+    result["data"] = {"label": "the 12 selected poses", "calibration_ids": list(run.after.calibration_ids)}
+    assert result_mismatches(cell, result) == []
+    record_in_cell(cell_dir, result)
+    assert "identify again" not in build_report(cell_dir)
+    gone = {**result, "data": {**result["data"], "calibration_ids": [*chosen[:11], "nowhere"]}}
+    assert result_mismatches(cell, gone)[0].startswith("it was identified from calibration rows the cell no longer")

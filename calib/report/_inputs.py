@@ -102,9 +102,21 @@ def result_mismatches(cell: Cell, result: dict[str, Any]) -> list[str]:
     name = get_key(result, "cell", "name")
     if isinstance(name, str) and name != cell.name:
         out.append(f"the result was computed for a cell named {name!r}, not {cell.name!r}")
+    # The workbench identifies from the selected poses, a subset of the calibration rows, and records them:
+    # judge the result against the rows it was identified from (the nominal TOOL placement depends on them).
+    cal_ids = {cell.ids[i] for i in cell.indices("calibration")}
+    used = get_key(result, "data", "calibration_ids")
+    used_ids = [str(i) for i in used] if isinstance(used, list) else None
+    basis = cell
+    if used_ids is not None:
+        missing = [i for i in used_ids if i not in cal_ids]
+        if missing:
+            out.append(f"it was identified from calibration rows the cell no longer has ({', '.join(missing[:3])})")
+        else:
+            basis = cell.with_rows(np.sort(np.concatenate([cell.rows_of(used_ids), cell.indices("verification")])))
     params = result["parameters"]
     try:
-        model, _ = nominal_model(cell, str(result.get("model")))
+        model, _ = nominal_model(basis, str(result.get("model")))
     except CalibrationError:
         model = None
     same_robot = model is not None and [p.get("name") for p in params] == list(model.param_names) and all(
@@ -132,8 +144,8 @@ def result_mismatches(cell: Cell, result: dict[str, Any]) -> list[str]:
             if not np.allclose(cell.positions[k] - predicted, errors, rtol=1e-9, atol=1e-9):
                 out.append("its verification errors are not those of this cell's measurements")
     n_cal = get_key(result, "calibration", "n")
-    if isinstance(n_cal, int) and n_cal != len(cell.indices("calibration")):
-        out.append(f"it used {n_cal} calibration rows, the cell now has {len(cell.indices('calibration'))}")
+    if used_ids is None and isinstance(n_cal, int) and n_cal != len(cal_ids):
+        out.append(f"it used {n_cal} calibration rows, the cell now has {len(cal_ids)}")
     return out
 
 
