@@ -128,7 +128,7 @@ def test_wizard_walk_on_the_default_cell(tmp_path: Path, chromium: Any) -> None:
             assert served.state()["identifiability"]["rank"] == 30
 
             goto_step(page, 3)
-            assert page.get_by_role("combobox", name="Method").input_value() == "sa"
+            assert page.get_by_role("combobox", name="Method").input_value() == "Simulated annealing"
             _set_number(page, "Iterations", 2000)
             page.get_by_role("button", name="Run selection").click()
             page.get_by_text("Chose 12 of").wait_for(timeout=30000)

@@ -11,6 +11,7 @@ from app.analysis import identification_cell
 from app.charts import figure
 from app.status import StepStatus
 from app.wizard._base import LazyPlotly, StepPanel
+from app.wizard._choices import WordDropdown, capitalized
 from calib.identify import LOSSES, calibrate_cell, run_to_json
 from calib.report._format import deg, display_unit, in_unit, mm, sig  # the report's display formatters
 from calib.report._plots import cost_figure
@@ -20,6 +21,10 @@ DATA_LABELS = {"auto": "selected poses if measured, else all", "selection": "sel
 #: The prior on deviations from nominal (calib.identify.Prior): a multiple of the manufacturing tolerances.
 PRIOR_LABELS = {"none": "no prior", "3": "3 x the tolerances", "1": "1 x the tolerances (1 mm, 0.1 deg)",
                 "0.3": "0.3 x the tolerances (holds the model closest to nominal)"}
+#: The least-squares losses of calib.identify in words.
+LOSS_WORDS = {"linear": "Least squares (Levenberg-Marquardt)", "soft_l1": "Robust: soft L1", "huber": "Robust: Huber",
+              "cauchy": "Robust: Cauchy"}
+assert set(LOSS_WORDS) == set(LOSSES), "calib.identify's losses changed"
 #: Solver stages of calibrate_cell, and the share of the progress bar each takes.
 STAGES = {"before": (0.0, 0.15), "after": (0.15, 0.6)}
 
@@ -31,13 +36,12 @@ class IdentifyPanel(StepPanel):
     def build(self) -> None:
         gui = self._server.gui
         settings = self._session.settings("identify")
-        self._data = gui.add_dropdown("Data", list(DATA_LABELS), initial_value=settings["data"],
-                                      hint="; ".join(f"{k}: {v}" for k, v in DATA_LABELS.items()))
-        self._loss = gui.add_dropdown("Loss", list(LOSSES), initial_value=settings["loss"],
-                                      hint="linear: Levenberg-Marquardt; the others are robust losses (trf)")
-        self._prior = gui.add_dropdown("Prior", list(PRIOR_LABELS), initial_value=settings["prior"],
-                                       hint="a prior on deviations from the nominal robot (a MAP fit): "
-                                            + "; ".join(f"{k}: {v}" for k, v in PRIOR_LABELS.items()))
+        self._data = WordDropdown.add(gui, "Data", capitalized(DATA_LABELS), settings["data"],
+                                      hint="the measured rows the fit uses")
+        self._loss = WordDropdown.add(gui, "Loss", LOSS_WORDS, settings["loss"],
+                                      hint="the robust losses (trust-region solver) weigh large residuals down")
+        self._prior = WordDropdown.add(gui, "Prior", capitalized(PRIOR_LABELS), settings["prior"],
+                                       hint="a prior on deviations from the nominal robot (a MAP fit)")
         self._data.on_update(self.guarded(self._changed))
         self._loss.on_update(self.guarded(self._changed))
         self._prior.on_update(self.guarded(self._changed))
@@ -51,8 +55,8 @@ class IdentifyPanel(StepPanel):
             self._table = gui.add_markdown("")
 
     def _changed(self, _: Any) -> None:
-        self._session.update_settings("identify", data=self._data.value, loss=self._loss.value,
-                                      prior=self._prior.value)
+        self._session.update_settings("identify", data=self._data.code, loss=self._loss.code,
+                                      prior=self._prior.code)
 
     def _run(self, _: Any) -> None:
         start_identification(self)
@@ -60,9 +64,8 @@ class IdentifyPanel(StepPanel):
     def update(self, topics: frozenset[str], status: StepStatus) -> None:
         if topics & {"settings.identify", "init"}:
             settings = self._session.settings("identify")
-            for handle, key in ((self._data, "data"), (self._loss, "loss"), (self._prior, "prior")):
-                if handle.value != settings[key]:
-                    handle.value = settings[key]
+            for dropdown, key in ((self._data, "data"), (self._loss, "loss"), (self._prior, "prior")):
+                dropdown.show(settings[key])
         if not topics & {"result", "cell", "init"}:
             return
         self._show_result()

@@ -10,17 +10,21 @@ from app.analysis import identifiability_check, model_choice
 from app.charts import figure
 from app.status import StepStatus
 from app.wizard._base import LazyPlotly, StepPanel
+from app.wizard._choices import WordDropdown
 from calib.errors import CalibrationError
 from calib.identify import SUBSETS
 from calib.models import CONVENTIONS
 from calib.report._format import sig  # the report's display formatters
 from calib.report._plots import spectrum_figure
 
-CONVENTION_LABELS = {"auto": "auto (CPC, else URDF)", "cpc": "CPC", "mcpc": "MCPC", "hayati": "Hayati (modified D-H)",
+CONVENTION_LABELS = {"auto": "Auto (CPC, else URDF)", "cpc": "CPC", "mcpc": "MCPC", "hayati": "Hayati (modified D-H)",
                      "dh": "D-H", "urdf": "URDF joint origins"}
-SUBSET_HINT = ("complete: every independent parameter; offsets-lengths: joint offsets and link lengths plus base "
-               "and tool; base-tool: only the base and tool frames (what any controller accepts); custom: "
-               "comma-separated parameter names")
+#: Code -> word of the parameter subsets (calib.identify.SUBSETS, then the user's own list).
+SUBSET_WORDS = {"base-tool": "Base and tool frames only", "offsets-lengths": "Joint offsets and link lengths",
+                "complete": "Complete (every independent parameter)", "custom": "Custom list of names"}
+assert set(SUBSET_WORDS) == {*SUBSETS, "custom"}, "calib.identify's subsets changed"
+SUBSET_HINT = ("base and tool only is what any controller accepts; offsets and lengths add the joint offsets and "
+               "link lengths; custom takes comma-separated parameter names")
 
 
 def choice_lines(choice: dict[str, Any]) -> list[str]:
@@ -41,13 +45,12 @@ class ModelPanel(StepPanel):
     def build(self) -> None:
         gui = self._server.gui
         settings = self._session.settings("model")
-        conventions = ["auto", *[c for c in CONVENTIONS if c in CONVENTION_LABELS]]
-        self._convention = gui.add_dropdown("Convention", conventions, initial_value=settings["convention"]
-                                            if settings["convention"] in conventions else "auto",
-                                            hint="; ".join(f"{k}: {v}" for k, v in CONVENTION_LABELS.items()))
+        conventions = {c: CONVENTION_LABELS[c] for c in ["auto", *CONVENTIONS] if c in CONVENTION_LABELS}
+        self._convention = WordDropdown.add(gui, "Convention", conventions, settings["convention"],
+                                            hint="the kinematic model identified")
         subset = settings["subset"]
         preset = subset if subset in SUBSETS else "custom"
-        self._subset = gui.add_dropdown("Parameters", [*SUBSETS, "custom"], initial_value=preset, hint=SUBSET_HINT)
+        self._subset = WordDropdown.add(gui, "Parameters", SUBSET_WORDS, preset, hint=SUBSET_HINT)
         self._custom = gui.add_text("Custom names", subset if preset == "custom" else "", visible=preset == "custom",
                                     hint="comma-separated, e.g. base.x, link2.lx, tool.lz")
         self._convention.on_update(self.guarded(self._changed))
@@ -59,12 +62,12 @@ class ModelPanel(StepPanel):
         self._plot = LazyPlotly(self._server, self._folder, aspect=1.6)
 
     def _changed(self, _: Any) -> None:
-        custom = self._subset.value == "custom"
+        custom = self._subset.code == "custom"
         self._custom.visible = custom
-        subset = self._custom.value.strip() if custom else self._subset.value
+        subset = self._custom.value.strip() if custom else self._subset.code
         if custom and not subset:
             return
-        self._session.update_settings("model", convention=self._convention.value, subset=subset)
+        self._session.update_settings("model", convention=self._convention.code, subset=subset)
 
     def _check(self, _: Any) -> None:
         settings = self._session.settings("model")
@@ -84,11 +87,8 @@ class ModelPanel(StepPanel):
     def update(self, topics: frozenset[str], status: StepStatus) -> None:
         if topics & {"settings.model", "cell", "init"}:
             settings = self._session.settings("model")
-            if self._convention.value != settings["convention"]:
-                self._convention.value = settings["convention"]
-            preset = settings["subset"] if settings["subset"] in SUBSETS else "custom"
-            if self._subset.value != preset:
-                self._subset.value = preset
+            self._convention.show(settings["convention"])
+            self._subset.show(settings["subset"] if settings["subset"] in SUBSETS else "custom")
         if not topics & {"identifiability", "cell", "init", "settings.model"}:
             return
         check = self._session.identifiability

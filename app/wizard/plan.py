@@ -14,6 +14,7 @@ from app import planning
 from app.analysis import pool_rows
 from app.status import StepStatus
 from app.wizard._base import StepPanel
+from app.wizard._choices import WordDropdown, capitalized
 from calib.report._format import sig  # the report's display formatters
 
 POOL_LABELS = {"candidate": "candidate rows", "all": "candidate + calibration rows"}
@@ -84,18 +85,18 @@ class PlanPanel(StepPanel):
         gui = self._server.gui
         plan = self._session.settings("plan")
         with gui.add_folder("Candidate pool"):
-            self._pool = gui.add_dropdown("Pool", list(POOL_LABELS), initial_value=plan["pool"],
-                                          hint="; ".join(f"{k}: {v}" for k, v in POOL_LABELS.items()))
+            self._pool = WordDropdown.add(gui, "Pool", capitalized(POOL_LABELS), plan["pool"],
+                                          hint="the rows the selection chooses from")
             self._margin = gui.add_number("Limit margin (deg)", float(plan["margin_deg"]), min=0.0, max=90.0,
                                           step=0.5, hint="leave out configurations this close to a joint limit")
             self._pool_info = gui.add_markdown("")
         with gui.add_folder("Selection"):
-            methods = planning.methods()
-            self._method = gui.add_dropdown("Method", methods, initial_value=plan["method"] if plan["method"] in
-                                            methods else methods[-1],
-                                            hint="; ".join(f"{k}: {v}" for k, v in planning.METHOD_LABELS.items()))
-            self._measure = gui.add_dropdown("Measure", list(planning.MEASURE_LABELS), initial_value=plan["measure"],
-                                             hint="; ".join(f"{k}: {v}" for k, v in planning.MEASURE_LABELS.items()))
+            methods = capitalized({m: planning.METHOD_LABELS[m] for m in planning.methods()})
+            self._method = WordDropdown.add(gui, "Method", methods,
+                                            plan["method"] if plan["method"] in methods else list(methods)[-1],
+                                            hint="the search over subsets of the pool (book ch. 12)")
+            self._measure = WordDropdown.add(gui, "Measure", capitalized(planning.MEASURE_LABELS), plan["measure"],
+                                             hint="the observability index the search optimizes")
             self._m = gui.add_number("Poses to select (m)", int(plan["m"]), min=1, max=500, step=1)
             self._iterations = gui.add_number("Iterations", int(plan["iterations"]), min=1, max=1_000_000, step=1,
                                               hint="the proposals of annealing and pairwise exchange at most; the "
@@ -119,8 +120,8 @@ class PlanPanel(StepPanel):
 
     def _settings_changed(self, _: Any) -> None:
         self._session.update_settings(
-            "plan", pool=self._pool.value, margin_deg=float(self._margin.value), method=self._method.value,
-            measure=self._measure.value, m=int(self._m.value), iterations=int(self._iterations.value),
+            "plan", pool=self._pool.code, margin_deg=float(self._margin.value), method=self._method.code,
+            measure=self._measure.code, m=int(self._m.value), iterations=int(self._iterations.value),
             seed=int(self._seed.value))
 
     def _run(self, _: Any) -> None:
@@ -163,9 +164,8 @@ class PlanPanel(StepPanel):
         running = job.running and job.name == "select"
         if topics & {"settings.plan", "cell", "cell-data", "init"}:
             plan = self._session.settings("plan")
-            for handle, key in ((self._pool, "pool"), (self._method, "method"), (self._measure, "measure")):
-                if handle.value != plan[key] and plan[key] in handle.options:
-                    handle.value = plan[key]
+            for dropdown, key in ((self._pool, "pool"), (self._method, "method"), (self._measure, "measure")):
+                dropdown.show(plan[key])
             for handle, key in ((self._margin, "margin_deg"), (self._m, "m"), (self._iterations, "iterations"),
                                 (self._seed, "seed")):
                 if handle.value != plan[key]:
