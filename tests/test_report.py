@@ -145,12 +145,56 @@ def test_selection_section(cell: Path, tmp_path: Path) -> None:
                            "temperature": [1.0 / (k + 1) for k in range(n)], "acceptance": [0.5] * n}}
     (c / "selection.json").write_text(json.dumps(selection))
     page = build_report(c)
-    assert "method <b>sa</b>" in page and "measure <b>cond</b>" in page
+    assert "method <b>simulated annealing</b> (<code>sa</code>)" in page
+    assert "measure <b>condition number</b> (<code>cond</code>)" in page
     assert f"{len(cal_ids)} configurations chosen ({len(cal_ids)} of them are calibration rows" in page
-    assert "<th>cond before</th><td>42</td>" in page and "<th>cond after</th><td>17.5</td>" in page
+    assert re.search(r'<td><b>condition number</b> \(optimized\)</td><td class="num">42</td><td class="num">17.5</td>'
+                     r"<td>lower</td>", page)
     assert "Configuration selection: cond against iteration" in page  # the convergence plot
     assert "selection.json: seed" in page
     assert re.search(r'<tr><td>selection.json</td><td class="num">\d+</td>', page)
+
+
+def test_selection_section_shows_tables_not_dictionaries(cell: Path, tmp_path: Path) -> None:
+    """selection.json as `robocal select` writes it: measures before and after, filters, held parameters and
+    settings are tables of figures and words."""
+    c = _copy(cell, tmp_path)
+    held = {f"link{j}.beta": f"a rotation about joint {j + 1}'s axis is taken up downstream" for j in range(1, 4)}
+    held["tool.bz"] = "b is a unit vector: its largest component follows from the other two"
+    selection = {"method": "detmax", "measure": "O1", "seed": 3, "iterations": 40, "stop_reason": "converged",
+                 "settings": {"trials": None, "restarts": 2, "G": 0.25},
+                 "pool": {"candidates": 10, "feasible": 7, "searched": 7},
+                 "filters": [{"name": "fixed camera", "before": 10, "removed": 3, "kept": 7,
+                              "reasons": {"outside the image": 2, "board edge-on": 1}, "note": ""}],
+                 "held_parameters": held, "chosen_ids": ["a", "b"],
+                 "before": {"ids": ["c", "d"], "value": 0.07, "measures": {"O1": 0.07, "cond": 24.0, "n_rows": 12}},
+                 "after": {"value": 0.08, "measures": {"O1": 0.08, "cond": 17.0, "n_rows": 12}},
+                 "initial_temperature": {"T0": 0.5, "formula": "book"}}
+    (c / "selection.json").write_text(json.dumps(selection))
+    section = build_report(c).split('<section id="selection">')[1].split("</section>")[0]
+    assert "{" not in section and "None" not in section and "list of" not in section
+    assert "2 configurations chosen of 7 feasible candidates" in section and "The search converged." in section
+    assert re.search(r'<b>O1 \(Borm &amp; Menq\)</b> \(optimized\)</td><td class="num">0.07</td><td class="num">0.08'
+                     r"</td><td>higher</td>", section)
+    assert '<td>condition number</td><td class="num">24</td><td class="num">17</td><td>lower</td>' in section
+    assert ('<td>fixed camera</td><td class="num">10</td><td class="num">3</td><td class="num">7</td>'
+            "<td>outside the image: 2; board edge-on: 1</td>") in section
+    assert "<th>trials</th><td>not set</td>" in section and "<th>restarts</th><td>2</td>" in section
+    # One row per reason: the three joints' rotations are one group.
+    assert re.search(r"<td>a rotation about the next joint&#39;s axis is taken up downstream</td>"
+                     r'<td class="num">3</td><td>link1.beta, link2.beta, link3.beta</td>', section)
+    assert "Random set the measure was compared with: c, d" in section
+    assert "<th>initial_temperature: T0</th><td>0.5</td>" in section
+
+
+def test_histograms_count_in_whole_numbers(cell: Path) -> None:
+    from calib.report._plots import count_axis_step, histogram_figure
+
+    assert [count_axis_step(n) for n in (0, 3, 5, 6, 11, 26, 60, 1000)] == [1, 1, 1, 2, 5, 10, 20, 200]
+    rows = [{"position_m": 1e-4 * k} for k in (1, 1, 2, 3, 3, 3, 5)]
+    layout = histogram_figure(rows, rows)["layout"]
+    for axis in ("yaxis", "yaxis2"):
+        assert layout[axis]["dtick"] == 1 and layout[axis]["tickformat"] == "d"
 
 
 def test_scene_is_embedded_as_srcdoc(cell: Path) -> None:

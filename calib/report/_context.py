@@ -8,13 +8,14 @@ the measurement noise alone would give, and a simulated cell's truth.json is men
 from __future__ import annotations
 
 import math
+import re
 from typing import Any
 
 import numpy as np
 
 from calib.identify import fit_label, noise_floor_m, points_per_pose, verdict
 from calib.report import _plots
-from calib.report._format import deg, get_key, mm, number_or_none, sig
+from calib.report._format import MISSING, deg, get_key, mm, number_or_none, sig
 from calib.report._inputs import ReportInputs, result_mismatches
 
 #: |r| above which two identified parameters are listed as strongly correlated (as calib.identify warns).
@@ -238,8 +239,18 @@ def cross_validation_section(result: dict[str, Any]) -> dict[str, Any] | None:
 # --------------------------------------------------------------------------------------------------
 # Configuration selection (selection.json, every key optional).
 
+#: The selection methods and measures of calib.select in words (the report names the code beside them).
+SELECTION_METHOD_WORDS = {"sa": "simulated annealing", "pairwise": "pairwise exchange (variant 1)",
+                          "pairwise-systematic": "pairwise exchange (variant 2)", "detmax": "DETMAX",
+                          "random": "random search", "exhaustive": "exhaustive search"}
+SELECTION_MEASURE_WORDS = {"cond": "condition number", "O1": "O1 (Borm & Menq)", "O2": "O2 (inverse condition number)",
+                           "O3": "O3 (smallest singular value)", "O4": "O4 (noise amplification index)",
+                           "O5": "O5 (Sun & Hollerbach)", "D": "D-optimality (log det)"}
+#: Keys shown in their own tables or sentences; any other key is listed under "further recorded values".
 _SELECTION_KNOWN = {"method", "measure", "settings", "chosen", "chosen_ids", "selected", "ids", "trace", "before",
-                    "after", "measure_before", "measure_after", "format", "seed"}
+                    "after", "measure_before", "measure_after", "format", "seed", "pool", "filters",
+                    "held_parameters", "parameters", "stop_reason", "iterations", "evaluations", "seconds",
+                    "cancelled", "trace_note", "cell", "software", "verification_ids"}
 
 
 def _trace_columns(trace: Any) -> dict[str, list[Any]]:
@@ -252,12 +263,57 @@ def _trace_columns(trace: Any) -> dict[str, list[Any]]:
     return {}
 
 
-def _scalar_rows(obj: Any) -> list[tuple[str, str]]:
-    if isinstance(obj, dict):
-        return [(str(k), _short(v) if not isinstance(v, float) else sig(v, 6)) for k, v in obj.items()]
-    if obj is None:
-        return []
-    return [("value", sig(obj, 6) if isinstance(obj, float) else _short(obj))]
+def _value_text(v: Any) -> str:
+    """A recorded value as a figure or words: numbers with 6 significant digits, None as "not set",
+    lists of names joined (or counted when long), nested tables as "key value" pairs."""
+    if v is None or isinstance(v, bool):
+        return {None: "not set", True: "yes", False: "no"}[v]
+    if isinstance(v, float):
+        return sig(v, 6)
+    if isinstance(v, list):
+        short = len(v) <= 8 and all(isinstance(x, str | int) for x in v)
+        return ", ".join(str(x) for x in v) if short and v else "none" if not v else f"{len(v)} values"
+    if isinstance(v, dict):
+        return _short("; ".join(f"{k} {_value_text(x)}" for k, x in v.items()), 200)
+    return _short(v)
+
+
+def _flat_rows(obj: Any, prefix: str = "") -> list[tuple[str, str]]:
+    """A table of (name, value) rows of a recorded dict, one level of nesting spelled "outer: inner"."""
+    if not isinstance(obj, dict):
+        return [] if obj is None else [(prefix or "value", _value_text(obj))]
+    rows = []
+    for k, v in obj.items():
+        name = f"{prefix}: {k}" if prefix else str(k)
+        rows.extend(_flat_rows(v, name) if isinstance(v, dict) and not prefix else [(name, _value_text(v))])
+    return rows
+
+
+def _measure_table(sel: dict[str, Any], measure: str) -> list[dict[str, Any]]:
+    """Rows (measure, random set, chosen set) of every measure recorded before and after the selection
+    (selection.json's `before`/`after` as {value, measures} or plain numbers)."""
+    def measures(key: str, old_key: str) -> dict[str, Any]:
+        value = sel.get(key, sel.get(old_key))
+        if isinstance(value, dict):
+            found = {k: v for k, v in (value.get("measures") or {}).items() if k in SELECTION_MEASURE_WORDS}
+            return found or ({measure: value["value"]} if "value" in value else {})
+        return {} if value is None else {measure: value}
+
+    before, after = measures("before", "measure_before"), measures("after", "measure_after")
+    names = [measure, *[k for k in dict.fromkeys([*before, *after]) if k != measure]]
+    return [{"measure": SELECTION_MEASURE_WORDS.get(k, k), "code": k, "chosen": k == measure,
+             "before": _value_text(before.get(k)) if k in before else MISSING,
+             "after": _value_text(after.get(k)) if k in after else MISSING,
+             "better": "lower" if k == "cond" else "higher"} for k in names if k in before or k in after]
+
+
+def _held_groups(held: Any) -> list[dict[str, Any]]:
+    """Held parameters grouped by their reason: [{reason, names}], the most common reason first; reasons
+    that differ only in the joint they name ("joint 3's axis") are one group."""
+    groups: dict[str, list[str]] = {}
+    for name, reason in (held.items() if isinstance(held, dict) else []):
+        groups.setdefault(re.sub(r"joint \d+'s", "the next joint's", str(reason)), []).append(str(name))
+    return [{"reason": r, "names": n} for r, n in sorted(groups.items(), key=lambda g: -len(g[1]))]
 
 
 def selection_section(inputs: ReportInputs) -> dict[str, Any] | None:
@@ -265,36 +321,36 @@ def selection_section(inputs: ReportInputs) -> dict[str, Any] | None:
     if sel is None:
         return None
     measure = str(sel.get("measure") or "measure")
+    method = sel.get("method")
     chosen = next((sel[k] for k in ("chosen", "chosen_ids", "selected", "ids") if isinstance(sel.get(k), list)), None)
     chosen_ids = [str(c) for c in chosen] if chosen is not None else []
     ids = set(inputs.cell.ids)
     cal_ids = {inputs.cell.ids[i] for i in inputs.cell.indices("calibration")}
-    comparison = []
-    for label, keys in (("before", ("measure_before", "before")), ("after", ("measure_after", "after"))):
-        value = next((sel[k] for k in keys if k in sel), None)
-        if isinstance(value, dict):
-            comparison.extend((f"{label}: {k}", _fmt_any(v)) for k, v in value.items())
-        elif value is not None:
-            comparison.append((f"{measure} {label}", _fmt_any(value)))
+    before = sel.get("before")
+    random_ids = [str(i) for i in before.get("ids") or []] if isinstance(before, dict) else []
+    filters = [{"name": str(f.get("name")), "before": f.get("before"), "removed": f.get("removed"),
+                "kept": f.get("kept"), "reasons": "; ".join(f"{r}: {n}" for r, n in (f.get("reasons") or {}).items()),
+                "note": str(f.get("note") or "")} for f in sel.get("filters") or [] if isinstance(f, dict)]
+    pool = sel.get("pool") if isinstance(sel.get("pool"), dict) else {}
+    search = [(label, _value_text(sel[k])) for k, label in (("iterations", "iterations"),
+              ("evaluations", "evaluations of the measure"), ("seed", "seed"), ("seconds", "run time (s)"))
+              if k in sel]
     trace = _trace_columns(sel.get("trace"))
-    others = [(k, _fmt_any(v)) for k, v in sel.items() if k not in _SELECTION_KNOWN]
+    others = [row for k, v in sel.items() if k not in _SELECTION_KNOWN for row in _flat_rows({k: v})]
     return {
         "file": inputs.selection_path.name if inputs.selection_path else None,
-        "method": sel.get("method"), "measure": measure, "settings": _scalar_rows(sel.get("settings")),
-        "chosen": chosen_ids, "n_chosen": len(chosen_ids),
+        "method": method, "method_words": SELECTION_METHOD_WORDS.get(str(method), method),
+        "measure": measure, "measure_words": SELECTION_MEASURE_WORDS.get(measure, measure),
+        "settings": _flat_rows(sel.get("settings")), "search": search,
+        "stop_reason": sel.get("stop_reason"), "cancelled": bool(sel.get("cancelled")),
+        "chosen": chosen_ids, "n_chosen": len(chosen_ids), "random_ids": random_ids,
         "n_unknown": sum(1 for c in chosen_ids if c not in ids),
-        "n_calibration": sum(1 for c in chosen_ids if c in cal_ids), "comparison": comparison, "others": others,
+        "n_calibration": sum(1 for c in chosen_ids if c in cal_ids),
+        "measures": _measure_table(sel, measure), "pool": pool, "filters": filters,
+        "held": _held_groups(sel.get("held_parameters")), "others": others,
         "trace_length": max((len(v) for v in trace.values()), default=0),
         "plot": _plots.selection_figure(trace, measure=measure) if trace else None,
     }
-
-
-def _fmt_any(v: Any) -> str:
-    if isinstance(v, float):
-        return sig(v, 6)
-    if isinstance(v, list):
-        return f"list of {len(v)}" if len(v) > 8 else _short(v)
-    return _short(v)
 
 
 # --------------------------------------------------------------------------------------------------

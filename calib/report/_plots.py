@@ -52,6 +52,15 @@ def _log_axis(title: str, values: Sequence[float | None]) -> dict[str, Any]:
     return _axis(title, type="log", **ticks)
 
 
+def count_axis_step(max_count: int, *, max_ticks: int = 6) -> int:
+    """A whole-number tick step (1, 2, 5, 10, 20, ...) giving at most `max_ticks` ticks up to `max_count`: a
+    count axis never shows 0.5 poses."""
+    step = 1
+    while max_count / step > max_ticks - 1:
+        step = step * 5 // 2 if str(step).startswith("2") else step * 2
+    return step
+
+
 def _positive(values: Sequence[float | None]) -> list[float | None]:
     """Values for a log axis: non-positive and missing values become gaps."""
     return [v if v is not None and math.isfinite(v) and v > 0 else None for v in values]
@@ -159,10 +168,14 @@ def histogram_figure(before: Sequence[dict[str, Any]], after: Sequence[dict[str,
     fig = make_subplots(rows=1, cols=2, subplot_titles=("before calibration", "after calibration"),
                         horizontal_spacing=0.12)
     for col, color, series in ((1, BEFORE_COLOR, before), (2, AFTER_COLOR, after)):
-        values = [1e3 * r["position_m"] for r in series if r.get("position_m") is not None]
-        fig.add_trace(go.Histogram(x=values, marker_color=color, nbinsx=max(5, min(30, len(values) // 2)),
-                                   showlegend=False, hovertemplate="%{x} mm: %{y} poses<extra></extra>"),
-                      row=1, col=col)
+        values = np.array([1e3 * r["position_m"] for r in series if r.get("position_m") is not None])
+        # The bins are fixed here (not left to plotly) so that the tallest bar, and so the count axis, is known.
+        counts, edges = np.histogram(values, bins=max(5, min(30, len(values) // 2)))
+        fig.add_trace(go.Histogram(x=values.tolist(), marker_color=color, showlegend=False,
+                                   xbins={"start": edges[0], "end": edges[-1], "size": edges[1] - edges[0]},
+                                   hovertemplate="%{x} mm: %{y} poses<extra></extra>"), row=1, col=col)
+        fig.update_yaxes(dtick=count_axis_step(int(counts.max(initial=0))), tick0=0, tickformat="d",
+                         rangemode="tozero", row=1, col=col)
     fig.update_layout(**_layout("Distribution of the verification position errors |d|", height=300, bargap=0.05,
                                 margin={"l": 60, "r": 20, "t": 70, "b": 45}))
     fig.update_annotations(font={"size": 11})
