@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import re
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -18,6 +19,10 @@ from app.state import Session
 from app.wizard import Wizard
 from app.wizard._base import Context
 from app.wizard._choices import WordDropdown
+from app.wizard.identify import parameter_tables
+from calib.cell import load_cell
+from calib.identify import calibrate_cell, run_to_json
+from calib.report._format import in_unit
 from tests.workbench import copy_default_cell
 
 
@@ -65,3 +70,25 @@ def test_wizard_dropdowns_store_codes_in_the_settings(server: viser.ViserServer,
     assert session.settings("identify")["loss"] == "huber" and session.settings("model")["subset"] == "base-tool"
     session.update_settings("plan", method="detmax")  # the session's change shows as the word
     assert method.value == "DETMAX"
+
+
+def test_parameter_tables_fit_the_panel(tmp_path: Path) -> None:
+    """One table per unit with the unit in its header and fixed decimals; held parameters grouped by reason."""
+    cell = load_cell(copy_default_cell(tmp_path))
+    result = run_to_json(calibrate_cell(cell, cross_validation="never"), cell_path=str(tmp_path))
+    text = parameter_tables(result["parameters"], result["held_parameters"])
+    assert "| length (mm) | nominal | start | identified | change from nominal | std |" in text
+    assert "| angle (deg) |" in text and not re.search(r"-0\.0+ ", text)
+    free = [p for p in result["parameters"] if p["free"]]
+    for p in free:
+        decimals = {"m": 3, "rad": 4, "1": 6}[p["unit"]]
+        cells = [in_unit(p[k], p["unit"], decimals) for k in ("nominal", "start", "identified", "delta", "std")]
+        cells = [c.removeprefix("-") if set(c) <= set("-0.") else c for c in cells]  # no "-0.000"
+        assert f"| {p['name']} | {' | '.join(cells)} |" in text
+    held = result["held_parameters"]
+    assert len(held) == len(result["parameters"]) - len(free) > 0
+    assert f"**Held at their start value** ({len(held)}; no std)" in text
+    # One line per reason (the joints' rotations share one), every held name listed once.
+    bullets = [line for line in text.splitlines() if line.startswith("- ")]
+    assert len(bullets) < len(held)
+    assert sorted(n for b in bullets for n in b.split(": ")[-1].split(", ")) == sorted(held)

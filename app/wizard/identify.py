@@ -1,5 +1,5 @@
 """Step 5, Identify: run calib.identify.calibrate_cell in a job (progress, cancel), then the convergence
-report, the parameter table (nominal, identified, delta, std) and the correlation warnings."""
+report, the parameter tables (nominal, start, identified, change from nominal, std; held parameters by reason) and the correlation warnings."""
 
 from __future__ import annotations
 
@@ -13,6 +13,7 @@ from app.status import StepStatus
 from app.wizard._base import LazyPlotly, StepPanel
 from app.wizard._choices import WordDropdown, capitalized
 from calib.identify import LOSSES, calibrate_cell, run_to_json
+from calib.report._context import held_groups
 from calib.report._format import deg, display_unit, in_unit, mm, sig  # the report's display formatters
 from calib.report._plots import cost_figure
 
@@ -25,6 +26,8 @@ PRIOR_LABELS = {"none": "no prior", "3": "3 x the tolerances", "1": "1 x the tol
 LOSS_WORDS = {"linear": "Least squares (Levenberg-Marquardt)", "soft_l1": "Robust: soft L1", "huber": "Robust: Huber",
               "cauchy": "Robust: Cauchy"}
 assert set(LOSS_WORDS) == set(LOSSES), "calib.identify's losses changed"
+#: SI unit of a parameter -> (what it is, decimals shown in its display unit: 0.001 mm, 0.0001 deg).
+PARAMETER_KINDS = {"m": ("length", 3), "rad": ("angle", 4), "1": ("direction component", 6)}
 #: Solver stages of calibrate_cell, and the share of the progress bar each takes.
 STAGES = {"before": (0.0, 0.15), "after": (0.15, 0.6)}
 
@@ -98,17 +101,37 @@ class IdentifyPanel(StepPanel):
         notes += [f"- outlier pose **{o['id']}**: chi² {o['chi2']:.1f} > {o['threshold']:.1f}; check it"
                   for o in result.get("outliers", [])]
         self._warnings.content = ("**Warnings**\n\n" + "\n".join(notes)) if notes else "No warnings."
-        rows = ["| parameter | nominal | identified | Δ | std |", "|---|---:|---:|---:|---:|"]
-        for p in result.get("parameters", []):
-            unit = p.get("unit", "")
-            name = f"{p['name']} ({display_unit(unit)})" if display_unit(unit) else p["name"]
-            if not p.get("free"):
-                name = f"<span style='color:#868e96'>{name}</span>"
-            rows.append(f"| {name} | {in_unit(p.get('nominal'), unit)} | {in_unit(p.get('identified'), unit)} | "
-                        f"{in_unit(p.get('delta'), unit)} | {in_unit(p.get('std'), unit)} |")
-        self._table.content = ("Identified in the aligned measurement frame; grey rows are held at their start "
-                               "value (std –).\n\n" + "\n".join(rows))
+        self._table.content = parameter_tables(result.get("parameters", []), result.get("held_parameters"))
 
+
+def parameter_tables(parameters: list[dict[str, Any]], held: dict[str, str] | None) -> str:
+    """The identified parameters as markdown tables, one per unit (the unit in the header, fixed decimals),
+    then the held parameters grouped by their reason (run_to_json's `parameters` and `held_parameters`)."""
+    tables = []
+    for unit, (kind, decimals) in PARAMETER_KINDS.items():
+        rows = [p for p in parameters if p.get("free") and p.get("unit") == unit]
+        if not rows:
+            continue
+        shown = display_unit(unit) or "unitless"
+        lines = [f"| {kind} ({shown}) | nominal | start | identified | change from nominal | std |",
+                 "|---|---:|---:|---:|---:|---:|"]
+        lines += ["| " + " | ".join([p["name"], *(_fixed(p.get(k), unit, decimals) for k in
+                                                  ("nominal", "start", "identified", "delta", "std"))]) + " |"
+                  for p in rows]
+        tables.append("\n".join(lines))
+    groups = held_groups(held or {p["name"]: p.get("held_because", "held") for p in parameters if not p.get("free")})
+    if groups:
+        tables.append(f"**Held at their start value** ({sum(len(g['names']) for g in groups)}; no std):\n"
+                      + "\n".join(f"- {g['reason']}: {', '.join(g['names'])}" for g in groups))
+    return ("Identified in the aligned measurement frame. *Start* is nominal with the base and tool fitted; "
+            "*change from nominal* is identified − nominal; *std* is one standard deviation.\n\n"
+            + "\n\n".join(tables))
+
+
+def _fixed(value: Any, unit: str, decimals: int) -> str:
+    """`value` in its display unit with `decimals` decimals; a value that rounds to zero shows as 0.000, not -0.000."""
+    text = in_unit(value, unit, decimals)
+    return text.removeprefix("-") if text.strip("-0.") == "" else text
 
 
 def prior_strength(setting: str) -> float | None:

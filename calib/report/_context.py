@@ -307,7 +307,7 @@ def _measure_table(sel: dict[str, Any], measure: str) -> list[dict[str, Any]]:
              "better": "lower" if k == "cond" else "higher"} for k in names if k in before or k in after]
 
 
-def _held_groups(held: Any) -> list[dict[str, Any]]:
+def held_groups(held: Any) -> list[dict[str, Any]]:
     """Held parameters grouped by their reason: [{reason, names}], the most common reason first; reasons
     that differ only in the joint they name ("joint 3's axis") are one group."""
     groups: dict[str, list[str]] = {}
@@ -347,7 +347,7 @@ def selection_section(inputs: ReportInputs) -> dict[str, Any] | None:
         "n_unknown": sum(1 for c in chosen_ids if c not in ids),
         "n_calibration": sum(1 for c in chosen_ids if c in cal_ids),
         "measures": _measure_table(sel, measure), "pool": pool, "filters": filters,
-        "held": _held_groups(sel.get("held_parameters")), "others": others,
+        "held": held_groups(sel.get("held_parameters")), "others": others,
         "trace_length": max((len(v) for v in trace.values()), default=0),
         "plot": _plots.selection_figure(trace, measure=measure) if trace else None,
     }
