@@ -1,5 +1,6 @@
 """Step 5, Identify: run calib.identify.calibrate_cell in a job (progress, cancel), then the convergence
-report, the parameter tables (nominal, start, identified, change from nominal, std; held parameters by reason) and the correlation warnings."""
+report, the parameter tables (nominal, start, identified, change from nominal, std; held parameters by
+reason) and the correlation warnings."""
 
 from __future__ import annotations
 
