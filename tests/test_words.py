@@ -9,17 +9,19 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 import viser
 
 from app.jobs import JobRunner
-from app.planning import MEASURE_LABELS, METHOD_LABELS
+from app.planning import MEASURE_LABELS, METHOD_LABELS, Tick
 from app.scene import SceneView
 from app.state import Session
 from app.wizard import Wizard
 from app.wizard._base import Context
 from app.wizard._choices import WordDropdown
 from app.wizard.identify import parameter_tables
+from app.wizard.plan import SERIES_NAMES, LivePlot, budget_advice, pool_counts
 from calib.cell import load_cell
 from calib.identify import calibrate_cell, run_to_json
 from calib.report._format import in_unit
@@ -92,3 +94,39 @@ def test_parameter_tables_fit_the_panel(tmp_path: Path) -> None:
     bullets = [line for line in text.splitlines() if line.startswith("- ")]
     assert len(bullets) < len(held)
     assert sorted(n for b in bullets for n in b.split(": ")[-1].split(", ")) == sorted(held)
+
+
+def test_plan_step_counts_add_up_and_advise_on_the_budget() -> None:
+    selection = {"measure": "O1", "iterations": 300, "stop_reason": "stopped at 300 iterations while annealing",
+                 "pool": {"candidates": 200, "feasible": 197, "searched": 197},
+                 "filters": [{"name": "joint limits", "removed": 0},
+                             {"name": "fixed camera", "removed": 3, "reasons": {"outside the image": 3}}],
+                 "trace": [{"iteration": 100, "best": 0.05}, {"iteration": 200, "best": 0.06},
+                           {"iteration": 300, "best": 0.066}]}
+    assert pool_counts(selection) == ("197 feasible candidates (200 in the pool; fixed camera removed 3: "
+                                      "outside the image 3)")
+    # Best 0.05 at iteration 100 (the last point at or before half the run, 150), 0.066 at the end: 32 % better.
+    assert "still improving (32.0 % over the last half" in budget_advice(selection)
+    assert "say 600 iterations" in budget_advice(selection)
+    flat = {**selection, "trace": [{"iteration": 100, "best": 0.066}, {"iteration": 300, "best": 0.066}]}
+    assert "a larger budget would likely buy little" in budget_advice(flat)
+    assert budget_advice({**selection, "stop_reason": "frozen after 12 chains"}) == ""
+    # cond is better lower: a falling best is an improvement.
+    cond = {**selection, "measure": "cond",
+            "trace": [{"iteration": 150, "best": 20.0}, {"iteration": 300, "best": 18.0}]}
+    assert "10.0 %" in budget_advice(cond)
+
+
+def test_live_plot_labels_its_axes_and_shows_the_latest_values(server: viser.ViserServer) -> None:
+    handle = server.gui.add_uplot((np.zeros(1), np.zeros(1), np.zeros(1), np.zeros(1)),
+                                  tuple({"label": n} for n in SERIES_NAMES), axes=({}, {}, {}))
+    plot = LivePlot(handle)
+    plot.reset("cond")
+    assert handle.axes[1]["label"] == MEASURE_LABELS["cond"]
+    for k in range(1, 4):
+        plot.add(Tick(iteration=k, total=3, current=10.0 - k, best=9.0 - k, temperature=float("nan"),
+                      acceptance=0.5))
+    plot._push()  # the throttled push, now
+    labels = [s["label"] for s in handle.series]
+    assert labels == ["iteration", "current 7", "best 6", "temperature –"] and handle.series[3]["show"] is False
+    assert list(handle.data[2]) == [8.0, 7.0, 6.0]

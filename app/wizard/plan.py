@@ -21,6 +21,7 @@ POOL_LABELS = {"candidate": "candidate rows", "all": "candidate + calibration ro
 #: The live plot is pushed at most this often (s), with at most this many points; the search never waits.
 PLOT_INTERVAL_S = 0.25
 PLOT_POINTS = 2000
+SERIES_NAMES = ("iteration", "current", "best", "temperature")
 
 
 class LivePlot:
@@ -35,11 +36,13 @@ class LivePlot:
         self._lock = threading.Lock()
         self._cols: tuple[list[float], ...] = ([], [], [], [])
         self._last = 0.0
+        self._measure = ""
 
-    def reset(self) -> None:
+    def reset(self, measure: str) -> None:
         with self._lock:
             self._cols = ([], [], [], [])
             self._last = 0.0
+        self._label_axes(measure)
         self._push()
 
     def add(self, tick: planning.Tick) -> None:
@@ -57,7 +60,16 @@ class LivePlot:
         cols = planning.trace_columns(selection)
         with self._lock:
             self._cols = (cols["iteration"], cols["current"], cols["best"], cols["temperature"])
+        self._label_axes(str(selection.get("measure") or ""))
         self._push()
+
+    def _label_axes(self, measure: str) -> None:
+        if measure == self._measure:
+            return
+        self._measure = measure
+        axes = list(self._handle.axes)
+        axes[1] = {**axes[1], "label": planning.MEASURE_LABELS.get(measure, measure)}
+        self._handle.axes = tuple(axes)
 
     def _push(self) -> None:
         with self._lock:
@@ -69,12 +81,45 @@ class LivePlot:
         if n == 0:
             cols = [np.zeros(1), np.full(1, np.nan), np.full(1, np.nan), np.full(1, np.nan)]
         has_t = bool(np.isfinite(cols[3]).any())
+        # The legend names each series with its latest value, so the numbers read without hovering.
+        labels = [f"{name} {sig(latest(c))}" for name, c in zip(SERIES_NAMES[1:], cols[1:], strict=True)]
         cols[3] = np.nan_to_num(cols[3], nan=0.0)
-        series = list(self._handle.series)
-        if series[3].get("show", True) != has_t:
-            series[3] = {**series[3], "show": has_t}
+        old = list(self._handle.series)
+        series = [old[0], *({**s, "label": label} for s, label in zip(old[1:], labels, strict=True))]
+        series[3] = {**series[3], "show": has_t}
+        if series != old:
             self._handle.series = tuple(series)
         self._handle.data = tuple(cols)
+
+
+def latest(values: np.ndarray) -> float | None:
+    """The last finite value of a plotted column, or None."""
+    finite = values[np.isfinite(values)]
+    return float(finite[-1]) if finite.size else None
+
+
+def budget_advice(selection: dict[str, Any]) -> str:
+    """Whether a search that the iteration budget stopped was done anyway, and what a larger budget would buy
+    (from the trace's best value over the last half of the run); empty when the search stopped by itself."""
+    reason = str(selection.get("stop_reason") or "")
+    if "stopped at" not in reason or selection.get("cancelled"):
+        return ""
+    cols = planning.trace_columns(selection)
+    best = np.asarray(cols["best"], dtype=np.float64)
+    iteration = np.asarray(cols["iteration"], dtype=np.float64)
+    ok = np.isfinite(best) & np.isfinite(iteration)
+    best, iteration = best[ok], iteration[ok]
+    measure = str(selection.get("measure") or "measure")
+    if best.size < 2:
+        return "The iteration budget ended the search."
+    mid = float(best[np.searchsorted(iteration, iteration[-1] / 2.0, side="right") - 1])
+    gain = (mid - best[-1] if measure == "cond" else best[-1] - mid) / max(abs(mid), 1e-300)
+    if gain < 1e-3:
+        return (f"The iteration budget ended the search, but the best {measure} did not improve over the last half "
+                f"of the run: that is fine, and a larger budget would likely buy little.")
+    return (f"The iteration budget ended the search while the best {measure} was still improving ({100 * gain:.1f} % "
+            f"over the last half of the run): a larger budget (say {2 * int(selection.get('iterations') or 0)} "
+            f"iterations) would likely improve it further.")
 
 
 class PlanPanel(StepPanel):
@@ -113,8 +158,10 @@ class PlanPanel(StepPanel):
                   {"label": "temperature", "stroke": "#c0504d", "width": 1, "dash": (4.0, 3.0), "scale": "T"})
         handle = gui.add_uplot(
             (np.zeros(1), np.full(1, np.nan), np.full(1, np.nan), np.zeros(1)), series,  # type: ignore[arg-type]
-            title="cost and temperature", scales={"x": {"time": False}, "y": {"auto": True}, "T": {"auto": True}},
-            axes=({}, {"scale": "y"}, {"scale": "T", "side": 1, "grid": {"show": False}}), aspect=1.5)
+            title="measure and temperature", scales={"x": {"time": False}, "y": {"auto": True}, "T": {"auto": True}},
+            axes=({"label": "iteration"}, {"scale": "y", "label": "measure"},
+                  {"scale": "T", "side": 1, "grid": {"show": False}, "label": "temperature"}),
+            legend={"live": True}, aspect=1.5)
         self._plot = LivePlot(handle)
         self._result = gui.add_markdown("")
 
@@ -132,7 +179,7 @@ class PlanPanel(StepPanel):
         cell = session.cell
         rows = pool_rows(cell, plan["pool"], float(plan["margin_deg"]))
         plot = self._plot
-        plot.reset()
+        plot.reset(plan["measure"])
         label = planning.METHOD_LABELS.get(plan["method"], plan["method"])
 
         def work(ctx: Any) -> Any:
@@ -184,13 +231,28 @@ class PlanPanel(StepPanel):
                 self._plot.show_trace(sel)
             better = "lower" if sel.get("measure") == "cond" else "higher"
             ids = ", ".join(planning.chosen_ids(sel))
-            pool = sel.get("pool") or {}
-            filters = "; ".join(f"{f['name']}: {f['removed']} removed" for f in sel.get("filters") or []
-                                if f.get("removed"))
+            advice = budget_advice(sel)
             self._result.content = (
                 f"**{planning.METHOD_LABELS.get(sel.get('method', ''), sel.get('method'))}**, "
-                f"{sel.get('iterations')} iterations, seed {sel.get('seed')} ({sel.get('stop_reason')}).\n\n"
+                f"{sel.get('iterations')} iterations, seed {sel.get('seed')}: {sel.get('stop_reason')}."
+                + (f" {advice}" if advice else "") + "\n\n"
                 f"**{sel.get('measure')}**: {sig((sel.get('before') or {}).get('value'))} for a random set → "
                 f"**{sig((sel.get('after') or {}).get('value'))}** ({better} is better).\n\n"
-                f"Chose {len(planning.chosen_ids(sel))} of {pool.get('searched')} feasible candidates"
-                + (f" ({filters})" if filters else "") + f": {ids}")
+                f"Chose {len(planning.chosen_ids(sel))} of {pool_counts(sel)}: {ids}")
+
+
+def pool_counts(selection: dict[str, Any]) -> str:
+    """The candidates a selection searched, in words whose counts add up: "162 feasible candidates (164 in the
+    pool; fixed camera removed 2: outside the image 2)"."""
+    pool = selection.get("pool") or {}
+    removed = [f for f in selection.get("filters") or [] if f.get("removed")]
+    feasible = pool.get("feasible", pool.get("searched"))
+    details = []
+    if removed:
+        details.append(f"{pool.get('candidates')} in the pool; " + "; ".join(
+            f"{f['name']} removed {f['removed']}"
+            + (": " + ", ".join(f"{r} {n}" for r, n in f["reasons"].items()) if f.get("reasons") else "")
+            for f in removed))
+    if pool.get("searched") not in (None, feasible):
+        details.append(f"{pool['searched']} of them searched")
+    return f"{feasible} feasible candidates" + (f" ({'; '.join(details)})" if details else "")
