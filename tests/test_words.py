@@ -118,7 +118,7 @@ def test_plan_step_counts_add_up_and_advise_on_the_budget() -> None:
 
 
 def test_live_plot_labels_its_axes_and_shows_the_latest_values(server: viser.ViserServer) -> None:
-    handle = server.gui.add_uplot((np.zeros(1), np.zeros(1), np.zeros(1), np.zeros(1)),
+    handle: Any = server.gui.add_uplot((np.zeros(1), np.zeros(1), np.zeros(1), np.zeros(1)),
                                   tuple({"label": n} for n in SERIES_NAMES), axes=({}, {}, {}))
     plot = LivePlot(handle)
     plot.reset("cond")
