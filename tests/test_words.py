@@ -79,19 +79,25 @@ def test_parameter_tables_fit_the_panel(tmp_path: Path) -> None:
     cell = load_cell(copy_default_cell(tmp_path))
     result = run_to_json(calibrate_cell(cell, cross_validation="never"), cell_path=str(tmp_path))
     text = parameter_tables(result["parameters"], result["held_parameters"])
-    assert "| length (mm) | nominal | start | identified | change from nominal | std |" in text
-    assert "| angle (deg) |" in text and not re.search(r"-0\.0+ ", text)
+    headers = re.findall(r"<thead><tr[^>]*>(.*?)</tr>", text)
+    assert [re.findall(r"<th[^>]*>(.*?)</th>", h)[0] for h in headers] == ["length, mm", "angle, deg",
+                                                                          "direction component, unitless"]
+    assert all(re.findall(r"<th[^>]*>(.*?)</th>", h)[1:] == ["nominal", "start", "identified", "change from nominal",
+                                                             "std"] for h in headers)
+    assert not re.search(r">-0\.0+<", text)
     free = [p for p in result["parameters"] if p["free"]]
+    rows = {cells[0]: cells[1:] for cells in (re.findall(r"<td[^>]*>(.*?)</td>", r)
+                                              for r in re.findall(r"<tr>(.*?)</tr>", text))}
+    assert sorted(rows) == sorted(p["name"] for p in free)
     for p in free:
         decimals = {"m": 3, "rad": 4, "1": 6}[p["unit"]]
         cells = [in_unit(p[k], p["unit"], decimals) for k in ("nominal", "start", "identified", "delta", "std")]
-        cells = [c.removeprefix("-") if set(c) <= set("-0.") else c for c in cells]  # no "-0.000"
-        assert f"| {p['name']} | {' | '.join(cells)} |" in text
+        assert rows[p["name"]] == [c.removeprefix("-") if set(c) <= set("-0.") else c for c in cells]  # no -0.000
     held = result["held_parameters"]
     assert len(held) == len(result["parameters"]) - len(free) > 0
-    assert f"**Held at their start value** ({len(held)}; no std)" in text
+    assert f"<b>Held at their start value</b> ({len(held)}; no std)" in text
     # One line per reason (the joints' rotations share one), every held name listed once.
-    bullets = [line for line in text.splitlines() if line.startswith("- ")]
+    bullets = re.findall(r"<li>(.*?)</li>", text)
     assert len(bullets) < len(held)
     assert sorted(n for b in bullets for n in b.split(": ")[-1].split(", ")) == sorted(held)
 
@@ -122,7 +128,7 @@ def test_live_plot_labels_its_axes_and_shows_the_latest_values(server: viser.Vis
                                   tuple({"label": n} for n in SERIES_NAMES), axes=({}, {}, {}))
     plot = LivePlot(handle)
     plot.reset("cond")
-    assert handle.axes[1]["label"] == MEASURE_LABELS["cond"]
+    assert handle.axes[1]["label"] == "condition number"
     for k in range(1, 4):
         plot.add(Tick(iteration=k, total=3, current=10.0 - k, best=9.0 - k, temperature=float("nan"),
                       acceptance=0.5))

@@ -4,6 +4,7 @@ reason) and the correlation warnings."""
 
 from __future__ import annotations
 
+import html
 from typing import Any
 
 from viser import Icon
@@ -56,7 +57,7 @@ class IdentifyPanel(StepPanel):
         self._cost = LazyPlotly(self._server, self._folder, aspect=1.8)
         self._warnings = gui.add_markdown("")
         with gui.add_folder("Parameters", expand_by_default=True):
-            self._table = gui.add_markdown("")
+            self._table = gui.add_html("")
 
     def _changed(self, _: Any) -> None:
         self._session.update_settings("identify", data=self._data.code, loss=self._loss.code,
@@ -106,27 +107,34 @@ class IdentifyPanel(StepPanel):
 
 
 def parameter_tables(parameters: list[dict[str, Any]], held: dict[str, str] | None) -> str:
-    """The identified parameters as markdown tables, one per unit (the unit in the header, fixed decimals),
-    then the held parameters grouped by their reason (run_to_json's `parameters` and `held_parameters`)."""
-    tables = []
+    """The identified parameters as HTML tables sized for the panel, one per unit (the unit in the header,
+    fixed decimals), then the held parameters grouped by their reason (run_to_json's `parameters` and
+    `held_parameters`)."""
+    cell = "padding:1px 3px;text-align:right;white-space:nowrap"
+    parts = ["<p style='margin:0 0 4px 0'>Identified in the aligned measurement frame. <i>Start</i> is nominal "
+             "with the base and tool fitted; <i>change from nominal</i> is identified − nominal; <i>std</i> is one "
+             "standard deviation.</p>"]
     for unit, (kind, decimals) in PARAMETER_KINDS.items():
         rows = [p for p in parameters if p.get("free") and p.get("unit") == unit]
         if not rows:
             continue
-        shown = display_unit(unit) or "unitless"
-        lines = [f"| {kind} ({shown}) | nominal | start | identified | change from nominal | std |",
-                 "|---|---:|---:|---:|---:|---:|"]
-        lines += ["| " + " | ".join([p["name"], *(_fixed(p.get(k), unit, decimals) for k in
-                                                  ("nominal", "start", "identified", "delta", "std"))]) + " |"
-                  for p in rows]
-        tables.append("\n".join(lines))
+        head = "".join(f"<th style='{cell};vertical-align:bottom'>{h}</th>" for h in
+                       ("nominal", "start", "identified", "change from nominal", "std"))
+        body = "".join(
+            f"<tr><td style='{cell};text-align:left'>{html.escape(p['name'])}</td>"
+            + "".join(f"<td style='{cell}'>{_fixed(p.get(k), unit, decimals)}</td>"
+                      for k in ("nominal", "start", "identified", "delta", "std")) + "</tr>" for p in rows)
+        parts.append(f"<table style='border-collapse:collapse;width:100%;margin:4px 0;"
+                     f"font-variant-numeric:tabular-nums'><thead><tr style='border-bottom:1px solid #ced4da'>"
+                     f"<th style='{cell};text-align:left;vertical-align:bottom'>{kind}, "
+                     f"{display_unit(unit) or 'unitless'}</th>{head}</tr></thead><tbody>{body}</tbody></table>")
     groups = held_groups(held or {p["name"]: p.get("held_because", "held") for p in parameters if not p.get("free")})
     if groups:
-        tables.append(f"**Held at their start value** ({sum(len(g['names']) for g in groups)}; no std):\n"
-                      + "\n".join(f"- {g['reason']}: {', '.join(g['names'])}" for g in groups))
-    return ("Identified in the aligned measurement frame. *Start* is nominal with the base and tool fitted; "
-            "*change from nominal* is identified − nominal; *std* is one standard deviation.\n\n"
-            + "\n\n".join(tables))
+        parts.append(f"<p style='margin:6px 0 2px 0'><b>Held at their start value</b> "
+                     f"({sum(len(g['names']) for g in groups)}; no std):</p><ul style='margin:0;padding-left:16px'>"
+                     + "".join(f"<li>{html.escape(g['reason'])}: {html.escape(', '.join(g['names']))}</li>"
+                               for g in groups) + "</ul>")
+    return f"<div style='font-size:0.75rem;line-height:1.3'>{''.join(parts)}</div>"
 
 
 def _fixed(value: Any, unit: str, decimals: int) -> str:

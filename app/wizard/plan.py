@@ -68,7 +68,7 @@ class LivePlot:
             return
         self._measure = measure
         axes = list(self._handle.axes)
-        axes[1] = {**axes[1], "label": planning.MEASURE_LABELS.get(measure, measure)}
+        axes[1] = {**axes[1], "label": measure_word(measure)}
         self._handle.axes = tuple(axes)
 
     def _push(self) -> None:
@@ -90,6 +90,11 @@ class LivePlot:
         if series != old:
             self._handle.series = tuple(series)
         self._handle.data = tuple(cols)
+
+
+def measure_word(measure: str) -> str:
+    """The measure's name without its "(lower is better)" (short enough for an axis title)."""
+    return planning.MEASURE_LABELS.get(measure, measure).split(" (")[0]
 
 
 def latest(values: np.ndarray) -> float | None:
@@ -236,7 +241,8 @@ class PlanPanel(StepPanel):
                 f"**{planning.METHOD_LABELS.get(sel.get('method', ''), sel.get('method'))}**, "
                 f"{sel.get('iterations')} iterations, seed {sel.get('seed')}: {sel.get('stop_reason')}."
                 + (f" {advice}" if advice else "") + "\n\n"
-                f"**{sel.get('measure')}**: {sig((sel.get('before') or {}).get('value'))} for a random set → "
+                f"**{measure_word(str(sel.get('measure')))}**: {sig((sel.get('before') or {}).get('value'))} for a "
+                f"random set → "
                 f"**{sig((sel.get('after') or {}).get('value'))}** ({better} is better).\n\n"
                 f"Chose {len(planning.chosen_ids(sel))} of {pool_counts(sel)}: {ids}")
 
