@@ -110,7 +110,8 @@ def parameter_tables(parameters: list[dict[str, Any]], held: dict[str, str] | No
     """The identified parameters as HTML tables sized for the panel, one per unit (the unit in the header,
     fixed decimals), then the held parameters grouped by their reason (run_to_json's `parameters` and
     `held_parameters`)."""
-    cell = "padding:1px 3px;text-align:right;white-space:nowrap"
+    cell = "padding:1px 2px;text-align:right;white-space:nowrap"
+    header = "padding:1px 2px;text-align:right;vertical-align:bottom;font-weight:600"  # headers wrap
     parts = ["<p style='margin:0 0 4px 0'>Identified in the aligned measurement frame. <i>Start</i> is nominal "
              "with the base and tool fitted; <i>change from nominal</i> is identified − nominal; <i>std</i> is one "
              "standard deviation.</p>"]
@@ -118,7 +119,7 @@ def parameter_tables(parameters: list[dict[str, Any]], held: dict[str, str] | No
         rows = [p for p in parameters if p.get("free") and p.get("unit") == unit]
         if not rows:
             continue
-        head = "".join(f"<th style='{cell};vertical-align:bottom'>{h}</th>" for h in
+        head = "".join(f"<th style='{header}'>{h}</th>" for h in
                        ("nominal", "start", "identified", "change from nominal", "std"))
         body = "".join(
             f"<tr><td style='{cell};text-align:left'>{html.escape(p['name'])}</td>"
@@ -126,7 +127,7 @@ def parameter_tables(parameters: list[dict[str, Any]], held: dict[str, str] | No
                       for k in ("nominal", "start", "identified", "delta", "std")) + "</tr>" for p in rows)
         parts.append(f"<table style='border-collapse:collapse;width:100%;margin:4px 0;"
                      f"font-variant-numeric:tabular-nums'><thead><tr style='border-bottom:1px solid #ced4da'>"
-                     f"<th style='{cell};text-align:left;vertical-align:bottom'>{kind}, "
+                     f"<th style='{header};text-align:left'>{kind}, "
                      f"{display_unit(unit) or 'unitless'}</th>{head}</tr></thead><tbody>{body}</tbody></table>")
     groups = held_groups(held or {p["name"]: p.get("held_because", "held") for p in parameters if not p.get("free")})
     if groups:
@@ -134,7 +135,7 @@ def parameter_tables(parameters: list[dict[str, Any]], held: dict[str, str] | No
                      f"({sum(len(g['names']) for g in groups)}; no std):</p><ul style='margin:0;padding-left:16px'>"
                      + "".join(f"<li>{html.escape(g['reason'])}: {html.escape(', '.join(g['names']))}</li>"
                                for g in groups) + "</ul>")
-    return f"<div style='font-size:0.75rem;line-height:1.3'>{''.join(parts)}</div>"
+    return f"<div style='font-size:0.7rem;line-height:1.3'>{''.join(parts)}</div>"
 
 
 def _fixed(value: Any, unit: str, decimals: int) -> str:
