@@ -117,8 +117,10 @@ def budget_advice(selection: dict[str, Any]) -> str:
     measure = str(selection.get("measure") or "measure")
     if best.size < 2:
         return "The iteration budget ended the search."
-    mid = float(best[np.searchsorted(iteration, iteration[-1] / 2.0, side="right") - 1])
+    # The best value at the last point at or before half the run (the first point if none is).
+    mid = float(best[max(int(np.searchsorted(iteration, iteration[-1] / 2.0, side="right")) - 1, 0)])
     gain = (mid - best[-1] if measure == "cond" else best[-1] - mid) / max(abs(mid), 1e-300)
+    measure = measure_word(measure)
     if gain < 1e-3:
         return (f"The iteration budget ended the search, but the best {measure} did not improve over the last half "
                 f"of the run: that is fine, and a larger budget would likely buy little.")
