@@ -67,7 +67,7 @@ class LivePlot:
         if measure == self._measure:
             return
         self._measure = measure
-        axes = list(self._handle.axes)
+        axes = list(self._handle.axes or ({}, {}, {}))
         axes[1] = {**axes[1], "label": measure_word(measure)}
         self._handle.axes = tuple(axes)
 
