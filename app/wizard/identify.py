@@ -1,8 +1,10 @@
 """Step 5, Identify: run calib.identify.calibrate_cell in a job (progress, cancel), then the convergence
-report, the parameter table (nominal, identified, delta, std) and the correlation warnings."""
+report, the parameter tables (nominal, start, identified, change from nominal, std; held parameters by
+reason) and the correlation warnings."""
 
 from __future__ import annotations
 
+import html
 from typing import Any
 
 from viser import Icon
@@ -11,7 +13,9 @@ from app.analysis import identification_cell
 from app.charts import figure
 from app.status import StepStatus
 from app.wizard._base import LazyPlotly, StepPanel
+from app.wizard._choices import WordDropdown, capitalized
 from calib.identify import LOSSES, calibrate_cell, run_to_json
+from calib.report._context import held_groups
 from calib.report._format import deg, display_unit, in_unit, mm, sig  # the report's display formatters
 from calib.report._plots import cost_figure
 
@@ -20,6 +24,12 @@ DATA_LABELS = {"auto": "selected poses if measured, else all", "selection": "sel
 #: The prior on deviations from nominal (calib.identify.Prior): a multiple of the manufacturing tolerances.
 PRIOR_LABELS = {"none": "no prior", "3": "3 x the tolerances", "1": "1 x the tolerances (1 mm, 0.1 deg)",
                 "0.3": "0.3 x the tolerances (holds the model closest to nominal)"}
+#: The least-squares losses of calib.identify in words.
+LOSS_WORDS = {"linear": "Least squares (Levenberg-Marquardt)", "soft_l1": "Robust: soft L1", "huber": "Robust: Huber",
+              "cauchy": "Robust: Cauchy"}
+assert set(LOSS_WORDS) == set(LOSSES), "calib.identify's losses changed"
+#: SI unit of a parameter -> (what it is, decimals shown in its display unit: 0.001 mm, 0.0001 deg).
+PARAMETER_KINDS = {"m": ("length", 3), "rad": ("angle", 4), "1": ("direction component", 6)}
 #: Solver stages of calibrate_cell, and the share of the progress bar each takes.
 STAGES = {"before": (0.0, 0.15), "after": (0.15, 0.6)}
 
@@ -31,13 +41,12 @@ class IdentifyPanel(StepPanel):
     def build(self) -> None:
         gui = self._server.gui
         settings = self._session.settings("identify")
-        self._data = gui.add_dropdown("Data", list(DATA_LABELS), initial_value=settings["data"],
-                                      hint="; ".join(f"{k}: {v}" for k, v in DATA_LABELS.items()))
-        self._loss = gui.add_dropdown("Loss", list(LOSSES), initial_value=settings["loss"],
-                                      hint="linear: Levenberg-Marquardt; the others are robust losses (trf)")
-        self._prior = gui.add_dropdown("Prior", list(PRIOR_LABELS), initial_value=settings["prior"],
-                                       hint="a prior on deviations from the nominal robot (a MAP fit): "
-                                            + "; ".join(f"{k}: {v}" for k, v in PRIOR_LABELS.items()))
+        self._data = WordDropdown.add(gui, "Data", capitalized(DATA_LABELS), settings["data"],
+                                      hint="the measured rows the fit uses")
+        self._loss = WordDropdown.add(gui, "Loss", LOSS_WORDS, settings["loss"],
+                                      hint="the robust losses (trust-region solver) weigh large residuals down")
+        self._prior = WordDropdown.add(gui, "Prior", capitalized(PRIOR_LABELS), settings["prior"],
+                                       hint="a prior on deviations from the nominal robot (a MAP fit)")
         self._data.on_update(self.guarded(self._changed))
         self._loss.on_update(self.guarded(self._changed))
         self._prior.on_update(self.guarded(self._changed))
@@ -48,11 +57,11 @@ class IdentifyPanel(StepPanel):
         self._cost = LazyPlotly(self._server, self._folder, aspect=1.8)
         self._warnings = gui.add_markdown("")
         with gui.add_folder("Parameters", expand_by_default=True):
-            self._table = gui.add_markdown("")
+            self._table = gui.add_html("")
 
     def _changed(self, _: Any) -> None:
-        self._session.update_settings("identify", data=self._data.value, loss=self._loss.value,
-                                      prior=self._prior.value)
+        self._session.update_settings("identify", data=self._data.code, loss=self._loss.code,
+                                      prior=self._prior.code)
 
     def _run(self, _: Any) -> None:
         start_identification(self)
@@ -60,9 +69,8 @@ class IdentifyPanel(StepPanel):
     def update(self, topics: frozenset[str], status: StepStatus) -> None:
         if topics & {"settings.identify", "init"}:
             settings = self._session.settings("identify")
-            for handle, key in ((self._data, "data"), (self._loss, "loss"), (self._prior, "prior")):
-                if handle.value != settings[key]:
-                    handle.value = settings[key]
+            for dropdown, key in ((self._data, "data"), (self._loss, "loss"), (self._prior, "prior")):
+                dropdown.show(settings[key])
         if not topics & {"result", "cell", "init"}:
             return
         self._show_result()
@@ -95,17 +103,45 @@ class IdentifyPanel(StepPanel):
         notes += [f"- outlier pose **{o['id']}**: chi² {o['chi2']:.1f} > {o['threshold']:.1f}; check it"
                   for o in result.get("outliers", [])]
         self._warnings.content = ("**Warnings**\n\n" + "\n".join(notes)) if notes else "No warnings."
-        rows = ["| parameter | nominal | identified | Δ | std |", "|---|---:|---:|---:|---:|"]
-        for p in result.get("parameters", []):
-            unit = p.get("unit", "")
-            name = f"{p['name']} ({display_unit(unit)})" if display_unit(unit) else p["name"]
-            if not p.get("free"):
-                name = f"<span style='color:#868e96'>{name}</span>"
-            rows.append(f"| {name} | {in_unit(p.get('nominal'), unit)} | {in_unit(p.get('identified'), unit)} | "
-                        f"{in_unit(p.get('delta'), unit)} | {in_unit(p.get('std'), unit)} |")
-        self._table.content = ("Identified in the aligned measurement frame; grey rows are held at their start "
-                               "value (std –).\n\n" + "\n".join(rows))
+        self._table.content = parameter_tables(result.get("parameters", []), result.get("held_parameters"))
 
+
+def parameter_tables(parameters: list[dict[str, Any]], held: dict[str, str] | None) -> str:
+    """The identified parameters as HTML tables sized for the panel, one per unit (the unit in the header,
+    fixed decimals), then the held parameters grouped by their reason (run_to_json's `parameters` and
+    `held_parameters`)."""
+    cell = "padding:1px 2px;text-align:right;white-space:nowrap"
+    header = "padding:1px 2px;text-align:right;vertical-align:bottom;font-weight:600"  # headers wrap
+    parts = ["<p style='margin:0 0 4px 0'>Identified in the aligned measurement frame. <i>Start</i> is nominal "
+             "with the base and tool fitted; <i>change from nominal</i> is identified − nominal; <i>std</i> is one "
+             "standard deviation.</p>"]
+    for unit, (kind, decimals) in PARAMETER_KINDS.items():
+        rows = [p for p in parameters if p.get("free") and p.get("unit") == unit]
+        if not rows:
+            continue
+        head = "".join(f"<th style='{header}'>{h}</th>" for h in
+                       ("nominal", "start", "identified", "change from nominal", "std"))
+        body = "".join(
+            f"<tr><td style='{cell};text-align:left'>{html.escape(p['name'])}</td>"
+            + "".join(f"<td style='{cell}'>{_fixed(p.get(k), unit, decimals)}</td>"
+                      for k in ("nominal", "start", "identified", "delta", "std")) + "</tr>" for p in rows)
+        parts.append(f"<table style='border-collapse:collapse;width:100%;margin:4px 0;"
+                     f"font-variant-numeric:tabular-nums'><thead><tr style='border-bottom:1px solid #ced4da'>"
+                     f"<th style='{header};text-align:left'>{kind}, "
+                     f"{display_unit(unit) or 'unitless'}</th>{head}</tr></thead><tbody>{body}</tbody></table>")
+    groups = held_groups(held or {p["name"]: p.get("held_because", "held") for p in parameters if not p.get("free")})
+    if groups:
+        parts.append(f"<p style='margin:6px 0 2px 0'><b>Held at their start value</b> "
+                     f"({sum(len(g['names']) for g in groups)}; no std):</p><ul style='margin:0;padding-left:16px'>"
+                     + "".join(f"<li>{html.escape(g['reason'])}: {html.escape(', '.join(g['names']))}</li>"
+                               for g in groups) + "</ul>")
+    return f"<div style='font-size:0.7rem;line-height:1.3'>{''.join(parts)}</div>"
+
+
+def _fixed(value: Any, unit: str, decimals: int) -> str:
+    """`value` in its display unit with `decimals` decimals; a value that rounds to zero shows as 0.000, not -0.000."""
+    text = in_unit(value, unit, decimals)
+    return text.removeprefix("-") if text.strip("-0.") == "" else text
 
 
 def prior_strength(setting: str) -> float | None:
