@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from app.analysis import identification_cell, pool_rows
-from app.planning import chosen_ids
+from app.planning import METHOD_LABELS, chosen_ids
 from calib.cell import joints_outside_limits
 from calib.errors import CalibrationError
 from calib.identify import cell_verdict
@@ -101,7 +101,8 @@ def _plan_status(session: Session) -> StepStatus:
         return StepStatus("amber", f"Selected {len(chosen_ids(sel))} poses; the measures are not finite.", True)
     measure = str(sel.get("measure"))
     better = cost_of(measure, after) <= cost_of(measure, before)
-    text = (f"Selected {len(chosen_ids(sel))} poses by {sel.get('method')}: {sel.get('measure')} "
+    method = str(sel.get("method"))
+    text = (f"Selected {len(chosen_ids(sel))} poses by {METHOD_LABELS.get(method, method)}: {sel.get('measure')} "
             f"{before:.4g} (a random set) → {after:.4g}.")
     return StepStatus("green" if better else "amber", text if better else text + " No better than the first "
                       "random subset: run more iterations.", True)

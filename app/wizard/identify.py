@@ -89,7 +89,8 @@ class IdentifyPanel(StepPanel):
         obs = result.get("observability") or {}
         data = (result.get("data") or {}).get("label", f"{cal.get('n')} calibration poses")
         self._convergence.content = (
-            f"**{str(result.get('model', '')).upper()}**, subset *{result.get('subset')}*, loss {result.get('loss')}, "
+            f"**{str(result.get('model', '')).upper()}**, subset *{result.get('subset')}*, "
+            f"{LOSS_WORDS.get(str(result.get('loss')), result.get('loss'))}, "
             f"from {data}.\n\n"
             f"{'Converged' if result.get('converged') else 'Did not converge'} in **{result.get('iterations')}** "
             f"iterations: {str(conv.get('reason')).removeprefix('converged: ')}.\n\n"
