@@ -123,7 +123,7 @@ def test_plan_step_counts_add_up_and_advise_on_the_budget() -> None:
     assert "10.0 %" in budget_advice(cond)
 
 
-def test_live_plot_labels_its_axes_and_shows_the_latest_values(server: viser.ViserServer) -> None:
+def test_live_plot_labels_its_axes_and_keeps_its_series_while_streaming(server: viser.ViserServer) -> None:
     handle: Any = server.gui.add_uplot((np.zeros(1), np.zeros(1), np.zeros(1), np.zeros(1)),
                                   tuple({"label": n} for n in SERIES_NAMES), axes=({}, {}, {}))
     plot = LivePlot(handle)
@@ -133,6 +133,7 @@ def test_live_plot_labels_its_axes_and_shows_the_latest_values(server: viser.Vis
         plot.add(Tick(iteration=k, total=3, current=10.0 - k, best=9.0 - k, temperature=float("nan"),
                       acceptance=0.5))
     plot._push()  # the throttled push, now
-    labels = [s["label"] for s in handle.series]
-    assert labels == ["iteration", "current 7", "best 6", "temperature –"] and handle.series[3]["show"] is False
+    # The series keep their names (a new series list rebuilds the chart in the browser): only the
+    # temperature is hidden, for a search without one.
+    assert [s["label"] for s in handle.series] == list(SERIES_NAMES) and handle.series[3]["show"] is False
     assert list(handle.data[2]) == [8.0, 7.0, 6.0]

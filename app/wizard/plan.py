@@ -81,13 +81,13 @@ class LivePlot:
         if n == 0:
             cols = [np.zeros(1), np.full(1, np.nan), np.full(1, np.nan), np.full(1, np.nan)]
         has_t = bool(np.isfinite(cols[3]).any())
-        # The legend names each series with its latest value, so the numbers read without hovering.
-        labels = [f"{name} {sig(latest(c))}" for name, c in zip(SERIES_NAMES[1:], cols[1:], strict=True)]
         cols[3] = np.nan_to_num(cols[3], nan=0.0)
-        old = list(self._handle.series)
-        series = [old[0], *({**s, "label": label} for s, label in zip(old[1:], labels, strict=True))]
-        series[3] = {**series[3], "show": has_t}
-        if series != old:
+        # The series stay as they are while the data streams in (a new series list rebuilds the chart in
+        # every browser, which then missed the data that followed); the live legend gives the values under
+        # the cursor, and the result line below the chart the final ones.
+        series = list(self._handle.series)
+        if series[3].get("show", True) != has_t:
+            series[3] = {**series[3], "show": has_t}
             self._handle.series = tuple(series)
         self._handle.data = tuple(cols)
 
@@ -95,12 +95,6 @@ class LivePlot:
 def measure_word(measure: str) -> str:
     """The measure's name without its "(lower is better)" (short enough for an axis title)."""
     return planning.MEASURE_LABELS.get(measure, measure).split(" (")[0]
-
-
-def latest(values: np.ndarray) -> float | None:
-    """The last finite value of a plotted column, or None."""
-    finite = values[np.isfinite(values)]
-    return float(finite[-1]) if finite.size else None
 
 
 def budget_advice(selection: dict[str, Any]) -> str:
