@@ -137,3 +137,16 @@ def test_live_plot_labels_its_axes_and_keeps_its_series_while_streaming(server: 
     # temperature is hidden, for a search without one.
     assert [s["label"] for s in handle.series] == list(SERIES_NAMES) and handle.series[3]["show"] is False
     assert list(handle.data[2]) == [8.0, 7.0, 6.0]
+
+
+def test_a_failed_step_is_red_in_the_step_list(server: viser.ViserServer, tmp_path: Path) -> None:
+    """A failed upload leaves the cell as it was (its status green) but the step's message an error: the
+    step list shows it red, as the step's own light does."""
+    session = Session(copy_default_cell(tmp_path), workspace=tmp_path / "ws")
+    wizard = Wizard(server, Context(session=session, jobs=JobRunner(session), scene=SceneView(server, session)))
+    step1 = wizard._steps[0]
+    green = step1.color
+    session.set_message(1, "error", "unpacking x.zip failed: the upload is not a zip file")
+    assert step1.color != green and step1.hint.startswith("Problem: unpacking x.zip failed")
+    session.clear_message(1)
+    assert step1.color == green and step1.hint.startswith("Good: Cell ready")

@@ -99,10 +99,13 @@ class Wizard:
         cell = session.cell
         self._title.content = f"**robocal** · {html.escape(cell.name)}"
         for k, button in enumerate(self._steps, start=1):
-            level = statuses[k].level
+            message = session.message(k)  # a failure shows red here as on the step's own light
+            failed = message is not None and message.level == "error"
+            level, text = ("red", message.text) if failed and message is not None else \
+                (statuses[k].level, statuses[k].text)
             button.color = _rgb(LIGHT[level][0], 1.0 if k == step else STEP_TINT)
             button.icon = Icon.CHEVRON_RIGHT if k == step else STEP_ICONS[level]
-            button.hint = f"{LEVEL_WORDS[level].capitalize()}: {statuses[k].text}"
+            button.hint = f"{'Problem' if failed else LEVEL_WORDS[level].capitalize()}: {text}"
         for k, panel in enumerate(self._panels, start=1):
             panel.visible = k == step
             panel.refresh(topics, statuses[k])
