@@ -70,11 +70,20 @@ def _settled(page: Any, path: Path, *, after: np.ndarray | None = None, timeout_
 def _robot_box(page: Any, name: str, *, after: np.ndarray | None = None) -> tuple[np.ndarray, tuple[float, ...]]:
     """The canvas, and (width, height, centre x, centre y) of the robot's pixels in it as fractions of the
     canvas: the difference between the view with the ghost shown and hidden. `after`: the canvas the view
-    must have changed from first."""
-    with_robot = _settled(page, ARTIFACTS / f"framing_{name}.png", after=after)
-    page.get_by_label(GHOST, exact=True).uncheck()
-    hidden = _settled(page, ARTIFACTS / f"framing_{name}_no_robot.png", after=with_robot)
-    page.get_by_label(GHOST, exact=True).check()
+    must have changed from first. A camera move that arrives during the measurement (opening a cell
+    re-frames every browser a moment later) changes the whole canvas: the view is shown again after, and
+    the measurement repeated until it comes back as it was."""
+    for _ in range(3):
+        with_robot = _settled(page, ARTIFACTS / f"framing_{name}.png", after=after)
+        page.get_by_label(GHOST, exact=True).uncheck()
+        hidden = _settled(page, ARTIFACTS / f"framing_{name}_no_robot.png", after=with_robot)
+        page.get_by_label(GHOST, exact=True).check()
+        again = _settled(page, ARTIFACTS / f"framing_{name}.png", after=hidden)
+        if not _changed(again, with_robot):
+            break
+        after = None  # the view moved on its own: measure where it now stands
+    else:
+        raise AssertionError(f"{name}: the view kept moving while the robot was measured")
     mask = np.abs(hidden - with_robot).sum(axis=2) > 40
     ys, xs = np.nonzero(mask)
     # The ghost's outline, robust to a stray pixel: the 1st to 99th percentiles of the changed pixels.
