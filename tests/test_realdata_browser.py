@@ -52,12 +52,13 @@ def test_ur10_verdict_follows_cross_validation(tmp_path: Path, chromium: Any) ->
             screenshot_when(page, ARTIFACTS / "ur10_step6_complete.png", drawn)
 
             recommended = button.inner_text()
+            subset = recommended.partition("(")[2].rstrip(")").split(",")[0]  # "... fit (base-tool)"
+            assert subset and subset != "complete", recommended
             button.click()
-            state = _wait_for(served, lambda s: s.get("result") is not None and
-                              (s["result"]["subset"], s["steps"]["6"]["text"]) != ("complete", verify["text"]))
+            state = _wait_for(served, lambda s: s.get("result") is not None and s["result"]["subset"] == subset
+                              and s["job"]["state"] != "running")
             new = state["steps"]["6"]
             assert "cross-validation prefers another fit" not in new["text"], new
-            assert state["result"]["subset"] in recommended
             page.get_by_text("(used)", exact=False).first.wait_for(timeout=20000)
             page.get_by_text(new["text"][:40], exact=False).first.scroll_into_view_if_needed()
             screenshot_when(page, ARTIFACTS / "ur10_step6_recommended.png", drawn)
