@@ -99,16 +99,8 @@ def check_noise(measurement: Any) -> None:
     example = '{"position_m": 5e-05, "orientation_rad": 0.0003} (standard deviations in m and rad)'
     if not isinstance(noise, dict):
         raise CellError(f"measurement.noise must be an object such as {example}, got {noise!r}", file=CELL_JSON)
-    for key, unit, high, required in (("position_m", "m", 1.0, True), ("orientation_rad", "rad", math.pi, False)):
-        if key not in noise and not required:
-            continue
-        value = noise.get(key)
-        # bool is an int to Python, and a string such as "0.05mm" is what a hand-edited file holds.
-        if isinstance(value, bool) or not isinstance(value, int | float) or not 1e-12 <= value <= high:
-            what = "is missing" if key not in noise else f"is {value!r}"
-            raise CellError(f"measurement.noise.{key} {what}: it must be a number of {unit} between 1e-12 and "
-                            f"{high:.4g} with no unit in the text (0.05 mm is 5e-05); such as {example}",
-                            file=CELL_JSON)
+    _check_position_orientation(noise, "measurement.noise", low=1e-12,
+                                advice=f"with no unit in the text (0.05 mm is 5e-05); such as {example}")
 
 
 def check_accuracy_target(config: dict[str, Any]) -> None:
@@ -128,15 +120,23 @@ def check_accuracy_target(config: dict[str, Any]) -> None:
     if unknown:
         raise CellError(f"accuracy_target has unknown key(s) {', '.join(map(repr, unknown))}; it takes position_m "
                         f"and optionally orientation_rad, such as {example}", file=CELL_JSON)
+    _check_position_orientation(target, "accuracy_target", low=1e-9,
+                                advice=f"with no unit in the text (0.2 mm is 0.0002); such as {example}, or remove "
+                                       "accuracy_target for no target")
+
+
+def _check_position_orientation(values: dict[str, Any], name: str, *, low: float, advice: str) -> None:
+    """`values`["position_m"] (required) and ["orientation_rad"] (optional): plain numbers in [low, 1 m] and
+    [low, pi rad]; otherwise a CellError naming `name`.key, ending with `advice`."""
     for key, unit, high, required in (("position_m", "m", 1.0, True), ("orientation_rad", "rad", math.pi, False)):
-        if key not in target and not required:
+        if key not in values and not required:
             continue
-        value = target.get(key)
-        if isinstance(value, bool) or not isinstance(value, int | float) or not 1e-9 <= value <= high:
-            what = "is missing" if key not in target else f"is {value!r}"
-            raise CellError(f"accuracy_target.{key} {what}: it must be a number of {unit} between 1e-09 and "
-                            f"{high:.4g} with no unit in the text (0.2 mm is 0.0002); such as {example}, or remove "
-                            "accuracy_target for no target", file=CELL_JSON)
+        value = values.get(key)
+        # bool is an int to Python, and a string such as "0.05mm" is what a hand-edited file holds.
+        if isinstance(value, bool) or not isinstance(value, int | float) or not low <= value <= high:
+            what = "is missing" if key not in values else f"is {value!r}"
+            raise CellError(f"{name}.{key} {what}: it must be a number of {unit} between {low:.0e} and "
+                            f"{high:.4g} {advice}", file=CELL_JSON)
 
 
 def units_of(config: dict[str, Any]) -> tuple[str, str]:
