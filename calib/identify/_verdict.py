@@ -28,6 +28,8 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+from calib.io import number_or_none
+
 #: Fewer held-out verification rows than this cannot make a good verdict on their own.
 MIN_HELD_OUT = 10
 #: Held-out RMS within this many times the noise-only RMS is "at the noise level"; beyond BAD_RATIO, poor.
@@ -79,14 +81,6 @@ class Verdict:
                 "evidence": self.evidence}
 
 
-def _num(value: Any) -> float | None:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        return None
-    return v if math.isfinite(v) else None
-
-
 def _mm(value_m: float | None) -> str:
     return "n/a" if value_m is None else f"{value_m * 1e3:.3f} mm"
 
@@ -102,7 +96,7 @@ def accuracy_target(config: dict[str, Any]) -> tuple[float | None, float | None]
     """The cell's accuracy target (cell.json accuracy_target, validated by the cell loader): the held-out
     position RMS in m and orientation RMS in rad it must reach, None where not set."""
     target = config.get("accuracy_target") or {}
-    return _num(target.get("position_m")), _num(target.get("orientation_rad"))
+    return number_or_none(target.get("position_m")), number_or_none(target.get("orientation_rad"))
 
 
 def cell_verdict(result: dict[str, Any], config: dict[str, Any], *, target_position_m: float | None = None,
@@ -119,7 +113,7 @@ def cell_verdict(result: dict[str, Any], config: dict[str, Any], *, target_posit
 def noise_floor_m(result: dict[str, Any], *, points_per_pose: int = 1) -> float | None:
     """The RMS position error norm the measurement noise alone gives (sigma sqrt(3), isotropic; a points
     row's error is the mean over its k points, so divided by sqrt(k))."""
-    sigma = _num((result.get("noise") or {}).get("position_m"))
+    sigma = number_or_none((result.get("noise") or {}).get("position_m"))
     if not sigma:
         return None
     return sigma * math.sqrt(3.0) / math.sqrt(max(points_per_pose, 1))
@@ -128,7 +122,7 @@ def noise_floor_m(result: dict[str, Any], *, points_per_pose: int = 1) -> float 
 def fit_label(result: dict[str, Any]) -> str:
     """The used fit as cross-validation labels its candidates: "complete" or "complete, prior x1"."""
     prior = result.get("prior") or {}
-    strength = _num(prior.get("strength"))
+    strength = number_or_none(prior.get("strength"))
     subset = str(result.get("subset"))
     return subset if strength is None else f"{subset}, prior x{strength:g}"
 
@@ -143,7 +137,7 @@ def _cv_rows(result: dict[str, Any]) -> dict[str, dict[str, Any]]:
 
 
 def _held(row: dict[str, Any] | None) -> float | None:
-    return None if row is None else _num((row.get("held_out") or {}).get("position_rms_m"))
+    return None if row is None else number_or_none((row.get("held_out") or {}).get("position_rms_m"))
 
 
 def verdict(result: dict[str, Any], *, points_per_pose: int = 1,  # noqa: PLR0911 (one return per rule)
@@ -184,13 +178,13 @@ def verdict(result: dict[str, Any], *, points_per_pose: int = 1,  # noqa: PLR091
     used_cv = cv_rows.get(used_label) or cv_rows.get(str(result.get("subset")))
     if n_ver:
         evidence, n_held = "verification", n_ver
-        after = _num((ver.get("after") or {}).get("position_rms_m"))
-        after_rad = _num((ver.get("after") or {}).get("orientation_rms_rad"))
-        before = _num((ver.get("before") or {}).get("position_rms_m"))
+        after = number_or_none((ver.get("after") or {}).get("position_rms_m"))
+        after_rad = number_or_none((ver.get("after") or {}).get("orientation_rms_rad"))
+        before = number_or_none((ver.get("before") or {}).get("position_rms_m"))
     elif used_cv is not None:
         evidence, n_held = "cross-validation", int((used_cv.get("held_out") or {}).get("n") or 0)
         after = _held(used_cv)
-        after_rad = _num((used_cv.get("held_out") or {}).get("orientation_rms_rad"))
+        after_rad = number_or_none((used_cv.get("held_out") or {}).get("orientation_rms_rad"))
         before = _held(cv_rows.get("base-tool"))
     else:
         return Verdict("unverified", "no held-out rows",

@@ -9,18 +9,9 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from calib.io import number_or_none  # noqa: F401 (re-exported: the report reads JSON numbers as calib does)
+
 MISSING = "\u2013"  # en dash: a value that does not exist (no verification rows, position-only cell)
-
-
-def number_or_none(value: Any) -> float | None:
-    """`value` as a finite float, or None (missing, not a number, NaN or infinite; booleans are not numbers)."""
-    if value is None or isinstance(value, bool):
-        return None
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        return None
-    return x if math.isfinite(x) else None
 
 
 def fixed(value: Any, decimals: int = 3, sci: bool = True) -> str:
