@@ -35,8 +35,10 @@ Array = npt.NDArray[np.float64]
 #: Parameters held although the convention keeps them (a numerical dependency) make the model amber;
 #: so does a condition number above this (unit column scaling).
 COND_AMBER = 1e3
-#: A configuration this close to a joint limit is flagged (rad or m).
-NEAR_LIMIT = np.deg2rad(2.0)
+#: The default joint-limit margin, in each joint's own display unit: degrees for a revolute joint, mm for a
+#: prismatic one. The planner leaves out configurations closer than this to a limit and the measure step
+#: flags them, so that a pose the planner picks is never flagged for being near a limit.
+LIMIT_MARGIN = 2.0
 #: A measured row whose base/tool-fit residual exceeds this many times the median is flagged.
 RESIDUAL_FACTOR = 4.0
 
@@ -119,6 +121,12 @@ def identifiability_check(cell: Cell, convention: str, subset: str, *, seed: int
 # Step 3: the candidate pool.
 
 
+def limit_margins(cell: Cell, margin: float) -> Array:
+    """(n_joints,) the joint-limit margin `margin` (degrees for revolute joints, mm for prismatic ones)
+    in the joints' reading units (rad, m)."""
+    return np.array([margin * (1e-3 if k == "prismatic" else np.pi / 180.0) for k in cell.resolved_joint_kinds()])
+
+
 def pool_rows(cell: Cell, pool: str, margin_deg: float) -> npt.NDArray[np.intp]:
     """Row indices of the selection pool: "candidate" rows, or "all" (candidates and calibration rows),
     without the configurations closer than `margin_deg` (mm for prismatic joints) to a joint limit."""
@@ -127,8 +135,7 @@ def pool_rows(cell: Cell, pool: str, margin_deg: float) -> npt.NDArray[np.intp]:
     if pool == "all":
         mask |= splits == "calibration"
     if margin_deg > 0:
-        kinds = cell.resolved_joint_kinds()
-        margin = np.array([margin_deg * (1e-3 if k == "prismatic" else np.pi / 180.0) for k in kinds])
+        margin = limit_margins(cell, margin_deg)
         lo, hi = cell.joint_limits[:, 0] + margin, cell.joint_limits[:, 1] - margin
         mask &= np.all((cell.q >= lo) & (cell.q <= hi), axis=1)
     return np.flatnonzero(mask)
@@ -180,10 +187,11 @@ def acquire_from_twin(cell: Cell, ids: list[str], rng: np.random.Generator) -> t
     return new, [cell.ids[r] for r in todo]
 
 
-def quality_flags(cell: Cell, ids: list[str]) -> dict[str, list[str]]:
+def quality_flags(cell: Cell, ids: list[str], margin: float = LIMIT_MARGIN) -> dict[str, list[str]]:
     """Per-pose flags of the rows `ids`, in words ([] where the pose is fine).
 
-    Flags: a joint outside its limits or within 2 degrees of one; a configuration repeated in the set;
+    Flags: a joint outside its limits or closer than `margin` to one (degrees, mm for a prismatic joint:
+    the planner's margin, see `pool_rows`); a configuration repeated in the set;
     not measured yet; and, among the measured rows, a residual of the nominal robot placed by a
     closed-form base/tool fit more than 4 times the median (a bumped fixture, a wrong row, a blunder).
     """
@@ -193,12 +201,13 @@ def quality_flags(cell: Cell, ids: list[str]) -> dict[str, list[str]]:
         return flags
     outside = {(rid, joint) for rid, joint, _ in joints_outside_limits(cell)}
     lim = cell.joint_limits
+    near = limit_margins(cell, margin)
     for r in rows:
         rid = cell.ids[r]
         for j, name in enumerate(cell.joint_names):
             if (rid, name) in outside:
                 flags[rid].append(f"{name} outside its limits")
-            elif min(cell.q[r, j] - lim[j, 0], lim[j, 1] - cell.q[r, j]) < NEAR_LIMIT:
+            elif min(cell.q[r, j] - lim[j, 0], lim[j, 1] - cell.q[r, j]) < near[j]:
                 flags[rid].append(f"{name} near its limit")
         if not cell.measured[r]:
             flags[rid].append("not measured yet")

@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from app.analysis import LIMIT_MARGIN
 from calib.cell import CELL_JSON, SELECTION_FILE, Cell, load_cell, save_cell
 from calib.errors import CellError
 from calib.io import save_json_atomic
@@ -55,7 +56,7 @@ def default_settings() -> dict[str, Any]:
     """What a new session starts with (every key a panel reads)."""
     return {
         "model": {"convention": "auto", "subset": "complete"},
-        "plan": {"pool": "candidate", "margin_deg": 0.0, "method": "sa", "m": 12, "measure": "cond",
+        "plan": {"pool": "candidate", "margin_deg": LIMIT_MARGIN, "method": "sa", "m": 12, "measure": "cond",
                  "iterations": 3000, "seed": 1},
         "identify": {"data": "auto", "loss": "linear", "prior": "none"},
         "view": {"residual_scale": 20.0},

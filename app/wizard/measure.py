@@ -50,7 +50,7 @@ class MeasurePanel(StepPanel):
             ctx.progress(0.2, f"measuring {len(ids)} poses with the digital twin", force=True)
             new, done = acquire_from_twin(cell, ids, np.random.default_rng(seed))
             ctx.progress(0.7, "checking the measurements", force=True)
-            return new, done, quality_flags(new, ids)
+            return new, done, quality_flags(new, ids, float(session.settings("plan")["margin_deg"]))
 
         def done(out: tuple[Any, list[str], dict[str, list[str]]]) -> str:
             new, measured, flags = out
@@ -73,7 +73,7 @@ class MeasurePanel(StepPanel):
             new = cellio.import_measurements(cell, upload.name or "the CSV", upload.content)
             sel = session.selection
             ids = chosen_ids(sel) if sel else [new.ids[i] for i in np.flatnonzero(new.measured)]
-            return new, quality_flags(new, ids)
+            return new, quality_flags(new, ids, float(session.settings("plan")["margin_deg"]))
 
         def done(out: Any) -> str:
             new, flags = out

@@ -133,8 +133,10 @@ class PlanPanel(StepPanel):
         with gui.add_folder("Candidate pool"):
             self._pool = WordDropdown.add(gui, "Pool", capitalized(POOL_LABELS), plan["pool"],
                                           hint="the rows the selection chooses from")
-            self._margin = gui.add_number("Limit margin (deg)", float(plan["margin_deg"]), min=0.0, max=90.0,
-                                          step=0.5, hint="leave out configurations this close to a joint limit")
+            self._margin = gui.add_number("Limit margin (deg, mm)", float(plan["margin_deg"]), min=0.0,
+                                          max=90.0, step=0.5,
+                                          hint="leave out configurations this close to a joint limit: degrees for "
+                                               "a revolute joint, mm for a prismatic one; step 4 flags the same")
             self._pool_info = gui.add_markdown("")
         with gui.add_folder("Selection"):
             methods = capitalized({m: planning.METHOD_LABELS[m] for m in planning.methods()})
