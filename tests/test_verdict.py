@@ -76,7 +76,19 @@ def test_few_held_out_rows_cannot_make_green_on_their_own(good: dict[str, Any]) 
     del few["cross_validation"]
     v = verdict(few)
     assert (v.level, v.rule) == ("fair", "too few held-out rows")
-    assert verdict(_edit(good, verification__n=6)).level == "good"  # cross-validation backs the 6 rows
+    backed = verdict(_edit(good, verification__n=6))  # cross-validation backs the 6 rows
+    assert backed.level == "good" and "cross-validation over the calibration rows agrees" in backed.headline
+
+
+def test_few_held_out_rows_with_cross_validation_above_the_noise_are_amber(good: dict[str, Any]) -> None:
+    few = _edit(good, verification__n=6)
+    floor = verdict(good).floor_position_m
+    assert floor is not None
+    used = next(r for r in few["cross_validation"]["results"] if (r.get("label") or r.get("subset")) == "complete")
+    used["held_out"]["position_rms_m"] = 2.5 * floor
+    v = verdict(few)
+    assert (v.level, v.rule) == ("fair", "too few held-out rows"), v.text()
+    assert "cross-validation over the calibration rows predicts" in v.headline and v.next_step
 
 
 def test_no_held_out_rows_at_all_is_unverified(good: dict[str, Any]) -> None:

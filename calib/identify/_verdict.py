@@ -13,6 +13,7 @@ decides names itself in `rule`, says what it found in `headline` and what to do 
 5. cross-validation prefers another fit by more than PREFER_MARGIN, or flags the used one as
    over-fitting: fair, with the recommended fit and its figures;
 6. too few held-out rows to judge on their own (fewer than MIN_HELD_OUT and no cross-validation): fair;
+   with cross-validation, its held-out error must also be at the noise level (rule 8) for good;
 7. outlier rows: fair, until they are checked;
    (a base-tool fit is judged as the registration it is, without this rule);
 8. the held-out error against what the measurement noise alone would give (sigma * sqrt(3) for a
@@ -276,5 +277,15 @@ def verdict(result: dict[str, Any], *, points_per_pose: int = 1,  # noqa: PLR091
                        "leaves.",
                        "Declare the measurement system's noise or set an accuracy target to judge the result; "
                        "more poses also help.", **common)
+    backing = ""
+    if evidence == "verification" and n_ver < MIN_HELD_OUT and used_held is not None:
+        # a few verification rows are backed by cross-validation over the calibration rows (rule 6)
+        if used_held > GOOD_RATIO * floor:
+            return Verdict("fair", "too few held-out rows",
+                           f"Position RMS {where}: {figures}, {against}; but cross-validation over the calibration "
+                           f"rows predicts {_mm(used_held)} on new poses, and {n_ver} rows are too few to settle it.",
+                           f"Add verification rows (at least {MIN_HELD_OUT}).", **common)
+        backing = f" Only {n_ver} verification rows: cross-validation over the calibration rows agrees " \
+                  f"({_mm(used_held)} held out)."
     return Verdict("good", "at the noise level",
-                   f"Good calibration: position RMS {where}: {figures}, {against}.", "", **common)
+                   f"Good calibration: position RMS {where}: {figures}, {against}.{backing}", "", **common)
