@@ -1,7 +1,7 @@
 """The workbench on the real UR10 import in headless chromium: identify the complete model, see the
 Verify light amber with cross-validation's recommendation, switch to the recommended fit with one
-click, and see the verdict change. Screenshots: tests/artifacts/ur10_step6_complete.png and
-ur10_step6_recommended.png."""
+click, and see the verdict change; plan and measure say "not needed". Screenshots of every step:
+tests/artifacts/ur10_step<N>.png, with ur10_step6_complete.png and ur10_step6_recommended.png."""
 
 from __future__ import annotations
 
@@ -38,10 +38,25 @@ def test_ur10_verdict_follows_cross_validation(tmp_path: Path, chromium: Any) ->
         try:
             page.goto(served.view_url)
             page.wait_for_selector("canvas")
+            page.get_by_text("Cell ready").wait_for(timeout=20000)
+            screenshot_when(page, ARTIFACTS / "ur10_step1.png", drawn)
+            goto_step(page, 2)
+            page.get_by_role("button", name="Check identifiability").click()
+            page.get_by_text("SVD rank test on").wait_for(timeout=30000)
+            screenshot_when(page, ARTIFACTS / "ur10_step2.png", drawn)
+            steps = served.state()["steps"]
+            for k in ("3", "4"):  # a measured import needs no planning or measuring
+                assert steps[k]["level"] == "grey" and "already measured" in steps[k]["text"], steps[k]
+            goto_step(page, 3)
+            screenshot_when(page, ARTIFACTS / "ur10_step3.png", drawn)
+            goto_step(page, 4)
+            screenshot_when(page, ARTIFACTS / "ur10_step4.png", drawn)
             goto_step(page, 5)
             page.get_by_role("button", name="Identify", exact=True).click()
             state = _wait_for(served, lambda s: s.get("result") is not None)
             assert state["result"]["subset"] == "complete"
+            page.get_by_text("Converged in").first.wait_for(timeout=30000)
+            screenshot_when(page, ARTIFACTS / "ur10_step5.png", drawn)
             goto_step(page, 6)
             button = page.get_by_role("button", name="Use the recommended fit", exact=False)
             button.wait_for(timeout=20000)
@@ -62,5 +77,8 @@ def test_ur10_verdict_follows_cross_validation(tmp_path: Path, chromium: Any) ->
             page.get_by_text("(used)", exact=False).first.wait_for(timeout=20000)
             page.get_by_text(new["text"][:40], exact=False).first.scroll_into_view_if_needed()
             screenshot_when(page, ARTIFACTS / "ur10_step6_recommended.png", drawn)
+            goto_step(page, 7)
+            page.get_by_text("Everything can be downloaded").wait_for()
+            screenshot_when(page, ARTIFACTS / "ur10_step7.png", drawn)
         finally:
             page.close()
