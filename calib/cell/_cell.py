@@ -20,6 +20,7 @@ from calib.cell._files import cell_file, model_from_text, read_text, robot_chain
 from calib.cell._format import (
     ANGLE_UNITS,
     CELL_FORMAT,
+    COVARIANCE_COMPONENTS,
     KINDS,
     LENGTH_UNITS,
     MAX_ANGLE_RAD,
@@ -82,6 +83,10 @@ class Cell:
         camera: camera.json contents, or None.
         points: (N, k, 3) the measured world positions of the k known points (points cell; NaN rows where
             nothing is measured; `positions` holds the first point), None for the other kinds.
+        covariances: (N, m, m) each measured row's error covariance, SI (m = 6 for a pose cell: position and
+            rotation vector, in the world frame, as calib.se3.pose_error; m = 3 for a position cell), NaN for
+            candidates; None when the rows share the cell's measurement.noise (the usual case). Measuring an
+            image cell gives each pose its own, from the corner noise.
     """
 
     path: Path | None
@@ -104,6 +109,7 @@ class Cell:
     robot_text: str | None = None
     camera: dict[str, Any] | None = None
     points: Array | None = None
+    covariances: Array | None = None
 
     def __post_init__(self) -> None:
         set_ = functools.partial(object.__setattr__, self)
@@ -140,6 +146,11 @@ class Cell:
             set_("points", _frozen(pts, pts.shape, "points"))
         elif self.points is not None:
             raise CellError(f"cell: a {self.kind} cell has no points; pass points=None")
+        if self.covariances is not None:
+            m = len(COVARIANCE_COMPONENTS.get(self.kind, ()))
+            if not m:
+                raise CellError(f"cell: a {self.kind} cell has no per-row covariances; pass covariances=None")
+            set_("covariances", _frozen(self.covariances, (N, m, m), "covariances"))
         set_("extra_columns", {str(k): tuple(str(v) for v in vals) for k, vals in self.extra_columns.items()})
         for col, vals in self.extra_columns.items():
             if len(vals) != N:
@@ -184,6 +195,12 @@ class Cell:
                 raise CellError(f"cell quaternions: norms are off 1 by up to {norm_error.max():.3g}; normalise them")
         if self.points is not None and not np.all(np.isfinite(self.points[measured])):
             raise CellError("cell points: every calibration and verification row needs all its points")
+        if self.covariances is not None:
+            C = self.covariances[measured]
+            if not np.all(np.isfinite(C)) or not np.allclose(C, np.swapaxes(C, 1, 2), rtol=1e-9, atol=0.0) or (
+                    len(C) and np.min(np.linalg.eigvalsh(C)) <= 0):
+                raise CellError("cell covariances: every measured row needs a finite, symmetric, positive definite "
+                                "covariance")
         if self.images is not None and any(not self.images[i] for i in np.flatnonzero(measured)):
             raise CellError("cell images: every calibration and verification row of an image cell needs an image")
 
@@ -313,6 +330,7 @@ class Cell:
             quaternions=None if self.quaternions is None else self.quaternions[pick],
             images=None if self.images is None else tuple(self.images[i] for i in pick),
             points=None if self.points is None else self.points[pick],
+            covariances=None if self.covariances is None else self.covariances[pick],
             extra_columns={k: tuple(v[i] for i in pick) for k, v in self.extra_columns.items()})
 
     def with_units(self, *, length: LengthUnit | None = None, angle: AngleUnit | None = None) -> Cell:

@@ -44,6 +44,28 @@ MEASUREMENT_COLUMNS: dict[str, tuple[str, ...]] = {
     "pose": POSITION_COLUMNS + QUATERNION_COLUMNS, "position": POSITION_COLUMNS, "image": IMAGE_COLUMNS}
 
 
+#: The components of a row's measurement error whose covariance a pose or position cell may carry: the
+#: position difference and the rotation vector of R_measured R_true^T, both in the world frame (the
+#: perturbation of calib.se3.pose_error, which identification whitens by).
+COVARIANCE_COMPONENTS: dict[str, tuple[str, ...]] = {"pose": ("x", "y", "z", "rx", "ry", "rz"),
+                                                     "position": ("x", "y", "z")}
+
+
+def covariance_columns(kind: str) -> tuple[str, ...]:
+    """The optional per-row covariance columns of a kind, cov_<a>_<b> for the upper triangle (a before b),
+    in the units of the measurement columns squared (m^2, m rad, rad^2 for an SI cell); () for other kinds."""
+    comps = COVARIANCE_COMPONENTS.get(kind, ())
+    return tuple(f"cov_{a}_{b}" for i, a in enumerate(comps) for b in comps[i:])
+
+
+def covariance_scale(kind: str, length_unit: str, angle_unit: str) -> Array:
+    """(m, m) the factors that turn a covariance in the file's units into SI (elementwise)."""
+    to_si_factor = {"mm": 1e-3, "m": 1.0, "deg": math.pi / 180.0, "rad": 1.0}
+    f = np.array([to_si_factor[angle_unit if c.startswith("r") else length_unit]
+                  for c in COVARIANCE_COMPONENTS[kind]])
+    return np.outer(f, f)
+
+
 def measurement_columns(kind: str, n_points: int = 0) -> tuple[str, ...]:
     """The measurement columns of a kind; a points cell has x1,y1,z1, ..., xk,yk,zk for its k points."""
     if kind == "points":

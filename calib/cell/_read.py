@@ -23,6 +23,7 @@ from calib.cell._format import (
     CAMERA_JSON,
     CELL_FORMAT,
     CELL_JSON,
+    COVARIANCE_COMPONENTS,
     KINDS,
     MAX_ANGLE_RAD,
     MAX_LENGTH_M,
@@ -40,6 +41,8 @@ from calib.cell._format import (
     LengthUnit,
     check_accuracy_target,
     check_noise,
+    covariance_columns,
+    covariance_scale,
     measurement_columns,
     to_si,
     tool_points_from_config,
@@ -65,6 +68,7 @@ class Measurements:
     images: tuple[str, ...] | None
     extra_columns: dict[str, tuple[str, ...]]
     points: Array | None = None
+    covariances: Array | None = None
 
 
 def read_measurements_csv(path: str | os.PathLike[str], *, joints: Sequence[Joint], kind: Kind,
@@ -113,9 +117,10 @@ def read_measurements_csv(path: str | os.PathLike[str], *, joints: Sequence[Join
         raise CellError(f"missing column(s) {', '.join(missing)} for a {kind} cell; the header should read "
                         f"{expected}", file=label, row=0, column=missing[0])
     other_meas = {c for k, cols in MEASUREMENT_COLUMNS.items() if k != kind for c in cols} - set(meas_cols)
+    cov_cols = _covariance_header(header, kind, label)
     extra: list[str] = []
     for name in header:
-        if name in ("id", "split", "weight", *joint_names, *meas_cols):
+        if name in ("id", "split", "weight", *joint_names, *meas_cols, *cov_cols):
             continue
         if name.startswith("note") or name in other_columns:
             extra.append(name)
@@ -141,6 +146,7 @@ def read_measurements_csv(path: str | os.PathLike[str], *, joints: Sequence[Join
     meas_rows: list[list[float]] = []
     weights: list[float] = []
     images: list[str] = []
+    cov_rows: list[list[float] | None] = []
     extras: dict[str, list[str]] = {name: [] for name in extra}
     for row, record in enumerate(records[1:], start=1):
         if not "".join(record).strip():
@@ -205,6 +211,7 @@ def read_measurements_csv(path: str | os.PathLike[str], *, joints: Sequence[Join
             if not 0 <= weight <= MAX_WEIGHT:
                 raise CellError(f"weight {weight!r} is not between 0 and {MAX_WEIGHT:g}; weights are relative: use 0 "
                                 "to ignore the row, 1 for a normal one", file=label, row=row, column="weight")
+        cov_rows.append(_covariance_fields(fields, cov_cols, label, row) if cov_cols else None)
         ids.append(rid)
         splits.append(split)
         q_rows.append(qs)
@@ -234,9 +241,69 @@ def read_measurements_csv(path: str | os.PathLike[str], *, joints: Sequence[Join
         quaternions = M[:, 3:7] if kind == "pose" else None
     points = to_si(np.array(meas_rows, dtype=np.float64).reshape(N, n_points, 3), length_unit) \
         if kind == "points" else None
+    covariances = _covariances(cov_rows, splits, kind, length_unit, angle_unit, label) if cov_cols else None
     return Measurements(ids=tuple(ids), splits=tuple(splits), q=q, positions=positions, quaternions=quaternions,
                         weights=np.array(weights), images=tuple(images) if kind == "image" else None,
-                        extra_columns={k: tuple(v) for k, v in extras.items()}, points=points)
+                        extra_columns={k: tuple(v) for k, v in extras.items()}, points=points,
+                        covariances=covariances)
+
+
+def _covariance_header(header: Sequence[str], kind: str, label: str) -> tuple[str, ...]:
+    """The covariance columns of the header: none, or every one of the kind's (in the kind's order)."""
+    given = [h for h in header if h.startswith("cov_")]
+    if not given:
+        return ()
+    expected = covariance_columns(kind)
+    if not expected:
+        raise CellError(f"per-row covariance columns are for pose and position cells; this cell measures {kind}",
+                        file=label, row=0, column=given[0])
+    unknown = [h for h in given if h not in expected]
+    if unknown:
+        raise CellError(f"is not a covariance column of a {kind} cell; they are cov_<a>_<b> for a, b in "
+                        f"{', '.join(COVARIANCE_COMPONENTS[kind])} (a before b)", file=label, row=0, column=unknown[0])
+    missing = [c for c in expected if c not in given]
+    if missing:
+        raise CellError(f"the per-row covariance needs all {len(expected)} columns of its upper triangle; missing "
+                        f"{', '.join(missing[:4])}{' ...' if len(missing) > 4 else ''}", file=label, row=0,
+                        column=missing[0])
+    return expected
+
+
+def _covariance_fields(fields: dict[str, str], cov_cols: Sequence[str], label: str, row: int) -> list[float] | None:
+    values = [fields[c] for c in cov_cols]
+    if not any(values):
+        return None
+    if not all(values):
+        raise CellError("covariance value is empty; fill the row's whole covariance or leave it all empty",
+                        file=label, row=row, column=cov_cols[[bool(v) for v in values].index(False)])
+    return [parse_number(v, label, row, c) for v, c in zip(values, cov_cols, strict=True)]
+
+
+def _covariances(cov_rows: list[list[float] | None], splits: Sequence[str], kind: str, length_unit: str,
+                 angle_unit: str, label: str) -> Array:
+    """(N, m, m) SI covariances from the rows' upper triangles; NaN for rows without one (candidates)."""
+    m = len(COVARIANCE_COMPONENTS[kind])
+    scale = covariance_scale(kind, length_unit, angle_unit)
+    upper = np.triu_indices(m)
+    out = np.full((len(cov_rows), m, m), np.nan)
+    for r, (values, split) in enumerate(zip(cov_rows, splits, strict=True), start=1):
+        if values is None:
+            if split != "candidate":
+                raise CellError("a measured row without its covariance, in a file that gives covariances; give "
+                                "every measured row one, or remove the cov_ columns", file=label, row=r,
+                                column=covariance_columns(kind)[0])
+            continue
+        C = np.zeros((m, m))
+        C[upper] = values
+        C = (C + C.T - np.diag(np.diag(C))) * scale
+        try:
+            np.linalg.cholesky(C)
+        except np.linalg.LinAlgError:
+            raise CellError("the row's covariance is not positive definite (a variance is zero or negative, or a "
+                            "correlation exceeds 1); check the cov_ values", file=label, row=r,
+                            column=covariance_columns(kind)[0]) from None
+        out[r - 1] = C
+    return out
 
 
 def _check_image(image: str, root: Path, label: str, row: int) -> None:
@@ -295,6 +362,6 @@ def load_cell(path: str | os.PathLike[str]) -> Cell:
                 joint_names=model.joint_names, joint_limits=model.joint_limits, ids=m.ids, splits=m.splits, q=m.q,
                 positions=m.positions, quaternions=m.quaternions, weights=m.weights, config=config, truth=truth,
                 joint_kinds=tuple(j.kind for j in model.joints), images=m.images, extra_columns=m.extra_columns,
-                robot_text=robot_text, camera=camera, points=m.points)
+                robot_text=robot_text, camera=camera, points=m.points, covariances=m.covariances)
     cell.__dict__["_model"] = model
     return cell

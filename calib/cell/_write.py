@@ -21,6 +21,8 @@ from calib.cell._format import (
     CELL_JSON,
     MEASUREMENTS_CSV,
     TRUTH_JSON,
+    covariance_columns,
+    covariance_scale,
     from_si,
     is_inside,
     measurement_columns,
@@ -45,7 +47,12 @@ def measurements_csv_text(cell: Cell) -> str:
     write_weight = bool(np.any(cell.weights != 1.0))
     n_points = 0 if cell.points is None else cell.points.shape[1]
     meas_cols = measurement_columns(cell.kind, n_points)
-    header = ["id", "split", *cell.joint_names, *meas_cols, *(["weight"] if write_weight else []),
+    cov_cols = covariance_columns(cell.kind) if cell.covariances is not None else ()
+    if cov_cols:
+        assert cell.covariances is not None
+        upper = np.triu_indices(cell.covariances.shape[1])
+        cov_file = (cell.covariances / covariance_scale(cell.kind, length_unit, angle_unit))[:, upper[0], upper[1]]
+    header = ["id", "split", *cell.joint_names, *meas_cols, *cov_cols, *(["weight"] if write_weight else []),
               *cell.extra_columns]
     out = io.StringIO()
     writer = csv.writer(out, lineterminator="\n")
@@ -61,6 +68,8 @@ def measurements_csv_text(cell: Cell) -> str:
             row += [_fmt(v) for v in positions[r]]
             if cell.quaternions is not None:
                 row += [_fmt(v) for v in cell.quaternions[r]]
+        if cov_cols:
+            row += [_fmt(v) for v in cov_file[r]]
         if write_weight:
             row.append(_fmt(cell.weights[r]))
         row += [vals[r] for vals in cell.extra_columns.values()]
