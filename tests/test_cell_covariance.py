@@ -34,15 +34,17 @@ def test_covariances_round_trip_in_the_cells_units(tmp_path: Path, length: str, 
     cell = load_cell(tmp_path / "src")
     C = _random_covariances(np.random.default_rng(1), len(cell), 6)
     C[cell.splits_array == "candidate"] = np.nan
-    saved = save_cell(dataclasses.replace(cell, covariances=C), tmp_path / "out")
+    save_cell(dataclasses.replace(cell, covariances=C), tmp_path / "out")
     text = (tmp_path / "out" / "measurements.csv").read_text()
     assert "cov_x_x" in text.splitlines()[0] and "cov_rz_rz" in text.splitlines()[0]
-    back = load_cell(saved.path)
+    back = load_cell(tmp_path / "out")
     assert back.covariances is not None
     measured = cell.splits_array != "candidate"
     np.testing.assert_allclose(back.covariances[measured], C[measured], rtol=1e-12, atol=0)
     assert np.all(np.isnan(back.covariances[~measured]))
-    np.testing.assert_array_equal(back.with_rows([0]).covariances[0], back.covariances[0])
+    first_row = back.with_rows([0]).covariances
+    assert first_row is not None
+    np.testing.assert_array_equal(first_row[0], back.covariances[0])
     if length == "mm":  # the file's numbers are in mm^2, mm deg, deg^2
         first = dict(zip(text.splitlines()[0].split(","), text.splitlines()[1].split(","), strict=True))
         assert float(first["cov_x_x"]) == pytest.approx(C[0, 0, 0] * 1e6, rel=1e-12)

@@ -48,8 +48,8 @@ def measurements_csv_text(cell: Cell) -> str:
     n_points = 0 if cell.points is None else cell.points.shape[1]
     meas_cols = measurement_columns(cell.kind, n_points)
     cov_cols = covariance_columns(cell.kind) if cell.covariances is not None else ()
-    if cov_cols:
-        assert cell.covariances is not None
+    cov_file = np.zeros((len(cell), 0))
+    if cell.covariances is not None:
         upper = np.triu_indices(cell.covariances.shape[1])
         cov_file = (cell.covariances / covariance_scale(cell.kind, length_unit, angle_unit))[:, upper[0], upper[1]]
     header = ["id", "split", *cell.joint_names, *meas_cols, *cov_cols, *(["weight"] if write_weight else []),
