@@ -60,6 +60,10 @@ class Observations:
         points_tool: (k, 3) the known points in the measured (tool) frame (points kind).
         points_meas: (N, k, 3) their measured world positions (points kind).
         weights: (N,) row weights.
+        whitening: (N, m, m) per-row whitening, dimensionless (pose: m = 6, position: m = 3), applied to
+            a row's error before it is divided by the noise: with the noise at its reference values (D0),
+            r = D0^-1 M e has unit covariance for the row's own covariance C (M = D0 L^-1, L L^T = C).
+            None: every row has the noise's covariance (M = I).
     """
 
     kind: MeasurementKind
@@ -70,6 +74,7 @@ class Observations:
     points_tool: Array | None = None
     points_meas: Array | None = None
     weights: Array | None = None
+    whitening: Array | None = None
 
     def __post_init__(self) -> None:
         n = len(self.ids)
@@ -93,6 +98,13 @@ class Observations:
         if bad.any():
             raise CalibrationError(f"rows {', '.join(np.asarray(self.ids)[bad][:5])} contain NaN or infinite values;"
                                    " remove them or re-measure")
+        if self.whitening is not None:
+            m = {"pose": 6, "position": 3}.get(self.kind)
+            W = np.asarray(self.whitening, dtype=np.float64)
+            if m is None or W.shape != (n, m, m) or not np.all(np.isfinite(W)):
+                raise CalibrationError(f"per-row whitening of {self.kind} observations must be finite, shape "
+                                       f"({n}, {m}, {m}); got {W.shape}")
+            object.__setattr__(self, "whitening", W)
 
     def __len__(self) -> int:
         return len(self.ids)
@@ -109,7 +121,8 @@ class Observations:
         """The observations of `rows` (indices or a boolean mask)."""
         idx = np.arange(len(self))[np.asarray(rows)]
         take = {f.name: (None if getattr(self, f.name) is None else np.asarray(getattr(self, f.name))[idx])
-                for f in dataclasses.fields(self) if f.name in ("qs", "T_meas", "p_meas", "points_meas", "weights")}
+                for f in dataclasses.fields(self)
+                if f.name in ("qs", "T_meas", "p_meas", "points_meas", "weights", "whitening")}
         return dataclasses.replace(self, ids=tuple(np.asarray(self.ids)[idx]), **take)
 
     def rotated(self, W: Array) -> Observations:
@@ -121,6 +134,10 @@ class Observations:
             change["p_meas"] = self.p_meas @ W[:3, :3].T
         if self.points_meas is not None:
             change["points_meas"] = self.points_meas @ W[:3, :3].T
+        if self.whitening is not None:  # errors in the rotated frame are B e: whiten them by M B^T
+            m = self.whitening.shape[1]
+            B = np.kron(np.eye(m // 3), W[:3, :3])
+            change["whitening"] = self.whitening @ B.T
         return dataclasses.replace(self, **change)
 
     def measured_positions(self) -> Array:
@@ -144,8 +161,26 @@ def require(value: Array | None, name: str) -> Array:
 
 
 def observations_from_cell(cell: Cell, split: str) -> Observations:
-    """The measured rows of `split` ("calibration" or "verification") of a cell, SI units."""
+    """The measured rows of `split` ("calibration" or "verification") of a cell, SI units; a cell with per-row
+    covariances gives each row its whitening (relative to `noise_from_cell`)."""
     rows = cell.indices(split)  # type: ignore[arg-type]
+    obs = _observations_of_rows(cell, rows)
+    if cell.covariances is not None and cell.kind in ("pose", "position"):
+        obs = dataclasses.replace(obs, whitening=covariance_whitening(cell.covariances[rows], noise_from_cell(cell)))
+    return obs
+
+
+def covariance_whitening(covariances: npt.ArrayLike, reference: MeasurementNoise) -> Array:
+    """(N, m, m) the whitening M = D0 L^-1 of each row's covariance C = L L^T (Observations.whitening), D0 the
+    reference noise's standard deviations (position m, then orientation rad)."""
+    C = np.asarray(covariances, dtype=np.float64)
+    m = C.shape[1]
+    D0 = np.diag([reference.position_m] * 3 + [reference.orientation_rad] * (m - 3))
+    L = np.linalg.cholesky(C)
+    return np.asarray(D0 @ np.linalg.inv(L), dtype=np.float64)
+
+
+def _observations_of_rows(cell: Cell, rows: npt.NDArray[np.intp]) -> Observations:
     ids = tuple(cell.ids[i] for i in rows)
     if cell.kind == "pose":
         return Observations("pose", ids, cell.q[rows], T_meas=cell.Ts_world_measured()[rows],
@@ -163,8 +198,16 @@ def observations_from_cell(cell: Cell, split: str) -> Observations:
 
 
 def noise_from_cell(cell: Cell) -> MeasurementNoise:
-    """The cell's stated noise (cell.json measurement.noise, standard deviations), else a default start for
-    the estimation from the residuals."""
+    """The cell's stated noise: the RMS of its per-row covariances' standard deviations when it has them (they
+    also shape each row's whitening), else cell.json measurement.noise (standard deviations), else a default
+    start for the estimation from the residuals."""
+    if cell.covariances is not None:  # each row states its own: the reference is their RMS standard deviation
+        C = cell.covariances[cell.measured]
+        if len(C):
+            position = float(np.sqrt(np.mean(np.trace(C[:, :3, :3], axis1=1, axis2=2)) / 3))
+            orientation = float(np.sqrt(np.mean(np.trace(C[:, 3:, 3:], axis1=1, axis2=2)) / 3)) \
+                if C.shape[1] == 6 else 1e-3
+            return MeasurementNoise(position, orientation, given=True)
     spec = cell.config.get("measurement", {}).get("noise")
     if isinstance(spec, dict) and "position_m" in spec:
         return MeasurementNoise(float(spec["position_m"]), float(spec.get("orientation_rad", 1e-3)), given=True)
@@ -197,9 +240,14 @@ def evaluate(model: KinematicModel, params: Array, obs: Observations, noise: Mea
     if obs.kind == "pose":
         e = se3.pose_error(T, require(obs.T_meas, "T_meas"))
         phi = e[:, 3:]
-        r = np.concatenate([e[:, :3] / noise.position_m, phi / noise.orientation_rad], axis=1) * sw
+        if obs.whitening is not None:
+            e = np.einsum("nij,nj->ni", obs.whitening, e)
+        r = np.concatenate([e[:, :3] / noise.position_m, e[:, 3:] / noise.orientation_rad], axis=1) * sw
     elif obs.kind == "position":
-        r = (T[:, :3, 3] - require(obs.p_meas, "p_meas")) / noise.position_m * sw
+        e = T[:, :3, 3] - require(obs.p_meas, "p_meas")
+        if obs.whitening is not None:
+            e = np.einsum("nij,nj->ni", obs.whitening, e)
+        r = e / noise.position_m * sw
     else:
         pts = np.einsum("nij,kj->nki", T[:, :3, :3], require(obs.points_tool, "points_tool")) + T[:, None, :3, 3]
         r = ((pts - require(obs.points_meas, "points_meas")) / noise.position_m).reshape(len(obs), -1) * sw
@@ -224,11 +272,14 @@ def residual_jacobian(model: KinematicModel, params: Array, obs: Observations, n
     if obs.kind == "pose":
         assert ev.phi is not None
         J[:, 3:] = so3_left_jacobian_inverse(ev.phi) @ J[:, 3:]
+        if obs.whitening is not None:
+            J = obs.whitening @ J
         J[:, :3] *= sw / noise.position_m
         J[:, 3:] *= sw / noise.orientation_rad
         return J
     if obs.kind == "position":
-        return J[:, :3] / noise.position_m * sw
+        Jp = J[:, :3] if obs.whitening is None else obs.whitening @ J[:, :3]
+        return Jp / noise.position_m * sw
     Rx = np.einsum("nij,kj->nki", T[:, :3, :3], require(obs.points_tool, "points_tool"))  # (N, k, 3)
     # d(R x + p) = dp + w x (R x) = J_p - [R x]x J_w
     Jp = J[:, None, :3, :] - np.einsum("nkij,njp->nkip", se3.skew(Rx), J[:, 3:, :])
