@@ -1,0 +1,185 @@
+"""The book's chapter-2 calibration methods on synthetic views: noise-free truth, noise, degenerate input.
+
+The rig is the notes' "book rig" (§14): a 10x10 dot board with 10 mm pitch, fx = 1596.755 px,
+mu = 1.2401506, a 512x480 image, camera 110-150 mm from the board and tilted about 30 deg.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+import pytest
+
+from calib.camera._tsai import (
+    BookCamera,
+    CameraInputError,
+    DegenerateViewError,
+    calibrate_tsai,
+    make_pose,
+)
+from calib.errors import CalibrationError
+from calib.se3 import axis_angle_rotation, rotation_log
+
+Array = npt.NDArray[np.float64]
+IMAGE_SIZE = (512, 480)
+FX, MU = 1596.755, 1.2401506
+CENTRE = (250.0, 236.0)  # off the nominal (255.5, 239.5), as real frame grabbers are (book L559)
+
+
+def book_camera(k: float = 7e-8, centre: tuple[float, float] = CENTRE) -> BookCamera:
+    return BookCamera(FX, MU * FX, centre[0], centre[1], k)
+
+
+def board_points(n: int = 10, pitch_m: float = 0.01) -> Array:
+    """An n x n planar grid (board frame, z = 0), point 0 at the origin, rows along x."""
+    j, i = np.mgrid[0:n, 0:n]
+    return np.stack([i.ravel() * pitch_m, j.ravel() * pitch_m, np.zeros(n * n)], axis=1)
+
+
+def look_pose(tilt_rad: float, axis: npt.ArrayLike, distance_m: float, target_m: npt.ArrayLike,
+              *, offset_m: tuple[float, float] = (0.0, 0.0), spin_rad: float = 0.0) -> Array:
+    """T_camera_board: the board turned by `spin_rad` about its normal and tilted by `tilt_rad` about `axis`
+    (camera frame), with its point `target_m` at (offset, distance) in the camera frame."""
+    a = np.asarray(axis, dtype=np.float64)
+    R = axis_angle_rotation(a / np.linalg.norm(a), tilt_rad)[:3, :3] @ axis_angle_rotation([0, 0, 1], spin_rad)[:3, :3]
+    t = np.array([offset_m[0], offset_m[1], distance_m]) - R @ np.asarray(target_m, dtype=np.float64)
+    return make_pose(R, t)
+
+
+def in_image(camera: BookCamera, T: Array, P: Array) -> tuple[Array, Array]:
+    """The board points that image inside the frame, and their pixels."""
+    uv = camera.project(T, P)
+    ok = (uv[:, 0] >= 0) & (uv[:, 0] <= IMAGE_SIZE[0] - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= IMAGE_SIZE[1] - 1)
+    return P[ok], uv[ok]
+
+
+def uniform_noise(rng: np.random.Generator, shape: tuple[int, ...], amplitude_px: float) -> Array:
+    """The book's uniform image noise in [-a, a] px (§X.A)."""
+    return rng.uniform(-amplitude_px, amplitude_px, size=shape)
+
+
+def pose_errors(T: Array, T_true: Array) -> tuple[float, float]:
+    """Translation error (m) and rotation error (rad) of a pose."""
+    angle = float(np.linalg.norm(rotation_log(T[:3, :3] @ T_true[:3, :3].T)))
+    return float(np.linalg.norm(T[:3, 3] - T_true[:3, 3])), angle
+
+
+# Board centre 45 mm from point 0; poses put the board in different image quadrants and tilt it both ways so
+# that both of Tsai's sign branches (ty < 0 after the first guess; r3 < 0, i.e. fx < 0 at the first root) run.
+TSAI_POSES = [
+    look_pose(0.5, [0, 1, 0], 0.15, [0.045, 0.045, 0]),
+    look_pose(-0.5, [0, 1, 0], 0.15, [0.045, 0.045, 0], offset_m=(0.004, -0.003)),
+    look_pose(0.55, [1, 0.4, 0], 0.13, [0.02, 0.07, 0], spin_rad=2.0),
+    look_pose(-0.45, [1, -1, 0], 0.14, [0.06, 0.03, 0], offset_m=(-0.005, 0.004), spin_rad=-2.5),
+]
+
+
+@pytest.mark.parametrize("refine", [False, True])
+@pytest.mark.parametrize("pose_index", range(len(TSAI_POSES)))
+def test_tsai_coplanar_recovers_the_truth_noise_free(pose_index: int, refine: bool) -> None:
+    camera = book_camera()
+    T_true = TSAI_POSES[pose_index]
+    P, uv = in_image(camera, T_true, board_points())
+    assert len(P) >= 12
+    result = calibrate_tsai(P, uv, IMAGE_SIZE, mu=MU, centre_px=CENTRE, refine=refine)
+    c = result.camera
+    assert abs(c.fx_px / FX - 1) < 1e-9 and abs(c.fy_px / (MU * FX) - 1) < 1e-9
+    assert abs(c.k_per_px2 / 7e-8 - 1) < 1e-8
+    dt, dr = pose_errors(result.T_camera_board, T_true)
+    assert dt < 1e-10 and dr < 1e-10
+    assert result.rms_px < 1e-8 and result.method == "tsai" and result.refined is refine
+    assert abs(np.degrees(result.tilt_rad) - np.degrees(np.arccos(abs(T_true[2, 2])))) < 1e-6
+
+
+def test_tsai_noncoplanar_estimates_mu_noise_free() -> None:
+    camera = book_camera()
+    T_true = TSAI_POSES[0]
+    P = np.concatenate([board_points(), board_points() + [0, 0, -0.02]])  # the board moved 20 mm along its normal
+    P, uv = in_image(camera, T_true, P)
+    for mu in (None, MU):
+        result = calibrate_tsai(P, uv, IMAGE_SIZE, mu=mu, centre_px=CENTRE)
+        assert result.method == "tsai-noncoplanar"
+        assert abs(result.camera.mu / MU - 1) < 1e-10 and abs(result.camera.fx_px / FX - 1) < 1e-10
+        dt, dr = pose_errors(result.T_camera_board, T_true)
+        assert dt < 1e-10 and dr < 1e-10
+
+
+def test_tsai_under_noise_scales_with_the_noise_and_refinement_fits_to_the_noise() -> None:
+    rng = np.random.default_rng(11)
+    camera = book_camera()
+    errors = {}
+    for amplitude in (0.01, 0.1):
+        fx_err, rms = [], []
+        for T in TSAI_POSES:
+            P, uv = in_image(camera, T, board_points())
+            noisy = uv + uniform_noise(rng, uv.shape, amplitude)
+            linear = calibrate_tsai(P, noisy, IMAGE_SIZE, mu=MU, centre_px=CENTRE, refine=False)
+            refined = calibrate_tsai(P, noisy, IMAGE_SIZE, mu=MU, centre_px=CENTRE)
+            fx_err.append(abs(linear.camera.fx_px - FX))
+            # Refinement minimises the reprojection error, so it cannot end above the linear start.
+            assert refined.rms_px <= linear.rms_px + 1e-12
+            dof = 2 * len(P) - 8
+            rms.append(refined.rms_px / (amplitude / np.sqrt(3) * np.sqrt(dof / (2 * len(P)))))
+        errors[amplitude] = np.mean(fx_err)
+        # Uniform noise in [-a, a] has std a / sqrt(3): the refined fit's residuals match it (chi-square scatter).
+        assert 0.8 < np.mean(rms) < 1.2
+    assert 4 < errors[0.1] / errors[0.01] < 25  # linear in the noise, as the notes expect
+
+
+def test_tsai_board_origin_at_the_image_centre_is_not_singular() -> None:
+    # Book L720: tx = ty = 0 is singular for the RAC; moving the world origin to a far point avoids it.
+    camera = book_camera()
+    T = look_pose(0.5, [0, 1, 0], 0.15, [0.0, 0.0, 0.0])
+    P = board_points() - [0.045, 0.045, 0]
+    P, uv = in_image(camera, T, P)
+    assert np.abs(camera.project(T, np.zeros((1, 3))) - CENTRE).max() < 1e-9
+    result = calibrate_tsai(P, uv, IMAGE_SIZE, mu=MU, centre_px=CENTRE, refine=False)
+    dt, dr = pose_errors(result.T_camera_board, T)
+    assert dt < 1e-10 and dr < 1e-10
+
+
+def test_tsai_refuses_degenerate_views() -> None:
+    camera = book_camera()
+    P, uv = in_image(camera, TSAI_POSES[0], board_points())
+    with pytest.raises(CameraInputError, match="at least 5 points"):
+        calibrate_tsai(P[:4], uv[:4], IMAGE_SIZE, mu=MU)
+    with pytest.raises(CameraInputError, match="same order"):
+        calibrate_tsai(P, uv[:-1], IMAGE_SIZE, mu=MU)
+    bad = uv.copy()
+    bad[3, 0] = np.nan
+    with pytest.raises(CameraInputError, match="NaN"):
+        calibrate_tsai(P, bad, IMAGE_SIZE, mu=MU)
+    row = board_points()[:10]
+    with pytest.raises(DegenerateViewError, match="collinear"):
+        calibrate_tsai(row, camera.project(TSAI_POSES[0], row), IMAGE_SIZE, mu=MU)
+    with pytest.raises(CameraInputError, match="z = 0"):
+        calibrate_tsai(P + [0, 0, 0.01], uv, IMAGE_SIZE, mu=MU)
+    for tilt in (0.0, np.radians(2.0)):
+        T = look_pose(tilt, [1, 1, 0], 0.12, [0.045, 0.045, 0], offset_m=(0.01, 0.008))
+        Pp, uvp = in_image(camera, T, board_points())
+        with pytest.raises(DegenerateViewError, match="--method perpendicular") as info:
+            calibrate_tsai(Pp, uvp, IMAGE_SIZE, mu=MU, centre_px=CENTRE)
+        assert isinstance(info.value, CalibrationError)
+
+
+def test_book_model_round_trip_and_opencv_form() -> None:
+    camera = book_camera(k=7e-8)
+    rng = np.random.default_rng(3)
+    ideal = rng.uniform([0, 0], IMAGE_SIZE, size=(200, 2))
+    assert np.abs(camera.undistort_px(camera.distort_px(ideal)) - ideal).max() < 1e-10
+    # k > 0 is barrel: distorted points lie closer to the centre than ideal ones.
+    assert np.all(np.linalg.norm(camera.distort_px(ideal) - CENTRE, axis=1)
+                  <= np.linalg.norm(ideal - CENTRE, axis=1) + 1e-12)
+    form = camera.to_K_dist(IMAGE_SIZE)
+    assert not form.exact and form.model == "book"
+    assert abs(form.dist[0] + camera.kappa) < 0.05 * camera.kappa  # first order k1 = -k fy^2 (notes §13)
+    T = TSAI_POSES[2]
+    P, uv = in_image(camera, T, board_points())
+    rvec = cv2.Rodrigues(T[:3, :3])[0]
+    uv_cv = cv2.projectPoints(P, rvec, T[:3, 3], form.K, form.dist)[0].reshape(-1, 2)
+    gap = np.abs(uv_cv - uv).max()
+    assert gap <= form.max_error_px + 1e-9 and form.max_error_px < 1e-3
+    exact = book_camera(k=0.0).to_K_dist(IMAGE_SIZE)
+    assert exact.exact and exact.model == "opencv5" and not exact.dist.any()
+    np.testing.assert_allclose(exact.K, [[FX, 0, CENTRE[0]], [0, MU * FX, CENTRE[1]], [0, 0, 1]])
