@@ -11,6 +11,8 @@ import numpy as np
 import numpy.typing as npt
 import pytest
 
+from calib.camera._fast_rac import calibrate_fast_rac
+from calib.camera._perpendicular import calibrate_perpendicular, rotation_zyx
 from calib.camera._tsai import (
     BookCamera,
     CameraInputError,
@@ -18,8 +20,9 @@ from calib.camera._tsai import (
     calibrate_tsai,
     make_pose,
 )
+from calib.camera._weng import calibrate_weng
 from calib.errors import CalibrationError
-from calib.se3 import axis_angle_rotation, rotation_log
+from calib.se3 import axis_angle_rotation, rotation_log, zyx_euler_from_matrix
 
 Array = npt.NDArray[np.float64]
 IMAGE_SIZE = (512, 480)
@@ -183,3 +186,168 @@ def test_book_model_round_trip_and_opencv_form() -> None:
     exact = book_camera(k=0.0).to_K_dist(IMAGE_SIZE)
     assert exact.exact and exact.model == "opencv5" and not exact.dist.any()
     np.testing.assert_allclose(exact.K, [[FX, 0, CENTRE[0]], [0, MU * FX, CENTRE[1]], [0, 0, 1]])
+
+
+# --- fast RAC (§IV) -----------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("pose_index", range(len(TSAI_POSES)))
+def test_fast_rac_is_exact_noise_free_like_tsai(pose_index: int) -> None:
+    camera = book_camera()
+    T_true = TSAI_POSES[pose_index]
+    P, uv = in_image(camera, T_true, board_points())
+    result = calibrate_fast_rac(P, uv, IMAGE_SIZE, mu=MU, centre_px=CENTRE)
+    assert result.method == "fast-rac" and not result.refined
+    assert abs(result.camera.fx_px / FX - 1) < 1e-10 and abs(result.camera.k_per_px2 / 7e-8 - 1) < 1e-9
+    dt, dr = pose_errors(result.T_camera_board, T_true)
+    assert dt < 1e-10 and dr < 1e-10
+
+
+def test_fast_rac_under_noise_is_less_accurate_than_tsai() -> None:
+    # Book Tables 2.10.4-2.10.5: stage 1 sees only the axis dots, so the fast method's errors are larger.
+    rng = np.random.default_rng(5)
+    camera = book_camera()
+    P_all = board_points(20, 0.004)  # a denser grid, as in-view dot counts like the book's
+    err_tsai, err_fast = [], []
+    for _ in range(10):
+        for T in TSAI_POSES[:2]:
+            P, uv = in_image(camera, T, P_all)
+            noisy = uv + uniform_noise(rng, uv.shape, 0.2)
+            tsai = calibrate_tsai(P, noisy, IMAGE_SIZE, mu=MU, centre_px=CENTRE, refine=False)
+            fast = calibrate_fast_rac(P, noisy, IMAGE_SIZE, mu=MU, centre_px=CENTRE)
+            err_tsai.append(pose_errors(tsai.T_camera_board, T)[0])
+            err_fast.append(pose_errors(fast.T_camera_board, T)[0])
+    assert np.mean(err_fast) > 1.5 * np.mean(err_tsai)
+    assert np.mean(err_tsai) < 1e-3  # below 1 mm of position error at 150 mm with 0.2 px noise
+
+
+def test_fast_rac_refuses_an_origin_on_the_image_axes_and_too_few_axis_dots() -> None:
+    camera = book_camera()
+    T = TSAI_POSES[0]
+    P, uv = in_image(camera, T, board_points())
+    X, Y = uv[:, 0] - CENTRE[0], uv[:, 1] - CENTRE[1]
+    nearest_row = int(np.argmin(np.abs(Y) + 1e3 * (np.abs(X) < 20)))
+    shifted = (CENTRE[0], uv[nearest_row, 1])  # a centre whose row passes through that dot
+    with pytest.raises(DegenerateViewError, match="origin dot"):
+        calibrate_fast_rac(P, uv, IMAGE_SIZE, mu=MU, centre_px=shifted, origin_index=nearest_row)
+    scattered = np.random.default_rng(0).uniform(0, 0.09, size=(30, 3)) * [1, 1, 0]
+    with pytest.raises(DegenerateViewError, match="each board axis"):
+        calibrate_fast_rac(scattered, camera.project(T, scattered), IMAGE_SIZE, mu=MU, centre_px=CENTRE)
+
+
+# --- optical axis perpendicular to the board (§V) ---------------------------------------------------------
+
+# Table 2.10.7: alpha, beta, gamma (rad), t (mm), k (1e-8): the book's five near-parallel poses.
+TABLE_2_10_7 = [
+    (0.1175, 0.0459, 0.0092, -15.4438, -12.1306, 110.6165, 6.7998),
+    (0.0643, 0.0319, 0.0153, -14.8638, -8.9083, 111.3940, 8.6977),
+    (0.0145, 0.0483, 0.0164, -16.9317, -10.5072, 111.1975, 7.9975),
+    (0.0506, 0.0469, 0.0170, -15.9187, -11.9978, 110.6429, 8.8992),
+    (0.0207, 0.0444, 0.0215, -14.4890, -9.6100, 111.0682, 5.2833),
+]
+NOMINAL_CENTRE = (255.5, 239.5)
+
+
+def table_2_10_7_view(row: tuple[float, ...], pitch_m: float = 0.004) -> tuple[BookCamera, Array, Array, Array]:
+    """Camera, T_camera_board, board points and pixels for one row of Table 2.10.7 (units read as mm)."""
+    a, b, g, tx, ty, tz, k = row
+    camera = BookCamera(FX, MU * FX, *NOMINAL_CENTRE, k * 1e-8)
+    T = make_pose(rotation_zyx(a, b, g), np.array([tx, ty, tz]) * 1e-3)
+    P, uv = in_image(camera, T, board_points(10, pitch_m))
+    return camera, T, P, uv
+
+
+def test_perpendicular_is_exact_at_zero_tilt_and_after_refinement() -> None:
+    a, _, _, tx, ty, tz, k = TABLE_2_10_7[0]
+    camera, T, P, uv = table_2_10_7_view((a, 0.0, 0.0, tx, ty, tz, k))
+    flat = calibrate_perpendicular(P, uv, IMAGE_SIZE, fx_px=FX, fy_px=MU * FX, centre_px=NOMINAL_CENTRE,
+                                   refine=False)
+    dt, dr = pose_errors(flat.T_camera_board, T)
+    assert dt < 1e-12 and dr < 1e-12 and abs(flat.camera.k_per_px2 / camera.k_per_px2 - 1) < 1e-9
+    # Plain RAC refuses this very view and points here.
+    with pytest.raises(DegenerateViewError, match="perpendicular"):
+        calibrate_tsai(P, uv, IMAGE_SIZE, mu=MU, centre_px=NOMINAL_CENTRE)
+    for row in TABLE_2_10_7:
+        camera, T, P, uv = table_2_10_7_view(row)
+        refined = calibrate_perpendicular(P, uv, IMAGE_SIZE, fx_px=FX, fy_px=MU * FX, centre_px=NOMINAL_CENTRE)
+        dt, dr = pose_errors(refined.T_camera_board, T)
+        assert dt < 1e-10 and dr < 1e-10 and abs(refined.camera.k_per_px2 / camera.k_per_px2 - 1) < 1e-8
+
+
+def test_perpendicular_small_angle_bias_is_second_order() -> None:
+    # Notes §6: the closed form neglects the beta*gamma and 1 - cos terms: a bias of a few percent in beta at the
+    # book's 2-3 deg tilts, shrinking quadratically with the tilt.
+    for row in TABLE_2_10_7:
+        _, T, P, uv = table_2_10_7_view(row)
+        linear = calibrate_perpendicular(P, uv, IMAGE_SIZE, fx_px=FX, fy_px=MU * FX, centre_px=NOMINAL_CENTRE,
+                                         refine=False)
+        alpha, beta, gamma = zyx_euler_from_matrix(linear.T_camera_board[:3, :3])
+        assert abs(alpha - row[0]) < 2e-3 and abs(beta - row[1]) < 0.08 * row[1]
+        assert abs(gamma - row[2]) < 3e-3 and abs(linear.T_camera_board[2, 3] * 1e3 - row[5]) < 0.1
+    halved = list(TABLE_2_10_7[0])
+    biases = []
+    for scale in (1.0, 0.5):
+        halved[1], halved[2] = TABLE_2_10_7[0][1] * scale, TABLE_2_10_7[0][2] * scale
+        _, T, P, uv = table_2_10_7_view(tuple(halved))
+        linear = calibrate_perpendicular(P, uv, IMAGE_SIZE, fx_px=FX, fy_px=MU * FX, centre_px=NOMINAL_CENTRE,
+                                         refine=False)
+        biases.append(pose_errors(linear.T_camera_board, T)[1])
+    assert 2.5 < biases[0] / biases[1] < 6  # about 4: second order in the tilt
+
+
+def test_perpendicular_under_noise_and_refusal_of_a_tilted_board() -> None:
+    rng = np.random.default_rng(8)
+    _, T, P, uv = table_2_10_7_view(TABLE_2_10_7[1])
+    noisy = uv + rng.normal(0.0, 0.1, size=uv.shape)
+    result = calibrate_perpendicular(P, noisy, IMAGE_SIZE, fx_px=FX, fy_px=MU * FX, centre_px=NOMINAL_CENTRE)
+    assert 0.07 < result.rms_px < 0.12 and len(P) > 20
+    dt, dr = pose_errors(result.T_camera_board, T)
+    assert dt < 2e-4 and dr < 5e-3
+    tilted = TSAI_POSES[0]
+    Pt, uvt = in_image(book_camera(), tilted, board_points())
+    with pytest.raises(DegenerateViewError, match="--method tsai"):
+        calibrate_perpendicular(Pt, uvt, IMAGE_SIZE, fx_px=FX, fy_px=MU * FX, centre_px=CENTRE)
+
+
+# --- Weng: linear, then nonlinear (§VI) ---------------------------------------------------------------------
+
+
+def two_height_target() -> Array:
+    """The board at two heights 20 mm apart along its normal (the rail of §VII): a 3-D target."""
+    return np.concatenate([board_points(), board_points() + [0, 0, -0.02]])
+
+
+def test_weng_linear_is_exact_without_distortion_and_nonlinear_with_it() -> None:
+    T = TSAI_POSES[0]
+    P, uv = in_image(book_camera(k=0.0), T, two_height_target())
+    linear = calibrate_weng(P, uv, IMAGE_SIZE, refine_nonlinear=False)
+    c = linear.camera
+    assert abs(c.fx_px / FX - 1) < 1e-10 and abs(c.mu / MU - 1) < 1e-10
+    assert abs(c.cx_px - CENTRE[0]) < 1e-8 and abs(c.cy_px - CENTRE[1]) < 1e-8
+    camera = book_camera(k=7e-8)
+    P, uv = in_image(camera, T, two_height_target())
+    biased = calibrate_weng(P, uv, IMAGE_SIZE, refine_nonlinear=False)
+    assert biased.rms_px > 0.05  # the linear phase ignores k
+    for residual in ("book", "reprojection"):
+        result = calibrate_weng(P, uv, IMAGE_SIZE, residual=residual)
+        c = result.camera
+        assert abs(c.fx_px / FX - 1) < 1e-9 and abs(c.mu / MU - 1) < 1e-9 and abs(c.k_per_px2 / 7e-8 - 1) < 1e-8
+        assert abs(c.cx_px - CENTRE[0]) < 1e-7 and abs(c.cy_px - CENTRE[1]) < 1e-7
+        dt, dr = pose_errors(result.T_camera_board, T)
+        assert dt < 1e-10 and dr < 1e-10
+
+
+def test_weng_under_noise_beats_its_linear_start_and_refuses_a_planar_board() -> None:
+    rng = np.random.default_rng(2)
+    camera = book_camera()
+    T = TSAI_POSES[0]
+    P, uv = in_image(camera, T, two_height_target())
+    noisy = uv + rng.normal(0.0, 0.1, size=uv.shape)
+    linear = calibrate_weng(P, noisy, IMAGE_SIZE, refine_nonlinear=False)
+    result = calibrate_weng(P, noisy, IMAGE_SIZE, residual="reprojection")
+    assert result.rms_px < linear.rms_px and 0.06 < result.rms_px < 0.11
+    Pp, uvp = in_image(camera, T, board_points())
+    with pytest.raises(DegenerateViewError, match="one plane"):
+        calibrate_weng(Pp, uvp, IMAGE_SIZE)
+    with pytest.raises(CameraInputError, match="at least 6"):
+        calibrate_weng(P[:5], uv[:5], IMAGE_SIZE)

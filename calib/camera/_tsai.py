@@ -389,7 +389,8 @@ def refine(camera: BookCamera, T_camera_board: Array, P: Array, uv: Array, *, fr
         values.update(zip(names, x[6:], strict=True))
         fy = values["fx"] * values["mu"]
         # k is carried as kappa = k fy^2 (order 0.1, not 1e-8) so that finite differences and LM scaling behave.
-        cam = BookCamera(values["fx"], fy, values["cx"], values["cy"], values["k"] / fy**2)
+        cam = BookCamera(float(values["fx"]), float(fy), float(values["cx"]), float(values["cy"]),
+                         float(values["k"] / fy**2))
         return cam, make_pose(Rotation.from_rotvec(x[:3]).as_matrix(), x[3:6])
 
     def residuals(x: Array) -> Array:
@@ -411,10 +412,10 @@ def refine(camera: BookCamera, T_camera_board: Array, P: Array, uv: Array, *, fr
 
 def finish(camera: BookCamera, T: Array, P: Array, uv: Array, image_size_px: tuple[int, int], *, method: str,
            free: Collection[IntrinsicName], do_refine: bool, tilt_rad: float, condition: float,
-           name: str | None) -> BookCalibration:
-    """Optionally refine, then package a one-view result with its reprojection residuals."""
+           name: str | None, residual: Literal["reprojection", "book"] = "reprojection") -> BookCalibration:
+    """Optionally refine (see :func:`refine`), then package a one-view result with its reprojection residuals."""
     if do_refine:
-        camera, T = refine(camera, T, P, uv, free=free)
+        camera, T = refine(camera, T, P, uv, free=free, residual=residual)
     residuals = reprojection_residuals(camera, T, P, uv)
     if not np.all(np.isfinite(residuals)):
         raise DegenerateViewError(f"{method}: the calibrated camera does not reproject the points (a point lies "
