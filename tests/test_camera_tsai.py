@@ -11,8 +11,19 @@ import numpy as np
 import numpy.typing as npt
 import pytest
 
+from calib.camera._dot_bias import (
+    book_centroid_offsets_px,
+    correct_dot_centroids,
+    corrected_centre_1d,
+    dot_centroid_offsets_px,
+    eccentricities,
+    eccentricity_1d,
+    world_bias,
+)
 from calib.camera._fast_rac import calibrate_fast_rac
+from calib.camera._image_centre import estimate_image_centre
 from calib.camera._perpendicular import calibrate_perpendicular, rotation_zyx
+from calib.camera._scale_ratio import estimate_mu
 from calib.camera._tsai import (
     BookCamera,
     CameraInputError,
@@ -351,3 +362,181 @@ def test_weng_under_noise_beats_its_linear_start_and_refuses_a_planar_board() ->
         calibrate_weng(Pp, uvp, IMAGE_SIZE)
     with pytest.raises(CameraInputError, match="at least 6"):
         calibrate_weng(P[:5], uv[:5], IMAGE_SIZE)
+
+
+# --- mu from rail moves (§VII) --------------------------------------------------------------------------------
+
+RAIL_STEP_M = 0.02
+# The rail 10 deg off the board normal (notes §8.1: undamped Gauss-Newton fails here, damped LM must not).
+RAIL = np.array([np.sin(np.radians(10)), 0.05, np.cos(np.radians(10))]) / np.linalg.norm(
+    [np.sin(np.radians(10)), 0.05, np.cos(np.radians(10))])
+RAIL_POSES = [
+    look_pose(0.5, [0, 1, 0], 0.15, [0.045, 0.045, 0]),
+    look_pose(-0.5, [1, 0.3, 0], 0.15, [0.045, 0.045, 0]),
+    look_pose(0.45, [1, -1, 0], 0.14, [0.045, 0.045, 0], spin_rad=0.5),
+    look_pose(0.5, [1, 1, 0], 0.15, [0.045, 0.045, 0]),
+]
+
+
+def rail_pairs(camera: BookCamera, poses: list[Array], rng: np.random.Generator | None = None,
+               noise_px: float = 0.0) -> list[tuple[Array, Array, Array]]:
+    """Per camera placement: board points seen at both rail positions and their pixels before and after."""
+    P = board_points(20, 0.005)
+    pairs = []
+    for T in poses:
+        uv0, uv1 = camera.project(T, P), camera.project(T, P + RAIL_STEP_M * RAIL)
+        ok = np.all((uv0 >= 0) & (uv0 < IMAGE_SIZE), axis=1) & np.all((uv1 >= 0) & (uv1 < IMAGE_SIZE), axis=1)
+        if rng is not None:
+            uv0, uv1 = (uv + uniform_noise(rng, uv.shape, noise_px) for uv in (uv0, uv1))
+        pairs.append((P[ok], uv0[ok], uv1[ok]))
+    return pairs
+
+
+def test_mu_single_camera_and_stereo_noise_free() -> None:
+    camera = book_camera()
+    single = estimate_mu(rail_pairs(camera, RAIL_POSES[:3]), RAIL_STEP_M, centres_px=[CENTRE])
+    assert abs(single.mu[0] / MU - 1) < 1e-10 and single.residual < 1e-12
+    np.testing.assert_allclose(single.rail_direction, RAIL, atol=1e-9)
+    assert abs(single.mu_initial[0] / MU - 1) > 1e-3  # the n = (0, 0, 1) start is off; LM did the work
+    second = BookCamera(1500.0, 1650.0, 260.0, 230.0, 5e-8)
+    pairs = rail_pairs(camera, RAIL_POSES[:2]) + rail_pairs(second, RAIL_POSES[2:])
+    stereo = estimate_mu(pairs, RAIL_STEP_M, centres_px=[CENTRE, (260.0, 230.0)], camera_ids=[0, 0, 1, 1])
+    assert abs(stereo.mu[0] / MU - 1) < 1e-10 and abs(stereo.mu[1] / 1.1 - 1) < 1e-10
+    np.testing.assert_allclose(stereo.rail_direction, RAIL, atol=1e-9)
+
+
+def test_mu_under_noise_and_refusals() -> None:
+    rng = np.random.default_rng(4)
+    camera = book_camera()
+    mus = [estimate_mu(rail_pairs(camera, RAIL_POSES[:3], rng, 0.1), RAIL_STEP_M, centres_px=[CENTRE]).mu[0]
+           for _ in range(5)]
+    assert abs(np.mean(mus) - MU) < 2e-3  # the book: stable to about 3 decimals at 0.1 px (Table 2.10.3)
+    pairs = rail_pairs(camera, RAIL_POSES[:3])
+    with pytest.raises(CameraInputError, match="at least 3 camera placements"):
+        estimate_mu(pairs[:2], RAIL_STEP_M, centres_px=[CENTRE])
+    with pytest.raises(CameraInputError, match="at least 4"):
+        estimate_mu(pairs, RAIL_STEP_M, centres_px=[CENTRE, CENTRE], camera_ids=[0, 0, 1])
+    still = [(P, a, a) for P, a, _ in pairs]
+    with pytest.raises(DegenerateViewError, match="did not move"):
+        estimate_mu(still, RAIL_STEP_M, centres_px=[CENTRE])
+
+
+# --- image centre by polytope search (§VIII) ------------------------------------------------------------------
+
+
+def test_image_centre_found_with_distortion_flagged_without() -> None:
+    camera = book_camera(k=3e-7)
+    P, uv = in_image(camera, TSAI_POSES[0], board_points(20, 0.005))
+    start = (CENTRE[0] + 16, CENTRE[1] + 16)  # the book's (16, 16) offset, Delta C = 22.6 px
+    found = estimate_image_centre([P], [uv], IMAGE_SIZE, mu=MU, start_px=start)
+    assert found.reliable and np.abs(np.subtract(found.centre_px, CENTRE)).max() < 1e-5
+    rng = np.random.default_rng(1)
+    noisy = estimate_image_centre([P], [uv + uniform_noise(rng, uv.shape, 0.1)], IMAGE_SIZE, mu=MU, start_px=start)
+    assert noisy.reliable and np.all(np.abs(np.subtract(noisy.centre_px, CENTRE)) < 3 * noisy.std_px)
+    # No distortion: the cost is flat along a valley (book L1401); 0.3 px noise: no convergence (L1403).
+    P0, uv0 = in_image(book_camera(k=0.0), TSAI_POSES[0], board_points(20, 0.005))
+    flat = estimate_image_centre([P0], [uv0], IMAGE_SIZE, mu=MU, start_px=start)
+    assert not flat.reliable and "do not determine" in flat.message
+    loud = estimate_image_centre([P], [uv + uniform_noise(rng, uv.shape, 0.3)], IMAGE_SIZE, mu=MU, start_px=start)
+    assert not loud.reliable
+    with pytest.raises(CameraInputError, match="at least 5"):
+        estimate_image_centre([P[:3]], [uv[:3]], IMAGE_SIZE, mu=MU)
+
+
+def test_image_centre_predicted_std_matches_monte_carlo() -> None:
+    camera = book_camera(k=3e-7)
+    P, uv = in_image(camera, TSAI_POSES[0], board_points(20, 0.005))
+    rng = np.random.default_rng(6)
+    runs = [estimate_image_centre([P], [uv + rng.normal(0.0, 0.05, uv.shape)], IMAGE_SIZE, mu=MU, noise_px=0.0)
+            for _ in range(20)]
+    observed = np.std([r.centre_px for r in runs], axis=0)
+    predicted = np.mean([r.std_px for r in runs], axis=0)
+    ratio = observed / predicted
+    assert np.all((ratio > 0.6) & (ratio < 1.6)), (observed, predicted)
+
+
+# --- perspective bias of dot centroids (§IX) ------------------------------------------------------------------
+
+
+def polygon_centroid(points: Array) -> Array:
+    """Area centroid of a closed polygon (n, 2) by the shoelace formula: an independent oracle for the conic."""
+    x, y = points[:, 0], points[:, 1]
+    x1, y1 = np.roll(x, -1), np.roll(y, -1)
+    cross = x * y1 - x1 * y
+    area = cross.sum() / 2
+    return np.array([((x + x1) * cross).sum(), ((y + y1) * cross).sum()]) / (6 * area)
+
+
+def imaged_disc_centroid(K: Array, T: Array, centre: tuple[float, float], radius_m: float) -> Array:
+    """Centroid of the imaged dot, from its boundary sampled at 20000 points and projected."""
+    angle = np.linspace(0, 2 * np.pi, 20001)[:-1]
+    boundary = np.c_[centre[0] + radius_m * np.cos(angle), centre[1] + radius_m * np.sin(angle), 0 * angle]
+    p = boundary @ T[:3, :3].T + T[:3, 3]
+    h = p @ K.T
+    return polygon_centroid(h[:, :2] / h[:, 2:])
+
+
+BOOK_K = np.array([[FX, 0, 255.5], [0, MU * FX, 239.5], [0, 0, 1]])
+
+
+def test_dot_bias_one_dimensional_case_matches_the_exact_centroid() -> None:
+    # Book Examples 1 and 2: tz = 150 mm, r = 1 mm, theta = -30 deg, dots at x = 0 and 40 mm; the notes'
+    # recomputed E_w (0.00333 and 0.00294 mm, erratum E17: the book prints twice these).
+    theta, tz, r = np.radians(-30), 0.15, 0.001
+    T = make_pose(axis_angle_rotation([0, 1, 0], theta)[:3, :3], [0, 0, tz])
+    for xc, e_w in ((0.0, 3.333e-6), (0.04, 2.941e-6)):
+        gamma = eccentricity_1d(theta, tz, xc - r, xc + r)
+        assert abs(world_bias(r, gamma) - e_w) < 1e-9
+        H = BOOK_K @ np.c_[T[:3, 0], T[:3, 1], T[:3, 3]]
+        Xa, Xb, Xc = (((H @ [x, 0, 1])[0] / (H @ [x, 0, 1])[2]) for x in (xc - r, xc + r, xc))
+        assert abs((Xc - Xa) / (Xb - Xc) - gamma) < 1e-12  # eq. 2.9.4 equals the depth ratio 2.9.5
+        assert abs(corrected_centre_1d(Xa, Xb, gamma) - Xc) < 1e-10  # eq. 2.9.6
+        exact = dot_centroid_offsets_px(BOOK_K, T, [(xc, 0.0)], r)[0]
+        oracle = imaged_disc_centroid(BOOK_K, T, (xc, 0.0), r) - (Xc, (H @ [xc, 0, 1])[1] / (H @ [xc, 0, 1])[2])
+        np.testing.assert_allclose(exact, oracle, atol=1e-8)
+        # The centroid sits at the chord's midpoint, so the image bias is E_I = (X_b - X_a)/2 |gamma-1|/(gamma+1).
+        assert abs(abs(exact[0]) - (Xb - Xa) / 2 * abs((gamma - 1) / (gamma + 1))) < 1e-10
+
+
+def test_dot_bias_general_case_and_pose_correction() -> None:
+    # General case (§IX.B): gamma_x, gamma_y by eq. 2.9.11-2.9.12 are depth ratios; the exact conic offsets match
+    # sampled centroids; the book's large-dot example (r = 25 mm at 500 mm, 30 deg) biases a PnP pose by about a
+    # millimetre, and the corrected centroids remove that bias.
+    theta, phi, tz = np.radians(-30), np.radians(10), 0.5
+    R = axis_angle_rotation([0, 1, 0], theta)[:3, :3] @ axis_angle_rotation([1, 0, 0], phi)[:3, :3]
+    T = make_pose(R, [0.0, 0.0, tz])
+    gx, gy = eccentricities(theta, phi, tz, (0.05, -0.04), 0.025)
+    depth = [(T[:3, :3] @ [x, y, 0] + T[:3, 3])[2] for x, y in ((0.075, -0.04), (0.025, -0.04), (0.05, -0.015),
+                                                                (0.05, -0.065))]
+    assert abs(gx - depth[0] / depth[1]) < 1e-12 and abs(gy - depth[2] / depth[3]) < 1e-12
+    K = np.array([[1000.0, 0, 639.5], [0, 1000.0, 511.5], [0, 0, 1]])
+    j, i = np.mgrid[0:5, 0:5]
+    C = np.c_[i.ravel() * 0.1, j.ravel() * 0.1, np.zeros(25)]
+    R = axis_angle_rotation(np.array([0.3, 1, 0]) / np.hypot(0.3, 1), np.radians(-30))[:3, :3]
+    T = make_pose(R, np.array([0, 0, 0.5]) - R @ [0.2, 0.2, 0])
+    radius = 0.025
+    offsets = dot_centroid_offsets_px(K, T, C, radius)
+    for k in (0, 12, 24):
+        projected = (K @ (T[:3, :3] @ C[k] + T[:3, 3]))
+        np.testing.assert_allclose(offsets[k], imaged_disc_centroid(K, T, tuple(C[k, :2]), radius)
+                                   - projected[:2] / projected[2], atol=1e-7)
+    measured = cv2.projectPoints(C, cv2.Rodrigues(T[:3, :3])[0], T[:3, 3], K, None)[0].reshape(-1, 2) + offsets
+    assert np.abs(offsets).max() > 2.0  # px: far above detection noise
+
+    def pnp(uv: Array) -> Array:
+        _, rvec, tvec = cv2.solvePnP(C, uv, K, None, flags=cv2.SOLVEPNP_ITERATIVE)
+        return make_pose(cv2.Rodrigues(rvec)[0], tvec.ravel())
+
+    raw = pnp(measured)
+    corrected = raw
+    for _ in range(2):  # correct with the current pose, re-estimate (book L1363)
+        corrected = pnp(correct_dot_centroids(measured, K, corrected, C, radius))
+    raw_dt, raw_dr = pose_errors(raw, T)
+    dt, dr = pose_errors(corrected, T)
+    assert raw_dt > 5e-4 and raw_dr > 3e-4  # 0.73 mm and 0.47 mrad
+    assert dt < 1e-7 and dr < 1e-7 and dt < raw_dt / 1000
+    # The book's four-point circle scheme removes most but not all of the centroid bias here.
+    book = book_centroid_offsets_px(K, T, C, radius)
+    assert np.abs(book - offsets).max() < 0.3 * np.abs(offsets).max()
+    with pytest.raises(CameraInputError, match="one"):
+        correct_dot_centroids(measured[:3], K, T, C, radius)
