@@ -101,7 +101,7 @@ def _homography(K: Array, T: Array) -> Array:
     return K @ np.column_stack([T[:3, 0], T[:3, 1], T[:3, 3]])
 
 
-def _to_px(h: Array) -> Array:
+def _to_px(h: npt.NDArray[np.floating]) -> Array:
     return h[..., :2] / h[..., 2:3]
 
 
