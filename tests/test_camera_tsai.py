@@ -30,6 +30,7 @@ from calib.camera._tsai import (
     DegenerateViewError,
     calibrate_tsai,
     make_pose,
+    triangulate,
 )
 from calib.camera._weng import calibrate_weng
 from calib.errors import CalibrationError
@@ -104,6 +105,24 @@ def test_tsai_coplanar_recovers_the_truth_noise_free(pose_index: int, refine: bo
     assert dt < 1e-10 and dr < 1e-10
     assert result.rms_px < 1e-8 and result.method == "tsai" and result.refined is refine
     assert abs(np.degrees(result.tilt_rad) - np.degrees(np.arccos(abs(T_true[2, 2])))) < 1e-6
+
+
+def test_tsai_with_a_known_focal_length_and_two_view_triangulation() -> None:
+    camera = book_camera()
+    P = board_points()
+    views, pixels = [], []
+    for T in TSAI_POSES[:2]:  # r3 > 0 and r3 < 0: the root choice must not depend on a free fx
+        Pv, uv = in_image(camera, T, P)
+        fixed = calibrate_tsai(Pv, uv, IMAGE_SIZE, mu=MU, centre_px=CENTRE, fx_px=FX, refine=False)
+        assert fixed.camera.fx_px == FX and abs(fixed.camera.k_per_px2 / 7e-8 - 1) < 1e-9
+        dt, dr = pose_errors(fixed.T_camera_board, T)
+        assert dt < 1e-10 and dr < 1e-10
+        views.append(fixed)
+        pixels.append(camera.project(T, P))
+    # The book's 3-D score: test points seen by both views, triangulated back onto the board.
+    np.testing.assert_allclose(triangulate(views, pixels), P, atol=1e-12)
+    with pytest.raises(CameraInputError, match="two or more views"):
+        triangulate(views[:1], pixels[:1])
 
 
 def test_tsai_noncoplanar_estimates_mu_noise_free() -> None:

@@ -25,7 +25,7 @@ all free parameters on the reprojection error follows (book §VI.B: the linear r
 from __future__ import annotations
 
 import logging
-from collections.abc import Collection
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass
 from typing import Literal
 
@@ -325,12 +325,14 @@ def scaled_lstsq(A: Array, b: Array) -> tuple[Array, float]:
     return x / norms, condition
 
 
-def depth_stage(R: Array, t_xy: Array, P: Array, X: Array, Y: Array, mu: float) -> tuple[float, float, float, float]:
+def depth_stage(R: Array, t_xy: Array, P: Array, X: Array, Y: Array, mu: float,
+                fx_known: float | None = None) -> tuple[float, float, float, float]:
     """RAC stage 2: tz, fx, k and the system's condition number from known R, tx, ty (eq. 2.3.2, erratum E4).
 
     Each point gives ``[-X, x, -x rho^2] [tz, fx, k fx]^T = X w`` from eq. 2.2.21, with ``x = R1 p + tx`` and
     ``w = R3 p``; the y rows ``[-Y, mu y, -mu y rho^2] [...] = Y w`` are stacked too (the notes' suggestion: twice
-    the equations for the same unknowns).
+    the equations for the same unknowns). With a known focal length (the book's simulations, §X.A) the fx
+    column moves to the right-hand side.
     """
     x = P @ R[0] + t_xy[0]
     y = P @ R[1] + t_xy[1]
@@ -338,6 +340,9 @@ def depth_stage(R: Array, t_xy: Array, P: Array, X: Array, Y: Array, mu: float) 
     rho2 = (mu * X) ** 2 + Y**2
     A = np.concatenate([np.stack([-X, x, -x * rho2], axis=1), np.stack([-Y, mu * y, -mu * y * rho2], axis=1)])
     b = np.concatenate([X * w, Y * w])
+    if fx_known is not None:
+        (tz, kfx), condition = scaled_lstsq(A[:, [0, 2]], b - fx_known * A[:, 1])
+        return float(tz), float(fx_known), float(kfx / fx_known), condition
     (tz, fx, kfx), condition = scaled_lstsq(A, b)
     return float(tz), float(fx), float(kfx / fx), condition
 
@@ -430,8 +435,9 @@ def finish(camera: BookCamera, T: Array, P: Array, uv: Array, image_size_px: tup
 
 
 def calibrate_tsai(object_points: npt.ArrayLike, image_points: npt.ArrayLike, image_size_px: tuple[int, int], *,
-                   mu: float | None = None, centre_px: tuple[float, float] | None = None, refine: bool = True,
-                   min_tilt_deg: float = MIN_TILT_DEG, name: str | None = None) -> BookCalibration:
+                   mu: float | None = None, centre_px: tuple[float, float] | None = None,
+                   fx_px: float | None = None, refine: bool = True, min_tilt_deg: float = MIN_TILT_DEG,
+                   name: str | None = None) -> BookCalibration:
     """Calibrate one view by Tsai's RAC two-stage method (book §III), coplanar or non-coplanar points.
 
     Coplanar (all ``z_board = 0``, at least 5 points): R, tx, ty from the RAC (eq. 2.3.1), |ty| by the corrected
@@ -451,6 +457,8 @@ def calibrate_tsai(object_points: npt.ArrayLike, image_points: npt.ArrayLike, im
         image_size_px: (width, height).
         mu: ratio of scale factors fy / fx; coplanar default 1 (square pixels); non-coplanar default: estimated.
         centre_px: image centre (cx, cy); default the nominal ((W - 1) / 2, (H - 1) / 2).
+        fx_px: a known focal length in x-pixels, held fixed (as in the book's simulations, §X.A); default
+            estimated.
         refine: refine the linear result by Levenberg-Marquardt on the reprojection error (pose, fx, k, and mu
             when it was estimated); noise-free data give the same answer either way.
         min_tilt_deg: a planar board closer than this to parallel with the image plane is refused.
@@ -477,11 +485,13 @@ def calibrate_tsai(object_points: npt.ArrayLike, image_points: npt.ArrayLike, im
         R, t_xy = _rac_coplanar(Q, X, Y, mu_c)
         check_tilt(R, min_tilt_deg, "Tsai's RAC")
         tz, fx, k, condition = depth_stage(R, t_xy, Q, X, Y, mu_c)
-        if fx < 0:
+        if fx < 0:  # the other root of R; a known fx cannot tell, so the free-fx solve picks the root first
             R = rotation_from_rac(R[0, 0], R[0, 1], R[1, 0], R[1, 1], flip=True)
             tz, fx, k, condition = depth_stage(R, t_xy, Q, X, Y, mu_c)
+        if fx_px is not None:
+            tz, fx, k, condition = depth_stage(R, t_xy, Q, X, Y, mu_c, fx_px)
         method, tilt = "tsai", tilt_of(R)
-        free: tuple[IntrinsicName, ...] = ("fx", "k")
+        free: tuple[IntrinsicName, ...] = ("fx", "k") if fx_px is None else ("k",)
     else:
         if len(P) < 7:
             raise CameraInputError(f"Tsai's RAC on 3-D points needs at least 7 points, got {len(P)}")
@@ -489,9 +499,9 @@ def calibrate_tsai(object_points: npt.ArrayLike, image_points: npt.ArrayLike, im
         origin = P[i0]
         Q = P - origin
         R, t_xy, mu_c = _rac_noncoplanar(Q, X, Y, mu)
-        tz, fx, k, condition = depth_stage(R, t_xy, Q, X, Y, mu_c)
+        tz, fx, k, condition = depth_stage(R, t_xy, Q, X, Y, mu_c, fx_px)
         method, tilt = "tsai-noncoplanar", float("nan")
-        free = ("fx", "k") if mu is not None else ("fx", "mu", "k")
+        free = tuple(n for n in ("fx", "mu", "k") if (n != "fx" or fx_px is None) and (n != "mu" or mu is None))
     if not fx > 0 or not tz + Q[i0] @ R[2] > 0:
         raise DegenerateViewError("Tsai's RAC: stage 2 gave a negative focal length or depth; the points do not "
                                   "determine the camera (check the correspondences and the image centre)")
@@ -535,3 +545,29 @@ def _rac_noncoplanar(Q: Array, X: Array, Y: Array, mu: float | None) -> tuple[Ar
         R1, tx, R2, ty = -R1, -tx, -R2, -ty
     R = orthonormalise(np.stack([R1, R2, np.cross(R1, R2)]))
     return R, np.array([tx, ty], dtype=np.float64), mu_c
+
+
+def triangulate(calibrations: Sequence[BookCalibration], image_points: Sequence[npt.ArrayLike]) -> Array:
+    """Board-frame points (N, 3) seen by two or more calibrated views: the book's 3-D stereo measurement.
+
+    The measured pixels are undistorted with each view's camera, then each view gives two linear rows
+    ``[a11 - a31 X, a12 - a32 X, a13 - a33 X] p = X - a14`` (and likewise in Y) of its projection matrix
+    ``K [R | t]`` (book L591-595), solved by least squares. This is how the book scores a calibration (§X).
+
+    Args:
+        calibrations: the views, each with its own camera and `T_camera_board` (a common board frame).
+        image_points: per view, (N, 2) measured pixels of the same N points.
+    """
+    if len(calibrations) < 2 or len(calibrations) != len(image_points):
+        raise CameraInputError(f"triangulation needs two or more views and one pixel array per view, got "
+                               f"{len(calibrations)} views and {len(image_points)} arrays")
+    rows, rhs = [], []
+    for cal, uv in zip(calibrations, image_points, strict=True):
+        ideal = cal.camera.undistort_px(np.asarray(uv, dtype=np.float64))
+        M = cal.camera.K @ cal.T_camera_board[:3]
+        for axis in (0, 1):
+            rows.append(M[axis, :3][None, :] - ideal[:, axis:axis + 1] * M[2, :3][None, :])
+            rhs.append(ideal[:, axis] * M[2, 3] - M[axis, 3])
+    A = np.stack(rows, axis=1)  # (N, 2 * views, 3)
+    b = np.stack(rhs, axis=1)
+    return np.stack([np.linalg.lstsq(A[i], b[i], rcond=None)[0] for i in range(len(A))])
