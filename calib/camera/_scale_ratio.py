@@ -110,7 +110,7 @@ def estimate_mu(pairs: Sequence[tuple[npt.ArrayLike, npt.ArrayLike, npt.ArrayLik
         v, w = _rac_unit_mu(Q, X0, Y0), _rac_unit_mu(Q, X1, Y1)
         block, block_w = v[[0, 1, 3, 4]], w[[0, 1, 3, 4]]
         tau = float(block @ block_w / (block_w @ block_w))  # v = tau v' in the four rotation entries
-        if abs(tau - 1.0) < 1e-9:
+        if np.abs(b - a).max() < 1e-6:
             raise DegenerateViewError(f"mu estimation, pair {j}: the board did not move between the two images")
         data.append((v, w[2], tau))
 
