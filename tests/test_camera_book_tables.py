@@ -129,7 +129,8 @@ def test_table_2_10_2_centre_offset_error_with_noise() -> None:
 
 RAIL = np.array([np.sin(np.radians(10)), 0.0, np.cos(np.radians(10))])
 MU_POINTS = board_points(10, 0.005)
-MU_POSES = [look_pose(np.radians(30), axis, 0.15, MU_POINTS.mean(axis=0)) for axis in ([0, 1, 0], [1, 0.2, 0], [1, 1, 0])]
+MU_POSES = [look_pose(np.radians(30), axis, 0.15, MU_POINTS.mean(axis=0))
+            for axis in ([0, 1, 0], [1, 0.2, 0], [1, 1, 0])]
 
 
 def mu_estimate(offset_px: float, noise_px: float, trials: int, rng: np.random.Generator) -> float:
