@@ -33,7 +33,6 @@ from calib.camera._tsai import (
     make_pose,
     point_layout,
     rotation_from_rac,
-    scaled_lstsq,
     tilt_of,
     ty_from_rac,
 )
@@ -42,19 +41,28 @@ from calib.camera._tsai import (
 MIN_ORIGIN_OFFSET_PX = 5.0
 
 
-def axis_dots(P: Array, origin_index: int) -> tuple[npt.NDArray[np.intp], npt.NDArray[np.intp]]:
+def _grid_keys(P: Array) -> tuple[npt.NDArray[np.intp], npt.NDArray[np.intp]]:
+    """Integer labels of each point's board row (same yw) and column (same xw), to 1e-9 of the board's size."""
+    tol = 1e-9 * float(np.ptp(P[:, :2], axis=0).max())
+    _, row = np.unique(np.round(P[:, 1] / tol), return_inverse=True)
+    _, col = np.unique(np.round(P[:, 0] / tol), return_inverse=True)
+    return row, col
+
+
+def axis_dots(P: Array, origin_index: int, keys: tuple[npt.NDArray[np.intp], npt.NDArray[np.intp]] | None = None,
+              ) -> tuple[npt.NDArray[np.intp], npt.NDArray[np.intp]]:
     """Indices of the other dots on the board's x axis (same yw) and y axis (same xw) through the origin dot."""
-    scale = float(np.ptp(P[:, :2], axis=0).max())
-    tol = 1e-9 * scale
+    row, col = _grid_keys(P) if keys is None else keys
     others = np.arange(len(P)) != origin_index
-    on_x = np.flatnonzero(others & (np.abs(P[:, 1] - P[origin_index, 1]) <= tol))
-    on_y = np.flatnonzero(others & (np.abs(P[:, 0] - P[origin_index, 0]) <= tol))
-    return on_x, on_y
+    return (np.flatnonzero(others & (row == row[origin_index])),
+            np.flatnonzero(others & (col == col[origin_index])))
 
 
-def choose_origin(P: Array, X: Array, Y: Array, mu: float) -> int:
+def choose_origin(P: Array, X: Array, Y: Array, mu: float,
+                  keys: tuple[npt.NDArray[np.intp], npt.NDArray[np.intp]] | None = None) -> int:
     """The origin dot: most dots on its two axes (the middle row and column), then farthest from the image axes."""
-    counts = np.array([min(len(a), len(b)) for a, b in (axis_dots(P, i) for i in range(len(P)))])
+    row, col = _grid_keys(P) if keys is None else keys
+    counts = np.minimum(np.bincount(row)[row], np.bincount(col)[col]) - 1
     away = np.minimum(mu * np.abs(X), np.abs(Y))
     candidates = np.flatnonzero((counts >= max(2, counts.max() - 1)) & (away >= MIN_ORIGIN_OFFSET_PX))
     if len(candidates) == 0:
@@ -92,8 +100,9 @@ def calibrate_fast_rac(object_points: npt.ArrayLike, image_points: npt.ArrayLike
     cx, cy = default_centre(image_size_px) if centre_px is None else centre_px
     X = uv[:, 0] - cx
     Y = uv[:, 1] - cy
-    i0 = choose_origin(P, X, Y, mu) if origin_index is None else int(origin_index)
-    on_x, on_y = axis_dots(P, i0)
+    keys = _grid_keys(P)
+    i0 = choose_origin(P, X, Y, mu, keys) if origin_index is None else int(origin_index)
+    on_x, on_y = axis_dots(P, i0, keys)
     if len(on_x) < 2 or len(on_y) < 2:
         raise DegenerateViewError(f"fast RAC needs at least 2 more dots on each board axis through the origin dot, "
                                   f"got {len(on_x)} on x and {len(on_y)} on y; use a grid view or --method tsai")
@@ -107,8 +116,8 @@ def calibrate_fast_rac(object_points: npt.ArrayLike, image_points: npt.ArrayLike
     v3 = mu * ratio
     rhs_x = mu * (X[on_x] - Y[on_x] * ratio)
     rhs_y = mu * (X[on_y] - Y[on_y] * ratio)
-    (v1, v4), _ = scaled_lstsq(np.stack([Q[on_x, 0] * Y[on_x], -mu * Q[on_x, 0] * X[on_x]], axis=1), rhs_x)
-    (v2, v5), _ = scaled_lstsq(np.stack([Q[on_y, 1] * Y[on_y], -mu * Q[on_y, 1] * X[on_y]], axis=1), rhs_y)
+    v1, v4 = _solve_2x2(Q[on_x, 0] * Y[on_x], -mu * Q[on_x, 0] * X[on_x], rhs_x)
+    v2, v5 = _solve_2x2(Q[on_y, 1] * Y[on_y], -mu * Q[on_y, 1] * X[on_y], rhs_y)
     ty = ty_from_rac(v1, v2, v4, v5)
     r1, r2, tx, r4, r5 = np.array([v1, v2, v3, v4, v5]) * ty
     axes = np.concatenate([[i0], on_x, on_y])
@@ -135,8 +144,20 @@ def _depth_stage(R: Array, tx: float, Q: Array, X: Array, rho2: Array, i0: int) 
     x = Q @ R[0] + tx
     w = Q @ R[2]
     X0 = X[i0]
-    A = np.stack([X * w, x * rho2 - X * tx * rho2[i0] / X0], axis=1)
-    (inv_fx, k), condition = scaled_lstsq(A, x - X * tx / X0)
+    a, b = X * w, x * rho2 - X * tx * rho2[i0] / X0
+    inv_fx, k = _solve_2x2(a, b, x - X * tx / X0)
+    c = abs(a @ b) / np.sqrt((a @ a) * (b @ b))  # condition of the column-scaled system, from its 2x2 Gram matrix
+    condition = float(np.sqrt((1 + c) / (1 - c))) if c < 1 else float("inf")
     fx = 1.0 / inv_fx
     tz = fx * tx * (1.0 - k * rho2[i0]) / X0
     return float(fx), float(k), float(tz), condition
+
+
+def _solve_2x2(a: Array, b: Array, rhs: Array) -> tuple[float, float]:
+    """Least squares of ``[a b] x = rhs`` by the 2x2 normal equations and Cramer's rule (the book's closed form)."""
+    aa, ab, bb, ar, br = a @ a, a @ b, b @ b, a @ rhs, b @ rhs
+    det = aa * bb - ab * ab
+    if not abs(det) > 1e-12 * aa * bb:
+        raise DegenerateViewError("fast RAC: a 2x2 system is singular (the axis dots are not spread along their "
+                                  "axis, or the board is parallel to the image plane); use --method tsai")
+    return float((ar * bb - br * ab) / det), float((aa * br - ab * ar) / det)
