@@ -125,6 +125,30 @@ def test_tsai_with_a_known_focal_length_and_two_view_triangulation() -> None:
         triangulate(views[:1], pixels[:1])
 
 
+def test_tsai_takes_the_other_root_of_r_when_stage_2_gives_a_negative_focal_length(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    # Book L764-782: the first root r3 > 0 is wrong when the true r3 < 0 (a board turned the other way), and
+    # stage 2 then returns fx < 0. TSAI_POSES[1] is such a pose; the result must still be exact.
+    import calib.camera._tsai as tsai
+
+    flips = []
+    original = tsai.rotation_from_rac
+
+    def recording(*args: float, flip: bool) -> Array:
+        flips.append(flip)
+        return original(*args, flip=flip)
+
+    monkeypatch.setattr(tsai, "rotation_from_rac", recording)
+    camera = book_camera()
+    for T, expect_flip in ((TSAI_POSES[0], False), (TSAI_POSES[1], True)):
+        flips.clear()
+        P, uv = in_image(camera, T, board_points())
+        result = calibrate_tsai(P, uv, IMAGE_SIZE, mu=MU, centre_px=CENTRE, refine=False)
+        assert (True in flips) is expect_flip
+        assert bool(T[0, 2] < 0) is expect_flip
+        assert pose_errors(result.T_camera_board, T)[1] < 1e-10
+
+
 def test_tsai_noncoplanar_estimates_mu_noise_free() -> None:
     camera = book_camera()
     T_true = TSAI_POSES[0]
@@ -559,3 +583,12 @@ def test_dot_bias_general_case_and_pose_correction() -> None:
     assert np.abs(book - offsets).max() < 0.3 * np.abs(offsets).max()
     with pytest.raises(CameraInputError, match="one"):
         correct_dot_centroids(measured[:3], K, T, C, radius)
+    # With 0.1 px detection noise on top, the corrected centroids still give the better pose on average.
+    rng = np.random.default_rng(9)
+    raw_errors, corrected_errors = [], []
+    for _ in range(20):
+        noisy = measured + rng.normal(0.0, 0.1, measured.shape)
+        first = pnp(noisy)
+        raw_errors.append(pose_errors(first, T)[0])
+        corrected_errors.append(pose_errors(pnp(correct_dot_centroids(noisy, K, first, C, radius)), T)[0])
+    assert np.mean(corrected_errors) < 0.5 * np.mean(raw_errors)

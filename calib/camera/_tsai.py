@@ -39,6 +39,9 @@ from calib.errors import CalibrationError
 Array = npt.NDArray[np.float64]
 logger = logging.getLogger(__name__)
 
+#: Above this k rho^2 the book's linearisation X / (1 - k rho^2) (eq. 2.2.21) is stretched (notes §3.3).
+MAX_K_RHO2 = 0.05
+
 #: Below this tilt of the board against the image plane, plain RAC's stage 2 is (nearly) singular (book §V).
 MIN_TILT_DEG = 5.0
 
@@ -425,6 +428,14 @@ def finish(camera: BookCamera, T: Array, P: Array, uv: Array, image_size_px: tup
     if not np.all(np.isfinite(residuals)):
         raise DegenerateViewError(f"{method}: the calibrated camera does not reproject the points (a point lies "
                                   "behind the camera or at its centre); check the point correspondences")
+    X, Y = uv[:, 0] - camera.cx_px, uv[:, 1] - camera.cy_px
+    k_rho2 = float(np.abs(camera.k_per_px2 * ((camera.mu * X) ** 2 + Y**2)).max())
+    if k_rho2 > MAX_K_RHO2:
+        # The linear stages assume k rho^2 << 1 (notes §3.3); the result may still fit, but the linearisation
+        # behind it is stretched, so say so rather than stay silent.
+        logger.warning("%s: the radial distortion reaches k rho^2 = %.3f at the image points (the book's linear "
+                       "model assumes it small, below %.2f); prefer --method nonlinear for this lens",
+                       method, k_rho2, MAX_K_RHO2)
     return BookCalibration(camera=camera, T_camera_board=T, residuals_px=residuals,
                            image_size_px=(int(image_size_px[0]), int(image_size_px[1])), method=method,
                            refined=do_refine, tilt_rad=tilt_rad, condition=condition, name=name)
