@@ -6,6 +6,9 @@ mu = 1.2401506, a 512x480 image, camera 110-150 mm from the board and tilted abo
 
 from __future__ import annotations
 
+import logging
+from pathlib import Path
+
 import cv2
 import numpy as np
 import numpy.typing as npt
@@ -592,3 +595,40 @@ def test_dot_bias_general_case_and_pose_correction() -> None:
         raw_errors.append(pose_errors(first, T)[0])
         corrected_errors.append(pose_errors(pnp(correct_dot_centroids(noisy, K, first, C, radius)), T)[0])
     assert np.mean(corrected_errors) < 0.5 * np.mean(raw_errors)
+
+
+# --- real photographs ---------------------------------------------------------------------------------------
+
+CHESSBOARD = Path(__file__).resolve().parents[2] / "shared" / "datasets" / "opencv-chessboard-right"
+
+
+@pytest.mark.realdata
+def test_tsai_and_the_centre_search_on_opencvs_chessboard_photographs(caplog: pytest.LogCaptureFixture) -> None:
+    """OpenCV's right-camera samples (13 views, 9x6 corners, 25 mm squares as ViSP's configuration says).
+
+    OpenCV's calibrateCamera on all 13 (datasets README): fx 542.36, fy 541.62, centre (328.32, 246.95), k1 -0.28.
+    Tsai calibrates each view alone with square pixels and the nominal centre, so its fx scatters view to view;
+    the median must agree with OpenCV's within 3 %, and the polytope search over every other view must find the centre
+    within 4 px (about 3 of its predicted std; OpenCV's five-coefficient model is not the book's one k).
+    """
+    if not CHESSBOARD.is_dir():
+        pytest.skip(f"{CHESSBOARD} is absent")
+    board = np.array([[i * 0.025, j * 0.025, 0.0] for j in range(6) for i in range(9)])
+    views = []
+    for path in sorted(CHESSBOARD.glob("right*.jpg")):
+        gray = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+        found, corners = cv2.findChessboardCorners(gray, (9, 6))
+        assert found, path.name
+        corners = cv2.cornerSubPix(gray, corners, (11, 11), (-1, -1),
+                                   (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 1e-3))
+        views.append(corners.reshape(-1, 2).astype(np.float64))
+    size = (640, 480)
+    with caplog.at_level(logging.WARNING):
+        results = [calibrate_tsai(board, uv, size, mu=1.0, name=f"view {i}") for i, uv in enumerate(views)]
+    assert "k rho^2" in caplog.text  # this lens distorts beyond the book's linear range, and we say so
+    assert abs(np.median([r.camera.fx_px for r in results]) / 542.36 - 1) < 0.03
+    assert abs(np.median([r.to_K_dist().dist[0] for r in results]) + 0.28) < 0.05
+    assert np.median([r.rms_px for r in results]) < 0.3
+    every_other = views[::2]  # 7 views: enough for the centre, and half the search time
+    centre = estimate_image_centre([board] * len(every_other), every_other, size, mu=1.0)
+    assert centre.reliable and np.hypot(centre.centre_px[0] - 328.32, centre.centre_px[1] - 246.95) < 4.0
