@@ -608,7 +608,7 @@ def test_tsai_and_the_centre_search_on_opencvs_chessboard_photographs(caplog: py
 
     OpenCV's calibrateCamera on all 13 (datasets README): fx 542.36, fy 541.62, centre (328.32, 246.95), k1 -0.28.
     Tsai calibrates each view alone with square pixels and the nominal centre, so its fx scatters view to view;
-    the median must agree with OpenCV's within 3 %, and the polytope search over every other view must find the centre
+    the median must agree with OpenCV's within 3 %, and the polytope search over all views must find the centre
     within 4 px (about 3 of its predicted std; OpenCV's five-coefficient model is not the book's one k).
     """
     if not CHESSBOARD.is_dir():
@@ -629,6 +629,5 @@ def test_tsai_and_the_centre_search_on_opencvs_chessboard_photographs(caplog: py
     assert abs(np.median([r.camera.fx_px for r in results]) / 542.36 - 1) < 0.03
     assert abs(np.median([r.to_K_dist().dist[0] for r in results]) + 0.28) < 0.05
     assert np.median([r.rms_px for r in results]) < 0.3
-    every_other = views[::2]  # 7 views: enough for the centre, and half the search time
-    centre = estimate_image_centre([board] * len(every_other), every_other, size, mu=1.0)
+    centre = estimate_image_centre([board] * len(views), views, size, mu=1.0)
     assert centre.reliable and np.hypot(centre.centre_px[0] - 328.32, centre.centre_px[1] - 246.95) < 4.0
