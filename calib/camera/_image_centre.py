@@ -23,7 +23,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.optimize import minimize
 
-from calib.camera._tsai import Array, CameraInputError, calibrate_tsai, default_centre
+from calib.camera._tsai import Array, CameraInputError, book_residuals, calibrate_tsai, default_centre
 from calib.errors import CalibrationError
 
 logger = logging.getLogger(__name__)
@@ -64,10 +64,7 @@ def _cost(views: Sequence[tuple[Array, Array]], image_size_px: tuple[int, int], 
                                  refine=False, min_tilt_deg=0.0)
         except CalibrationError:
             return 1e30  # a centre at which Tsai cannot even run is as bad as it gets
-        c, T = fit.camera, fit.T_camera_board
-        p = P @ T[:3, :3].T + T[:3, 3]
-        ideal = np.stack([c.cx_px + c.fx_px * p[:, 0] / p[:, 2], c.cy_px + c.fy_px * p[:, 1] / p[:, 2]], axis=-1)
-        total += float(np.sum((c.undistort_px(uv) - ideal) ** 2))
+        total += float(np.sum(book_residuals(fit.camera, fit.T_camera_board, P, uv) ** 2))
     return total
 
 

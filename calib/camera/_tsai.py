@@ -16,7 +16,7 @@ fits OpenCV's (k1, k2, k3) over the image and says how far off the fit is.
 Tsai's method (§III) calibrates one view: stage 1 solves the radial alignment constraint (RAC, eq. 2.3.1)
 linearly for R, tx, ty; stage 2 solves ``[-X, x, -x rho^2] [tz, fx, k fx]^T = X w`` (eq. 2.3.2, erratum E4
 applied) linearly for tz, fx and k. The book gives one view per calibration; so does this module (several
-views of one camera are calibrated jointly by camera-core's bundle adjustment, started from these results).
+views of one camera can then be refined jointly by a bundle adjustment started from these results).
 The coplanar form (a planar board, ``z_board = 0``) needs mu and the image centre; the non-coplanar form
 (3-D points) estimates mu too, as in Tsai's original paper. An optional Levenberg-Marquardt refinement of
 all free parameters on the reprojection error follows (book §VI.B: the linear result is a starting point).
@@ -139,13 +139,16 @@ class BookCamera:
         sigma = 2.0 / (1.0 + np.sqrt(np.maximum(1.0 + 4.0 * a, 0.0)))
         return np.stack([self.cx_px + X * sigma, self.cy_px + Y * sigma], axis=-1)
 
-    def project(self, T_camera_board: npt.ArrayLike, points_board: npt.ArrayLike) -> Array:
-        """Measured pixels (M, 2) of board points (M, 3) seen from pose `T_camera_board` (4, 4), metres."""
+    def pinhole_px(self, T_camera_board: npt.ArrayLike, points_board: npt.ArrayLike) -> Array:
+        """Ideal (undistorted) pixels (M, 2) of board points (M, 3) seen from pose `T_camera_board` (4, 4)."""
         T = np.asarray(T_camera_board, dtype=np.float64)
         p = np.asarray(points_board, dtype=np.float64) @ T[:3, :3].T + T[:3, 3]
-        ideal = np.stack([self.cx_px + self.fx_px * p[:, 0] / p[:, 2],
-                          self.cy_px + self.fy_px * p[:, 1] / p[:, 2]], axis=-1)
-        return self.distort_px(ideal)
+        return np.stack([self.cx_px + self.fx_px * p[:, 0] / p[:, 2], self.cy_px + self.fy_px * p[:, 1] / p[:, 2]],
+                        axis=-1)
+
+    def project(self, T_camera_board: npt.ArrayLike, points_board: npt.ArrayLike) -> Array:
+        """Measured pixels (M, 2) of board points (M, 3) seen from pose `T_camera_board` (4, 4), metres."""
+        return self.distort_px(self.pinhole_px(T_camera_board, points_board))
 
     def to_K_dist(self, image_size_px: tuple[int, int]) -> OpenCVForm:
         """OpenCV's K and distortion for this camera, exact when k = 0, else fitted over the image.
@@ -370,11 +373,17 @@ def reprojection_residuals(camera: BookCamera, T_camera_board: Array, P: Array, 
     return uv - camera.project(T_camera_board, P)
 
 
+def book_residuals(camera: BookCamera, T_camera_board: Array, P: Array, uv: Array) -> Array:
+    """The residuals (M, 2) of eq. 2.6.4: undistorted measured pixels minus the pinhole projection."""
+    return camera.undistort_px(uv) - camera.pinhole_px(T_camera_board, P)
+
+
 IntrinsicName = Literal["fx", "mu", "cx", "cy", "k"]
 
 
-def refine(camera: BookCamera, T_camera_board: Array, P: Array, uv: Array, *, free: Collection[IntrinsicName],
-           residual: Literal["reprojection", "book"] = "reprojection") -> tuple[BookCamera, Array]:
+def refine_view(camera: BookCamera, T_camera_board: Array, P: Array, uv: Array, *,
+                free: Collection[IntrinsicName], residual: Literal["reprojection", "book"] = "reprojection",
+                ) -> tuple[BookCamera, Array]:
     """Levenberg-Marquardt refinement of the pose and the `free` intrinsics of one view (book §VI.B).
 
     Args:
@@ -403,11 +412,7 @@ def refine(camera: BookCamera, T_camera_board: Array, P: Array, uv: Array, *, fr
 
     def residuals(x: Array) -> Array:
         cam, T = unpack(x)
-        if residual == "reprojection":
-            return reprojection_residuals(cam, T, P, uv).ravel()
-        p = P @ T[:3, :3].T + T[:3, 3]
-        ideal = np.stack([cam.cx_px + cam.fx_px * p[:, 0] / p[:, 2], cam.cy_px + cam.fy_px * p[:, 1] / p[:, 2]], -1)
-        return (cam.undistort_px(uv) - ideal).ravel()
+        return (reprojection_residuals if residual == "reprojection" else book_residuals)(cam, T, P, uv).ravel()
 
     x0 = np.concatenate([Rotation.from_matrix(T_camera_board[:3, :3]).as_rotvec(), T_camera_board[:3, 3],
                          [start[n] for n in names]])
@@ -421,9 +426,9 @@ def refine(camera: BookCamera, T_camera_board: Array, P: Array, uv: Array, *, fr
 def finish(camera: BookCamera, T: Array, P: Array, uv: Array, image_size_px: tuple[int, int], *, method: str,
            free: Collection[IntrinsicName], do_refine: bool, tilt_rad: float, condition: float,
            name: str | None, residual: Literal["reprojection", "book"] = "reprojection") -> BookCalibration:
-    """Optionally refine (see :func:`refine`), then package a one-view result with its reprojection residuals."""
+    """Optionally refine (see :func:`refine_view`), then package a one-view result with its reprojection residuals."""
     if do_refine:
-        camera, T = refine(camera, T, P, uv, free=free, residual=residual)
+        camera, T = refine_view(camera, T, P, uv, free=free, residual=residual)
     residuals = reprojection_residuals(camera, T, P, uv)
     if not np.all(np.isfinite(residuals)):
         raise DegenerateViewError(f"{method}: the calibrated camera does not reproject the points (a point lies "
