@@ -104,14 +104,14 @@ def estimate_mu(pairs: Sequence[tuple[npt.ArrayLike, npt.ArrayLike, npt.ArrayLik
         _, b = check_view(obj, uv1, min_points=5, method=f"mu estimation, pair {j}")
         if point_layout(P, method="mu estimation") != "coplanar":
             raise CameraInputError("mu estimation needs planar board coordinates (z = 0) for both rail positions")
+        if np.abs(b - a).max() < 1e-6:
+            raise DegenerateViewError(f"mu estimation, pair {j}: the board did not move between the two images")
         cx, cy = centres_px[ids[j]]
         X0, Y0, X1, Y1 = a[:, 0] - cx, a[:, 1] - cy, b[:, 0] - cx, b[:, 1] - cy
         Q = P - P[far_point_index(X0, Y0, 1.0)]  # keep ty away from 0 (book L1056), same origin in both images
         v, w = _rac_unit_mu(Q, X0, Y0), _rac_unit_mu(Q, X1, Y1)
         block, block_w = v[[0, 1, 3, 4]], w[[0, 1, 3, 4]]
         tau = float(block @ block_w / (block_w @ block_w))  # v = tau v' in the four rotation entries
-        if np.abs(b - a).max() < 1e-6:
-            raise DegenerateViewError(f"mu estimation, pair {j}: the board did not move between the two images")
         data.append((v, w[2], tau))
 
     def residuals(x: Array) -> Array:
