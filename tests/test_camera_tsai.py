@@ -282,11 +282,10 @@ def test_fast_rac_refuses_an_origin_on_the_image_axes_and_too_few_axis_dots() ->
     camera = book_camera()
     T = TSAI_POSES[0]
     P, uv = in_image(camera, T, board_points())
-    X, Y = uv[:, 0] - CENTRE[0], uv[:, 1] - CENTRE[1]
-    nearest_row = int(np.argmin(np.abs(Y) + 1e3 * (np.abs(X) < 20)))
-    shifted = (CENTRE[0], uv[nearest_row, 1])  # a centre whose row passes through that dot
+    origin = 7
+    on_its_row = (CENTRE[0], uv[origin, 1])  # an image centre whose row passes through the origin dot: Y0 = 0
     with pytest.raises(DegenerateViewError, match="origin dot"):
-        calibrate_fast_rac(P, uv, IMAGE_SIZE, mu=MU, centre_px=shifted, origin_index=nearest_row)
+        calibrate_fast_rac(P, uv, IMAGE_SIZE, mu=MU, centre_px=on_its_row, origin_index=origin)
     scattered = np.random.default_rng(0).uniform(0, 0.09, size=(30, 3)) * [1, 1, 0]
     with pytest.raises(DegenerateViewError, match="each board axis"):
         calibrate_fast_rac(scattered, camera.project(T, scattered), IMAGE_SIZE, mu=MU, centre_px=CENTRE)
