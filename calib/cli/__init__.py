@@ -1,6 +1,6 @@
 """The `robocal` command line: one sub-command per step of the calibration pipeline.
 
-Each command group is one module of this package (model, simulate, check, identify, select, importers,
+Each command group is one module of this package (model, simulate, board, check, identify, select, importers,
 report) that registers its sub-commands with :func:`command` when imported; the workbench adds `serve`
 from app.cli, so that calib never imports app. An argument builder runs only for the sub-command
 named on the command line, so `robocal --help` does not import the numerical libraries.
@@ -19,7 +19,7 @@ from calib.errors import CalibrationError
 Command = Callable[[argparse.Namespace], int]
 ArgumentBuilder = Callable[[argparse.ArgumentParser], None]
 #: The command groups, in the pipeline's order (the order `robocal --help` lists their sub-commands).
-COMMAND_MODULES = ("simulate", "model", "identify", "check", "select", "importers", "report")
+COMMAND_MODULES = ("simulate", "model", "board", "identify", "check", "select", "importers", "report")
 _COMMANDS: dict[str, tuple[Command, ArgumentBuilder, str]] = {}
 
 

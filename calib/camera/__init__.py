@@ -1,0 +1,1 @@
+"""Cameras: models, calibration (Zhuang & Roth chapter 2), boards, detection and rendering."""
