@@ -164,6 +164,17 @@ def _tilt_deg(object_xy: Array, image_points: Array) -> float:
     return math.degrees(math.acos(min(1.0, float(s[1] / s[0]))))
 
 
+def _grid_fit_rms(object_xy: Array, image_points: Array) -> float:
+    """RMS px of the homography fitted to a grid's points: near 0 for a grid seen through a lens."""
+    import cv2
+
+    H, _ = cv2.findHomography(object_xy, image_points, 0)
+    if H is None:
+        return math.inf
+    proj = cv2.perspectiveTransform(object_xy.reshape(-1, 1, 2), H).reshape(-1, 2)
+    return float(np.sqrt(np.mean(np.sum((proj - image_points) ** 2, axis=1))))
+
+
 def _refine_corners(grey: npt.NDArray[np.uint8], points: Array, clear_px: float) -> Array:
     """cornerSubPix on the smoothed image, its window within `clear_px` of each corner (px free of other
     edges: 0.3 of a square on a chessboard, the white rim around a ChArUco marker)."""
@@ -282,6 +293,16 @@ def _detect_chessboard(grey: npt.NDArray[np.uint8], board: Board, width: float, 
         pts = corners.reshape(-1, 2).astype(np.float64)
         if {per_row, n_rows} != set(size):
             spacing = _spacing_px(pts, per_row)
+            j, i = np.divmod(np.arange(per_row * n_rows), per_row)
+            ij = np.column_stack([i, j]).astype(np.float64)
+            if _grid_fit_rms(ij, pts) > 0.05 * spacing:  # not a grid seen in perspective: a false detection
+                return _not_found(board, width, f"no {board.cols} x {board.rows} chessboard found; the whole board "
+                                  "must be in the image, lit evenly, without glare", **kw)
+            tilt = _tilt_deg(ij, pts)
+            if per_row * n_rows < board.n_points and tilt > TOO_OBLIQUE_DEG:
+                return _empty("too oblique", f"only {per_row} x {n_rows} corners of the chessboard are readable: the "
+                              f"board is about {tilt:.0f} deg from face-on (limit {TOO_OBLIQUE_DEG:g}); turn it "
+                              "towards the camera", edge_width_px=width, tilt_deg=tilt, **kw)
             if _touches_border(pts, grey.shape, 1.5 * spacing):
                 return _not_found(board, width, f"only part of the chessboard is in the image ({per_row} x {n_rows} "
                                   f"inner corners seen, the board has {board.cols} x {board.rows}); the whole board "
@@ -299,7 +320,6 @@ def _detect_chessboard(grey: npt.NDArray[np.uint8], board: Board, width: float, 
 
 def _marker_fit_rms(cv_board: Any, marker_corners: Sequence[Array], marker_ids: Array) -> float:
     """RMS px of a homography fitted to the detected marker corners at their places on `cv_board`."""
-    import cv2
 
     index = {int(m): k for k, m in enumerate(np.asarray(cv_board.getIds()).ravel())}
     obj_all = cv_board.getObjPoints()
@@ -310,12 +330,7 @@ def _marker_fit_rms(cv_board: Any, marker_corners: Sequence[Array], marker_ids: 
             img.append(np.asarray(corners).reshape(-1, 2))
     if len(obj) < 3:
         return math.nan
-    o, i = np.concatenate(obj).astype(np.float64), np.concatenate(img).astype(np.float64)
-    H, _ = cv2.findHomography(o, i, 0)
-    if H is None:
-        return math.inf
-    proj = cv2.perspectiveTransform(o.reshape(-1, 1, 2), H).reshape(-1, 2)
-    return float(np.sqrt(np.mean(np.sum((proj - i) ** 2, axis=1))))
+    return _grid_fit_rms(np.concatenate(obj).astype(np.float64), np.concatenate(img).astype(np.float64))
 
 
 def _detect_charuco(grey: npt.NDArray[np.uint8], board: Board, width: float, **kw: Any) -> Detection:
