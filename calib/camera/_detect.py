@@ -350,19 +350,9 @@ def _detect_charuco(grey: npt.NDArray[np.uint8], board: Board, width: float, **k
         return _empty("wrong board", f"found {board.dictionary} markers {', '.join(map(str, seen[:8]))}"
                       f"{' ...' if len(seen) > 8 else ''} but this board's are {min(own)}-{max(own)}; check that "
                       "board.json describes the printed board", edge_width_px=width, **kw)
-    if board.rows % 2 == 0 and len(marker_ids) >= 3:
-        # The two layouts put the markers on different squares when rows is even: the markers' places
-        # on the layout that was printed fit one homography, on the other they do not.
-        other = opencv_charuco_board(Board(**{**board.__dict__, "legacy": not board.legacy}))
-        rms_own = _marker_fit_rms(cv_board, marker_corners, marker_ids)
-        rms_other = _marker_fit_rms(other, marker_corners, marker_ids)
-        if rms_other < 0.25 * rms_own and rms_own > 2.0:
-            printed = "OpenCV's pre-4.6 (legacy)" if not board.legacy else "the current (OpenCV 4.6 and later)"
-            fix = "true" if not board.legacy else "false"
-            return _empty("wrong board", f"the printed ChArUco board has {printed} layout, board.json the other one "
-                          f"(its markers fit that layout to {rms_other:.1f} px, this one to {rms_own:.1f} px); set "
-                          f'"legacy": {fix} in board.json', edge_width_px=width,
-                          extra={"legacy": not board.legacy}, **kw)
+    problem = _charuco_layout_problem(board, cv_board, marker_corners, marker_ids, seen, own, width, **kw)
+    if problem is not None:
+        return problem
     if corners is None or ids is None or len(ids) < MIN_CHARUCO_CORNERS:
         n = 0 if ids is None else len(ids)
         return _not_found(board, width, f"ChArUco markers found but only {n} corners (at least "
@@ -380,6 +370,43 @@ def _detect_charuco(grey: npt.NDArray[np.uint8], board: Board, width: float, **k
     status: Status = "found" if len(ids_) == board.n_points else "partial"
     return _finish(grey, board, pts, ids_, "ChArUco" + (" (partial view)" if status == "partial" else ""), width,
                    status, **kw)
+
+
+def _charuco_layout_problem(board: Board, cv_board: Any, marker_corners: Sequence[Array], marker_ids: Array,
+                            seen: list[int], own: set[int], width: float, **kw: Any) -> Detection | None:
+    """A "wrong board" Detection when the markers seen do not sit where board.json puts them, else None."""
+    from calib.camera._print import opencv_charuco_board
+
+    # The board's markers seen must sit where board.json puts them (up to a homography; the tolerance
+    # leaves room for lens distortion): a wrong size, marker ratio or layout moves them.
+    tolerance_px = 0.15 * _marker_side_px(marker_corners)
+    rms_own = _marker_fit_rms(cv_board, marker_corners, marker_ids)
+    if not rms_own > tolerance_px:  # also NaN: fewer than 3 of the board's markers cannot tell
+        return None
+    if board.rows % 2 == 0:
+        # The two layouts put the markers on different squares when rows is even.
+        other = opencv_charuco_board(Board(**{**board.__dict__, "legacy": not board.legacy}))
+        rms_other = _marker_fit_rms(other, marker_corners, marker_ids)
+        if rms_other <= tolerance_px:
+            printed = "OpenCV's pre-4.6 (legacy)" if not board.legacy else "the current (OpenCV 4.6 and later)"
+            return _empty("wrong board", f"the printed ChArUco board has {printed} layout, board.json the other "
+                          f"one (its markers fit that layout to {rms_other:.1f} px, this one to {rms_own:.1f} px); "
+                          f'set "legacy": {"true" if not board.legacy else "false"} in board.json',
+                          edge_width_px=width, extra={"legacy": not board.legacy}, **kw)
+    foreign = sorted(set(seen) - own)
+    if foreign:
+        return _empty("wrong board", f"found {board.dictionary} markers {', '.join(map(str, foreign[:8]))}"
+                      f"{' ...' if len(foreign) > 8 else ''}, which a {board.cols} x {board.rows} ChArUco board "
+                      f"does not have (its markers are {min(own)}-{max(own)}); the printed board is another one: "
+                      "count its squares and fix board.json", edge_width_px=width, **kw)
+    return _empty("wrong board", f"the {board.dictionary} markers found do not sit where a {board.describe()} "
+                  f"board has them (they fit its layout to {rms_own:.1f} px only); check cols, rows, square and "
+                  "marker in board.json against the print", edge_width_px=width, **kw)
+
+
+def _marker_side_px(marker_corners: Sequence[Array]) -> float:
+    quads = np.concatenate([np.asarray(c).reshape(-1, 4, 2) for c in marker_corners])
+    return float(np.median(np.linalg.norm(quads - np.roll(quads, 1, axis=1), axis=-1)))
 
 
 def _charuco_spacing(board: Board, ids: npt.NDArray[np.int64], pts: Array) -> float:

@@ -1,11 +1,12 @@
 """Synthetic camera images of a board: any board through any OpenCV camera at any pose (the digital twin).
 
 :func:`render` maps each image pixel back onto the board (inverse mapping): the pixel's subsamples are
-undistorted to rays with cv2.undistortPoints (the inverse of cv2.projectPoints' distortion,
-iterated to 1e-12), each ray meets the board plane z = 0, and the board's pattern, the same raster the
-printed sheet is made of (calib.camera._print.board_pattern), is sampled there bilinearly. Averaging the
-supersample x supersample subsamples of a pixel anti-aliases the edges (area coverage). Then, in this
-order: vignetting and gain/offset (lighting), Gaussian blur (defocus), Gaussian noise, rounding to uint8.
+undistorted to rays with cv2.undistortPoints (the inverse of cv2.projectPoints' distortion, iterated
+to 1e-12 at the pixel centres, interpolated bilinearly between them), each ray meets the board plane
+z = 0, and the board's pattern, the same raster the printed sheet is made of
+(calib.camera._print.board_pattern), is sampled there bilinearly. Averaging the supersample x
+supersample subsamples of a pixel anti-aliases the edges (area coverage). Then, in this order:
+vignetting and gain/offset (lighting), Gaussian blur (defocus), Gaussian noise, rounding to uint8.
 
 Conventions: pixel (col, row) has its centre at (u, v) = (col, row) (OpenCV's); K = [[fx, s, cx],
 [0, fy, cy], [0, 0, 1]], dist in OpenCV's order; T_camera_board is the board's pose in the camera frame
@@ -54,6 +55,37 @@ def _rays(u: Array, v: Array, K: Array, dist: Array) -> tuple[Array, Array]:
     criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
     xy = cv2.undistortPoints(pts, K, dist, None, None, None, criteria).reshape(-1, 2)
     return xy[:, 0].reshape(u.shape), xy[:, 1].reshape(u.shape)
+
+
+def _subsample_rays(rows: npt.NDArray[np.intp], width: int, offsets: Array, K: Array, dist: Array
+                    ) -> tuple[Array, Array]:
+    """Rays (x, y) of every subsample of image rows `rows`, shaped (rows x s, width x s).
+
+    With distortion the rays are undistorted exactly at the pixel centres (and one pixel beyond) and
+    interpolated bilinearly to the subsamples: the undistortion is smooth, so this is off by about
+    h^2/8 times its second derivative (below 1e-3 px for |k1| < 0.5), at a ninth of the cost.
+    """
+    s = len(offsets)
+    if not np.any(dist):
+        uu, vv = np.meshgrid((np.arange(width)[:, None] + offsets).ravel(), (rows[:, None] + offsets).ravel())
+        return _rays(uu, vv, K, dist)
+    uc, vc = np.meshgrid(np.arange(-1, width + 1, dtype=np.float64), np.arange(rows[0] - 1, rows[-1] + 2,
+                                                                              dtype=np.float64))
+    xc, yc = _rays(uc, vc, K, dist)
+    out_x, out_y = np.empty((len(rows) * s, width * s)), np.empty((len(rows) * s, width * s))
+    n_r, n_c = len(rows), width
+    for a, ov in enumerate(offsets):
+        r0 = 1 + int(np.floor(ov))  # the centre row at or above the subsample, in the padded grid
+        fv = ov - np.floor(ov)
+        for b, ou in enumerate(offsets):
+            c0 = 1 + int(np.floor(ou))
+            fu = ou - np.floor(ou)
+            for src, dst in ((xc, out_x), (yc, out_y)):
+                top = (1 - fu) * src[r0:r0 + n_r, c0:c0 + n_c] + fu * src[r0:r0 + n_r, c0 + 1:c0 + 1 + n_c]
+                bottom = (1 - fu) * src[r0 + 1:r0 + 1 + n_r, c0:c0 + n_c] + fu * src[r0 + 1:r0 + 1 + n_r,
+                                                                                      c0 + 1:c0 + 1 + n_c]
+                dst[a::s, b::s] = (1 - fv) * top + fv * bottom
+    return out_x, out_y
 
 
 def render(board: Board, K: npt.ArrayLike, dist: npt.ArrayLike | None, T_camera_board: npt.ArrayLike,
@@ -110,10 +142,7 @@ def render(board: Board, K: npt.ArrayLike, dist: npt.ArrayLike | None, T_camera_
     out = np.empty((height, width), np.float64)
     for row0 in range(0, height, _ROWS_PER_CHUNK):
         rows = np.arange(row0, min(row0 + _ROWS_PER_CHUNK, height))
-        v = (rows[:, None] + offsets[None, :]).ravel()
-        u = (np.arange(width)[:, None] + offsets[None, :]).ravel()
-        uu, vv = np.meshgrid(u, v)
-        x, y = _rays(uu, vv, K, d)
+        x, y = _subsample_rays(rows, width, offsets, K, d)
         denominator = normal[0] * x + normal[1] * y + normal[2]
         with np.errstate(divide="ignore", invalid="ignore"):
             depth = plane / denominator
