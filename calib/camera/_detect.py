@@ -540,7 +540,8 @@ def _detect_circles(grey: npt.NDArray[np.uint8], board: Board, width: float, cen
     if not asym:
         pts = _order_grid(pts, per_row, n_rows, board.cols, board.rows)
     if centres == "centroid":
-        pts = _dot_centroids(grey, pts, _spacing_px(pts, board.cols) * (1.0 if not asym else math.sqrt(2.0)))
+        # Neighbours in a row of an asymmetric grid are 2 squares apart, the nearest ones sqrt(2).
+        pts = _dot_centroids(grey, pts, _spacing_px(pts, board.cols) * (math.sqrt(0.5) if asym else 1.0))
     return _finish(grey, board, pts, np.arange(board.n_points), f"{board.type} ({centres} centres)", width, **kw)
 
 

@@ -134,27 +134,26 @@ def render(board: Board, K: npt.ArrayLike, dist: npt.ArrayLike | None, T_camera_
     if pattern is None:
         pattern = board_pattern(board, _texture_resolution(board, K, T))
     texture = pattern.image.astype(np.float32) / 255.0
-    R, t = T[:3, :3], T[:3, 3]
-    normal = R[:, 2]
-    plane = float(normal @ t)  # the plane z_board = 0 is {p : normal . p = plane} in the camera frame
+    # A ray (x, y, 1) meets the board at b = (bx, by, 1) ~ inv([r1 r2 t]) (x, y, 1), in front of the
+    # camera when the third component (1 / depth) is positive; texture pixels are an affine map of b.
+    H_board_ray = np.linalg.inv(np.column_stack([T[:3, 0], T[:3, 1], T[:3, 3]]))
+    G = np.array([[pattern.px_per_m, 0.0, pattern.origin_px[0]], [0.0, pattern.px_per_m, pattern.origin_px[1]],
+                  [0.0, 0.0, 1.0]]) @ H_board_ray
     s = supersample
     offsets = (np.arange(s) + 0.5) / s - 0.5
     out = np.empty((height, width), np.float64)
     for row0 in range(0, height, _ROWS_PER_CHUNK):
         rows = np.arange(row0, min(row0 + _ROWS_PER_CHUNK, height))
         x, y = _subsample_rays(rows, width, offsets, K, d)
-        denominator = normal[0] * x + normal[1] * y + normal[2]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            depth = plane / denominator
-        hit = np.isfinite(depth) & (depth > 0)
-        depth = np.where(hit, depth, 0.0)
-        rays = np.stack([x * depth, y * depth, depth], axis=-1) - t
-        board_xy = rays @ R[:, :2]  # R^T (p - t), its x and y
-        tex = pattern.px_from_board(board_xy)
-        tex[~hit] = -1e6  # outside the texture: the background
-        sampled = cv2.remap(texture, tex[..., 0].astype(np.float32), tex[..., 1].astype(np.float32),
-                            cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=background / 255.0)
-        out[rows] = sampled.astype(np.float64).reshape(len(rows), s, width, s).mean(axis=(1, 3))
+        w = G[2, 0] * x + G[2, 1] * y + G[2, 2]
+        behind = w <= 0
+        w[behind] = 1.0
+        tex_u = ((G[0, 0] * x + G[0, 1] * y + G[0, 2]) / w).astype(np.float32)
+        tex_v = ((G[1, 0] * x + G[1, 1] * y + G[1, 2]) / w).astype(np.float32)
+        tex_u[behind] = -1e6  # outside the texture: the background
+        sampled = cv2.remap(texture, tex_u, tex_v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                            borderValue=background / 255.0)
+        out[rows] = sampled.reshape(len(rows), s, width, s).mean(axis=(1, 3), dtype=np.float64)
     image = 255.0 * gain * out
     if vignetting:
         vv, uu = np.mgrid[0:height, 0:width].astype(np.float64)
