@@ -117,8 +117,8 @@ def as_grey(image: npt.ArrayLike) -> npt.NDArray[np.uint8]:
     if img.dtype != np.uint8:
         if img.dtype == np.uint16:
             img = (img / 257.0).round()
-        img = np.clip(img, 0, 255).astype(np.uint8)
-    return img
+        img = np.clip(img, 0, 255)
+    return np.asarray(img, dtype=np.uint8)
 
 
 def edge_width_px(grey: npt.NDArray[np.uint8]) -> float:
@@ -195,7 +195,7 @@ def _spacing_px(points: Array, per_row: int) -> float:
     return float(np.median(steps)) if steps.size else 10.0
 
 
-def _mean_intensity(grey: npt.NDArray[np.uint8], H: Array, centre_xy: tuple[float, float], half: float) -> float:
+def _mean_intensity(grey: npt.NDArray[np.uint8], H: Any, centre_xy: tuple[float, float], half: float) -> float:
     """Mean grey level of a small board-frame square (centre, half side; board units) mapped through H."""
     import cv2
 
@@ -318,7 +318,7 @@ def _detect_chessboard(grey: npt.NDArray[np.uint8], board: Board, width: float, 
     return _finish(grey, board, pts, np.arange(board.n_points), "chessboard", width, **kw)
 
 
-def _marker_fit_rms(cv_board: Any, marker_corners: Sequence[Array], marker_ids: Array) -> float:
+def _marker_fit_rms(cv_board: Any, marker_corners: Sequence[Any], marker_ids: Any) -> float:
     """RMS px of a homography fitted to the detected marker corners at their places on `cv_board`."""
 
     index = {int(m): k for k, m in enumerate(np.asarray(cv_board.getIds()).ravel())}
@@ -344,8 +344,8 @@ def _detect_charuco(grey: npt.NDArray[np.uint8], board: Board, width: float, **k
     if marker_ids is None or len(marker_ids) == 0:
         return _not_found(board, width, f"no {board.dictionary} markers found, so no ChArUco board; check the "
                           "dictionary in board.json and that the board is in view and lit evenly", **kw)
-    own = set(np.asarray(cv_board.getIds()).ravel().tolist())
-    seen = sorted(set(marker_ids.ravel().tolist()))
+    own = {int(m) for m in np.asarray(cv_board.getIds()).ravel()}
+    seen = sorted({int(m) for m in np.asarray(marker_ids).ravel()})
     if not own.intersection(seen):
         return _empty("wrong board", f"found {board.dictionary} markers {', '.join(map(str, seen[:8]))}"
                       f"{' ...' if len(seen) > 8 else ''} but this board's are {min(own)}-{max(own)}; check that "
@@ -372,7 +372,7 @@ def _detect_charuco(grey: npt.NDArray[np.uint8], board: Board, width: float, **k
                    status, **kw)
 
 
-def _charuco_layout_problem(board: Board, cv_board: Any, marker_corners: Sequence[Array], marker_ids: Array,
+def _charuco_layout_problem(board: Board, cv_board: Any, marker_corners: Sequence[Any], marker_ids: Any,
                             seen: list[int], own: set[int], width: float, **kw: Any) -> Detection | None:
     """A "wrong board" Detection when the markers seen do not sit where board.json puts them, else None."""
     from calib.camera._print import opencv_charuco_board
@@ -404,7 +404,7 @@ def _charuco_layout_problem(board: Board, cv_board: Any, marker_corners: Sequenc
                   "marker in board.json against the print", edge_width_px=width, **kw)
 
 
-def _marker_side_px(marker_corners: Sequence[Array]) -> float:
+def _marker_side_px(marker_corners: Sequence[Any]) -> float:
     quads = np.concatenate([np.asarray(c).reshape(-1, 4, 2) for c in marker_corners])
     return float(np.median(np.linalg.norm(quads - np.roll(quads, 1, axis=1), axis=-1)))
 

@@ -18,6 +18,7 @@ import struct
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -128,7 +129,7 @@ def _circle_pattern(board: Board, ppm: float) -> BoardPattern:
     return BoardPattern(image, ppm, origin)
 
 
-def opencv_charuco_board(board: Board) -> object:
+def opencv_charuco_board(board: Board) -> Any:
     """The cv2.aruco.CharucoBoard of a charuco Board (OpenCV's frame: origin at the outer corner)."""
     import cv2
 

@@ -49,11 +49,11 @@ def _rays(u: Array, v: Array, K: Array, dist: Array) -> tuple[Array, Array]:
     import cv2
 
     if not np.any(dist):
-        y = (v - K[1, 2]) / K[1, 1]
-        return (u - K[0, 2] - K[0, 1] * y) / K[0, 0], y
+        y = np.asarray((v - K[1, 2]) / K[1, 1], dtype=np.float64)
+        return np.asarray((u - K[0, 2] - K[0, 1] * y) / K[0, 0], dtype=np.float64), y
     pts = np.column_stack([u.ravel(), v.ravel()]).reshape(-1, 1, 2)
     criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
-    xy = cv2.undistortPoints(pts, K, dist, None, None, None, criteria).reshape(-1, 2)
+    xy = np.asarray(cv2.undistortPoints(pts, K, dist, None, None, None, criteria), dtype=np.float64).reshape(-1, 2)
     return xy[:, 0].reshape(u.shape), xy[:, 1].reshape(u.shape)
 
 
