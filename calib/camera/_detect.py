@@ -121,25 +121,60 @@ def as_grey(image: npt.ArrayLike) -> npt.NDArray[np.uint8]:
     return np.asarray(img, dtype=np.uint8)
 
 
+def _percentile_of_histogram(hist: Array, edges: Array, q: float) -> float:
+    """The q-th percentile (0-100) of values binned as `hist` over bin `edges` (linear within a bin)."""
+    cdf = np.cumsum(hist) / max(float(hist.sum()), 1.0)
+    k = int(np.searchsorted(cdf, q / 100.0))
+    return float(edges[min(k + 1, len(edges) - 1)])
+
+
 def edge_width_px(grey: npt.NDArray[np.uint8]) -> float:
     """The width of the image's sharpest edges, px (10-90 % rise; about 2.56 sigma of a Gaussian blur).
 
     The image's contrast (1st to 99th percentile) divided by its strong gradients (99.9th percentile of
     the gradient magnitude, grey levels per px), scaled so that a step edge blurred by a Gaussian of
-    sigma gives 2.56 sigma. Infinite for a blank image.
+    sigma gives 2.56 sigma. Infinite for a blank image. Percentiles come from histograms (fast on
+    megapixel images).
     """
     import cv2
 
-    img = grey.astype(np.float32)
-    lo, hi = np.percentile(img, [1.0, 99.0])
-    contrast = float(hi - lo)
+    levels = np.bincount(grey.ravel(), minlength=256).astype(np.float64)
+    edges = np.arange(257, dtype=np.float64)
+    contrast = _percentile_of_histogram(levels, edges, 99.0) - _percentile_of_histogram(levels, edges, 1.0)
     if contrast < MIN_CONTRAST:
         return math.inf
-    gx = cv2.Sobel(img, cv2.CV_32F, 1, 0, ksize=3) / 8.0
-    gy = cv2.Sobel(img, cv2.CV_32F, 0, 1, ksize=3) / 8.0
-    strong = float(np.percentile(np.hypot(gx, gy), 99.9))
+    gx = cv2.Sobel(grey, cv2.CV_32F, 1, 0, ksize=3, scale=0.125)
+    gy = cv2.Sobel(grey, cv2.CV_32F, 0, 1, ksize=3, scale=0.125)
+    bins_per_level = 16.0  # gradient magnitudes binned at 1/16 grey level per px
+    binned = np.minimum(cv2.magnitude(gx, gy) * bins_per_level, 65535.0).astype(np.uint16)
+    hist = np.bincount(binned.ravel()).astype(np.float64)
+    strong = _percentile_of_histogram(hist, np.arange(len(hist) + 1) / bins_per_level, 99.9)
     # A Gaussian-blurred step's steepest slope is C / (sigma sqrt(2 pi)); its 10-90 % width 2.563 sigma.
     return 2.563 * contrast / (max(strong, 1e-9) * math.sqrt(2.0 * math.pi))
+
+
+class _Sharpness:
+    """An image's edge width (edge_width_px), measured once and only when asked: over the whole image,
+    or around the points of a detected board (its bounding box grown by a fifth: faster, and not
+    diluted by the background)."""
+
+    def __init__(self, grey: npt.NDArray[np.uint8]) -> None:
+        self._grey = grey
+        self._whole: float | None = None
+
+    @property
+    def whole(self) -> float:
+        if self._whole is None:
+            self._whole = edge_width_px(self._grey)
+        return self._whole
+
+    def around(self, points: Array) -> float:
+        h, w = self._grey.shape
+        lo, hi = points.min(axis=0), points.max(axis=0)
+        grow = 0.2 * (hi - lo) + 8.0
+        u0, v0 = np.maximum(np.floor(lo - grow).astype(int), 0)
+        u1, v1 = np.minimum(np.ceil(hi + grow).astype(int) + 1, [w, h])
+        return edge_width_px(self._grey[v0:v1, u0:u1])
 
 
 def _tilt_deg(object_xy: Array, image_points: Array) -> float:
@@ -180,12 +215,18 @@ def _refine_corners(grey: npt.NDArray[np.uint8], points: Array, clear_px: float)
     edges: 0.3 of a square on a chessboard, the white rim around a ChArUco marker)."""
     import cv2
 
-    smooth = cv2.GaussianBlur(grey.astype(np.float32), (0, 0), REFINE_SIGMA_PX)
     half = int(np.clip(round(clear_px), 2, 10))
-    pts = np.ascontiguousarray(points.reshape(-1, 1, 2), dtype=np.float32)
+    # Smooth only the board's bounding box (with room for the window and the kernel): fast on large images.
+    pad = half + int(4 * REFINE_SIGMA_PX) + 3
+    h, w = grey.shape
+    u0, v0 = np.maximum(np.floor(points.min(axis=0)).astype(int) - pad, 0)
+    u1, v1 = np.minimum(np.ceil(points.max(axis=0)).astype(int) + pad + 1, [w, h])
+    smooth = cv2.GaussianBlur(grey[v0:v1, u0:u1].astype(np.float32), (0, 0), REFINE_SIGMA_PX,
+                              borderType=cv2.BORDER_REPLICATE)
+    pts = np.ascontiguousarray((points - [u0, v0]).reshape(-1, 1, 2), dtype=np.float32)
     criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 100, 1e-4)
     refined = cv2.cornerSubPix(smooth, pts, (half, half), (-1, -1), criteria)
-    return refined.reshape(-1, 2).astype(np.float64)
+    return refined.reshape(-1, 2).astype(np.float64) + [u0, v0]
 
 
 def _spacing_px(points: Array, per_row: int) -> float:
@@ -240,8 +281,9 @@ def _chessboard_point0(grey: npt.NDArray[np.uint8], board: Board, points: Array)
 
 
 def _finish(grey: npt.NDArray[np.uint8], board: Board, points: Array, ids: npt.NDArray[np.int64], what: str,
-            width: float, status: Status = "found", **kw: Any) -> Detection:
+            sharp: _Sharpness, status: Status = "found", **kw: Any) -> Detection:
     """The Detection of points found: blurred and too-oblique checks, the message."""
+    width = sharp.around(points)
     obj = board.object_points()[ids]
     tilt = _tilt_deg(obj[:, :2], points)
     n = f"{len(ids)}/{board.n_points}"
@@ -257,7 +299,8 @@ def _finish(grey: npt.NDArray[np.uint8], board: Board, points: Array, ids: npt.N
     return Detection(status, points, ids, obj, message, edge_width_px=width, tilt_deg=tilt, **kw)
 
 
-def _not_found(board: Board, width: float, detail: str, **kw: Any) -> Detection:
+def _not_found(board: Board, sharp: _Sharpness, detail: str, **kw: Any) -> Detection:
+    width = sharp.whole
     if math.isinf(width):
         return _empty("not found", "the image is blank (no contrast): check the exposure, the lens cap and the "
                       "lighting", edge_width_px=width, **kw)
@@ -274,7 +317,7 @@ def _touches_border(points: Array, shape: tuple[int, ...], margin_px: float) -> 
                 or points[:, 1].max() > h - 1 - margin_px)
 
 
-def _detect_chessboard(grey: npt.NDArray[np.uint8], board: Board, width: float, **kw: Any) -> Detection:
+def _detect_chessboard(grey: npt.NDArray[np.uint8], board: Board, sharp: _Sharpness, **kw: Any) -> Detection:
     import cv2
 
     size = (board.cols, board.rows)
@@ -287,7 +330,7 @@ def _detect_chessboard(grey: npt.NDArray[np.uint8], board: Board, width: float, 
         ok, corners, meta = cv2.findChessboardCornersSBWithMeta(
             grey, (3, 3), cv2.CALIB_CB_LARGER | cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE)
         if not ok or corners is None:
-            return _not_found(board, width, f"no {board.cols} x {board.rows} chessboard found; the whole board must "
+            return _not_found(board, sharp, f"no {board.cols} x {board.rows} chessboard found; the whole board must "
                               "be in the image, lit evenly, without glare", **kw)
         n_rows, per_row = meta.shape[:2]
         pts = corners.reshape(-1, 2).astype(np.float64)
@@ -296,26 +339,26 @@ def _detect_chessboard(grey: npt.NDArray[np.uint8], board: Board, width: float, 
             j, i = np.divmod(np.arange(per_row * n_rows), per_row)
             ij = np.column_stack([i, j]).astype(np.float64)
             if _grid_fit_rms(ij, pts) > 0.05 * spacing:  # not a grid seen in perspective: a false detection
-                return _not_found(board, width, f"no {board.cols} x {board.rows} chessboard found; the whole board "
+                return _not_found(board, sharp, f"no {board.cols} x {board.rows} chessboard found; the whole board "
                                   "must be in the image, lit evenly, without glare", **kw)
             tilt = _tilt_deg(ij, pts)
             if per_row * n_rows < board.n_points and tilt > TOO_OBLIQUE_DEG:
                 return _empty("too oblique", f"only {per_row} x {n_rows} corners of the chessboard are readable: the "
                               f"board is about {tilt:.0f} deg from face-on (limit {TOO_OBLIQUE_DEG:g}); turn it "
-                              "towards the camera", edge_width_px=width, tilt_deg=tilt, **kw)
+                              "towards the camera", edge_width_px=sharp.whole, tilt_deg=tilt, **kw)
             if _touches_border(pts, grey.shape, 1.5 * spacing):
-                return _not_found(board, width, f"only part of the chessboard is in the image ({per_row} x {n_rows} "
+                return _not_found(board, sharp, f"only part of the chessboard is in the image ({per_row} x {n_rows} "
                                   f"inner corners seen, the board has {board.cols} x {board.rows}); the whole board "
                                   "must be in view", **kw)
             return _empty("wrong board", f"found a {max(per_row, n_rows)} x {min(per_row, n_rows)} chessboard (inner "
                           f"corners) but board.json says {board.cols} x {board.rows}; count the inner corners of the "
-                          "printed board and fix cols and rows in board.json", edge_width_px=width,
+                          "printed board and fix cols and rows in board.json", edge_width_px=sharp.whole,
                           extra={"found_size": (per_row, n_rows)}, **kw)
     pts = corners.reshape(-1, 2).astype(np.float64)
     pts = _order_grid(pts, per_row, n_rows, board.cols, board.rows)
     pts = _refine_corners(grey, pts, 0.3 * _spacing_px(pts, board.cols))
     pts = _chessboard_point0(grey, board, pts)
-    return _finish(grey, board, pts, np.arange(board.n_points), "chessboard", width, **kw)
+    return _finish(grey, board, pts, np.arange(board.n_points), "chessboard", sharp, **kw)
 
 
 def _marker_fit_rms(cv_board: Any, marker_corners: Sequence[Any], marker_ids: Any) -> float:
@@ -333,7 +376,7 @@ def _marker_fit_rms(cv_board: Any, marker_corners: Sequence[Any], marker_ids: An
     return _grid_fit_rms(np.concatenate(obj).astype(np.float64), np.concatenate(img).astype(np.float64))
 
 
-def _detect_charuco(grey: npt.NDArray[np.uint8], board: Board, width: float, **kw: Any) -> Detection:
+def _detect_charuco(grey: npt.NDArray[np.uint8], board: Board, sharp: _Sharpness, **kw: Any) -> Detection:
     import cv2
 
     from calib.camera._print import opencv_charuco_board
@@ -342,38 +385,38 @@ def _detect_charuco(grey: npt.NDArray[np.uint8], board: Board, width: float, **k
     detector = cv2.aruco.CharucoDetector(cv_board)
     corners, ids, marker_corners, marker_ids = detector.detectBoard(grey)
     if marker_ids is None or len(marker_ids) == 0:
-        return _not_found(board, width, f"no {board.dictionary} markers found, so no ChArUco board; check the "
+        return _not_found(board, sharp, f"no {board.dictionary} markers found, so no ChArUco board; check the "
                           "dictionary in board.json and that the board is in view and lit evenly", **kw)
     own = {int(m) for m in np.asarray(cv_board.getIds()).ravel()}
     seen = sorted({int(m) for m in np.asarray(marker_ids).ravel()})
     if not own.intersection(seen):
         return _empty("wrong board", f"found {board.dictionary} markers {', '.join(map(str, seen[:8]))}"
                       f"{' ...' if len(seen) > 8 else ''} but this board's are {min(own)}-{max(own)}; check that "
-                      "board.json describes the printed board", edge_width_px=width, **kw)
-    problem = _charuco_layout_problem(board, cv_board, marker_corners, marker_ids, seen, own, width, **kw)
+                      "board.json describes the printed board", edge_width_px=sharp.whole, **kw)
+    problem = _charuco_layout_problem(board, cv_board, marker_corners, marker_ids, seen, own, sharp, **kw)
     if problem is not None:
         return problem
     if corners is None or ids is None or len(ids) < MIN_CHARUCO_CORNERS:
         n = 0 if ids is None else len(ids)
-        return _not_found(board, width, f"ChArUco markers found but only {n} corners (at least "
+        return _not_found(board, sharp, f"ChArUco markers found but only {n} corners (at least "
                           f"{MIN_CHARUCO_CORNERS} needed); show more of the board", **kw)
     ids_ = np.asarray(ids, np.int64).ravel()
     pts = corners.reshape(-1, 2).astype(np.float64)
     order = np.argsort(ids_)
     ids_, pts = ids_[order], pts[order]
     if cv_board.checkCharucoCornersCollinear(ids_.astype(np.int32).reshape(-1, 1)):
-        return _not_found(board, width, f"the {len(ids_)} ChArUco corners seen lie on one line; show more of the "
+        return _not_found(board, sharp, f"the {len(ids_)} ChArUco corners seen lie on one line; show more of the "
                           "board", **kw)
     assert board.marker is not None
     rim = 0.5 * (board.square - board.marker) / board.square  # white around a marker, in squares
     pts = _refine_corners(grey, pts, 0.7 * rim * _charuco_spacing(board, ids_, pts))
     status: Status = "found" if len(ids_) == board.n_points else "partial"
-    return _finish(grey, board, pts, ids_, "ChArUco" + (" (partial view)" if status == "partial" else ""), width,
+    return _finish(grey, board, pts, ids_, "ChArUco" + (" (partial view)" if status == "partial" else ""), sharp,
                    status, **kw)
 
 
 def _charuco_layout_problem(board: Board, cv_board: Any, marker_corners: Sequence[Any], marker_ids: Any,
-                            seen: list[int], own: set[int], width: float, **kw: Any) -> Detection | None:
+                            seen: list[int], own: set[int], sharp: _Sharpness, **kw: Any) -> Detection | None:
     """A "wrong board" Detection when the markers seen do not sit where board.json puts them, else None."""
     from calib.camera._print import opencv_charuco_board
 
@@ -392,16 +435,16 @@ def _charuco_layout_problem(board: Board, cv_board: Any, marker_corners: Sequenc
             return _empty("wrong board", f"the printed ChArUco board has {printed} layout, board.json the other "
                           f"one (its markers fit that layout to {rms_other:.1f} px, this one to {rms_own:.1f} px); "
                           f'set "legacy": {"true" if not board.legacy else "false"} in board.json',
-                          edge_width_px=width, extra={"legacy": not board.legacy}, **kw)
+                          edge_width_px=sharp.whole, extra={"legacy": not board.legacy}, **kw)
     foreign = sorted(set(seen) - own)
     if foreign:
         return _empty("wrong board", f"found {board.dictionary} markers {', '.join(map(str, foreign[:8]))}"
                       f"{' ...' if len(foreign) > 8 else ''}, which a {board.cols} x {board.rows} ChArUco board "
                       f"does not have (its markers are {min(own)}-{max(own)}); the printed board is another one: "
-                      "count its squares and fix board.json", edge_width_px=width, **kw)
+                      "count its squares and fix board.json", edge_width_px=sharp.whole, **kw)
     return _empty("wrong board", f"the {board.dictionary} markers found do not sit where a {board.describe()} "
                   f"board has them (they fit its layout to {rms_own:.1f} px only); check cols, rows, square and "
-                  "marker in board.json against the print", edge_width_px=width, **kw)
+                  "marker in board.json against the print", edge_width_px=sharp.whole, **kw)
 
 
 def _marker_side_px(marker_corners: Sequence[Any]) -> float:
@@ -471,7 +514,7 @@ def _refine_quad(grey: npt.NDArray[np.uint8], corners: Array, bits: int) -> Arra
     return refined
 
 
-def _detect_marker(grey: npt.NDArray[np.uint8], board: Board, width: float, **kw: Any) -> Detection:
+def _detect_marker(grey: npt.NDArray[np.uint8], board: Board, sharp: _Sharpness, **kw: Any) -> Detection:
     import cv2
 
     assert board.dictionary is not None
@@ -484,12 +527,12 @@ def _detect_marker(grey: npt.NDArray[np.uint8], board: Board, width: float, **kw
         if seen:
             return _empty("wrong board", f"found {board.dictionary} marker id {', '.join(map(str, sorted(seen)))} but "
                           f"board.json says id {board.id}; fix the id in board.json or show the right marker",
-                          edge_width_px=width, **kw)
-        return _not_found(board, width, f"no {board.dictionary} marker found; check the dictionary in board.json, "
+                          edge_width_px=sharp.whole, **kw)
+        return _not_found(board, sharp, f"no {board.dictionary} marker found; check the dictionary in board.json, "
                           "and that the marker with its white border is in view", **kw)
     quad = corners[seen.index(int(board.id))].reshape(4, 2).astype(np.float64)
     quad = _refine_quad(grey, quad, dictionary.markerSize + 2)
-    return _finish(grey, board, quad, np.arange(4), f"marker id {board.id}", width, **kw)
+    return _finish(grey, board, quad, np.arange(4), f"marker id {board.id}", sharp, **kw)
 
 
 def _dot_centroids(grey: npt.NDArray[np.uint8], centres: Array, spacing_px: float) -> Array:
@@ -521,7 +564,7 @@ def _dot_centroids(grey: npt.NDArray[np.uint8], centres: Array, spacing_px: floa
     return out
 
 
-def _detect_circles(grey: npt.NDArray[np.uint8], board: Board, width: float, centres: Centres,
+def _detect_circles(grey: npt.NDArray[np.uint8], board: Board, sharp: _Sharpness, centres: Centres,
                     **kw: Any) -> Detection:
     import cv2
 
@@ -534,7 +577,7 @@ def _detect_circles(grey: npt.NDArray[np.uint8], board: Board, width: float, cen
     else:
         per_row, n_rows = board.cols, board.rows
     if not ok:
-        return _not_found(board, width, f"no {board.cols} x {board.rows} {board.type} grid found; the whole grid "
+        return _not_found(board, sharp, f"no {board.cols} x {board.rows} {board.type} grid found; the whole grid "
                           "must be in view, lit evenly, with dark dots on a light background", **kw)
     pts = found.reshape(-1, 2).astype(np.float64)
     if not asym:
@@ -542,7 +585,7 @@ def _detect_circles(grey: npt.NDArray[np.uint8], board: Board, width: float, cen
     if centres == "centroid":
         # Neighbours in a row of an asymmetric grid are 2 squares apart, the nearest ones sqrt(2).
         pts = _dot_centroids(grey, pts, _spacing_px(pts, board.cols) * (math.sqrt(0.5) if asym else 1.0))
-    return _finish(grey, board, pts, np.arange(board.n_points), f"{board.type} ({centres} centres)", width, **kw)
+    return _finish(grey, board, pts, np.arange(board.n_points), f"{board.type} ({centres} centres)", sharp, **kw)
 
 
 def detect(image: npt.ArrayLike, board: Board, *, name: str = "", centres: Centres | None = None) -> Detection:
@@ -564,15 +607,15 @@ def detect(image: npt.ArrayLike, board: Board, *, name: str = "", centres: Centr
     """
     grey = as_grey(image)
     kw: dict[str, Any] = {"name": name, "image_size_px": (grey.shape[1], grey.shape[0])}
-    width = edge_width_px(grey)
+    sharp = _Sharpness(grey)
     if board.type == "chessboard":
-        return _detect_chessboard(grey, board, width, **kw)
+        return _detect_chessboard(grey, board, sharp, **kw)
     if board.type == "charuco":
-        return _detect_charuco(grey, board, width, **kw)
+        return _detect_charuco(grey, board, sharp, **kw)
     if board.type == "marker":
-        return _detect_marker(grey, board, width, **kw)
+        return _detect_marker(grey, board, sharp, **kw)
     method: Centres = centres or ("centroid" if board.type == "dots" else "blob")
-    return _detect_circles(grey, board, width, method, **kw)
+    return _detect_circles(grey, board, sharp, method, **kw)
 
 
 def _read_images(source: Path) -> list[tuple[str, bytes]]:
