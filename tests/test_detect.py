@@ -143,6 +143,9 @@ def test_statuses() -> None:
     cut = _pose(CHESS, (10.0, -10.0, 0.0), 0.35, shift=(0.08, 0.0))
     partial = detect(render(CHESS, K, None, cut, SIZE), CHESS)
     assert partial.status == "not found" and "whole board must be in view" in partial.message
+    circles = Board("circles", 7, 6, 0.025)  # OpenCV finds a 6 x 6 grid inside it: the dots beyond tell
+    larger = detect(_view(circles), Board("circles", 6, 6, 0.025))
+    assert larger.status == "wrong board" and "goes on beyond 6 x 6" in larger.message, larger.message
     other_tag = detect(_view(TAG, POSES[0], 0.35), dataclasses.replace(TAG, id=11))
     assert other_tag.status == "wrong board" and "marker id 10" in other_tag.message
 

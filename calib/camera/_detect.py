@@ -29,6 +29,7 @@ centre estimates carry the perspective bias of section 2.IX; calib.camera._dot_b
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import os
@@ -82,6 +83,8 @@ class Detection:
         image_size_px: (width, height) of the image.
         edge_width_px: the sharpness measured: width of the image's sharpest edges, 10-90 % rise, px.
         tilt_deg: the board's angle from face-on estimated from its grid (NaN when not found).
+        extra: what a "wrong board" found, when it can say: "found_size" (cols, rows) of another
+            chessboard, "legacy" the ChArUco layout that was printed.
     """
 
     status: Status
@@ -428,7 +431,7 @@ def _charuco_layout_problem(board: Board, cv_board: Any, marker_corners: Sequenc
         return None
     if board.rows % 2 == 0:
         # The two layouts put the markers on different squares when rows is even.
-        other = opencv_charuco_board(Board(**{**board.__dict__, "legacy": not board.legacy}))
+        other = opencv_charuco_board(dataclasses.replace(board, legacy=not board.legacy))
         rms_other = _marker_fit_rms(other, marker_corners, marker_ids)
         if rms_other <= tolerance_px:
             printed = "OpenCV's pre-4.6 (legacy)" if not board.legacy else "the current (OpenCV 4.6 and later)"
@@ -564,6 +567,50 @@ def _dot_centroids(grey: npt.NDArray[np.uint8], centres: Array, spacing_px: floa
     return out
 
 
+def _grid_continues(grey: npt.NDArray[np.uint8], board: Board, points: Array) -> list[str]:
+    """The sides of a detected circle grid past which the print has more dots (a larger grid than board.json's).
+
+    The grid's homography predicts where a further row or column of dots would be; a side continues
+    when most of those places hold a dot: dark at the centre (nearer the grid's dots than its paper)
+    and paper around it (half a spacing away), which a dark background off the sheet is not.
+    """
+    import cv2
+
+    xy = board.object_points()[:, :2] / board.square
+    H, _ = cv2.findHomography(xy, points, 0)
+    if H is None:
+        return []
+    step = np.array([2.0, 0.0]) if board.type == "asymmetric-circles" else np.array([1.0, 0.0])
+    h, w = grey.shape
+    spacing_px = float(np.median(np.linalg.norm(np.diff(points.reshape(board.rows, board.cols, 2), axis=1), axis=-1)))
+    probe = max(1, int(0.1 * spacing_px / float(np.linalg.norm(step))))
+
+    def darkness(board_xy: Array) -> Array:
+        img = cv2.perspectiveTransform(board_xy.reshape(-1, 1, 2), H).reshape(-1, 2)
+        values = np.full(len(img), np.nan)
+        for k, (u, v) in enumerate(np.round(img).astype(int)):
+            if probe <= u < w - probe and probe <= v < h - probe:
+                values[k] = grey[v - probe:v + probe + 1, u - probe:u + probe + 1].mean()
+        return values
+
+    grid = xy.reshape(board.rows, board.cols, 2)
+    dots = float(np.nanmean(darkness(xy)))
+    paper = float(np.nanmean(darkness(0.5 * (grid[:-1, :-1] + grid[1:, 1:]).reshape(-1, 2))))
+    sides = {"left": grid[:, 0] - step, "right": grid[:, -1] + step,
+             "top": grid[0] - [0.0, 2.0] if board.type == "asymmetric-circles" else grid[0] - [0.0, 1.0],
+             "bottom": grid[-1] + [0.0, 2.0] if board.type == "asymmetric-circles" else grid[-1] + [0.0, 1.0]}
+    level = 0.5 * (dots + paper)
+    out = []
+    for name, places in sides.items():
+        centre = darkness(np.asarray(places, dtype=np.float64))
+        around = np.min([darkness(np.asarray(places, dtype=np.float64) + d) for d in
+                         ([0.5, 0.0], [-0.5, 0.0], [0.0, 0.5], [0.0, -0.5])], axis=0)
+        seen = np.isfinite(centre) & np.isfinite(around)
+        if seen.sum() >= 2 and np.mean((centre < level) & (around > level), where=seen) > 0.5:
+            out.append(name)
+    return out
+
+
 def _detect_circles(grey: npt.NDArray[np.uint8], board: Board, sharp: _Sharpness, centres: Centres,
                     **kw: Any) -> Detection:
     import cv2
@@ -577,11 +624,18 @@ def _detect_circles(grey: npt.NDArray[np.uint8], board: Board, sharp: _Sharpness
     else:
         per_row, n_rows = board.cols, board.rows
     if not ok:
-        return _not_found(board, sharp, f"no {board.cols} x {board.rows} {board.type} grid found; the whole grid "
-                          "must be in view, lit evenly, with dark dots on a light background", **kw)
+        blobs = len(cv2.SimpleBlobDetector.create().detect(grey))
+        return _not_found(board, sharp, f"no {board.cols} x {board.rows} {board.type} grid found ({blobs} dark dots "
+                          f"seen, the board has {board.n_points}); the whole grid must be in view, lit evenly, with "
+                          "dark dots on a light background", **kw)
     pts = found.reshape(-1, 2).astype(np.float64)
     if not asym:
         pts = _order_grid(pts, per_row, n_rows, board.cols, board.rows)
+    beyond = _grid_continues(grey, board, pts)
+    if beyond:
+        return _empty("wrong board", f"found a {board.type} grid that goes on beyond {board.cols} x {board.rows} "
+                      f"(more dots past its {' and '.join(beyond)}); count the printed grid's dots and fix cols and "
+                      "rows in board.json", edge_width_px=sharp.whole, **kw)
     if centres == "centroid":
         # Neighbours in a row of an asymmetric grid are 2 squares apart, the nearest ones sqrt(2).
         pts = _dot_centroids(grey, pts, _spacing_px(pts, board.cols) * (math.sqrt(0.5) if asym else 1.0))

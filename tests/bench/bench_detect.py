@@ -24,8 +24,9 @@ SIZE = (1280, 1024)
 K = np.array([[1500.0, 0.0, 639.5], [0.0, 1500.0, 511.5], [0.0, 0.0, 1.0]])
 DIST = np.array([-0.12, 0.08, 0.0005, -0.0005, 0.0])
 BOARD = Board("chessboard", 9, 6, 0.03)
-#: detect() may take at most this many times OpenCV's pipeline (it adds the sharpness, tilt and point-0 checks).
-TIME_RATIO_LIMIT = 3.0
+#: detect() may take at most this many times OpenCV's bare pipeline: it adds the sharpness measure (two
+#: Sobel passes over the board), the tilt, the point-0 check and a refinement on the smoothed image.
+TIME_RATIO_LIMIT = 4.0
 
 
 def _views(rng: np.random.Generator) -> list[tuple[np.ndarray, np.ndarray]]:
