@@ -35,7 +35,7 @@ import math
 import os
 import zipfile
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
@@ -83,8 +83,6 @@ class Detection:
         image_size_px: (width, height) of the image.
         edge_width_px: the sharpness measured: width of the image's sharpest edges, 10-90 % rise, px.
         tilt_deg: the board's angle from face-on estimated from its grid (NaN when not found).
-        extra: what a "wrong board" found, when it can say: "found_size" (cols, rows) of another
-            chessboard, "legacy" the ChArUco layout that was printed.
     """
 
     status: Status
@@ -96,7 +94,6 @@ class Detection:
     image_size_px: tuple[int, int] = (0, 0)
     edge_width_px: float = math.nan
     tilt_deg: float = math.nan
-    extra: dict[str, Any] = field(default_factory=dict)
 
     @property
     def usable(self) -> bool:
@@ -355,8 +352,7 @@ def _detect_chessboard(grey: npt.NDArray[np.uint8], board: Board, sharp: _Sharpn
                                   "must be in view", **kw)
             return _empty("wrong board", f"found a {max(per_row, n_rows)} x {min(per_row, n_rows)} chessboard (inner "
                           f"corners) but board.json says {board.cols} x {board.rows}; count the inner corners of the "
-                          "printed board and fix cols and rows in board.json", edge_width_px=sharp.whole,
-                          extra={"found_size": (per_row, n_rows)}, **kw)
+                          "printed board and fix cols and rows in board.json", edge_width_px=sharp.whole, **kw)
     pts = corners.reshape(-1, 2).astype(np.float64)
     pts = _order_grid(pts, per_row, n_rows, board.cols, board.rows)
     pts = _refine_corners(grey, pts, 0.3 * _spacing_px(pts, board.cols))
@@ -366,7 +362,6 @@ def _detect_chessboard(grey: npt.NDArray[np.uint8], board: Board, sharp: _Sharpn
 
 def _marker_fit_rms(cv_board: Any, marker_corners: Sequence[Any], marker_ids: Any) -> float:
     """RMS px of a homography fitted to the detected marker corners at their places on `cv_board`."""
-
     index = {int(m): k for k, m in enumerate(np.asarray(cv_board.getIds()).ravel())}
     obj_all = cv_board.getObjPoints()
     obj, img = [], []
@@ -438,7 +433,7 @@ def _charuco_layout_problem(board: Board, cv_board: Any, marker_corners: Sequenc
             return _empty("wrong board", f"the printed ChArUco board has {printed} layout, board.json the other "
                           f"one (its markers fit that layout to {rms_other:.1f} px, this one to {rms_own:.1f} px); "
                           f'set "legacy": {"true" if not board.legacy else "false"} in board.json',
-                          edge_width_px=sharp.whole, extra={"legacy": not board.legacy}, **kw)
+                          edge_width_px=sharp.whole, **kw)
     foreign = sorted(set(seen) - own)
     if foreign:
         return _empty("wrong board", f"found {board.dictionary} markers {', '.join(map(str, foreign[:8]))}"
@@ -580,10 +575,10 @@ def _grid_continues(grey: npt.NDArray[np.uint8], board: Board, points: Array) ->
     H, _ = cv2.findHomography(xy, points, 0)
     if H is None:
         return []
-    step = np.array([2.0, 0.0]) if board.type == "asymmetric-circles" else np.array([1.0, 0.0])
+    # The next dot along a row, and the next row of the same shift, are 2 squares away on an asymmetric grid.
+    step = 2.0 if board.type == "asymmetric-circles" else 1.0
     h, w = grey.shape
-    spacing_px = float(np.median(np.linalg.norm(np.diff(points.reshape(board.rows, board.cols, 2), axis=1), axis=-1)))
-    probe = max(1, int(0.1 * spacing_px / float(np.linalg.norm(step))))
+    probe = max(1, int(0.1 * _spacing_px(points, board.cols) / step))
 
     def darkness(board_xy: Array) -> Array:
         img = cv2.perspectiveTransform(board_xy.reshape(-1, 1, 2), H).reshape(-1, 2)
@@ -596,9 +591,8 @@ def _grid_continues(grey: npt.NDArray[np.uint8], board: Board, points: Array) ->
     grid = xy.reshape(board.rows, board.cols, 2)
     dots = float(np.nanmean(darkness(xy)))
     paper = float(np.nanmean(darkness(0.5 * (grid[:-1, :-1] + grid[1:, 1:]).reshape(-1, 2))))
-    sides = {"left": grid[:, 0] - step, "right": grid[:, -1] + step,
-             "top": grid[0] - [0.0, 2.0] if board.type == "asymmetric-circles" else grid[0] - [0.0, 1.0],
-             "bottom": grid[-1] + [0.0, 2.0] if board.type == "asymmetric-circles" else grid[-1] + [0.0, 1.0]}
+    sides = {"left": grid[:, 0] - [step, 0.0], "right": grid[:, -1] + [step, 0.0],
+             "top": grid[0] - [0.0, step], "bottom": grid[-1] + [0.0, step]}
     level = 0.5 * (dots + paper)
     out = []
     for name, places in sides.items():
