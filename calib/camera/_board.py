@@ -243,13 +243,8 @@ class Board:
         grown by one spacing (half a spacing more than a circle); marker: its black square.
         """
         pts = self.object_points()[:, :2]
-        if self.type == "marker":
-            return pts.min(axis=0), pts.max(axis=0)
-        pad = 0.0 if self.type == "charuco" else self.square
-        lo, hi = pts.min(axis=0) - pad, pts.max(axis=0) + pad
-        if self.type == "charuco":
-            lo, hi = lo - self.square, hi + self.square
-        return lo, hi
+        pad = 0.0 if self.type == "marker" else self.square
+        return pts.min(axis=0) - pad, pts.max(axis=0) + pad
 
     def describe(self) -> str:
         """One line for people: the type, size and lengths in mm (printed on the board, shown in messages)."""
