@@ -207,6 +207,8 @@ def test_board_make_refuses_bad_boards(tmp_path: Path, capsys: pytest.CaptureFix
     assert main(["board", "make", "--type", "marker", "--dictionary", "DICT_APRILTAG_36h11", "--id", "3", "--square",
                  "40mm", *out]) == 2
     assert "use --size" in capsys.readouterr().err
+    assert main(["board", "make", "--type", "charuco", "--cols", "7", "--square", "40mm", *out]) == 2
+    assert "a charuco board needs --rows, --marker, --dictionary" in capsys.readouterr().err
     assert not (tmp_path / "b" / "board.json").exists()
 
 

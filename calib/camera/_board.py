@@ -59,7 +59,8 @@ _KEYS: dict[str, tuple[str, ...]] = {
     "dots": ("cols", "rows", "square", "dot_radius"),
     "marker": ("dictionary", "id", "size"),
 }
-_REQUIRED: dict[str, tuple[str, ...]] = {
+#: The keys each type needs.
+REQUIRED_KEYS: dict[str, tuple[str, ...]] = {
     "chessboard": ("cols", "rows", "square"),
     "charuco": ("cols", "rows", "square", "marker", "dictionary"),
     "circles": ("cols", "rows", "square"),
@@ -145,7 +146,7 @@ class Board:
         if extra:
             raise BoardError(f"a {t} board has no {', '.join(extra)}; its keys are {', '.join(_KEYS[t])}, as in "
                              f"{_EXAMPLES[t]}")
-        missing = [k for k in _REQUIRED[t] if k not in given and k not in ("cols", "rows")]
+        missing = [k for k in REQUIRED_KEYS[t] if k not in given and k not in ("cols", "rows")]
         if missing:
             raise BoardError(f"a {t} board needs {', '.join(missing)}, as in {_EXAMPLES[t]}")
         for key in _LENGTH_KEYS:
@@ -304,7 +305,7 @@ def board_from_dict(data: Any, *, label: str = BOARD_JSON) -> Board:
     if unknown:
         raise BoardError(f"unknown key(s) {', '.join(unknown)} for a {kind} board; its keys are "
                          f"{', '.join(_KEYS[kind])}, as in {_EXAMPLES[kind]}", file=label)
-    missing = [k for k in _REQUIRED[kind] if k not in data]
+    missing = [k for k in REQUIRED_KEYS[kind] if k not in data]
     if missing:
         raise BoardError(f"a {kind} board needs {', '.join(missing)}, as in {_EXAMPLES[kind]}", file=label)
     values: dict[str, Any] = {}

@@ -53,7 +53,7 @@ def _board_args(p: argparse.ArgumentParser) -> None:
 
 @command("board", "make calibration boards: board.json, PNG and a PDF at true scale")(_board_args)
 def board_cmd(args: argparse.Namespace) -> int:
-    from calib.camera._board import Board
+    from calib.camera._board import REQUIRED_KEYS, Board
     from calib.camera._print import write_board_files
 
     if not 50.0 <= args.dpi <= 2400.0:
@@ -64,6 +64,9 @@ def board_cmd(args: argparse.Namespace) -> int:
     if args.type == "marker" and args.square is not None and args.size is None:
         raise CalibrationError("a marker has a size (its black square's side), not a square: use --size, such as "
                                "--size 48mm")
+    missing = [f"--{key.replace('_', '-')}" for key in REQUIRED_KEYS[args.type] if getattr(args, key) is None]
+    if missing:
+        raise CalibrationError(f"a {args.type} board needs {', '.join(missing)}")
     board = Board(type=args.type, cols=args.cols or 0, rows=args.rows or 0, square=args.square or 0.0,
                   marker=args.marker, dictionary=args.dictionary, legacy=args.legacy, dot_radius=args.dot_radius,
                   id=args.id, size=args.size)
