@@ -98,16 +98,16 @@ def _relabel(ids: np.ndarray, board: Board, points: np.ndarray, truth: np.ndarra
 def test_circle_grids_carry_the_perspective_bias_only(board: Board) -> None:
     """Centres are found to the perspective bias of section 2.IX: the centroid of a dot's image is not the
     image of its centre. Measured here at 32 deg tilt, radius 4-6 mm, 0.5 m (no lens distortion, whose
-    own bias is of the same kind): the blob and centroid centres lie within 0.03 px (centroid) and
-    0.06 px (blob) of the exact area centroid of each dot's image, while that centroid is up to ~0.07 px
-    from the projected centre."""
+    own bias is of the same kind): the centroid centres lie within 0.01 px (measured 0.003) and the blob
+    centres within 0.06 px (measured 0.036-0.054) of the exact area centroid of each dot's image, while
+    that centroid is 0.03-0.08 px from the projected centre (the bias calib.camera._dot_bias corrects)."""
     T = _pose(board, POSES[0], 0.5)
     img = render(board, K, None, T, SIZE, supersample=4)
     truth = _project(board.object_points(), T, None)
     centroid_truth = np.array([_disc_centroid(c, board.circle_radius, T) for c in board.object_points()[:, :2]])
     bias = np.linalg.norm(centroid_truth - truth, axis=1)
     assert 0.02 < bias.max() < 0.2  # the bias is there, and small for these dots
-    for centres, tolerance in (("centroid", 0.03), ("blob", 0.06)):
+    for centres, tolerance in (("centroid", 0.01), ("blob", 0.06)):
         det = detect(img, board, centres=centres)  # type: ignore[arg-type]
         assert det.status == "found", det.message
         ids = _relabel(det.ids, board, det.image_points, truth) if board.type != "asymmetric-circles" else det.ids
