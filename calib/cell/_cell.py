@@ -7,7 +7,7 @@ import copy
 import dataclasses
 import functools
 import json
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, cast
@@ -24,6 +24,7 @@ from calib.cell._format import (
     LENGTH_UNITS,
     MAX_ANGLE_RAD,
     MAX_LENGTH_M,
+    MAX_WEIGHT,
     QUATERNION_NORM_TOL,
     SPLITS,
     AngleUnit,
@@ -314,6 +315,30 @@ class Cell:
             images=None if self.images is None else tuple(self.images[i] for i in pick),
             points=None if self.points is None else self.points[pick],
             extra_columns={k: tuple(v[i] for i in pick) for k, v in self.extra_columns.items()})
+
+    def with_weights(self, weights: Mapping[str, float]) -> Cell:
+        """A copy with the weights of the rows named in `weights` ({row id: weight}) changed.
+
+        Weight 0 excludes a row from identification and from the verification figures (the row stays in
+        the cell, and a weight > 0 brings it back); other weights scale a calibration row's share of the fit.
+
+        Raises:
+            CellError: an id the cell does not have, a candidate row (it has no measurement to weigh), or a
+                weight outside 0..MAX_WEIGHT.
+        """
+        new = np.array(self.weights)
+        for rid, weight in weights.items():
+            row = self.row_of.get(rid)
+            if row is None:
+                raise CellError(f"the cell has no row {rid!r}; choose one of its calibration or verification rows")
+            if self.splits[row] == "candidate":
+                raise CellError(f"row {rid!r} is a candidate (not measured): only calibration and verification "
+                                "rows can be excluded or reweighted")
+            if isinstance(weight, bool) or not (isinstance(weight, int | float) and 0 <= weight <= MAX_WEIGHT):
+                raise CellError(f"the weight of row {rid!r} must be a number from 0 (exclude the row) to "
+                                f"{MAX_WEIGHT:g}, got {weight!r}; 1 is a normal row")
+            new[row] = float(weight)
+        return self.replace(weights=new)
 
     def with_units(self, *, length: LengthUnit | None = None, angle: AngleUnit | None = None) -> Cell:
         """A copy that saves measurements.csv in other units; the SI arrays are unchanged."""

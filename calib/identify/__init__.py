@@ -26,6 +26,7 @@ from calib.identify._observability import spectrum_measures_batched as spectrum_
 from calib.identify._observations import MeasurementNoise as MeasurementNoise
 from calib.identify._observations import Observations as Observations
 from calib.identify._observations import noise_from_cell as noise_from_cell
+from calib.identify._observations import excluded_observations as excluded_observations
 from calib.identify._observations import observations_from_cell as observations_from_cell
 from calib.identify._observations import residual_jacobian as residual_jacobian
 from calib.identify._observations import residuals as residuals
@@ -41,6 +42,7 @@ from calib.identify._solve import Cancelled as Cancelled
 from calib.identify._solve import ConvergenceError as ConvergenceError
 from calib.identify._solve import Identification as Identification
 from calib.identify._solve import Progress as Progress
+from calib.identify._solve import TooFewMeasurementsError as TooFewMeasurementsError
 from calib.identify._solve import check_row_count as check_row_count
 from calib.identify._solve import check_rows as check_rows
 from calib.identify._solve import identify as identify

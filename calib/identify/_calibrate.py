@@ -9,6 +9,7 @@ recommendation; subset "auto" fits the recommended candidate.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -21,10 +22,16 @@ from calib import __version__
 from calib.cell import RESULT_FILE
 from calib.errors import CalibrationError
 from calib.identify._initial import initial_from_poses
-from calib.identify._observations import MeasurementNoise, noise_from_cell, observations_from_cell
+from calib.identify._error_stats import pose_error_stats
+from calib.identify._observations import (
+    MeasurementNoise,
+    excluded_observations,
+    noise_from_cell,
+    observations_from_cell,
+)
 from calib.identify._plausibility import check_changes, preflight
 from calib.identify._prior import PRIOR_STRENGTHS, prior_from_strength
-from calib.identify._solve import Identification, Outlier, Progress, identify
+from calib.identify._solve import Identification, Outlier, Progress, TooFewMeasurementsError, identify
 from calib.identify._subsets import SUBSETS
 from calib.identify._verify import CrossValidation, cross_validate, error_versus_pose_count, recommend_subset, verify
 from calib.io import finite_or_none
@@ -53,6 +60,7 @@ class CalibrationRun:
     pose_study: list[dict[str, Any]] | None = None
     seed: int = 0
     choice: ModelChoice | None = None
+    weighted_rows: list[dict[str, Any]] = dataclasses.field(default_factory=list)
 
 
 def _measured_tool(cell: Cell) -> np.ndarray | None:
@@ -146,7 +154,21 @@ def calibrate_cell(cell: Cell, *, convention: str = "auto", subset: str = "compl
         return lambda p: report(name, p)
 
     common = {"loss": loss, "noise": noise, "scaling": scaling, "cancel": cancel}
-    before = identify(model, cal, subset="base-tool", progress=stage("before"), **common)
+    n_excluded = int(np.sum((cell.splits_array == "calibration") & (cell.weights == 0)))
+
+    def fit(**kwargs: Any) -> Identification:
+        try:
+            return identify(model, cal, **kwargs, **common)
+        except TooFewMeasurementsError as exc:
+            if not n_excluded:
+                raise
+            raise TooFewMeasurementsError(
+                f"too few calibration rows: {exc.rows} remain after excluding {n_excluded} (weight 0), and the fit "
+                f"needs at least {exc.needed}; include {exc.needed - exc.rows} of the excluded rows again, measure "
+                "more configurations, or identify a smaller subset (base-tool)", rows=exc.rows,
+                needed=exc.needed) from None
+
+    before = fit(subset="base-tool", progress=stage("before"))
     cv: list[CrossValidation] = []
     recommendation = None
     run_cv = subset == "auto" or cross_validation == "always" or \
@@ -172,7 +194,7 @@ def calibrate_cell(cell: Cell, *, convention: str = "auto", subset: str = "compl
             raise CalibrationError("subset auto needs cross-validation, and it failed for every candidate: "
                                    + "; ".join(notes))
         subset, prior = recommendation["recommended"], recommendation["recommended_prior_strength"]
-    after = identify(model, cal, subset=subset, progress=stage("after"), prior=prior_from_strength(prior), **common)
+    after = fit(subset=subset, progress=stage("after"), prior=prior_from_strength(prior))
     if not allow_large_changes:
         check_changes(model, after.params, after.start, after.selection.free)
     v_before = verify(before, ver) if len(ver) else None
@@ -188,7 +210,26 @@ def calibrate_cell(cell: Cell, *, convention: str = "auto", subset: str = "compl
                                         rng=np.random.default_rng(seed + 1), subset=subset,
                                         prior=prior_from_strength(prior), **common)
     return CalibrationRun(cell.name, model, before, after, v_before, v_after, cv, recommendation, notes, study, seed,
-                          choice)
+                          choice, weighted_rows(cell, after))
+
+
+def weighted_rows(cell: Cell, fit: Identification) -> list[dict[str, Any]]:
+    """The measured calibration and verification rows whose weight is not 1, in cell order: id, split,
+    weight, and for an excluded row (weight 0) the error of `fit` there (`position_m`, `orientation_rad` as
+    verification's per-pose rows: measured minus predicted; the fit never saw the row)."""
+    rows = np.flatnonzero((cell.splits_array != "candidate") & (cell.weights != 1.0))
+    excluded = excluded_observations(cell)
+    errors = {r["id"]: r for r in pose_error_stats(excluded, fit.predict(excluded.qs)).per_pose()} if len(excluded) \
+        else {}
+    out = []
+    for i in rows:
+        rid = cell.ids[i]
+        entry: dict[str, Any] = {"id": rid, "split": cell.splits[i], "weight": float(cell.weights[i])}
+        if rid in errors:
+            entry["position_m"] = errors[rid]["position_m"]
+            entry["orientation_rad"] = errors[rid].get("orientation_rad")
+        out.append(entry)
+    return out
 
 
 def _stats_keys(summary: dict[str, Any]) -> dict[str, Any]:
@@ -263,6 +304,10 @@ def run_to_json(run: CalibrationRun, *, cell_path: str | None = None) -> dict[st
                                             "after": run.verification_after.per_pose()}}
     else:
         out["verification"] = {"n": 0, "before": None, "after": None}
+    out["data"] = {"calibration_ids": list(a.calibration_ids),
+                   "excluded_ids": [r["id"] for r in run.weighted_rows if r["weight"] == 0],
+                   "weights": {r["id"]: r["weight"] for r in run.weighted_rows},
+                   "weighted_rows": run.weighted_rows}
     if run.pose_study is not None:
         out["pose_study"] = run.pose_study
     if run.cross_validation:

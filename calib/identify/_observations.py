@@ -144,8 +144,23 @@ def require(value: Array | None, name: str) -> Array:
 
 
 def observations_from_cell(cell: Cell, split: str) -> Observations:
-    """The measured rows of `split` ("calibration" or "verification") of a cell, SI units."""
+    """The measured rows of `split` ("calibration" or "verification") of a cell, SI units.
+
+    A row of weight 0 is excluded: it is not an observation at all, so it enters neither the fit (nor its
+    equation count, noise estimate and outlier test) nor the verification figures nor cross-validation;
+    :func:`calib.identify.excluded_observations` gives those rows. Other weights scale a row's share of the fit.
+    """
     rows = cell.indices(split)  # type: ignore[arg-type]
+    return _observations(cell, rows[cell.weights[rows] > 0])
+
+
+def excluded_observations(cell: Cell) -> Observations:
+    """The measured calibration and verification rows of weight 0 (excluded from identification), SI units."""
+    rows = np.flatnonzero((cell.splits_array != "candidate") & cell.measured & (cell.weights == 0))
+    return _observations(cell, rows)
+
+
+def _observations(cell: Cell, rows: npt.NDArray[np.intp]) -> Observations:
     ids = tuple(cell.ids[i] for i in rows)
     if cell.kind == "pose":
         return Observations("pose", ids, cell.q[rows], T_meas=cell.Ts_world_measured()[rows],

@@ -227,16 +227,34 @@ def check_rows(model: KinematicModel, obs: Observations) -> None:
             "(rad vs deg) and the joint order, or correct the limits in the robot description")
 
 
+class TooFewMeasurementsError(CalibrationError):
+    """Fewer measured rows than the selected parameters need.
+
+    Attributes:
+        rows: the rows there are.
+        needed: the rows the parameters need.
+    """
+
+    def __init__(self, message: str, *, rows: int, needed: int) -> None:
+        super().__init__(message)
+        self.rows, self.needed = rows, needed
+
+
 def check_row_count(obs: Observations, selection: ParameterSelection) -> None:
-    """Refuse fewer equations than the selected parameters need (6m > t for poses, 3m > t for positions)."""
+    """Refuse fewer equations than the selected parameters need (6m > t for poses, 3m > t for positions).
+
+    Raises:
+        TooFewMeasurementsError: naming the rows there are and the rows needed.
+    """
     per = obs.equations_per_row
     m_eq = len(obs) * per
     t = max(selection.n_free, selection.n_expected)
     if m_eq <= t:
         need = t // per + 1
-        raise CalibrationError(
+        raise TooFewMeasurementsError(
             f"too few measurements: {len(obs)} rows give {m_eq} equations for {t} parameters ({per}m > t needs "
-            f"m >= {need}); measure at least {need} configurations or identify a smaller subset (base-tool)")
+            f"m >= {need}); measure at least {need} configurations or identify a smaller subset (base-tool)",
+            rows=len(obs), needed=need)
 
 
 def _initial_guess(model: KinematicModel, obs: Observations) -> BaseToolGuess:
