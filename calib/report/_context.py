@@ -165,6 +165,10 @@ def identification_section(result: dict[str, Any]) -> dict[str, Any]:
 # Data, verification, cross-validation.
 
 
+#: The columns of the report's table of excluded and reweighted rows (the result's data.weighted_rows).
+WEIGHTED_ROW_KEYS = ("id", "split", "weight", "position_m", "orientation_rad", "residual_when_excluded_m")
+
+
 def data_section(inputs: ReportInputs) -> dict[str, Any]:
     cell, result = inputs.cell, inputs.result
     counts = cell.split_counts()
@@ -174,7 +178,10 @@ def data_section(inputs: ReportInputs) -> dict[str, Any]:
     zero = int(np.sum(measured & (weights == 0.0)))
     cal = result.get("calibration") or {}
     ver = result.get("verification") or {}
+    weighted = get_key(result, "data", "weighted_rows")
     return {
+        "weighted_rows": [{k: r.get(k) for k in WEIGHTED_ROW_KEYS} for r in weighted if isinstance(r, dict)]
+        if isinstance(weighted, list) else [],
         "counts": counts, "total": len(cell), "kind": cell.kind,
         "outliers": [{"id": o.get("id"), "chi2": o.get("chi2"), "threshold": o.get("threshold")}
                      for o in result.get("outliers") or [] if isinstance(o, dict)],
@@ -218,7 +225,8 @@ def verification_section(result: dict[str, Any]) -> dict[str, Any]:
         "n": n, "before": before, "after": after, "norms_before": _norm_rows(before),
         "norms_after": _norm_rows(after), "axes": axes, "has_orientation": has_orientation,
         "pose_rows": shown, "pose_rows_total": len(pose_rows), "pose_rows_truncated": len(shown) < len(pose_rows),
-        "per_pose_plot": _plots.per_pose_figure(pb, pa), "histogram_plot": _plots.histogram_figure(pb, pa),
+        "per_pose_plot": _plots.per_pose_figure(pb, pa, _plots.excluded_verification_rows(result)),
+        "histogram_plot": _plots.histogram_figure(pb, pa),
         "pose_study_plot": _plots.pose_study_figure(result.get("pose_study") or []),
     }
 

@@ -92,7 +92,8 @@ def result_mismatches(cell: Cell, result: dict[str, Any]) -> list[str]:
     """How an identification result differs from `cell` as it is now; empty when it is this cell's.
 
     Compared: the cell name, the robot (parameter names and nominal values in the result's convention),
-    the rows (calibration count, verification ids) and the measurements themselves: the identified
+    the rows (calibration count, verification ids, the weights of the rows it used or excluded: a row
+    excluded or brought back since) and the measurements themselves: the identified
     model's prediction of each verification row, subtracted from the cell's measurement, must give the
     per-pose error the result recorded (exactly, up to round-off).
     """
@@ -104,7 +105,8 @@ def result_mismatches(cell: Cell, result: dict[str, Any]) -> list[str]:
         out.append(f"the result was computed for a cell named {name!r}, not {cell.name!r}")
     # The workbench identifies from the selected poses, a subset of the calibration rows, and records them:
     # judge the result against the rows it was identified from (the nominal TOOL placement depends on them).
-    cal_ids = {cell.ids[i] for i in cell.indices("calibration")}
+    included = cell.weights > 0  # weight 0: excluded from identification and verification
+    cal_ids = {cell.ids[i] for i in cell.indices("calibration") if included[i]}
     used = get_key(result, "data", "calibration_ids")
     used_ids = [str(i) for i in used] if isinstance(used, list) else None
     basis = cell
@@ -124,7 +126,15 @@ def result_mismatches(cell: Cell, result: dict[str, Any]) -> list[str]:
         for p, v in zip(params, model.nominal, strict=True))
     if not same_robot:
         out.append(f"its robot is not this cell's (the nominal {result.get('model')} parameters differ)")
-    ver_ids = {cell.ids[i] for i in cell.indices("verification")}
+    ver_ids = {cell.ids[i] for i in cell.indices("verification") if included[i]}
+    recorded = get_key(result, "data", "weights")
+    if isinstance(recorded, dict):
+        known = set(recorded) | set(used_ids or ()) | {cell.ids[i] for i in cell.indices("verification")}
+        changed = sorted(i for i in known if i in cell.row_of
+                         and recorded.get(i, 1.0) != float(cell.weights[cell.row_of[i]]))
+        if changed:
+            out.append(f"rows were excluded or reweighted since it was computed ({', '.join(changed[:3])}"
+                       f"{', ...' if len(changed) > 3 else ''})")
     per_pose = get_key(result, "verification", "per_pose", "after")
     rows = [r for r in per_pose if isinstance(r, dict)] if isinstance(per_pose, list) else []
     reported = {str(r.get("id")) for r in rows}

@@ -20,6 +20,7 @@ WIDTH = 680
 HEIGHT = 300
 BEFORE_COLOR = "#c0504d"
 AFTER_COLOR = "#1f77b4"
+EXCLUDED_COLOR = "#bdbdbd"  # rows excluded from identification (weight 0): drawn, greyed
 FONT = {"family": "Helvetica, Arial, sans-serif", "size": 11}
 
 
@@ -122,8 +123,19 @@ def correlation_figure(names: Sequence[str], matrix: Sequence[Sequence[float]]) 
     return _figure(fig)
 
 
-def per_pose_figure(before: Sequence[dict[str, Any]], after: Sequence[dict[str, Any]]) -> dict[str, Any] | None:
-    """Position (mm) and orientation (deg) error of each verification pose, before and after calibration."""
+def excluded_verification_rows(result: dict[str, Any] | None) -> list[dict[str, Any]]:
+    """The verification rows a result excluded (weight 0), from its `data.weighted_rows`."""
+    rows = ((result or {}).get("data") or {}).get("weighted_rows") or []
+    return [r for r in rows if isinstance(r, dict) and r.get("weight") == 0 and r.get("split") == "verification"]
+
+
+def per_pose_figure(before: Sequence[dict[str, Any]], after: Sequence[dict[str, Any]],
+                    excluded: Sequence[dict[str, Any]] = ()) -> dict[str, Any] | None:
+    """Position (mm) and orientation (deg) error of each verification pose, before and after calibration.
+
+    `excluded`: the verification rows excluded from the figures (weight 0; the result's
+    `data.weighted_rows`), drawn after the others as grey bars of their error under the identified model.
+    """
     import plotly.graph_objects as go
     from plotly.subplots import make_subplots
 
@@ -136,17 +148,21 @@ def per_pose_figure(before: Sequence[dict[str, Any]], after: Sequence[dict[str, 
     fig = make_subplots(rows=rows, cols=1, shared_xaxes=True, vertical_spacing=0.08)
     all_pos: list[float | None] = []
     all_ori: list[float | None] = []
-    for label, color, series in (("before", BEFORE_COLOR, [by_id.get(i, {}) for i in ids]),
-                                 ("after", AFTER_COLOR, list(after))):
+    series_list: list[tuple[str, str, list[str], Sequence[dict[str, Any]]]] = [
+        ("before", BEFORE_COLOR, ids, [by_id.get(i, {}) for i in ids]), ("after", AFTER_COLOR, ids, list(after))]
+    if excluded:
+        series_list.append(("excluded", EXCLUDED_COLOR, [str(r.get("id", MISSING)) for r in excluded], excluded))
+    for label, color, xs, series in series_list:
         pos = [None if r.get("position_m") is None else 1e3 * r["position_m"] for r in series]
         all_pos += pos
-        fig.add_trace(go.Bar(x=ids, y=_positive(pos), name=f"{label} calibration", marker_color=color,
+        name = "excluded (after; not in the figures)" if label == "excluded" else f"{label} calibration"
+        fig.add_trace(go.Bar(x=xs, y=_positive(pos), name=name, marker_color=color,
                              legendgroup=label, hovertemplate="%{x}: %{y:.4g} mm<extra>" + label + "</extra>"),
                       row=1, col=1)
         if has_orientation:
             ori = [None if r.get("orientation_rad") is None else math.degrees(r["orientation_rad"]) for r in series]
             all_ori += ori
-            fig.add_trace(go.Bar(x=ids, y=_positive(ori), name=f"{label} calibration", marker_color=color,
+            fig.add_trace(go.Bar(x=xs, y=_positive(ori), name=name, marker_color=color,
                                  legendgroup=label, showlegend=False,
                                  hovertemplate="%{x}: %{y:.4g} deg<extra>" + label + "</extra>"), row=2, col=1)
     fig.update_layout(**_layout("Error of each verification pose (log scale)", height=200 + 140 * rows,
