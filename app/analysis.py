@@ -244,9 +244,15 @@ def identification_cell(cell: Cell, selection: dict[str, Any] | None, data: str)
         if not measured_selection:
             raise CalibrationError("the selected poses are not all measured yet; run step 4 (Measure) first")
         keep = sorted(set(rows) | set(cell.indices("verification").tolist()))
-        return cell.with_rows(keep), f"the {len(rows)} selected poses"
-    n = int(np.sum((cell.splits_array == "calibration") & cell.measured))
-    return cell, f"all {n} measured calibration rows"
+        excluded = int(np.sum(cell.weights[rows] == 0))
+        return cell.with_rows(keep), f"the {len(rows) - excluded} selected poses" + _excluded(excluded)
+    calibration = (cell.splits_array == "calibration") & cell.measured
+    excluded = int(np.sum(calibration & (cell.weights == 0)))
+    return cell, f"all {int(np.sum(calibration)) - excluded} measured calibration rows" + _excluded(excluded)
+
+
+def _excluded(n: int) -> str:
+    return f" ({n} more excluded)" if n else ""
 
 
 # ----------------------------------------------------------------------------------------------
@@ -272,6 +278,7 @@ class ScenePoses:
         T_tool_measured: (4, 4) the measured frame in the nominal robot's tool link (closed-form fit).
         oriented: the measured frames carry an orientation (pose cells, and points cells through the fit
             of their known points); position cells measure the origin only.
+        excluded: (N,) True for the rows excluded from identification (weight 0), drawn greyed; None: none.
     """
 
     ids: tuple[str, ...]
@@ -285,6 +292,7 @@ class ScenePoses:
     T_world_model: Array
     T_tool_measured: Array
     oriented: bool = True
+    excluded: npt.NDArray[np.bool_] | None = None
 
 
 def measured_frames(cell: Cell) -> Array | None:
@@ -367,7 +375,7 @@ def scene_poses(cell: Cell, result: dict[str, Any] | None) -> ScenePoses:
             error[measured, :3] = cell.positions[measured] - T_pred[measured, :3, 3]
             error[measured, 3:] = 0.0
     return ScenePoses(cell.ids, cell.splits, qs, measured, T_meas, T_pred, error, source, T_world_model, T_tool,
-                      oriented=frames is not None)
+                      oriented=frames is not None, excluded=(cell.weights == 0) & (cell.splits_array != "candidate"))
 
 
 def calibrated_urdf(cell: Cell, result: dict[str, Any]) -> str:

@@ -12,6 +12,11 @@ Routes (all JSON errors are `{"detail": "<what is wrong and what to do>"}`):
   (app.charts.PerPoseFeed.payload).
 - `POST /api/select-pose` with `{"id": "<row id>"}`: show that row (any split) in the 3-D view of every
   browser, as the pose list does; 404 for an id the cell does not have.
+- `POST /api/exclude-pose` with `{"ids": ["<row id>", ...], "weight": 0}`: exclude those calibration or
+  verification rows (weight 0) or give them another weight, saved in measurements.csv; `POST /api/undo`
+  (JSON, body `{}`) reverts the last such change (409 when there is none). Both answer the excluded ids,
+  the non-1 weights, the next undo's label and whether the result is now stale (GET /api/state has the
+  same under `exclusions`).
 
 Who may use it (Jupyter's model; :class:`Guard`, in front of this service and of the view):
 
@@ -25,7 +30,7 @@ Who may use it (Jupyter's model; :class:`Guard`, in front of this service and of
   an `Authorization: Bearer ...` header, or that cookie; 401 otherwise. `robocal serve --no-token`
   drops this on 127.0.0.1 only.
 - Content type: POST /api/upload takes application/zip (or application/octet-stream), POST
-  /api/select-pose application/json; 415 otherwise.
+  /api/select-pose, /api/exclude-pose and /api/undo application/json; 415 otherwise.
 
 viser has no hook to refuse a websocket, so viser listens on 127.0.0.1 only, on a port of its own that
 refuses every request without the gateway's secret (app.server), and :func:`create_gateway` serves
@@ -246,6 +251,7 @@ def create_app(session: Session, jobs: JobRunner, *, token: str | None = None, o
         snap = session.snapshot()
         snap["steps"] = {str(k): {"title": STEPS[k - 1], **s.as_dict()} for k, s in step_statuses(session).items()}
         snap["job"]["busy"] = jobs.busy
+        snap["exclusions"] = session.exclusions()
         return snap
 
     @app.post("/api/upload")
@@ -314,6 +320,43 @@ def create_app(session: Session, jobs: JobRunner, *, token: str | None = None, o
         row = cell.ids.index(rid)
         await asyncio.to_thread(select_pose, row)
         return {"selected": rid, "row": row}
+
+    # Excluding and reweighting rows, and undo (app.exclusions; Session.set_weights and Session.undo).
+
+    @app.post("/api/exclude-pose")
+    async def exclude_pose(request: Request) -> dict[str, Any]:
+        usage = 'send JSON {"ids": ["<row id>", ...], "weight": 0} (0 excludes the rows, 1 includes them again)'
+        if media_type(request) != "application/json":
+            raise HTTPException(415, f"{usage} with Content-Type: application/json")
+        try:
+            body = await request.json()
+        except ValueError:
+            body = None
+        ids = body.get("ids") if isinstance(body, dict) else None
+        weight = body.get("weight", 0) if isinstance(body, dict) else None
+        if not isinstance(ids, list) or not ids or not all(isinstance(i, str) and i for i in ids) \
+                or isinstance(weight, bool) or not isinstance(weight, int | float):
+            raise HTTPException(400, usage)
+        cell = session.cell
+        unknown = [i for i in ids if i not in cell.row_of]
+        if unknown:
+            raise HTTPException(404, f"the cell {cell.name!r} has no row {unknown[0]!r}; GET /api/per-pose lists the "
+                                     "verification poses")
+        try:
+            await asyncio.to_thread(session.set_weights, ids, float(weight))
+        except CalibrationError as exc:
+            raise HTTPException(400, str(exc)) from None
+        return {**session.exclusions(), "stale": session.result_stale}
+
+    @app.post("/api/undo")
+    async def undo(request: Request) -> dict[str, Any]:
+        if media_type(request) != "application/json":
+            raise HTTPException(415, "send POST /api/undo with Content-Type: application/json (the body may be {})")
+        try:
+            undone = await asyncio.to_thread(session.undo)
+        except CalibrationError as exc:
+            raise HTTPException(409, str(exc)) from None
+        return {"undone": undone, **session.exclusions(), "stale": session.result_stale}
 
     return app
 

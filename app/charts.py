@@ -17,7 +17,7 @@ import threading
 from typing import TYPE_CHECKING, Any
 
 from calib.io import jsonable
-from calib.report._plots import per_pose_figure
+from calib.report._plots import excluded_verification_rows, per_pose_figure
 
 if TYPE_CHECKING:
     from app.state import Session
@@ -44,12 +44,13 @@ def figure(spec: dict[str, Any] | None, *, title: str = "", height: int = 260) -
     return fig
 
 
-def per_pose_chart(before: list[dict[str, Any]], after: list[dict[str, Any]], *,
-                   height: int = PER_POSE_HEIGHT) -> Any | None:
-    """The report's per-pose figure (calib.report._plots.per_pose_figure) for the panel, or None without
-    verification rows. Hovering (and clicking) anywhere in a pose's column picks that pose, so that the
-    short bars of a good calibration are as easy to click as the tall ones."""
-    fig = figure(per_pose_figure(before, after), title=PER_POSE_TITLE, height=height)
+def per_pose_chart(before: list[dict[str, Any]], after: list[dict[str, Any]],
+                   excluded: list[dict[str, Any]] | None = None, *, height: int = PER_POSE_HEIGHT) -> Any | None:
+    """The report's per-pose figure (calib.report._plots.per_pose_figure, `excluded` verification rows in
+    grey after the others) for the panel, or None without verification rows. Hovering (and clicking)
+    anywhere in a pose's column picks that pose, so that the short bars of a good calibration are as easy
+    to click as the tall ones."""
+    fig = figure(per_pose_figure(before, after, excluded or []), title=PER_POSE_TITLE, height=height)
     return None if fig is None else fig.update_layout(hovermode="x")
 
 
@@ -87,8 +88,9 @@ class PerPoseFeed:
         per_pose = ver.get("per_pose") or {}
         after = [r for r in per_pose.get("after") or [] if isinstance(r, dict)]
         before = [r for r in per_pose.get("before") or [] if isinstance(r, dict)]
-        fig = per_pose_chart(before, after) if result is not None and ver.get("n") else None
-        self._ids = [str(r.get("id")) for r in after] if fig is not None else []
+        excluded = excluded_verification_rows(result)
+        fig = per_pose_chart(before, after, excluded) if result is not None and ver.get("n") else None
+        self._ids = [str(r.get("id")) for r in after + excluded] if fig is not None else []
         # Through strict JSON once: NaN and numpy values leave here, and the payload is plain data.
         self._figure = None if fig is None else json.loads(strict_json(fig.to_plotly_json()))
         self._message = ("No verification yet." if result is None else
@@ -103,9 +105,11 @@ class PerPoseFeed:
             since: the `revision` the caller already draws; when it is current the figure is left out.
 
         Returns:
-            `version` (the session's), `revision` (changes with the figure, the selection or the stale
-            flag), `ids` (the chart's pose ids, in order), `selected` (the shown row's id, any split, or
-            None), `stale` (the measurements changed since the identification), `message` (why there is
+            `version` (the session's), `revision` (changes with the figure, the selection, its weight or
+            the stale flag), `ids` (the chart's pose ids, in order: the verification rows, then the excluded
+            ones), `selected` (the shown row's id, any split, or None), `selected_weight` (its weight; None
+            for a candidate or no row), `stale` (the measurements or the excluded rows changed since the
+            identification), `message` (why there is
             no chart, or None) and `figure` (plotly's {data, layout} with the selected pose shaded, or
             None; also None with `unchanged: true` when `since` is the current revision).
         """
@@ -114,24 +118,28 @@ class PerPoseFeed:
         result = session.result
         stale = bool(session.result_stale) and result is not None
         cell = session.cell
-        selected = cell.ids[selected_row] if selected_row is not None and 0 <= selected_row < len(cell) else None
+        row = selected_row if selected_row is not None and 0 <= selected_row < len(cell) else None
+        selected = None if row is None else cell.ids[row]
+        # The shown row's weight, for the page's exclude button (None for a candidate: nothing to weigh).
+        weight = None if row is None or cell.splits[row] == "candidate" else float(cell.weights[row])
         with self._lock:
             if not self._built or result is not self._result:
                 self._build(result)
             ids, base, message = list(self._ids), self._figure, self._message
         fig = None if base is None else {"data": base["data"],
                                          "layout": {**base["layout"], "shapes": selected_shapes(ids, selected)}}
-        digest = hashlib.sha1(strict_json([fig, selected, stale, message]).encode(), usedforsecurity=False)
+        digest = hashlib.sha1(strict_json([fig, selected, weight, stale, message]).encode(), usedforsecurity=False)
         revision = digest.hexdigest()[:16]
         unchanged = since is not None and since == revision
-        return {"version": version, "revision": revision, "ids": ids, "selected": selected, "stale": stale,
-                "message": message, "unchanged": unchanged, "figure": None if unchanged else fig}
+        return {"version": version, "revision": revision, "ids": ids, "selected": selected,
+                "selected_weight": weight, "stale": stale, "message": message, "unchanged": unchanged,
+                "figure": None if unchanged else fig}
 
 
 #: The clickable per-pose chart, served at GET /chart/per-pose and shown in step 6's iframe. It forwards
 #: the `?token=` of its own URL on every request (the API may require it), loads plotly.js from the API
-#: (GET /static/plotly.min.js, plotly's own copy), redraws only when the revision changes, and posts a
-#: click's pose id.
+#: (GET /static/plotly.min.js, plotly's own copy), redraws only when the revision changes, posts a
+#: click's pose id, and offers the selected pose's exclude (or include) button (POST /api/exclude-pose).
 PER_POSE_PAGE = """<!doctype html>
 <html lang="en">
 <head>
@@ -143,14 +151,16 @@ PER_POSE_PAGE = """<!doctype html>
   html, body { margin: 0; height: 100%; overflow: hidden; background: #fff;
                font: 13px/1.4 Helvetica, Arial, sans-serif; color: #212529; }
   #chart { width: 100%; cursor: pointer; }
-  #note { padding: 0 8px; font-size: 11px; color: #e8890c; }
+  #bar { display: flex; gap: 8px; align-items: center; padding: 0 8px; font-size: 11px; }
+  #note { color: #e8890c; }
+  #toggle { font: inherit; padding: 1px 6px; cursor: pointer; }
   #message { padding: 12px 8px; color: #495057; }
 </style>
 </head>
 <body>
 <div id="message">Loading the chart&hellip;</div>
 <div id="chart" hidden></div>
-<div id="note"></div>
+<div id="bar"><button id="toggle" type="button" hidden></button><span id="note"></span></div>
 <script>
 "use strict";
 const token = new URLSearchParams(location.search).get("token");
@@ -163,19 +173,27 @@ const withToken = (path, extra) => {
 const chart = document.getElementById("chart");
 const message = document.getElementById("message");
 const note = document.getElementById("note");
+const bar = document.getElementById("bar");
+const toggle = document.getElementById("toggle");
 let revision = null;
+let shown = {id: null, weight: null};  // the selected pose and its weight (null: nothing to exclude)
 let bound = false;
 let selecting = false;
 
 function say(text) { message.textContent = text; message.hidden = false; chart.hidden = true; }
 
 function draw(data) {
-  note.textContent = data.stale ? "The measurements changed since this identification: identify again (step 5)."
-                                : "";
+  note.textContent = data.stale ? "The measurements or the excluded rows changed since this identification: "
+                                  + "identify again (step 5)." : "";
+  shown = {id: data.selected, weight: data.selected_weight};
+  toggle.hidden = shown.weight === null || shown.weight === undefined;
+  toggle.textContent = shown.weight === 0 ? "Include " + shown.id + " again" : "Exclude " + shown.id;
+  toggle.title = shown.weight === 0 ? "bring this pose back into identification and the figures"
+                                    : "leave this pose out of identification and the figures (weight 0)";
   if (!data.figure) { say(data.message || "No chart."); Plotly.purge(chart); bound = false; return; }
   message.hidden = true;
   chart.hidden = false;
-  const height = Math.max(window.innerHeight - note.offsetHeight, 120);  // the note (if any) goes below
+  const height = Math.max(window.innerHeight - bar.offsetHeight, 120);  // the button and note go below
   chart.style.height = height + "px";
   const layout = Object.assign({}, data.figure.layout, {height: height, autosize: true});
   Plotly.react(chart, data.figure.data, layout, {displayModeBar: false, responsive: true});
@@ -215,6 +233,26 @@ async function select(id) {
   }
   await poll();
 }
+
+async function post(path, body) {
+  try {
+    const r = await fetch(withToken(path), {method: "POST", headers: {"Content-Type": "application/json"},
+                                            body: JSON.stringify(body)});
+    if (!r.ok) { note.textContent = (await r.json()).detail || ("HTTP " + r.status); return false; }
+    return true;
+  } catch (err) {
+    note.textContent = "The workbench is not reachable (" + err + ").";
+    return false;
+  }
+}
+
+toggle.addEventListener("click", async () => {
+  if (shown.id === null || shown.weight === null) return;
+  toggle.disabled = true;
+  const ok = await post("/api/exclude-pose", {ids: [shown.id], weight: shown.weight === 0 ? 1 : 0});
+  toggle.disabled = false;
+  if (ok) { revision = null; await poll(); }
+});
 
 async function loop() {
   if (!document.hidden) await poll();

@@ -17,7 +17,8 @@ Scene paths (README "Conventions"; `/world` is the measurement frame):
   (calibrated, else nominal) predicts them; `/world/poses/residuals_<split>`: line segments from predicted
   to measured origin, lengthened by the residual scale and coloured by the error size (green 0 mm,
   amber 0.5 mm, red 1 mm or more); `/world/poses/points_<split>`: origin points per split (blue
-  calibration, green verification, grey candidates at their predicted positions); `/world/poses/selected`:
+  calibration, green verification, grey candidates at their predicted positions; rows excluded from
+  identification, weight 0, light grey, their residual lines too); `/world/poses/selected`:
   the configuration selection (magenta rings); `/world/poses/current_*`: the selected pose.
 
 Layers (:data:`LAYERS`, switched by :meth:`SceneView.set_layers`): the nominal ghost, the calibrated robot,
@@ -67,6 +68,7 @@ Array = npt.NDArray[np.float64]
 # Colours (RGB 0-255), far from the robot's orange and grey.
 SPLIT_COLORS = {"calibration": (40, 110, 255), "verification": (20, 170, 70), "candidate": (150, 150, 150)}
 SELECTED_COLOR = (255, 0, 200)
+EXCLUDED_COLOR = (200, 200, 200)  # rows excluded from identification (weight 0): points and residual lines
 GHOST_COLOR = (0.62, 0.66, 0.74, 0.35)  # the nominal robot: translucent grey-blue
 FIXTURE_OPACITY = 0.12  # the URDF's links that are not the robot (a support, a table): fainter still
 #: Residual colour scale: green at 0, amber at half, red at and beyond this |d| (m).
@@ -294,7 +296,9 @@ class SceneView:
                 axes = put(scene.add_batched_axes(measured, se3.quat_from_matrix(T), T[:, :3, 3], axes_length=L,
                                                   axes_radius=0.06 * L, visible=shown(measured)))
                 axes.on_click(self._clicked(split))
-                put(scene.add_point_cloud(points, T[:, :3, 3], SPLIT_COLORS[split], point_size=0.18 * L,
+                excluded = sp.excluded[rows] if sp.excluded is not None else np.zeros(len(rows), dtype=bool)
+                point_colors = np.where(excluded[:, None], EXCLUDED_COLOR, SPLIT_COLORS[split]).astype(np.uint8)
+                put(scene.add_point_cloud(points, T[:, :3, 3], point_colors, point_size=0.18 * L,
                                           point_shape="circle", precision="float32", visible=shown(points)))
                 T_pred = sp.T_pred[rows]
                 put(scene.add_batched_axes(predicted, se3.quat_from_matrix(T_pred), T_pred[:, :3, 3],
@@ -302,6 +306,7 @@ class SceneView:
                 p_pred, p_meas = T_pred[:, :3, 3], T[:, :3, 3]
                 ends = p_pred + self._residual_scale * (p_meas - p_pred)
                 colors = residual_colors(np.linalg.norm(sp.error[rows, :3], axis=1))
+                colors[excluded] = EXCLUDED_COLOR
                 put(scene.add_line_segments(residuals, np.stack([p_pred, ends], axis=1),
                                             np.repeat(colors[:, None, :], 2, axis=1), thickness=2.5,
                                             thickness_units="screen", visible=shown(residuals)))
@@ -326,7 +331,8 @@ class SceneView:
         """The scene's colours and what is drawn, in words (markdown)."""
         sp = self._poses
         text = ("Axes: measured frames (long), predicted (short). Points: **blue** calibration, "
-                "**green** verification, grey candidates, **magenta** the selected set. Residual lines: "
+                "**green** verification, grey candidates, **light grey** (with a grey residual line) rows "
+                "excluded from identification, **magenta** the selected set. Residual lines: "
                 f"predicted → measured × scale, green 0 → amber 0.5 → red ≥ {1e3 * RESIDUAL_RED_M:.0f} mm.")
         if sp is not None:
             text += f"\n\nPredictions: {sp.source}."

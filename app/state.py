@@ -9,8 +9,9 @@ Persistence: every change is written at once, atomically (:func:`calib.io.save_j
 cell directory: `session.json` (step, settings, identifiability check, measure log, job log),
 `selection.json` (the configuration selection, in the form `robocal select` writes and `robocal report`
 reads; cell.json `latest_selection` points at it), `identification.json` (written by
-:func:`calib.identify.record_in_cell`) and the cell files themselves (:func:`calib.cell.save_cell`
-after a measurement). A server killed at any moment loses nothing that was saved; a job that was
+:func:`calib.identify.record_in_cell`), `exclusions.json` (the undo history of excluded and reweighted
+rows, app.exclusions) and the cell files themselves (:func:`calib.cell.save_cell` after a measurement
+or a weight change). A server killed at any moment loses nothing that was saved; a job that was
 running is reported as interrupted when the session is restored.
 
 Units: SI in everything stored here, as in calib.
@@ -24,15 +25,16 @@ import datetime as _dt
 import json
 import logging
 import threading
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from calib.cell import CELL_JSON, SELECTION_FILE, Cell, load_cell, save_cell
-from calib.errors import CellError
+from calib.errors import CalibrationError, CellError
 from calib.io import save_json_atomic
+from calib.report import changed_weights
 
 if TYPE_CHECKING:
     from calib.select import CellSelection
@@ -377,6 +379,65 @@ class Session:
                 self._d.job = job
             self._save()
             del d
+
+    # ------------------------------------------------------------------------------------------
+    # Excluding and reweighting rows, and undoing the last such change (app.exclusions).
+
+    def exclusions(self) -> dict[str, Any]:
+        """The excluded ids, the rows of other non-1 weights ({id: weight}) and the label of the change
+        Undo would revert (None when there is none)."""
+        from app import exclusions
+
+        with self._lock:
+            return exclusions.summary(self._d.cell, exclusions.History.read(self.cell_dir))
+
+    def set_weights(self, ids: Sequence[str], weight: float) -> None:
+        """Give rows `ids` the weight `weight` (0 excludes them from identification and verification),
+        saving measurements.csv atomically; undoable. The result turns stale when the weights now differ
+        from those it was computed with.
+
+        Raises:
+            CellError: an unknown id, a candidate row or a weight out of range (nothing is changed).
+        """
+        from app import exclusions
+
+        with self._lock:
+            self._d.cell.with_weights(dict.fromkeys(ids, weight))  # validates before anything is written
+            if all(self._d.cell.weights[self._d.cell.row_of[i]] == weight for i in ids):
+                return
+        with self._changing("cell-data", "weights") as d:
+            cell = d.cell
+            new = cell.with_weights(dict.fromkeys(ids, weight))
+            changed = [i for i in dict.fromkeys(ids) if cell.weights[cell.row_of[i]] != weight]
+            history = exclusions.History.read(self.cell_dir)
+            change = exclusions.WeightChange(exclusions.change_label(changed, weight),
+                                             {i: float(cell.weights[cell.row_of[i]]) for i in changed},
+                                             d.result_stale)
+            residuals = exclusions.residuals_m(cell, d.result, changed) if weight == 0 else {}
+            d.cell = save_cell(new, self.cell_dir)
+            history.pushed(change, residuals).write(self.cell_dir)
+            d.result_stale = d.result is not None and (d.result_stale or bool(changed_weights(d.cell, d.result)))
+
+    def undo(self) -> str:
+        """Revert the last exclusion or reweighting (app.exclusions: the history is saved in the cell, so
+        it survives a reload and a restart); returns what was undone, in words. The result's stale flag
+        returns to what it was before the change, unless the weights still differ from the result's.
+
+        Raises:
+            CalibrationError: there is nothing to undo.
+        """
+        from app import exclusions
+
+        with self._changing("cell-data", "weights") as d:
+            history = exclusions.History.read(self.cell_dir)
+            change = history.last
+            if change is None:
+                raise CalibrationError("there is nothing to undo: no row was excluded or reweighted in this cell")
+            d.cell = save_cell(d.cell.with_weights({i: w for i, w in change.before.items() if i in d.cell.row_of}),
+                               self.cell_dir)
+            history.popped().write(self.cell_dir)
+            d.result_stale = d.result is not None and (change.result_stale or bool(changed_weights(d.cell, d.result)))
+        return change.label
 
     # ------------------------------------------------------------------------------------------
     # Persistence.

@@ -135,18 +135,23 @@ def _identify_status(session: Session) -> StepStatus:
         data_cell, label = identification_cell(cell, session.selection, session.settings("identify")["data"])
     except CalibrationError as exc:
         return StepStatus("red", str(exc), False)
-    n = int(np.sum((data_cell.splits_array == "calibration") & data_cell.measured))
+    calibration = (data_cell.splits_array == "calibration") & data_cell.measured
+    n = int(np.sum(calibration & (data_cell.weights > 0)))  # weight 0: excluded from identification
+    excluded = int(np.sum(calibration)) - n
     need = ""
     if check is not None:  # its equations per row count a points cell's points
         t, e = int(check["n_free"]), int(check["equations_per_row"])
         need = f" ({e}m > {t} needs m >= {int(check['min_poses'])})" if e * n <= t else ""
     if n == 0 or need:
-        return StepStatus("red", f"Too few measured calibration poses: {n}{need}; measure more in step 4.", False)
+        more = f"; {excluded} are excluded: include some again (Undo in the View panel)" if excluded else ""
+        return StepStatus("red", f"Too few measured calibration poses: {n}{need}{more}; measure more in step 4.",
+                          False)
     result = session.result
     if result is None:
         return StepStatus("amber", f"Ready: identify from {label}.", True)
     if session.result_stale:
-        return StepStatus("amber", "The measurements changed since the last identification: identify again.", True)
+        return StepStatus("amber", "The measurements or the excluded rows changed since the last identification: "
+                          "identify again.", True)
     notes = []
     if result.get("warnings"):
         notes.append(f"{len(result['warnings'])} warning(s)")

@@ -5,12 +5,14 @@ reason) and the correlation warnings."""
 from __future__ import annotations
 
 import html
+from pathlib import Path
 from typing import Any
 
 from viser import Icon
 
 from app.analysis import identification_cell
 from app.charts import figure
+from app.exclusions import annotate
 from app.status import StepStatus
 from app.wizard._base import LazyPlotly, StepPanel
 from app.wizard._choices import WordDropdown, capitalized
@@ -173,8 +175,8 @@ def start_identification(panel: StepPanel) -> None:
         run = calibrate_cell(data_cell, convention=model["convention"], subset=model["subset"],
                              loss=settings["loss"], prior=prior_strength(settings["prior"]), progress=progress,
                              cancel=ctx.cancel)
-        result = run_to_json(run, cell_path=cell_path)
-        result["data"] = {"label": label, "calibration_ids": list(run.after.calibration_ids)}
+        result = annotate(run_to_json(run, cell_path=cell_path), Path(cell_path))
+        result["data"]["label"] = label
         return result
 
     def done(result: dict[str, Any]) -> str:

@@ -53,6 +53,7 @@ class VerifyPanel(StepPanel):
                 visible=False)
         else:
             self._per_pose = LazyPlotly(self._server, self._folder, aspect=1.1)
+        self._excluded = gui.add_markdown("")
         self._histogram = LazyPlotly(self._server, self._folder, aspect=1.5)
         self._axes = gui.add_markdown("")
         self._cv = gui.add_markdown("")
@@ -102,9 +103,29 @@ class VerifyPanel(StepPanel):
         elif self._per_pose is not None:
             self._per_pose.show(per_pose_chart(before, after))
 
+    def _show_excluded(self) -> None:
+        """The excluded and reweighted rows: weight, and the error under the result (when it knows the row)."""
+        weights = self._session.exclusions()["weights"]
+        if not weights:
+            self._excluded.content = ""
+            return
+        cell = self._session.cell
+        known = {r.get("id"): r for r in ((self._session.result or {}).get("data") or {}).get("weighted_rows") or []}
+        rows = ["| row | split | weight | \\|d\\| under the result (mm) |", "|---|---|---:|---:|"]
+        for rid, weight in weights.items():
+            shown = "excluded" if weight == 0 else f"{weight:g}"
+            error = known.get(rid, {}).get("position_m")
+            text = mm(error) if error is not None else "identify again" if rid not in known else "in the fit"
+            rows.append(f"| {rid} | {cell.splits[cell.row_of[rid]]} | {shown} | {text} |")
+        self._excluded.content = ("**Excluded and reweighted rows** (not in the figures above when excluded; select "
+                                  "a pose and use the View panel's controls, or the chart's button, to change "
+                                  "them):\n\n" + "\n".join(rows))
+
     def update(self, topics: frozenset[str], status: StepStatus) -> None:
         if topics & {"accuracy-target", "cell", "init"}:
             self._target.value = self._target_mm()
+        if topics & {"cell-data", "result", "cell", "init"}:
+            self._show_excluded()
         if not topics & {"result", "cell", "init"}:
             return
         result = self._session.result

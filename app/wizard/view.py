@@ -10,7 +10,9 @@ changes.
 
 Selecting a pose (from the list, the slider, a click on a measured frame in the scene, step 6's pose
 list, or a click on a bar of step 6's per-pose chart, POST /api/select-pose) drives the robot to that
-configuration and shows that pose's errors.
+configuration and shows that pose's errors, and its controls: exclude it from identification (or include
+it again), its weight, and Undo of the last exclusion or weight change (app.exclusions; also POST
+/api/exclude-pose and /api/undo, and the chart's own button).
 """
 
 from __future__ import annotations
@@ -18,10 +20,13 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from viser import Icon
 
 from app.framing import ZOOM_STEP
 from app.scene import LAYERS
-from app.wizard._base import Context
+from app.wizard._base import Context, notify
+from calib.cell import MAX_WEIGHT
+from calib.errors import CalibrationError
 from calib.report._format import deg, mm  # the report's display formatters
 
 if TYPE_CHECKING:
@@ -65,6 +70,18 @@ class ViewPanel:
                                           hint="drive the robot to this row's configuration")
             self._slider = gui.add_slider("Pose #", min=0, max=1, step=1, initial_value=0)
             self._info = gui.add_markdown("")
+            # The selected pose's exclusion (app.exclusions): saved in the cell's weight column, undoable.
+            self._exclude = gui.add_button("Exclude from identification", icon=Icon.EYE_OFF, disabled=True,
+                                           hint="leave the selected pose out of the fit and the verification figures "
+                                                "(weight 0 in measurements.csv); identify again to see the effect")
+            self._exclude.on_click(lambda e: self._guarded(e, self._toggle_exclusion))
+            self._weight = gui.add_number("Weight", 1.0, min=0.0, max=MAX_WEIGHT, step=0.1, disabled=True,
+                                          hint="the selected calibration pose's share of the fit (1 normal, 0 "
+                                               "excluded); verification figures count every included pose alike")
+            self._weight.on_update(lambda e: self._guarded(e, self._weight_changed))
+            self._undo = gui.add_button("Undo", icon=Icon.ARROW_BACK_UP, disabled=True,
+                                        hint="revert the last exclusion or weight change")
+            self._undo.on_click(lambda e: self._guarded(e, lambda: self._undone(e)))
             scale = float(ctx.session.settings("view")["residual_scale"])
             self._scale = gui.add_slider("Residual scale", min=1.0, max=1000.0, step=1.0, initial_value=scale,
                                          hint="residual lines are drawn this many times their length")
@@ -94,6 +111,9 @@ class ViewPanel:
         finally:
             self._syncing = False
         self._legend.content = self._ctx.scene.legend()
+        undo = session.exclusions()["undo"]
+        self._undo.disabled = undo is None
+        self._undo.label = "Undo" if undo is None else f"Undo: {undo}"
         row = self._ctx.scene.current
         if row is not None:  # the scene redraws its pose itself: the widgets follow
             self._show_in_panel(row)
@@ -115,7 +135,12 @@ class ViewPanel:
 
     def _labels(self) -> list[str]:
         cell = self._ctx.session.cell
-        return [f"{rid} ({split})" for rid, split in zip(cell.ids, cell.splits, strict=True)]
+        return [self._label(cell, row) for row in range(len(cell))]
+
+    @staticmethod
+    def _label(cell: Any, row: int) -> str:
+        excluded = cell.weights[row] == 0 and cell.splits[row] != "candidate"
+        return f"{cell.ids[row]} ({cell.splits[row]}{', excluded' if excluded else ''})"
 
     def select(self, row: int) -> None:
         """Show row `row` in the scene and in the list, slider and error text."""
@@ -129,13 +154,52 @@ class ViewPanel:
         cell = self._ctx.session.cell
         if not 0 <= row < len(cell):
             return
+        measured = cell.splits[row] != "candidate"
         self._syncing = True
         try:
-            self._pose.value = f"{cell.ids[row]} ({cell.splits[row]})"
+            self._pose.value = self._label(cell, row)
             self._slider.value = row
+            self._weight.value = float(cell.weights[row])
         finally:
             self._syncing = False
+        self._weight.disabled = not measured
+        self._exclude.disabled = not measured
+        excluded = measured and cell.weights[row] == 0
+        self._exclude.label = f"Include {cell.ids[row]} again" if excluded else f"Exclude {cell.ids[row]}"
+        self._exclude.icon = Icon.EYE if excluded else Icon.EYE_OFF
         self._info.content = self._describe(row)
+
+    # ------------------------------------------------------------------------------------------
+    # Excluding, reweighting and undo (Session.set_weights, Session.undo).
+
+    def _guarded(self, event: Any, action: Any) -> None:
+        """Run a control's action; a refusal (CalibrationError) is a notification, never a traceback."""
+        if self._syncing:
+            return
+        try:
+            action()
+        except CalibrationError as exc:
+            notify(self._server, "Exclude or reweight", str(exc), level="error", client=getattr(event, "client", None))
+
+    def _selected(self) -> int | None:
+        row = self._ctx.scene.current
+        return row if row is not None and 0 <= row < len(self._ctx.session.cell) else None
+
+    def _toggle_exclusion(self) -> None:
+        row = self._selected()
+        if row is not None:
+            cell = self._ctx.session.cell
+            self._ctx.session.set_weights([cell.ids[row]], 1.0 if cell.weights[row] == 0 else 0.0)
+
+    def _weight_changed(self) -> None:
+        row = self._selected()
+        if row is not None:
+            self._ctx.session.set_weights([self._ctx.session.cell.ids[row]], float(self._weight.value))
+
+    def _undone(self, event: Any) -> None:
+        what = self._ctx.session.undo()
+        notify(self._server, "Undone", f"{what[0].upper()}{what[1:]}; identify again to see the effect.",
+               client=getattr(event, "client", None))
 
     def _picked_from_list(self) -> None:
         if self._syncing:
@@ -160,6 +224,9 @@ class ViewPanel:
         joints = ", ".join(f"{np.rad2deg(q):.1f}°" if k == "revolute" else f"{1e3 * q:.1f} mm"
                            for q, k in zip(cell.q[row], cell.resolved_joint_kinds(), strict=True))
         head = f"**{cell.ids[row]}** ({cell.splits[row]}): {joints}"
+        if cell.splits[row] != "candidate" and cell.weights[row] != 1:
+            head += ("  \n**Excluded** from identification and the verification figures (weight 0)"
+                     if cell.weights[row] == 0 else f"  \nWeight **{cell.weights[row]:g}** in the fit")
         if sp is None or not sp.measured[row]:
             return head + "  \nNot measured: the robot shows the configuration; grey point = predicted tool."
         e = sp.error[row]

@@ -32,6 +32,8 @@ def identify_would_refuse(cell: Cell, subset: str = "complete") -> None:
     """
     from calib.identify import (
         MeasurementNoise,
+        TooFewMeasurementsError,
+        after_exclusions,
         check_row_count,
         nominal_model,
         observations_from_cell,
@@ -45,11 +47,17 @@ def identify_would_refuse(cell: Cell, subset: str = "complete") -> None:
     preflight(model, obs)
     if subset != "auto":  # auto chooses among the subsets the rows allow
         J = whitened_jacobian(model, model.nominal, obs.qs, obs.kind, MeasurementNoise(), points_tool=obs.points_tool)
-        check_row_count(obs, select_parameters(model, J.reshape(-1, model.n_params), subset))
+        try:
+            check_row_count(obs, select_parameters(model, J.reshape(-1, model.n_params), subset))
+        except TooFewMeasurementsError as exc:
+            n_excluded = int(((cell.splits_array == "calibration") & (cell.weights == 0)).sum())
+            raise after_exclusions(exc, n_excluded) from None
 
 
 @command("check", "validate a cell and summarise it (refuses what identify would refuse)")(_check_args)
 def check_cmd(args: argparse.Namespace) -> int:
+    import numpy as np
+
     from calib.cell import joints_outside_limits, load_cell
 
     cell = load_cell(args.cell)
@@ -59,6 +67,11 @@ def check_cmd(args: argparse.Namespace) -> int:
     counts = cell.split_counts()
     print(f"{args.cell}: {cell.name}; kind {cell.kind}; {len(cell.joint_names)} joints; "
           + ", ".join(f"{n} {s}" for s, n in counts.items()))
+    for row in np.flatnonzero((cell.splits_array != "candidate") & (cell.weights != 1.0)):
+        weight = float(cell.weights[row])
+        what = "excluded (weight 0): identify and verification leave it out" if weight == 0 else \
+            f"weight {weight:g} in the fit"
+        print(f"row {cell.ids[row]} ({cell.splits[row]}): {what}")
     outside = joints_outside_limits(cell)
     for row_id, joint, value in outside:
         print(f"warning: row {row_id}: joint {joint} = {value:.6g} is outside its limits", file=sys.stderr)

@@ -3,6 +3,7 @@ measurement noise from the data, a prior on deviations from nominal, uncertainty
 
 from calib.identify._calibrate import RESULT_FILE as RESULT_FILE
 from calib.identify._calibrate import CalibrationRun as CalibrationRun
+from calib.identify._calibrate import after_exclusions as after_exclusions
 from calib.identify._calibrate import calibrate_cell as calibrate_cell
 from calib.identify._calibrate import cell_model_choice as cell_model_choice
 from calib.identify._calibrate import nominal_model as nominal_model
@@ -25,8 +26,8 @@ from calib.identify._observability import spectrum_measures as spectrum_measures
 from calib.identify._observability import spectrum_measures_batched as spectrum_measures_batched
 from calib.identify._observations import MeasurementNoise as MeasurementNoise
 from calib.identify._observations import Observations as Observations
-from calib.identify._observations import noise_from_cell as noise_from_cell
 from calib.identify._observations import excluded_observations as excluded_observations
+from calib.identify._observations import noise_from_cell as noise_from_cell
 from calib.identify._observations import observations_from_cell as observations_from_cell
 from calib.identify._observations import residual_jacobian as residual_jacobian
 from calib.identify._observations import residuals as residuals

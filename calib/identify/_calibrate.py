@@ -21,8 +21,8 @@ import numpy as np
 from calib import __version__
 from calib.cell import RESULT_FILE
 from calib.errors import CalibrationError
-from calib.identify._initial import initial_from_poses
 from calib.identify._error_stats import pose_error_stats
+from calib.identify._initial import initial_from_poses
 from calib.identify._observations import (
     MeasurementNoise,
     excluded_observations,
@@ -160,13 +160,7 @@ def calibrate_cell(cell: Cell, *, convention: str = "auto", subset: str = "compl
         try:
             return identify(model, cal, **kwargs, **common)
         except TooFewMeasurementsError as exc:
-            if not n_excluded:
-                raise
-            raise TooFewMeasurementsError(
-                f"too few calibration rows: {exc.rows} remain after excluding {n_excluded} (weight 0), and the fit "
-                f"needs at least {exc.needed}; include {exc.needed - exc.rows} of the excluded rows again, measure "
-                "more configurations, or identify a smaller subset (base-tool)", rows=exc.rows,
-                needed=exc.needed) from None
+            raise after_exclusions(exc, n_excluded) from None
 
     before = fit(subset="base-tool", progress=stage("before"))
     cv: list[CrossValidation] = []
@@ -211,6 +205,16 @@ def calibrate_cell(cell: Cell, *, convention: str = "auto", subset: str = "compl
                                         prior=prior_from_strength(prior), **common)
     return CalibrationRun(cell.name, model, before, after, v_before, v_after, cv, recommendation, notes, study, seed,
                           choice, weighted_rows(cell, after))
+
+
+def after_exclusions(exc: TooFewMeasurementsError, n_excluded: int) -> TooFewMeasurementsError:
+    """`exc` told in terms of the `n_excluded` calibration rows of weight 0 (unchanged when there are none)."""
+    if not n_excluded:
+        return exc
+    return TooFewMeasurementsError(
+        f"too few calibration rows: {exc.rows} remain after excluding {n_excluded} (weight 0), and the fit needs at "
+        f"least {exc.needed}; include {exc.needed - exc.rows} of the excluded rows again, measure more "
+        "configurations, or identify a smaller subset (base-tool)", rows=exc.rows, needed=exc.needed)
 
 
 def weighted_rows(cell: Cell, fit: Identification) -> list[dict[str, Any]]:

@@ -13,6 +13,7 @@ from calib.report._build import build_report as build_report
 from calib.report._build import report_context as report_context
 from calib.report._build import template_dir as template_dir
 from calib.report._inputs import ReportInputs as ReportInputs
+from calib.report._inputs import changed_weights as changed_weights
 from calib.report._inputs import load_inputs as load_inputs
 from calib.report._pdf import build_pdf as build_pdf
 from calib.report._pdf import find_chromium as find_chromium

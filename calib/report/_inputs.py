@@ -88,6 +88,19 @@ def _check_result(result: dict[str, Any], label: str) -> None:
             raise CellError(f'"{key}" must be an object', file=label)
 
 
+def changed_weights(cell: Cell, result: dict[str, Any]) -> list[str]:
+    """The rows whose weight in `cell` differs from the one the result recorded (`data.weights`, 1 when not
+    listed), among the rows the result knows: those it recorded a weight for, fitted, or verified (a row
+    outside the workbench's selection is none of its business). Empty for a result that recorded none."""
+    recorded = get_key(result, "data", "weights")
+    if not isinstance(recorded, dict):
+        return []
+    used = get_key(result, "data", "calibration_ids")
+    known = set(recorded) | {str(i) for i in (used if isinstance(used, list) else ())} \
+        | {cell.ids[i] for i in cell.indices("verification")}
+    return sorted(i for i in known if i in cell.row_of and recorded.get(i, 1.0) != float(cell.weights[cell.row_of[i]]))
+
+
 def result_mismatches(cell: Cell, result: dict[str, Any]) -> list[str]:
     """How an identification result differs from `cell` as it is now; empty when it is this cell's.
 
@@ -127,14 +140,10 @@ def result_mismatches(cell: Cell, result: dict[str, Any]) -> list[str]:
     if not same_robot:
         out.append(f"its robot is not this cell's (the nominal {result.get('model')} parameters differ)")
     ver_ids = {cell.ids[i] for i in cell.indices("verification") if included[i]}
-    recorded = get_key(result, "data", "weights")
-    if isinstance(recorded, dict):
-        known = set(recorded) | set(used_ids or ()) | {cell.ids[i] for i in cell.indices("verification")}
-        changed = sorted(i for i in known if i in cell.row_of
-                         and recorded.get(i, 1.0) != float(cell.weights[cell.row_of[i]]))
-        if changed:
-            out.append(f"rows were excluded or reweighted since it was computed ({', '.join(changed[:3])}"
-                       f"{', ...' if len(changed) > 3 else ''})")
+    changed = changed_weights(cell, result)
+    if changed:
+        out.append(f"rows were excluded or reweighted since it was computed ({', '.join(changed[:3])}"
+                   f"{', ...' if len(changed) > 3 else ''})")
     per_pose = get_key(result, "verification", "per_pose", "after")
     rows = [r for r in per_pose if isinstance(r, dict)] if isinstance(per_pose, list) else []
     reported = {str(r.get("id")) for r in rows}
