@@ -153,7 +153,7 @@ PER_POSE_PAGE = """<!doctype html>
   #chart { width: 100%; cursor: pointer; }
   #bar { display: flex; gap: 8px; align-items: center; padding: 0 8px; font-size: 11px; }
   #note { color: #e8890c; }
-  #toggle { font: inherit; padding: 1px 6px; cursor: pointer; }
+  #toggle { flex: none; white-space: nowrap; font: inherit; padding: 1px 6px; cursor: pointer; }
   #message { padding: 12px 8px; color: #495057; }
 </style>
 </head>

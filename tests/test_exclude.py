@@ -216,3 +216,30 @@ def test_api_exclude_and_undo(session: Session) -> None:
     r = api.post("/api/undo", content=b"{}", headers={"Content-Type": "application/json"})
     assert r.status_code == 200 and r.json()["undone"] == f"exclude {rid}" and r.json()["excluded_ids"] == []
     assert load_cell(session.cell_dir).weights[session.cell.row_of[rid]] == 1.0
+
+
+def test_excluded_rows_are_drawn_grey(session: Session) -> None:
+    import contextlib
+    import io
+
+    import viser
+
+    from app.scene import EXCLUDED_COLOR, SPLIT_COLORS, SceneView
+
+    ver = _ids(session.cell, "verification")
+    with contextlib.redirect_stdout(io.StringIO()):
+        server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        scene = SceneView(server, session)
+        session.subscribe(scene.refresh)
+        _identify(session)
+        session.set_weights([ver[1]], 0.0)
+        handles = scene._handles  # the pose layers as drawn (private: what viser was sent)
+        points = np.asarray(handles["/world/poses/points_verification"].colors).reshape(len(ver), 3)
+        lines = np.asarray(handles["/world/poses/residuals_verification"].colors).reshape(len(ver), 2, 3)
+        grey = np.all(points == EXCLUDED_COLOR, axis=1)
+        assert grey.tolist() == [i == 1 for i in range(len(ver))]
+        assert np.all(points[~grey] == SPLIT_COLORS["verification"])
+        assert np.all(lines[1] == EXCLUDED_COLOR) and not np.any(np.all(lines[~grey] == EXCLUDED_COLOR, axis=2))
+    finally:
+        server.stop()

@@ -126,7 +126,7 @@ class VerifyPanel(StepPanel):
             self._target.value = self._target_mm()
         if topics & {"cell-data", "result", "cell", "init"}:
             self._show_excluded()
-        if not topics & {"result", "cell", "init"}:
+        if not topics & {"result", "cell", "cell-data", "init"}:
             return
         result = self._session.result
         ver = (result or {}).get("verification") or {}
@@ -140,7 +140,9 @@ class VerifyPanel(StepPanel):
             self._axes.content = ""
         else:
             b, a = ver["before"], ver["after"]
-            self._summary.content = (
+            stale = ("**The measurements or the excluded rows changed since this identification: identify again "
+                     "(step 5).**\n\n") if self._session.result_stale else ""
+            self._summary.content = stale + (
                 f"Forward verification on **{ver['n']}** held-out poses, nominal (base and tool fitted) vs "
                 f"calibrated:\n\n| | before | after |\n|---|---:|---:|\n"
                 f"| position RMS (mm) | {mm(b['position_rms_m'])} | **{mm(a['position_rms_m'])}** |\n"

@@ -134,7 +134,8 @@ def per_pose_figure(before: Sequence[dict[str, Any]], after: Sequence[dict[str, 
     """Position (mm) and orientation (deg) error of each verification pose, before and after calibration.
 
     `excluded`: the verification rows excluded from the figures (weight 0; the result's
-    `data.weighted_rows`), drawn after the others as grey bars of their error under the identified model.
+    `data.weighted_rows`), drawn after the others as grey bars ("excluded") of their error under the
+    identified model, which never saw them.
     """
     import plotly.graph_objects as go
     from plotly.subplots import make_subplots
@@ -155,7 +156,7 @@ def per_pose_figure(before: Sequence[dict[str, Any]], after: Sequence[dict[str, 
     for label, color, xs, series in series_list:
         pos = [None if r.get("position_m") is None else 1e3 * r["position_m"] for r in series]
         all_pos += pos
-        name = "excluded (after; not in the figures)" if label == "excluded" else f"{label} calibration"
+        name = "excluded" if label == "excluded" else f"{label} calibration"
         fig.add_trace(go.Bar(x=xs, y=_positive(pos), name=name, marker_color=color,
                              legendgroup=label, hovertemplate="%{x}: %{y:.4g} mm<extra>" + label + "</extra>"),
                       row=1, col=1)
