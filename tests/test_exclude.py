@@ -179,7 +179,8 @@ def test_the_result_and_report_record_the_exclusion(session: Session, cell_dir: 
     assert "excluded or reweighted since it was computed" in build_report(cell_dir)
 
 
-def test_check_lists_excluded_rows(session: Session, capsys: pytest.CaptureFixture[str]) -> None:
+def test_check_and_identify_list_excluded_rows(session: Session, tmp_path: Path,
+                                              capsys: pytest.CaptureFixture[str]) -> None:
     from calib.cli import main
 
     cal = _ids(session.cell, "calibration")
@@ -187,6 +188,12 @@ def test_check_lists_excluded_rows(session: Session, capsys: pytest.CaptureFixtu
     assert main(["check", str(cell.path)]) == 0
     out = capsys.readouterr().out
     assert f"row {cal[0]} (calibration): excluded" in out and f"row {cal[1]} (calibration): weight 0.5" in out
+    out_json = tmp_path / "result.json"
+    assert main(["identify", str(cell.path), "--cross-validation", "never", "--no-record", "--out", str(out_json)]) == 0
+    out = capsys.readouterr().out
+    assert f"calibration ({len(cal) - 1} rows)" in out
+    assert f"row {cal[0]} (calibration): excluded (weight 0); its error under this fit" in out
+    assert json.loads(out_json.read_text())["data"]["excluded_ids"] == [cal[0]]
 
 
 def test_api_exclude_and_undo(session: Session) -> None:

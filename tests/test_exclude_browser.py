@@ -4,7 +4,8 @@ button, identify again, see it greyed (a grey bar after the others, "excluded" i
 Verify step's table) and the verification figures change, then undo with the View panel's Undo.
 
 Screenshots: tests/artifacts/exclude_1_worst.png (before), exclude_2_excluded.png (excluded, result stale),
-exclude_3_rerun.png (identified again), exclude_4_undone.png, and exclude_chart.png (the chart's frame).
+exclude_3_rerun.png (identified again), exclude_3_table.png (the Verify step's table), exclude_4_undone.png
+(the View panel's controls after the undo), and exclude_chart.png (the chart's frame).
 """
 
 from __future__ import annotations
@@ -95,6 +96,10 @@ def test_exclude_the_worst_pose_rerun_and_undo(tmp_path: Path, chromium: Any) ->
             page.locator("iframe.robocal-per-pose").scroll_into_view_if_needed()
             screenshot_when(page, ARTIFACTS / "exclude_3_rerun.png", drawn)
             page.locator("iframe.robocal-per-pose").screenshot(path=str(ARTIFACTS / "exclude_chart.png"))
+            table = page.get_by_text("Excluded and reweighted rows")
+            table.scroll_into_view_if_needed()
+            page.get_by_text("in the figures above when excluded").wait_for()
+            screenshot_when(page, ARTIFACTS / "exclude_3_table.png", drawn)
 
             # Undo (the View panel's one Undo control): the row is back, the new result is stale.
             page.get_by_role("button", name=f"Undo: exclude {worst}").click()

@@ -197,9 +197,7 @@ class ViewPanel:
             self._ctx.session.set_weights([self._ctx.session.cell.ids[row]], float(self._weight.value))
 
     def _undone(self, event: Any) -> None:
-        what = self._ctx.session.undo()
-        notify(self._server, "Undone", f"{what[0].upper()}{what[1:]}; identify again to see the effect.",
-               client=getattr(event, "client", None))
+        notify(self._server, "Undone", f"Undone: {self._ctx.session.undo()}.", client=getattr(event, "client", None))
 
     def _picked_from_list(self) -> None:
         if self._syncing:

@@ -140,6 +140,10 @@ def _print_result(r: dict) -> None:
     c = r["calibration"]
     orient = "" if c["orientation_rms_rad"] is None else f", {c['orientation_rms_rad'] * 1e3:.4f} mrad"
     print(f"calibration ({c['n']} rows): {c['position_rms_m'] * 1e3:.4f} mm RMS{orient}")
+    for w in (r.get("data") or {}).get("weighted_rows", []):
+        error = "" if w.get("position_m") is None else f"; its error under this fit {w['position_m'] * 1e3:.4f} mm"
+        print(f"row {w['id']} ({w['split']}): " + (f"excluded (weight 0){error}" if w["weight"] == 0 else
+                                                  f"weight {w['weight']:g}"))
     v = r["verification"]
     if v["n"]:
         for label in ("before", "after"):
