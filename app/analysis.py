@@ -320,8 +320,10 @@ def _fit_base_tool(cell: Cell, rows: npt.ArrayLike, frames: Array | None) -> tup
 
 
 def _placement(cell: Cell, frames: Array | None) -> tuple[Array, Array, bool]:
-    """The nominal robot's base and tool from the measured calibration rows, or identities (False)."""
-    fit = _fit_base_tool(cell, np.flatnonzero(cell.measured & (cell.splits_array != "candidate")), frames)
+    """The nominal robot's base and tool from the measured calibration and verification rows that are not
+    excluded (weight 0), or identities (False)."""
+    rows = np.flatnonzero(cell.measured & (cell.splits_array != "candidate") & (cell.weights > 0))
+    fit = _fit_base_tool(cell, rows, frames)
     return (*fit, True) if fit is not None else (np.eye(4), np.eye(4), False)
 
 
