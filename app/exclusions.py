@@ -15,6 +15,7 @@ own controls (a new selection or measurement replaces the old one).
 from __future__ import annotations
 
 import dataclasses
+import json
 import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -60,8 +61,6 @@ class History:
     @classmethod
     def read(cls, cell_dir: Path) -> History:
         """The history saved in `cell_dir`, or an empty one (a malformed file is logged and ignored)."""
-        import json
-
         path = cell_dir / EXCLUSIONS_FILE
         if not path.is_file():
             return cls()
