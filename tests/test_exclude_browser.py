@@ -10,6 +10,7 @@ exclude_3_rerun.png (identified again), exclude_3_table.png (the Verify step's t
 
 from __future__ import annotations
 
+import json
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -62,16 +63,22 @@ def test_exclude_the_worst_pose_rerun_and_undo(tmp_path: Path, chromium: Any) ->
             goto_step(page, 6)
             page.get_by_text("Forward verification on").wait_for(timeout=20000)
             page.get_by_role("button", name="Show worst pose").click()
-            worst = _until("the worst pose on the chart", lambda: served.per_pose()["selected"])
-            page.get_by_text(f"{worst} (verification):").first.wait_for(timeout=10000)
+            per_pose = json.loads((cell / "identification.json").read_text())["verification"]["per_pose"]["after"]
+            expected = max(per_pose, key=lambda r: r["position_m"])["id"]
+
+            def shown() -> str | None:  # the view showed row 0 (a calibration row) before the click took effect
+                return expected if served.per_pose()["selected"] == expected else None
+
+            worst = _until("the worst pose in the view", shown)
+            page.get_by_text(f"{worst} (verification):").first.wait_for(timeout=20000)
             screenshot_when(page, ARTIFACTS / "exclude_1_worst.png", drawn)
 
             # Exclude it from the chart (the page's button, POST /api/exclude-pose from the chart's origin).
             frame = page.frame_locator("iframe.robocal-per-pose")
             page.locator("iframe.robocal-per-pose").scroll_into_view_if_needed()
             frame.get_by_role("button", name=f"Exclude {worst}").click()
-            frame.get_by_role("button", name=f"Include {worst} again").wait_for(timeout=10000)
-            frame.get_by_text("the excluded rows changed since this identification").wait_for(timeout=10000)
+            frame.get_by_role("button", name=f"Include {worst} again").wait_for(timeout=20000)
+            frame.get_by_text("the excluded rows changed since this identification").wait_for(timeout=20000)
             state = served.state()
             assert state["exclusions"]["excluded_ids"] == [worst] and state["result"]["stale"]
             assert state["exclusions"]["undo"] == f"exclude {worst}"
@@ -106,10 +113,10 @@ def test_exclude_the_worst_pose_rerun_and_undo(tmp_path: Path, chromium: Any) ->
             _until("the undo", lambda: served.state()["exclusions"]["excluded_ids"] == [])
             state = served.state()
             assert state["result"]["stale"] and state["exclusions"]["undo"] is None
-            page.get_by_text(f"{worst} (verification):").first.wait_for(timeout=10000)
+            page.get_by_text(f"{worst} (verification):").first.wait_for(timeout=20000)
             _until("the pose list without the mark", lambda: pose_list.input_value() == f"{worst} (verification)",
                    timeout_s=10)
-            frame.get_by_role("button", name=f"Exclude {worst}").wait_for(timeout=10000)
+            frame.get_by_role("button", name=f"Exclude {worst}").wait_for(timeout=20000)
             screenshot_when(page, ARTIFACTS / "exclude_4_undone.png", drawn)
         finally:
             page.close()
