@@ -161,13 +161,21 @@ def require(value: Array | None, name: str) -> Array:
 
 
 def observations_from_cell(cell: Cell, split: str) -> Observations:
-    """The measured rows of `split` ("calibration" or "verification") of a cell, SI units; a cell with per-row
-    covariances gives each row its whitening (relative to `noise_from_cell`)."""
+    """The measured rows of `split` ("calibration" or "verification") of a cell, SI units.
+
+    A row of weight 0 is excluded: it is not an observation at all, so it enters neither the fit (nor its
+    equation count, noise estimate and outlier test) nor the verification figures nor cross-validation;
+    :func:`calib.identify.excluded_observations` gives those rows. Other weights scale a row's share of the fit.
+    A cell with per-row covariances gives each row its whitening (relative to `noise_from_cell`).
+    """
     rows = cell.indices(split)  # type: ignore[arg-type]
-    obs = _observations_of_rows(cell, rows)
-    if cell.covariances is not None and cell.kind in ("pose", "position"):
-        obs = dataclasses.replace(obs, whitening=covariance_whitening(cell.covariances[rows], noise_from_cell(cell)))
-    return obs
+    return _observations(cell, rows[cell.weights[rows] > 0])
+
+
+def excluded_observations(cell: Cell) -> Observations:
+    """The measured calibration and verification rows of weight 0 (excluded from identification), SI units."""
+    rows = np.flatnonzero((cell.splits_array != "candidate") & cell.measured & (cell.weights == 0))
+    return _observations(cell, rows)
 
 
 def covariance_whitening(covariances: npt.ArrayLike, reference: MeasurementNoise) -> Array:
@@ -178,6 +186,13 @@ def covariance_whitening(covariances: npt.ArrayLike, reference: MeasurementNoise
     D0 = np.diag([reference.position_m] * 3 + [reference.orientation_rad] * (m - 3))
     L = np.linalg.cholesky(C)
     return np.asarray(D0 @ np.linalg.inv(L), dtype=np.float64)
+
+
+def _observations(cell: Cell, rows: npt.NDArray[np.intp]) -> Observations:
+    obs = _observations_of_rows(cell, rows)
+    if cell.covariances is not None and cell.kind in ("pose", "position"):
+        obs = dataclasses.replace(obs, whitening=covariance_whitening(cell.covariances[rows], noise_from_cell(cell)))
+    return obs
 
 
 def _observations_of_rows(cell: Cell, rows: npt.NDArray[np.intp]) -> Observations:
