@@ -12,6 +12,14 @@ Routes (all JSON errors are `{"detail": "<what is wrong and what to do>"}`):
   (app.charts.PerPoseFeed.payload).
 - `POST /api/select-pose` with `{"id": "<row id>"}`: show that row (any split) in the 3-D view of every
   browser, as the pose list does; 404 for an id the cell does not have.
+- `GET /api/cells`: the workspace's cells, the one changed last first, each with its state
+  (app.cellio.CellEntry.as_dict: dir, title, rows, measured, identified, stale, reported, changed, open,
+  problem, state in words).
+- `POST /api/open-cell` with `{"dir": "<directory name>"}`: reopen a workspace cell with its saved session
+  (step, result, selection), as after a restart. `POST /api/rename-cell` with `{"dir", "title"}` (409 for
+  a title another cell has), `POST /api/duplicate-cell` with `{"dir"}` (a copy titled "<title> (copy)"),
+  `POST /api/delete-cell` with `{"dir", "confirm": true}` (to the workspace's .trash/; 409 for the open
+  cell). 404 for a name that is not a workspace cell.
 
 Who may use it (Jupyter's model; :class:`Guard`, in front of this service and of the view):
 
@@ -24,8 +32,8 @@ Who may use it (Jupyter's model; :class:`Guard`, in front of this service and of
   then sets an HttpOnly cookie named after the port, so the page's own requests carry it from then on),
   an `Authorization: Bearer ...` header, or that cookie; 401 otherwise. `robocal serve --no-token`
   drops this on 127.0.0.1 only.
-- Content type: POST /api/upload takes application/zip (or application/octet-stream), POST
-  /api/select-pose application/json; 415 otherwise.
+- Content type: POST /api/upload takes application/zip (or application/octet-stream), the other POST
+  routes application/json; 415 otherwise.
 
 viser has no hook to refuse a websocket, so viser listens on 127.0.0.1 only, on a port of its own that
 refuses every request without the gateway's secret (app.server), and :func:`create_gateway` serves
@@ -46,8 +54,9 @@ import socket
 import threading
 import time
 import urllib.parse
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from fastapi import FastAPI, HTTPException, Request, WebSocket
@@ -248,19 +257,26 @@ def create_app(session: Session, jobs: JobRunner, *, token: str | None = None, o
         snap["job"]["busy"] = jobs.busy
         return snap
 
-    @app.post("/api/upload")
-    async def upload(request: Request) -> dict[str, Any]:
-        data, name = await _read_upload(request)
-        try:  # as the one job, like every cell switch: no running job can finish into the new cell
-            ctx = jobs.start("open", lambda ctx: cellio.unpack_cell_zip(data, session.workspace, name), step=1,
-                             on_done=cellio.opener(session), label=f"uploading {name}", report_failure=False)
+    async def run_job(name: str, work: Callable[[Any], Any], on_done: Callable[[Any], str], label: str,
+                      again: str) -> None:
+        """Run a step-1 job (every cell switch is the one job: no running job can finish into the new cell)
+        and wait for it; its failure is this caller's alone (no browser keeps it on every step nor as the
+        job line)."""
+        try:
+            ctx = jobs.start(name, work, step=1, on_done=on_done, label=label, report_failure=False)
         except JobBusy:
-            raise HTTPException(409, "a job is running; wait for it to finish, then upload again") from None
+            raise HTTPException(409, f"a job is running; wait for it to finish, then {again}") from None
         await asyncio.to_thread(jobs.wait)
         outcome = ctx.outcome
         assert outcome is not None, "jobs.wait() returns once the job has ended"
-        if outcome.state != "done":  # this caller's alone: no browser keeps it on every step nor as the job line
+        if outcome.state != "done":
             raise HTTPException(400, outcome.message)
+
+    @app.post("/api/upload")
+    async def upload(request: Request) -> dict[str, Any]:
+        data, name = await _read_upload(request)
+        await run_job("open", lambda ctx: cellio.unpack_cell_zip(data, session.workspace, name),
+                      cellio.opener(session), f"uploading {name}", "upload again")
         return {"opened": str(session.cell_dir), "cell": session.cell.name}
 
     @app.get("/api/download/{name}")
@@ -315,7 +331,83 @@ def create_app(session: Session, jobs: JobRunner, *, token: str | None = None, o
         await asyncio.to_thread(select_pose, row)
         return {"selected": rid, "row": row}
 
+    # ------------------------------------------------------------------------------------------
+    # The workspace's cells (app.cellio): list, reopen, rename, duplicate, delete.
+
+    @app.get("/api/cells")
+    def cells() -> dict[str, Any]:
+        entries = cellio.list_cells(session.workspace, open_dir=session.cell_dir)
+        return {"workspace": str(session.workspace), "cells": [e.as_dict() for e in entries]}
+
+    @app.post("/api/open-cell")
+    async def open_cell(request: Request) -> dict[str, Any]:
+        path = _workspace_cell(session, await _json_body(request, ("dir",)))
+        await run_job("open", lambda ctx: path, cellio.opener(session, at_step_1=False), f"opening {path.name}",
+                      "open the cell again")
+        return {"opened": str(session.cell_dir), "cell": session.cell.name, "step": session.step}
+
+    @app.post("/api/rename-cell")
+    async def rename_cell(request: Request) -> dict[str, Any]:
+        body = await _json_body(request, ("dir", "title"))
+        with _workspace_errors():
+            title = await asyncio.to_thread(cellio.rename, session, body["dir"], body["title"])
+        return {"dir": body["dir"], "title": title}
+
+    @app.post("/api/duplicate-cell")
+    async def duplicate_cell(request: Request) -> dict[str, Any]:
+        source = _workspace_cell(session, await _json_body(request, ("dir",)))
+        made: list[Path] = []
+
+        def done(path: Path) -> str:
+            made.append(path)
+            session.workspace_changed()
+            return f"copied {source.name} to {path.name}"
+
+        await run_job("duplicate", lambda ctx: cellio.duplicate_cell(source, session.workspace), done,
+                      f"copying {source.name}", "duplicate the cell again")
+        return {"dir": made[0].name, "title": cellio.title_of(made[0])}
+
+    @app.post("/api/delete-cell")
+    async def delete_cell(request: Request) -> dict[str, Any]:
+        body = await _json_body(request, ("dir",))
+        if body.get("confirm") is not True:
+            raise HTTPException(400, 'deleting a cell needs confirmation: send {"dir": "<directory>", "confirm": true}')
+        with _workspace_errors():
+            trash = await asyncio.to_thread(cellio.delete, session, body["dir"])
+        return {"deleted": body["dir"], "trash": str(trash)}
+
     return app
+
+
+async def _json_body(request: Request, keys: tuple[str, ...]) -> dict[str, Any]:
+    """The JSON object a workspace route takes, with text values for `keys` (415 for another content type,
+    400 for another body)."""
+    shape = "{" + ", ".join(f'"{k}": "..."' for k in keys) + "}"
+    if media_type(request) != "application/json":
+        raise HTTPException(415, f"send JSON {shape} with Content-Type: application/json")
+    try:
+        body = await request.json()
+    except ValueError:
+        body = None
+    if not isinstance(body, dict) or not all(isinstance(body.get(k), str) and body[k] for k in keys):
+        raise HTTPException(400, f"send JSON {shape}; GET /api/cells lists the cells' directory names (dir)")
+    return body
+
+
+@contextlib.contextmanager
+def _workspace_errors() -> Iterator[None]:
+    """A refused workspace operation as its HTTP answer: 404 for an unknown cell, 409 otherwise."""
+    try:
+        yield
+    except cellio.UnknownCellError as exc:
+        raise HTTPException(404, str(exc)) from None
+    except CalibrationError as exc:
+        raise HTTPException(409, str(exc)) from None
+
+
+def _workspace_cell(session: Session, body: dict[str, Any]) -> Path:
+    with _workspace_errors():
+        return cellio.workspace_cell(session.workspace, body["dir"])
 
 
 def _plotly_version() -> str:

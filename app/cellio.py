@@ -9,26 +9,38 @@
   (no absolute paths, no "..", no symbolic links, no device files). Nothing is unpickled or evaluated:
   the cell is then read by :func:`calib.cell.load_cell`, which parses JSON, CSV and URDF only.
 - **Exports**: the cell directory as a zip (:func:`zip_cell`).
+- **The workspace's cells** (the recent-cells list of step 1 and `GET /api/cells`): each with its state
+  (:func:`list_cells`), renamed, duplicated or moved to the workspace's `.trash/` folder (never destroyed,
+  never the open cell, never a shipped one). No two cells share a title by accident: every new cell (a copy of a
+  shipped cell, an upload, an import, a simulation, a duplicate) is given a free title (" (2)", " (copy)"),
+  and renaming to a title in use is refused.
 """
 
 from __future__ import annotations
 
+import datetime as _dt
+import functools
 import io
+import json
 import os
 import re
 import shutil
 import stat
 import tempfile
+import threading
 import zipfile
 import zlib
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from calib.cell import CELL_JSON, Cell, load_cell
+from app.state import SESSION_FILE
+from calib.cell import CELL_JSON, RESULT_FILE, SELECTION_FILE, Cell, load_cell
 from calib.errors import CalibrationError, CellError
+from calib.io import save_json_atomic
 
 if TYPE_CHECKING:
     from app.state import Session
@@ -104,6 +116,7 @@ def working_copy(cell_dir: Path, workspace: Path) -> Path:
         if target.exists():
             target = new_directory(workspace, cell_dir.name)
         shutil.copytree(cell_dir, target)
+        claim_title(target, workspace)
     return target
 
 
@@ -173,6 +186,7 @@ def unpack_cell_zip(data: bytes, workspace: Path, name: str) -> Path:
                         out.write(chunk)
             load_cell(staging)  # raises CellError naming the file, row and column
             staging.rename(target)
+            claim_title(target, workspace)
         except CalibrationError:
             shutil.rmtree(staging, ignore_errors=True)
             raise
@@ -198,15 +212,17 @@ def zip_cell(cell_dir: Path) -> bytes:
     return buf.getvalue()
 
 
-def opener(session: Session) -> Callable[[Any], str]:
-    """The `on_done` of a job that makes a cell directory: open it for every client, at step 1.
+def opener(session: Session, *, at_step_1: bool = True) -> Callable[[Any], str]:
+    """The `on_done` of a job that makes (or finds) a cell directory: open it for every client, at step 1, or
+    with `at_step_1=False` at the step its saved session was left at (reopening a workspace cell).
 
     Every way of switching cells (shipped, uploaded in the GUI or through the HTTP API, imported,
-    simulated) runs as the one job of the JobRunner, so no other job can finish into the new cell.
+    simulated, reopened) runs as the one job of the JobRunner, so no other job can finish into the new cell.
     """
     def done(path: Any) -> str:
         session.open_cell(path)
-        session.set_step(1)
+        if at_step_1:
+            session.set_step(1)
         return f"opened {session.cell.name} ({path})"
 
     return done
@@ -228,6 +244,7 @@ def simulate_cell(workspace: Path, *, robot: str, n_calibration: int, n_verifica
                    camera="fixed", seed=seed)
     target = new_directory(workspace, f"{robot}-sim-{noise}-seed{seed}")
     write_simulated_cell(sim, target)
+    claim_title(target, workspace)
     return target
 
 
@@ -256,6 +273,7 @@ def import_figaroh_cell(workspace: Path, *, csv_name: str, csv_data: bytes, urdf
             import_figaroh(csv_path, urdf_path, base_link=base_link, tool_link=tool_link, out_dir=target, rng=seed)
         except CellError as exc:  # name the uploaded files, not the staging directory
             raise CellError(str(exc).replace(f"{staging}{os.sep}", "")) from exc
+        claim_title(target, workspace)
     except BaseException:
         if "target" in locals():
             shutil.rmtree(locals()["target"], ignore_errors=True)
@@ -295,3 +313,335 @@ def import_measurements(cell: Cell, name: str, data: bytes) -> Cell:
             raise CellError(str(exc).replace("measurements.csv", name, 1)) from exc
 
     return checked.replace(path=cell.path, config=cell.config)
+
+
+# ----------------------------------------------------------------------------------------------
+# The workspace's cells: the recent-cells list with each cell's state, unique titles, rename, duplicate and
+# delete (to the workspace's .trash/ folder).
+
+TRASH = ".trash"
+#: The workbench's record of the last report it built of each workspace cell, in the workspace (a file in the
+#: cell would change the cell's files that the report itself lists, between the HTML and the PDF).
+REPORT_LOG = ".reports.json"
+REPORT_LOG_FORMAT = "robocal-reports/1"
+MAX_TITLE = 120
+
+# Choosing titles among the workspace's (creating, renaming, duplicating) and the report log: one at a time.
+_WORKSPACE = threading.RLock()
+
+
+class WorkspaceError(CalibrationError):
+    """A workspace operation was refused (a title in use, the open cell, no confirmation); the message says what
+    to do."""
+
+
+class UnknownCellError(WorkspaceError):
+    """The workspace has no cell of that directory name."""
+
+
+@dataclass(frozen=True)
+class CellEntry:
+    """One cell of the workspace, as the recent-cells list shows it.
+
+    Attributes:
+        dir: the directory name in the workspace (what opening, renaming, duplicating and deleting take).
+        title: cell.json "name".
+        path: the cell directory.
+        rows: rows of measurements.csv; measured: those that hold a measurement (both 0 when the cell cannot
+            be read).
+        identified: the cell has an identification result; stale: its measurements changed after it.
+        reported: when the workbench last built the cell's report (ISO time, UTC), or "".
+        report_stale: that report is older than the latest identification.
+        changed: when a file of the cell last changed (ISO time, UTC): saving the session counts, so the cell
+            last worked on comes first.
+        open: it is the workbench's open cell.
+        problem: why the cell cannot be opened (the loader's message), or "".
+    """
+
+    dir: str
+    title: str
+    path: Path
+    rows: int
+    measured: int
+    identified: bool
+    stale: bool
+    reported: str
+    report_stale: bool
+    changed: str
+    open: bool
+    problem: str = ""
+
+    @property
+    def state(self) -> str:
+        """The state in words: "38 of 240 rows measured; identified; no report; changed 2026-12-16 17:40 UTC"."""
+        changed = f"changed {self.changed[:16].replace('T', ' ')} UTC"
+        if self.problem:
+            return f"cannot be opened: {self.problem}; {changed}"
+        rows = f"all {self.rows} rows measured" if self.measured == self.rows else \
+            f"{self.measured} of {self.rows} rows measured"
+        identified = ("identified, but the measurements changed since: identify again" if self.stale else
+                      "identified" if self.identified else "not identified")
+        reported = ("no report" if not self.reported else
+                    "report built before the latest identification" if self.report_stale else
+                    f"report built {self.reported[:16].replace('T', ' ')} UTC")
+        return "; ".join((rows, identified, reported, changed))
+
+    def as_dict(self) -> dict[str, Any]:
+        """The JSON of GET /api/cells (the path as text, and the state in words as "state")."""
+        return {"dir": self.dir, "title": self.title, "path": str(self.path), "rows": self.rows,
+                "measured": self.measured, "identified": self.identified, "stale": self.stale,
+                "reported": self.reported or None, "report_stale": self.report_stale, "changed": self.changed,
+                "open": self.open, "problem": self.problem or None, "state": self.state}
+
+
+def _iso(timestamp: float) -> str:
+    return _dt.datetime.fromtimestamp(timestamp, _dt.UTC).isoformat(timespec="seconds")
+
+
+def _read_object(path: Path) -> dict[str, Any]:
+    """A JSON object from `path`; {} when it is absent or unreadable (the list must show every other cell)."""
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
+def _cell_dirs(workspace: Path) -> list[Path]:
+    """The workspace's cell directories (its hidden folders, .trash/ and unfinished uploads, left out)."""
+    if not workspace.is_dir():
+        return []
+    return [p for p in workspace.iterdir() if not p.name.startswith(".") and not p.is_symlink()
+            and (p / CELL_JSON).is_file()]
+
+
+def _same(a: Path | None, b: Path | None) -> bool:
+    return a is not None and b is not None and Path(a).resolve() == Path(b).resolve()
+
+
+@functools.lru_cache(maxsize=256)
+def _row_counts(path: str, _stamp: tuple[tuple[str, int], ...]) -> tuple[int, int, str]:
+    """(rows, measured rows, problem) of the cell at `path`; cached while its files keep their times."""
+    try:
+        cell = load_cell(path)
+    except CalibrationError as exc:
+        return 0, 0, str(exc)
+    return len(cell), int(np.sum(cell.measured)), ""
+
+
+def _reports(workspace: Path) -> dict[str, Any]:
+    """The report log: {cell directory name: {"file": ..., "built": ISO time}}."""
+    log = _read_object(workspace / REPORT_LOG)
+    cells = log.get("cells") if log.get("format") == REPORT_LOG_FORMAT else None
+    return cells if isinstance(cells, dict) else {}
+
+
+def _entry(path: Path, open_dir: Path | None, report: Any) -> CellEntry:
+    config = _read_object(path / CELL_JSON)
+    files = [p for p in path.iterdir() if p.is_file() and p.suffix not in (".tmp", ".bad")]
+    times = {p.name: p.stat().st_mtime for p in files}
+    stamp = tuple(sorted((p.name, p.stat().st_mtime_ns) for p in files if p.name != SESSION_FILE))
+    rows, measured, problem = _row_counts(str(path), stamp)
+    result_name = config.get("latest_identification")
+    identified = isinstance(result_name, str) and result_name in times
+    session = _read_object(path / SESSION_FILE)
+    reported = str(report.get("built") or "") if isinstance(report, dict) else ""
+    report_stale = bool(reported) and identified and reported < _iso(times[str(result_name)])
+    return CellEntry(dir=path.name, title=title_of(path), path=path, rows=rows,
+                     measured=measured, identified=identified, stale=identified and session.get("result_stale") is True,
+                     reported=reported, report_stale=report_stale, changed=_iso(max(times.values(), default=0.0)),
+                     open=_same(path, open_dir), problem=problem)
+
+
+def list_cells(workspace: Path, *, open_dir: Path | None = None) -> list[CellEntry]:
+    """The workspace's cells with their state, the one changed last first.
+
+    Args:
+        workspace: the workspace directory.
+        open_dir: the workbench's open cell (marked `open`), or None.
+    """
+    reports = _reports(workspace)
+    return sorted((_entry(p, open_dir, reports.get(p.name)) for p in _cell_dirs(workspace)),
+                  key=lambda e: (e.changed, e.dir), reverse=True)
+
+
+def workspace_cell(workspace: Path, name: str) -> Path:
+    """The cell directory `workspace/name`, for a name the recent-cells list gave.
+
+    Raises:
+        UnknownCellError: `name` is not the directory name of one of the workspace's cells (a path, a hidden
+            folder, a link, a directory without cell.json).
+    """
+    path = Path(workspace) / str(name)
+    if (not isinstance(name, str) or not name or name.startswith(".") or PurePosixPath(name).name != name
+            or "\\" in name or path.is_symlink() or not (path / CELL_JSON).is_file()
+            or path.resolve().parent != Path(workspace).resolve()):
+        raise UnknownCellError(f"the workspace ({workspace}) has no cell {name!r}; choose one of the recent cells "
+                               "(GET /api/cells lists their directory names)")
+    return path
+
+
+def title_of(cell_dir: Path) -> str:
+    """The cell's title (cell.json "name"; its directory name when it has none)."""
+    return str(_read_object(cell_dir / CELL_JSON).get("name") or cell_dir.name)
+
+
+def _title_key(title: str) -> str:
+    return " ".join(title.split()).casefold()
+
+
+def titles_in_use(workspace: Path, *, exclude: Path | None = None) -> set[str]:
+    """The titles of the workspace's cells (compared without case and repeated spaces), but `exclude`'s."""
+    return {_title_key(title_of(p)) for p in _cell_dirs(workspace) if not _same(p, exclude)}
+
+
+def unique_title(workspace: Path, title: str, *, exclude: Path | None = None, copy: bool = False) -> str:
+    """`title`, or when another workspace cell has it "title (2)", "(3)" ...; with `copy`, "title (copy)",
+    "title (copy 2)" ... The cell `exclude` (the one being titled) does not count."""
+    taken = titles_in_use(workspace, exclude=exclude)
+    candidates = (f"{title} (copy{'' if k == 1 else f' {k}'})" if copy else title if k == 1 else f"{title} ({k})"
+                  for k in range(1, 10_000))
+    return next(t for t in candidates if _title_key(t) not in taken)
+
+
+def check_title(title: str) -> str:
+    """A title as typed, with its spaces tidied.
+
+    Raises:
+        WorkspaceError: it is empty, too long or holds control characters.
+    """
+    clean = " ".join(str(title).split())
+    if not clean:
+        raise WorkspaceError("the title is empty; type the cell's new title")
+    if len(clean) > MAX_TITLE:
+        raise WorkspaceError(f"the title has {len(clean)} characters; at most {MAX_TITLE} are accepted")
+    if not clean.isprintable():
+        raise WorkspaceError("the title holds control characters; type plain text")
+    return clean
+
+
+def titled(record: dict[str, Any], title: str, cell_dir: Path) -> dict[str, Any]:
+    """An identification or selection record naming the cell `title` at `cell_dir` (its "cell" block): the
+    report takes a result naming another cell for another cell's."""
+    block = record.get("cell")
+    if not isinstance(block, dict):
+        return record
+    return {**record, "cell": {**block, "name": title, "path": str(cell_dir)}}
+
+
+def write_title(cell_dir: Path, title: str, *, recorded_dir: Path | None = None) -> None:
+    """Set the cell's title (cell.json "name") and the cell named by its recorded identification and
+    selection, each file atomically; `recorded_dir` is the directory they name (default: `cell_dir`)."""
+    config = _read_object(cell_dir / CELL_JSON)
+    for key, default in (("latest_identification", RESULT_FILE), ("latest_selection", SELECTION_FILE)):
+        name = config.get(key, default)
+        path = cell_dir / name if isinstance(name, str) and PurePosixPath(name).name == name else None
+        record = _read_object(path) if path is not None else {}
+        if path is not None and record:
+            save_json_atomic(path, titled(record, title, recorded_dir or cell_dir))
+    save_json_atomic(cell_dir / CELL_JSON, {**config, "name": title})
+
+
+def claim_title(cell_dir: Path, workspace: Path) -> str:
+    """Give a new workspace cell a title no other workspace cell has (" (2)" ...); returns it."""
+    with _WORKSPACE:
+        title = title_of(cell_dir)
+        free = unique_title(workspace, title, exclude=cell_dir)
+        if free != title:
+            write_title(cell_dir, free)
+        return free
+
+
+def rename_cell(cell_dir: Path, workspace: Path, title: str) -> str:
+    """Retitle a workspace cell (its directory keeps its name, so its saved session stays with it); returns the
+    title as written.
+
+    The open cell is renamed through :meth:`app.state.Session.set_title`, which keeps the session's copy of
+    it in step.
+
+    Raises:
+        WorkspaceError: the title is not acceptable, or another workspace cell has it.
+    """
+    title = check_title(title)
+    with _WORKSPACE:
+        if _title_key(title) in titles_in_use(workspace, exclude=cell_dir):
+            raise WorkspaceError(f"another cell of the workspace is titled {title!r}; choose another title")
+        write_title(cell_dir, title)
+    return title
+
+
+def duplicate_cell(cell_dir: Path, workspace: Path) -> Path:
+    """A copy of a workspace cell with its measurements and saved session, titled "<title> (copy)" (or
+    "(copy 2)" ...), in a new workspace directory "<dir>-copy"; returns that directory."""
+    with _WORKSPACE:
+        title = unique_title(workspace, title_of(cell_dir), copy=True)
+        target = new_directory(workspace, f"{cell_dir.name}-copy")
+        staging = Path(tempfile.mkdtemp(prefix=".copy-", dir=workspace)) / "cell"
+        try:
+            shutil.copytree(cell_dir, staging, symlinks=True, ignore=shutil.ignore_patterns("*.tmp", "*.bad"))
+            write_title(staging, title, recorded_dir=target)
+            staging.rename(target)
+        finally:
+            shutil.rmtree(staging.parent, ignore_errors=True)
+    return target
+
+
+def delete_cell(cell_dir: Path, workspace: Path, *, open_dir: Path | None) -> Path:
+    """Move a workspace cell into the workspace's .trash/ folder (from where it can be moved back by hand);
+    returns where it went.
+
+    Raises:
+        WorkspaceError: it is the open cell, or a shipped one.
+    """
+    if _same(cell_dir, open_dir):
+        raise WorkspaceError(f"{cell_dir.name} is the open cell; open another cell first, then delete this one")
+    if is_shipped(cell_dir) or not _same(cell_dir.parent, workspace):
+        raise WorkspaceError(f"{cell_dir} is not a cell of the workspace; only workspace cells can be deleted")
+    trash = workspace / TRASH
+    trash.mkdir(exist_ok=True)
+    stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%d-%H%M%S")
+    target = new_directory(trash, f"{cell_dir.name}-{stamp}")
+    with _WORKSPACE:
+        cell_dir.rename(target)
+        _log_report(workspace, cell_dir.name, None)  # a new cell of the same name has no report yet
+    return target
+
+
+def _log_report(workspace: Path, name: str, report: dict[str, Any] | None) -> None:
+    with _WORKSPACE:
+        reports = _reports(workspace)
+        if report is not None:
+            reports[name] = report
+        elif reports.pop(name, None) is None:
+            return
+        save_json_atomic(workspace / REPORT_LOG, {"format": REPORT_LOG_FORMAT, "cells": reports})
+
+
+def note_report(workspace: Path, cell_dir: Path, filename: str) -> None:
+    """Record that the workbench built a report (`filename`) of the cell now, for the recent-cells list (only
+    for a cell of the workspace: no other is listed)."""
+    if _same(cell_dir.parent, workspace):
+        _log_report(workspace, cell_dir.name, {"file": filename, "built": _dt.datetime.now(_dt.UTC).isoformat(
+            timespec="seconds")})
+
+
+# The session-aware entry points that step 1 and the HTTP API share: they name cells by their directory name
+# in the workspace and tell every panel that the list changed.
+
+
+def rename(session: Session, name: str, title: str) -> str:
+    """Retitle the workspace cell `name` (the open cell through the session); returns the new title."""
+    path = workspace_cell(session.workspace, name)
+    if _same(path, session.cell_dir):
+        session.set_title(title)
+        return session.cell.name
+    title = rename_cell(path, session.workspace, title)
+    session.workspace_changed()
+    return title
+
+
+def delete(session: Session, name: str) -> Path:
+    """Move the workspace cell `name` to .trash/ (never the open cell); returns where it went."""
+    target = delete_cell(workspace_cell(session.workspace, name), session.workspace, open_dir=session.cell_dir)
+    session.workspace_changed()
+    return target

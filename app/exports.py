@@ -3,6 +3,7 @@
 - report.html: `calib.report.build_report(cell_dir, scene_html=...)` with the workbench's 3-D scene
   exported by viser (`server.scene.as_html()`), so the report embeds an offline 3-D view.
 - report.pdf: the same HTML printed by `calib.report.build_pdf` (headless chromium).
+  Building either is noted in the workspace (app.cellio.note_report) for the recent-cells list.
 - calibrated.urdf: the identified robot (:func:`app.analysis.calibrated_urdf`).
 - result.json: the identification result as stored (identification.json).
 - cell.zip: the whole cell directory (:func:`app.cellio.zip_cell`).
@@ -18,7 +19,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from app.analysis import calibrated_urdf
-from app.cellio import safe_name, zip_cell
+from app.cellio import note_report, safe_name, zip_cell
 from calib.errors import CalibrationError
 
 if TYPE_CHECKING:
@@ -74,9 +75,12 @@ def make_download(session: Session, name: str, *, scene_html: Callable[[], str] 
         return Download(f"{stem}-calibrated.urdf", calibrated_urdf(session.cell, result).encode(), media)
     html = report_html(session, scene_html)
     if name == "report.html":
-        return Download(f"{stem}-report.html", html.encode("utf-8"), media)
-    from calib.report import build_pdf
+        download = Download(f"{stem}-report.html", html.encode("utf-8"), media)
+    else:
+        from calib.report import build_pdf
 
-    with tempfile.TemporaryDirectory(prefix="robocal-pdf-") as tmp:
-        path = build_pdf(html, Path(tmp) / "report.pdf")
-        return Download(f"{stem}-report.pdf", path.read_bytes(), media)
+        with tempfile.TemporaryDirectory(prefix="robocal-pdf-") as tmp:
+            path = build_pdf(html, Path(tmp) / "report.pdf")
+            download = Download(f"{stem}-report.pdf", path.read_bytes(), media)
+    note_report(session.workspace, session.cell_dir, download.filename)  # for the recent-cells list
+    return download

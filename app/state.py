@@ -379,6 +379,29 @@ class Session:
             del d
 
     # ------------------------------------------------------------------------------------------
+    # The workspace (app.cellio): the open cell's title, and the list of cells that every panel shows.
+
+    def set_title(self, title: str) -> None:
+        """Rename the open cell (app.cellio.rename_cell: cell.json "name" and the cell its recorded results
+        name), under the lock, so that no save of the cell writes the old title back.
+
+        Raises:
+            WorkspaceError: the title is not acceptable or another workspace cell has it (nothing changes).
+        """
+        from app.cellio import rename_cell, titled
+
+        with self._changing("cell-title", "workspace") as d:
+            title = rename_cell(self.cell_dir, self.workspace, title)
+            d.cell = d.cell.replace(name=title, config={**d.cell.config, "name": title})
+            d.result = titled(d.result, title, self.cell_dir) if d.result is not None else None
+            d.selection = titled(d.selection, title, self.cell_dir) if d.selection is not None else None
+
+    def workspace_changed(self) -> None:
+        """Tell the observers that the workspace's cells changed (one renamed, copied or deleted)."""
+        with self._changing("workspace", persist=False):
+            pass
+
+    # ------------------------------------------------------------------------------------------
     # Persistence.
 
     def _path(self, name: str) -> Path:

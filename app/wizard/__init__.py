@@ -36,7 +36,7 @@ PANELS: tuple[type[StepPanel], ...] = (CellPanel, ModelPanel, PlanPanel, Measure
                                        ReportPanel)
 ALL_TOPICS = frozenset({"init", "cell", "cell-data", "step", "settings", "settings.model", "settings.plan",
                         "settings.identify", "identifiability", "selection", "measure", "result", "accuracy-target",
-                        "job", "message"})
+                        "job", "message", "cell-title", "workspace"})
 
 #: The step list's icons: each light's meaning in a shape too; the current step has a chevron.
 STEP_ICONS = {"green": Icon.CIRCLE_CHECK, "amber": Icon.ALERT_TRIANGLE, "red": Icon.CIRCLE_X,

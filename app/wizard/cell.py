@@ -1,4 +1,5 @@
-"""Step 1, Cell: open a shipped cell, upload a zipped cell, import FIGAROH data, or simulate a cell."""
+"""Step 1, Cell: reopen, rename, duplicate or delete a cell of the workspace, open a shipped cell, upload a zipped
+cell, import FIGAROH data, or simulate a cell."""
 
 from __future__ import annotations
 
@@ -9,14 +10,38 @@ from viser import Icon
 from viser._messages import FileTransferStartUpload, RemoveNotificationMessage
 
 from app import cellio
+from app.planning import chosen_ids
 from app.status import StepStatus
-from app.wizard._base import StepPanel
+from app.wizard._base import StepPanel, notify
+from calib.cell import Cell
 from calib.errors import CalibrationError
 from calib.models.robots import ROBOTS
 from calib.sim import NOISE_PRESETS
 
 #: What a row of each cell kind measures, in words.
 MEASURED = {"pose": "poses", "position": "positions", "points": "known points on the tool", "image": "board images"}
+#: The recent-cells list shows this many cells in words (the dropdown has them all).
+RECENT_SHOWN = 8
+
+
+def measurement_words(cell: Cell, selection: dict[str, Any] | None) -> str:
+    """What step 1 says about the cell's measurements: what is measured and what, if anything, still needs it."""
+    how = "measure them with the digital twin (truth.json)" if cell.truth is not None else "import them"
+    chosen = cell.rows_of(chosen_ids(selection))
+    if len(chosen):
+        missing = int(np.sum(~cell.measured[chosen]))
+        if missing:
+            return f"{missing} of the {len(chosen)} selected poses still need measurements: {how} in step 4."
+        return f"All {len(chosen)} selected poses are measured: go on to step 5."
+    rows, measured = len(cell), int(np.sum(cell.measured))
+    if measured == rows:
+        return f"All {rows} rows are measured: go on to step 5."
+    if measured == 0:
+        return f"None of the {rows} rows is measured yet: plan poses in step 3, then {how} in step 4."
+    return (f"{measured} of {rows} rows are measured; the other {rows - measured} are candidate configurations: "
+            f"identify from the measured rows in step 5, or plan poses among the candidates in step 3 and {how} "
+            "in step 4.")
+
 
 class CellPanel(StepPanel):
     step = 1
@@ -25,6 +50,27 @@ class CellPanel(StepPanel):
     def build(self) -> None:
         gui = self._server.gui
         self._summary = gui.add_markdown("")
+        with gui.add_folder("Recent cells"):
+            self._recent_list = gui.add_markdown("")
+            self._recent = gui.add_dropdown("Cell", ["(none)"],
+                                            hint="the workspace's cells, the one changed last first")
+            self._recent.on_update(self.guarded(lambda _: self._show_recent()))
+            self._recent_state = gui.add_markdown("")
+            reopen = self.run_button("Open", icon=Icon.FOLDER_OPEN, hint="open the cell with its saved session")
+            reopen.on_click(self.guarded(self._open_recent))
+            self._new_title = gui.add_text("Title", "",
+                                           hint="the cell's title (cell.json name); no two cells share one")
+            rename = gui.add_button("Rename", icon=Icon.PENCIL)
+            rename.on_click(self.guarded(self._rename))
+            duplicate = self.run_button("Duplicate", icon=Icon.COPY, hint="a copy with its measurements and state")
+            duplicate.on_click(self.guarded(self._duplicate))
+            self._confirm = gui.add_checkbox("Yes, delete it", False,
+                                             hint="Delete moves the cell to the workspace's .trash/ folder")
+            self._confirm.on_update(lambda _: self._sync_delete())
+            self._delete = gui.add_button("Delete", icon=Icon.TRASH, color="red", disabled=True)
+            self._delete.on_click(self.guarded(self._delete_chosen))
+        self._entries: dict[str, cellio.CellEntry] = {}  # by dropdown label
+        self._chosen_dir: str | None = None  # the directory of the cell chosen in the dropdown
         shipped = list(cellio.shipped_cells()) or ["(none)"]
         with gui.add_folder("Open a shipped cell"):
             self._shipped = gui.add_dropdown("Cell", shipped, initial_value=shipped[0],
@@ -67,7 +113,9 @@ class CellPanel(StepPanel):
             sim_button.on_click(self.guarded(self._simulate))
 
     def update(self, topics: frozenset[str], status: StepStatus) -> None:
-        if not topics & {"cell", "cell-data", "init"}:
+        if topics & {"init", "cell", "cell-title", "cell-data", "result", "workspace", "job"}:
+            self._refresh_recent()
+        if not topics & {"cell", "cell-title", "cell-data", "selection", "init"}:
             return
         cell = self._session.cell
         counts = cell.split_counts()
@@ -78,8 +126,83 @@ class CellPanel(StepPanel):
             f"**{MEASURED[cell.kind]}** in the measurement frame.\n\n"
             f"| calib. | verif. | candid. | measured |\n|---:|---:|---:|---:|\n"
             f"| {counts['calibration']} | {counts['verification']} | {counts['candidate']} | {measured} |\n\n"
-            + ("Simulated: truth.json is the digital twin for step 4." if cell.truth is not None else
-               "Measured cell: import measurements in step 4."))
+            + measurement_words(cell, self._session.selection))
+
+    # ------------------------------------------------------------------------------------------
+    # The recent cells.
+
+    def _refresh_recent(self) -> None:
+        session = self._session
+        entries: dict[str, cellio.CellEntry] = {}
+        for entry in cellio.list_cells(session.workspace, open_dir=session.cell_dir):
+            label = entry.title + (" (open)" if entry.open else "")
+            entries[label if label not in entries else f"{label} [{entry.dir}]"] = entry
+        self._entries = entries
+        lines = [f"- **{e.title}**{' (open)' if e.open else ''}: {e.state}"
+                 for e in list(entries.values())[:RECENT_SHOWN]]
+        if len(entries) > RECENT_SHOWN:
+            lines.append(f"- and {len(entries) - RECENT_SHOWN} more (in the list below)")
+        self._recent_list.content = "\n".join(lines) or f"The workspace ({session.workspace}) has no cells yet."
+        labels = list(entries) or ["(none)"]
+        keep = [k for k, e in entries.items() if e.dir == self._chosen_dir]
+        others = [k for k, e in entries.items() if not e.open]  # by default the cell last worked on before this one
+        self._recent.options = labels
+        self._recent.value = (keep or others or labels)[0]  # fires _show_recent
+        self._show_recent()
+
+    def _show_recent(self) -> None:
+        entry = self._entries.get(self._recent.value)
+        self._chosen_dir = entry.dir if entry is not None else None
+        self._recent_state.content = f"`{entry.dir}`: {entry.state}." if entry is not None else ""
+        self._new_title.value = entry.title if entry is not None else ""
+        self._confirm.value = False
+        self._sync_delete()
+
+    def _sync_delete(self) -> None:
+        entry = self._entries.get(self._recent.value)
+        self._delete.disabled = entry is None or entry.open or not self._confirm.value
+        self._delete.hint = ("the open cell cannot be deleted: open another cell first" if entry is not None
+                             and entry.open else "tick 'Yes, delete it' first" if not self._confirm.value else None)
+
+    def _chosen(self) -> cellio.CellEntry:
+        entry = self._entries.get(self._recent.value)
+        if entry is None:
+            raise CalibrationError("the workspace has no cell to choose yet: open, upload, import or simulate one")
+        return entry
+
+    def _done(self, text: str) -> None:
+        self._session.clear_message(self.step)
+        notify(self._server, f"Step {self.step}: {self.title}", text)
+
+    def _open_recent(self, _: Any) -> None:
+        entry = self._chosen()
+        path = cellio.workspace_cell(self._session.workspace, entry.dir)
+        self.start_job("open", lambda ctx: path, cellio.opener(self._session, at_step_1=False),
+                       f"opening {entry.title}")
+
+    def _rename(self, _: Any) -> None:
+        entry = self._chosen()
+        title = cellio.rename(self._session, entry.dir, self._new_title.value)
+        self._done(f"renamed {entry.title!r} to {title!r}")
+
+    def _duplicate(self, _: Any) -> None:
+        entry = self._chosen()
+        source = cellio.workspace_cell(self._session.workspace, entry.dir)
+
+        def done(path: Any) -> str:
+            self._chosen_dir = path.name  # the list shows the copy
+            self._session.workspace_changed()
+            return f"copied {entry.title!r} to {cellio.title_of(path)!r} ({path.name})"
+
+        self.start_job("duplicate", lambda ctx: cellio.duplicate_cell(source, self._session.workspace), done,
+                       f"copying {entry.title}")
+
+    def _delete_chosen(self, _: Any) -> None:
+        entry = self._chosen()
+        if not self._confirm.value:
+            raise cellio.WorkspaceError("tick 'Yes, delete it' first: deleting a cell needs confirmation")
+        trash = cellio.delete(self._session, entry.dir)
+        self._done(f"moved {entry.title!r} to {trash}")
 
     # ------------------------------------------------------------------------------------------
 
