@@ -52,7 +52,7 @@ class CellPanel(StepPanel):
         self._summary = gui.add_markdown("")
         with gui.add_folder("Recent cells"):
             self._recent_list = gui.add_markdown("")
-            self._recent = gui.add_dropdown("Cell", ["(none)"],
+            self._recent = gui.add_dropdown("Workspace cell", ["(none)"],
                                             hint="the workspace's cells, the one changed last first")
             self._recent.on_update(self.guarded(lambda _: self._show_recent()))
             self._recent_state = gui.add_markdown("")
@@ -71,6 +71,7 @@ class CellPanel(StepPanel):
             self._delete.on_click(self.guarded(self._delete_chosen))
         self._entries: dict[str, cellio.CellEntry] = {}  # by dropdown label
         self._chosen_dir: str | None = None  # the directory of the cell chosen in the dropdown
+        self._shown: tuple[str, str] | None = None  # (directory, title) the title input and the checkbox are for
         shipped = list(cellio.shipped_cells()) or ["(none)"]
         with gui.add_folder("Open a shipped cell"):
             self._shipped = gui.add_dropdown("Cell", shipped, initial_value=shipped[0],
@@ -146,16 +147,20 @@ class CellPanel(StepPanel):
         labels = list(entries) or ["(none)"]
         keep = [k for k, e in entries.items() if e.dir == self._chosen_dir]
         others = [k for k, e in entries.items() if not e.open]  # by default the cell last worked on before this one
-        self._recent.options = labels
-        self._recent.value = (keep or others or labels)[0]  # fires _show_recent
+        if tuple(self._recent.options) != tuple(labels):
+            self._recent.options = labels
+        self._recent.value = (keep or others or labels)[0]
         self._show_recent()
 
     def _show_recent(self) -> None:
         entry = self._entries.get(self._recent.value)
         self._chosen_dir = entry.dir if entry is not None else None
         self._recent_state.content = f"`{entry.dir}`: {entry.state}." if entry is not None else ""
-        self._new_title.value = entry.title if entry is not None else ""
-        self._confirm.value = False
+        shown = (entry.dir, entry.title) if entry is not None else None
+        if shown != self._shown:  # another cell (or title) chosen: its inputs start afresh, a list refresh keeps them
+            self._shown = shown
+            self._new_title.value = entry.title if entry is not None else ""
+            self._confirm.value = False
         self._sync_delete()
 
     def _sync_delete(self) -> None:

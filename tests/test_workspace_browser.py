@@ -1,0 +1,94 @@
+"""Reopening a workspace cell after a restart, in headless chromium: a simulated cell is identified in one
+server; a second server on the same workspace opens the default cell; the recent-cells list of step 1 shows
+the simulated cell with its state, and Open restores its session (step, result, step lights).
+Screenshots: tests/artifacts/workspace_*.png."""
+
+from __future__ import annotations
+
+import re
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from app import cellio
+from tests.workbench import ARTIFACTS, drawn, goto_step, screenshot_when, serve
+
+pytestmark = pytest.mark.browser
+
+
+def _wait_for(served: Any, ready: Any, timeout_s: float = 60.0) -> dict[str, Any]:
+    deadline = time.monotonic() + timeout_s
+    while True:
+        state = served.state()
+        if ready(state):
+            return state
+        assert time.monotonic() < deadline, f"timed out; last state: {state.get('job')}"
+        time.sleep(0.25)
+
+
+def _lights(state: dict[str, Any]) -> dict[str, tuple[str, str]]:
+    return {k: (s["level"], s["text"]) for k, s in state["steps"].items()}
+
+
+def test_reopen_a_workspace_cell_after_a_restart(tmp_path: Path, chromium: Any) -> None:
+    ws = tmp_path / "ws"
+    cell = cellio.simulate_cell(ws, robot="puma560", n_calibration=12, n_verification=5, n_candidates=0,
+                                noise="II", errors="random", seed=2)
+    title = cellio.title_of(cell)
+    with serve(cell, ws) as served:
+        page = chromium.new_page(viewport={"width": 1280, "height": 800})
+        try:
+            page.goto(served.view_url)
+            page.wait_for_selector("canvas")
+            goto_step(page, 5)
+            page.get_by_role("button", name="Identify", exact=True).click()
+            before = _wait_for(served, lambda s: s["result"] is not None and s["job"]["state"] == "done")
+        finally:
+            page.close()
+
+    with serve(None, ws) as served:  # the default cell, in the same workspace
+        page = chromium.new_page(viewport={"width": 1280, "height": 800})
+        try:
+            page.goto(served.view_url)
+            page.wait_for_selector("canvas")
+            page.get_by_text("Cell ready").first.wait_for(timeout=20000)
+            assert served.state()["cell"]["path"] != str(cell)
+            page.get_by_role("combobox", name="Workspace cell", exact=True).click()
+            page.get_by_role("option", name=title, exact=True).click()
+            page.get_by_text("all 17 rows measured; identified; no report", exact=False).first.wait_for(timeout=10000)
+            screenshot_when(page, ARTIFACTS / "workspace_step1_recent.png", drawn)
+
+            page.get_by_role("button", name="Open", exact=True).click()
+            after = _wait_for(served, lambda s: s["cell"]["path"] == str(cell) and s["job"]["state"] == "done")
+            assert after["restored"] and after["step"] == 5 == before["step"]
+            assert after["result"] == before["result"] and after["result"]["stale"] is False
+            assert _lights(after) == _lights(before), "the step lights differ from the first server's"
+            page.get_by_text(f"robocal · {title}").first.wait_for(timeout=10000)
+            page.get_by_text(before["steps"]["5"]["text"][:40], exact=False).first.wait_for(timeout=10000)
+            screenshot_when(page, ARTIFACTS / "workspace_reopened_step5.png", drawn)
+
+            goto_step(page, 1)
+            page.get_by_text(f"{title} (open)", exact=False).first.wait_for(timeout=10000)
+
+            # Rename the open cell; delete the other one (the default cell's copy) after ticking the confirmation.
+            # viser's text input is not tied to its label (the label's "for" names another id): find it beside it.
+            label = page.locator("label", has_text=re.compile(r"^Title$"))
+            page.locator(".mantine-Flex-root", has=label).locator("input").fill("Reopened cell")
+            page.get_by_role("button", name="Rename", exact=True).click()
+            page.get_by_text("robocal · Reopened cell").first.wait_for(timeout=10000)
+            assert served.state()["cell"]["name"] == "Reopened cell" and cellio.title_of(cell) == "Reopened cell"
+            default_copy = ws / "puma560-sim"
+            page.get_by_role("combobox", name="Workspace cell", exact=True).click()
+            page.get_by_role("option", name=cellio.title_of(default_copy), exact=True).click()
+            delete = page.get_by_role("button", name="Delete", exact=True)
+            assert delete.is_disabled(), "Delete is enabled before the confirmation is ticked"
+            page.get_by_label("Yes, delete it", exact=True).check()
+            delete.click()
+            page.get_by_text("moved ", exact=False).first.wait_for(timeout=10000)
+            assert not default_copy.exists() and len(list((ws / cellio.TRASH).iterdir())) == 1
+            page.get_by_text("Reopened cell (open): all 17 rows measured", exact=False).first.wait_for(timeout=10000)
+            screenshot_when(page, ARTIFACTS / "workspace_step1_after.png", drawn)
+        finally:
+            page.close()
