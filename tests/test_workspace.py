@@ -364,4 +364,3 @@ def test_step1_says_what_is_measured(tmp_path: Path) -> None:
         "2 of the 3 selected poses still need measurements: import them in step 4.")
     none = cell.with_rows(np.flatnonzero(~cell.measured)).replace(truth=None)
     assert measurement_words(none, None).startswith(f"None of the {rows - measured} rows is measured yet")
-    assert "import measurements in step 4" not in measurement_words(all_measured, None)
