@@ -372,6 +372,8 @@ def create_app(session: Session, jobs: JobRunner, *, token: str | None = None, o
         body = await _json_body(request, ("dir",))
         if body.get("confirm") is not True:
             raise HTTPException(400, 'deleting a cell needs confirmation: send {"dir": "<directory>", "confirm": true}')
+        if jobs.busy:  # it may be copying or opening this very cell
+            raise HTTPException(409, "a job is running; wait for it to finish, then delete the cell")
         with _workspace_errors():
             trash = await asyncio.to_thread(cellio.delete, session, body["dir"])
         return {"deleted": body["dir"], "trash": str(trash)}
@@ -396,11 +398,14 @@ async def _json_body(request: Request, keys: tuple[str, ...]) -> dict[str, Any]:
 
 @contextlib.contextmanager
 def _workspace_errors() -> Iterator[None]:
-    """A refused workspace operation as its HTTP answer: 404 for an unknown cell, 409 otherwise."""
+    """A refused workspace operation as its HTTP answer: 404 for an unknown cell, 400 for a title that cannot be
+    one, 409 otherwise (a title in use, the open cell)."""
     try:
         yield
     except cellio.UnknownCellError as exc:
         raise HTTPException(404, str(exc)) from None
+    except cellio.TitleError as exc:
+        raise HTTPException(400, str(exc)) from None
     except CalibrationError as exc:
         raise HTTPException(409, str(exc)) from None
 

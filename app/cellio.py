@@ -339,6 +339,10 @@ class UnknownCellError(WorkspaceError):
     """The workspace has no cell of that directory name."""
 
 
+class TitleError(WorkspaceError):
+    """A title that cannot be a cell's (empty, too long, control characters)."""
+
+
 @dataclass(frozen=True)
 class CellEntry:
     """One cell of the workspace, as the recent-cells list shows it.
@@ -499,24 +503,29 @@ def unique_title(workspace: Path, title: str, *, exclude: Path | None = None, co
     """`title`, or when another workspace cell has it "title (2)", "(3)" ...; with `copy`, "title (copy)",
     "title (copy 2)" ... The cell `exclude` (the one being titled) does not count."""
     taken = titles_in_use(workspace, exclude=exclude)
-    candidates = (f"{title} (copy{'' if k == 1 else f' {k}'})" if copy else title if k == 1 else f"{title} ({k})"
-                  for k in range(1, 10_000))
-    return next(t for t in candidates if _title_key(t) not in taken)
+    for k in range(1, len(taken) + 2):  # one of these is free
+        if copy:
+            candidate = f"{title} (copy)" if k == 1 else f"{title} (copy {k})"
+        else:
+            candidate = title if k == 1 else f"{title} ({k})"
+        if _title_key(candidate) not in taken:
+            return candidate
+    raise AssertionError("unreachable: more candidates than titles in use")
 
 
 def check_title(title: str) -> str:
     """A title as typed, with its spaces tidied.
 
     Raises:
-        WorkspaceError: it is empty, too long or holds control characters.
+        TitleError: it is empty, too long or holds control characters.
     """
     clean = " ".join(str(title).split())
     if not clean:
-        raise WorkspaceError("the title is empty; type the cell's new title")
+        raise TitleError("the title is empty; type the cell's new title")
     if len(clean) > MAX_TITLE:
-        raise WorkspaceError(f"the title has {len(clean)} characters; at most {MAX_TITLE} are accepted")
+        raise TitleError(f"the title has {len(clean)} characters; at most {MAX_TITLE} are accepted")
     if not clean.isprintable():
-        raise WorkspaceError("the title holds control characters; type plain text")
+        raise TitleError("the title holds control characters; type plain text")
     return clean
 
 
@@ -581,6 +590,8 @@ def duplicate_cell(cell_dir: Path, workspace: Path) -> Path:
             shutil.copytree(cell_dir, staging, symlinks=True, ignore=shutil.ignore_patterns("*.tmp", "*.bad"))
             write_title(staging, title, recorded_dir=target)
             staging.rename(target)
+        except OSError as exc:  # shutil.Error too: a file that vanished, a full disk
+            raise WorkspaceError(f"{cell_dir.name} could not be copied ({exc}); nothing was created") from exc
         finally:
             shutil.rmtree(staging.parent, ignore_errors=True)
     return target

@@ -8,6 +8,7 @@ import io
 import json
 import os
 import shutil
+import threading
 import time
 import zipfile
 from pathlib import Path
@@ -300,6 +301,8 @@ def test_api_rename_duplicate_delete(served: tuple[TestClient, Session, Path]) -
     assert r.status_code == 200 and r.json()["title"] == "Renamed" and _title(ws / "other") == "Renamed"
     r = client.post("/api/rename-cell", json={"dir": "other", "title": "open"})
     assert r.status_code == 409 and "another cell" in r.json()["detail"]
+    r = client.post("/api/rename-cell", json={"dir": "other", "title": "x" * 200})
+    assert r.status_code == 400 and "at most 120" in r.json()["detail"]
     r = client.post("/api/duplicate-cell", json={"dir": "other"})
     assert r.status_code == 200 and r.json() == {"dir": "other-copy", "title": "Renamed (copy)"}, r.text
     assert session.job.state == "done" and session.cell_dir == ws / "open", "duplicating opened the copy"
@@ -364,3 +367,22 @@ def test_step1_says_what_is_measured(tmp_path: Path) -> None:
         "2 of the 3 selected poses still need measurements: import them in step 4.")
     none = cell.with_rows(np.flatnonzero(~cell.measured)).replace(truth=None)
     assert measurement_words(none, None).startswith(f"None of the {rows - measured} rows is measured yet")
+
+
+def test_api_delete_waits_for_a_running_job(tmp_path: Path, template: Path) -> None:
+    ws = tmp_path / "ws"
+    ws.mkdir()
+    session = Session(_add(ws, template, "open", "Open", identified=False), workspace=ws)
+    _add(ws, template, "other", "Other")
+    jobs = JobRunner(session)
+    client = TestClient(create_app(session, jobs), base_url=f"http://127.0.0.1:{API}")
+    release = threading.Event()
+    jobs.start("duplicate", lambda ctx: release.wait(10), step=1)
+    try:
+        r = client.post("/api/delete-cell", json={"dir": "other", "confirm": True})
+        assert r.status_code == 409 and "a job is running" in r.json()["detail"]
+        assert (ws / "other").is_dir()
+    finally:
+        release.set()
+        jobs.wait(10)
+    assert client.post("/api/delete-cell", json={"dir": "other", "confirm": True}).status_code == 200

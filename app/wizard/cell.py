@@ -165,7 +165,8 @@ class CellPanel(StepPanel):
 
     def _sync_delete(self) -> None:
         entry = self._entries.get(self._recent.value)
-        self._delete.disabled = entry is None or entry.open or not self._confirm.value
+        # Not while a job runs: it may be copying or opening this very cell.
+        self._delete.disabled = self._ctx.jobs.busy or entry is None or entry.open or not self._confirm.value
         self._delete.hint = ("the open cell cannot be deleted: open another cell first" if entry is not None
                              and entry.open else "tick 'Yes, delete it' first" if not self._confirm.value else None)
 
