@@ -115,7 +115,7 @@ def working_copy(cell_dir: Path, workspace: Path) -> Path:
     if not (target / CELL_JSON).is_file():
         if target.exists():
             target = new_directory(workspace, cell_dir.name)
-        shutil.copytree(cell_dir, target)
+        shutil.copytree(cell_dir, target, copy_function=shutil.copy)  # new file times: the list's "changed"
         claim_title(target, workspace)
     return target
 
@@ -356,8 +356,8 @@ class CellEntry:
         identified: the cell has an identification result; stale: its measurements changed after it.
         reported: when the workbench last built the cell's report (ISO time, UTC), or "".
         report_stale: that report is older than the latest identification.
-        changed: when a file of the cell last changed (ISO time, UTC): saving the session counts, so the cell
-            last worked on comes first.
+        changed: when a file of the cell last changed (ISO time, UTC; a copy's files are new): saving the
+            session counts, so the cell last worked on comes first.
         open: it is the workbench's open cell.
         problem: why the cell cannot be opened (the loader's message), or "".
     """
@@ -587,7 +587,8 @@ def duplicate_cell(cell_dir: Path, workspace: Path) -> Path:
         target = new_directory(workspace, f"{cell_dir.name}-copy")
         staging = Path(tempfile.mkdtemp(prefix=".copy-", dir=workspace)) / "cell"
         try:
-            shutil.copytree(cell_dir, staging, symlinks=True, ignore=shutil.ignore_patterns("*.tmp", "*.bad"))
+            shutil.copytree(cell_dir, staging, symlinks=True, ignore=shutil.ignore_patterns("*.tmp", "*.bad"),
+                            copy_function=shutil.copy)  # new file times: the copy was made now
             write_title(staging, title, recorded_dir=target)
             staging.rename(target)
         except OSError as exc:  # shutil.Error too: a file that vanished, a full disk

@@ -226,9 +226,11 @@ def test_duplicate_copies_measurements_and_saved_state(tmp_path: Path, template:
     ws = tmp_path / "ws"
     ws.mkdir()
     source = _add(ws, template, "source", "Source")
+    _age(source, 60)
     before = {p.name: p.read_bytes() for p in source.iterdir()}
     copy = cellio.duplicate_cell(source, ws)
     assert copy.parent == ws and copy.name == "source-copy" and _title(copy) == "Source (copy)"
+    assert [e.dir for e in cellio.list_cells(ws)] == ["source-copy", "source"], "the copy is not the newest"
     assert (copy / "measurements.csv").read_bytes() == before["measurements.csv"]
     assert {p.name: p.read_bytes() for p in source.iterdir()} == before, "the original changed"
     opened = Session(copy, workspace=ws)
