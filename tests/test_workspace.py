@@ -388,3 +388,35 @@ def test_api_delete_waits_for_a_running_job(tmp_path: Path, template: Path) -> N
         release.set()
         jobs.wait(10)
     assert client.post("/api/delete-cell", json={"dir": "other", "confirm": True}).status_code == 200
+
+
+def test_step1_recent_cells_controls(tmp_path: Path, template: Path) -> None:
+    """Step 1's controls, driven as viser calls them (the browser test clicks Open, Rename and Delete)."""
+    from app.server import start_workbench
+
+    ws = tmp_path / "ws"
+    ws.mkdir()
+    _add(ws, template, "other", "Other")
+    with start_workbench(_add(ws, template, "open", "Open", identified=False), port=0, workspace=ws) as wb:
+        panel = wb.wizard._panels[0]
+        assert panel._recent.value == "Other", "the cell worked on before is not the one offered"
+        assert panel._delete.disabled, "Delete is enabled before the confirmation is ticked"
+        panel._confirm.value = True
+        assert not panel._delete.disabled
+        panel._recent.value = "Open (open)"
+        assert panel._delete.disabled and not panel._confirm.value, "the open cell can be deleted"
+        panel._recent.value = "Other"
+        panel._new_title.value = "Open"
+        panel.guarded(panel._rename)(None)  # a title in use: the step says so
+        message = wb.session.message(1)
+        assert message is not None and message.level == "error" and "another cell" in message.text
+        panel._new_title.value = "Renamed"
+        panel.guarded(panel._rename)(None)
+        assert _title(ws / "other") == "Renamed" and wb.session.message(1) is None
+        assert panel._recent.value == "Renamed" and "Renamed" in panel._recent_list.content
+        panel.guarded(panel._duplicate)(None)
+        assert wb.jobs.wait(10)
+        assert _title(ws / "other-copy") == "Renamed (copy)" and panel._recent.value == "Renamed (copy)"
+        panel._confirm.value = True
+        panel.guarded(panel._delete_chosen)(None)
+        assert not (ws / "other-copy").exists() and "Renamed (copy)" not in panel._entries
