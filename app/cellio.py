@@ -442,9 +442,9 @@ def _reports(workspace: Path) -> dict[str, Any]:
 
 def _entry(path: Path, open_dir: Path | None, report: Any) -> CellEntry:
     config = _read_object(path / CELL_JSON)
-    files = [p for p in path.iterdir() if p.is_file() and p.suffix not in (".tmp", ".bad")]
-    times = {p.name: p.stat().st_mtime for p in files}
-    stamp = tuple(sorted((p.name, p.stat().st_mtime_ns) for p in files if p.name != SESSION_FILE))
+    stats = {p.name: p.stat() for p in path.iterdir() if p.is_file() and p.suffix not in (".tmp", ".bad")}
+    times = {name: st.st_mtime for name, st in stats.items()}
+    stamp = tuple(sorted((name, st.st_mtime_ns) for name, st in stats.items() if name != SESSION_FILE))
     rows, measured, problem = _row_counts(str(path), stamp)
     result_name = config.get("latest_identification")
     identified = isinstance(result_name, str) and result_name in times
@@ -465,8 +465,13 @@ def list_cells(workspace: Path, *, open_dir: Path | None = None) -> list[CellEnt
         open_dir: the workbench's open cell (marked `open`), or None.
     """
     reports = _reports(workspace)
-    return sorted((_entry(p, open_dir, reports.get(p.name)) for p in _cell_dirs(workspace)),
-                  key=lambda e: (e.changed, e.dir), reverse=True)
+    entries = []
+    for path in _cell_dirs(workspace):
+        try:
+            entries.append(_entry(path, open_dir, reports.get(path.name)))
+        except OSError:  # deleted or moved while the list was read
+            continue
+    return sorted(entries, key=lambda e: (e.changed, e.dir), reverse=True)
 
 
 def workspace_cell(workspace: Path, name: str) -> Path:
