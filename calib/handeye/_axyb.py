@@ -30,6 +30,7 @@ Array = npt.NDArray[np.float64]
 #: Pre-rotate when |y0| is below this (Y turned by more than ~157 deg).
 MIN_Y0 = 0.2
 _MAX_ITERATIONS = 50
+_MAX_COMPONENT_PASSES = 30
 
 
 def _consistent_signs(a: Array, b: Array) -> Array:
@@ -142,9 +143,11 @@ class RefinedSolution:
         residuals: (N, 6) e_i at the solution (m, rad).
         sigma0: a-posteriori standard deviation of unit weight (1 when the data fit their stated noise).
         noise_source: "covariances" (the poses' covariances, scaled by sigma0^2 unless known) or "estimated"
-            (two variance components from the residuals).
-        sigma_position_m, sigma_orientation_rad: the estimated components (None with covariances).
-        iterations: Gauss-Newton iterations, all outer passes together.
+            (variance components from the residuals).
+        noise_components: the estimated components' standard deviations by name (NOISE_COMPONENTS; empty with
+            covariances).
+        iterations: Gauss-Newton iterations, all passes together.
+        mean_residual_covariance: (6, 6) the mean covariance of e_i the weights assumed.
     """
 
     X: Array
@@ -153,9 +156,42 @@ class RefinedSolution:
     residuals: Array
     sigma0: float
     noise_source: str
-    sigma_position_m: float | None
-    sigma_orientation_rad: float | None
+    noise_components: tuple[tuple[str, float], ...]
     iterations: int
+    mean_residual_covariance: Array
+
+
+#: The variance components estimated when the poses come without covariances: position noise (isotropic, from
+#: robot and camera alike, m), the robot's orientation noise (base frame) and the camera's (camera frame), rad.
+#: Rotation noise reaches the position residual through lever arms, which is why the two are kept apart.
+NOISE_COMPONENTS = ("position_m", "robot_orientation_rad", "camera_orientation_rad")
+
+
+def unit_covariances(A: Array, B: Array, X: Array, Y: Array, b_inverts_camera: bool) -> Array:
+    """(3, N, 6, 6): the residual covariance of each NOISE_COMPONENT at unit variance (m^2 or rad^2 per axis).
+
+    Args:
+        b_inverts_camera: B_i is T_target_camera_i (eye-in-hand), the inverse of the camera's view.
+    """
+    n = len(A)
+    rot = np.diag([0.0, 0.0, 0.0, 1.0, 1.0, 1.0])
+    pos = np.tile(np.diag([1.0, 1.0, 1.0, 0.0, 0.0, 0.0]), (n, 1, 1))
+    cam = np.tile(rot, (n, 1, 1))
+    if b_inverts_camera:
+        C = se3.inverse(B)
+        J = np.array([_inverse_jacobian(T) for T in C])
+        cam = J @ cam @ np.swapaxes(J, 1, 2)
+    return np.stack([pos, residual_covariances(A, X, Y, np.tile(rot, (n, 1, 1)), None),
+                     residual_covariances(A, X, Y, None, cam)])
+
+
+def _inverse_jacobian(T_a_b: Array) -> Array:
+    R, p = T_a_b[:3, :3], T_a_b[:3, 3]
+    J = np.zeros((6, 6))
+    J[:3, :3] = -R.T
+    J[:3, 3:] = -R.T @ se3.skew(p)
+    J[3:, 3:] = -R.T
+    return J
 
 
 def _gauss_newton(A: Array, B: Array, X: Array, Y: Array, W_half: Array) -> tuple[Array, Array, int]:
@@ -192,52 +228,67 @@ def _whitening(C: Array) -> Array:
     return np.linalg.inv(np.linalg.cholesky(C))
 
 
+def _information(A: Array, B: Array, X: Array, Y: Array, C: Array) -> tuple[Array, Array, Array]:
+    """(whitened residuals (6N,), whitened Jacobian (6N, 12), W_half (N, 6, 6)) for residual covariances C."""
+    W_half = _whitening(C)
+    e, J = residual_jacobian(A, B, X, Y)
+    return np.einsum("nij,nj->ni", W_half, e).reshape(-1), (W_half @ J).reshape(-1, 12), W_half
+
+
 def refine_axyb(A: Array, B: Array, X0: Array, Y0: Array, *, cov_A: Array | None = None,
-                cov_B: Array | None = None, known: bool = False) -> RefinedSolution:
+                cov_B: Array | None = None, known: bool = False, b_inverts_camera: bool = False) -> RefinedSolution:
     """Weighted nonlinear least squares of A_i X = Y B_i over all poses, from (X0, Y0).
 
     Args:
         A, B: (N, 4, 4) the poses of A_i X = Y B_i.
         X0, Y0: (4, 4) the start.
         cov_A, cov_B: (N, 6, 6) covariances of A_i and B_i ([dp; dtheta] in their left frames), or None. With
-            neither, two variance components (position, orientation of e_i) are estimated from the residuals.
+            neither, the variance components NOISE_COMPONENTS are estimated from the residuals (Foerstner's
+            iteration, alternating with the fit).
         known: the covariances are the true noise: the result's covariance is not scaled by sigma0^2.
+        b_inverts_camera: B_i is the inverse of the camera's view (eye-in-hand), for the camera's component.
     """
     n = len(A)
     X, Y = X0, Y0
     iterations = 0
-    if cov_A is None and cov_B is None:
-        sp, sr = 1e-3, 1e-3
-        for _ in range(8):
-            W_half = np.tile(np.diag([1 / sp] * 3 + [1 / sr] * 3), (n, 1, 1))
-            X, Y, it = _gauss_newton(A, B, X, Y, W_half)
+    dof = max(6 * n - 12, 1)
+    if cov_A is not None or cov_B is not None:
+        for _ in range(3):  # the weights depend on X and Y (lever arms); they settle in two passes
+            C = residual_covariances(A, X, Y, cov_A, cov_B)
+            X, Y, it = _gauss_newton(A, B, X, Y, _whitening(C + 1e-30 * np.eye(6)))
             iterations += it
-            e, J = residual_jacobian(A, B, X, Y)
-            Jw = (W_half @ J).reshape(-1, 12)
-            H = Jw @ np.linalg.pinv(Jw.T @ Jw) @ Jw.T
-            h = np.diag(H).reshape(n, 6)
-            # Redundancy of each component (Foerstner): its equations minus its share of the fitted parameters.
-            rp, rr = 3 * n - h[:, :3].sum(), 3 * n - h[:, 3:].sum()
-            sp_new = max(np.sqrt(np.sum(e[:, :3] ** 2) / max(rp, 1e-9)), 1e-12)
-            sr_new = max(np.sqrt(np.sum(e[:, 3:] ** 2) / max(rr, 1e-9)), 1e-12)
-            done = abs(sp_new / sp - 1) < 1e-3 and abs(sr_new / sr - 1) < 1e-3
-            sp, sr = sp_new, sr_new
-            if done:
-                break
-        W_half = np.tile(np.diag([1 / sp] * 3 + [1 / sr] * 3), (n, 1, 1))
-        e, J = residual_jacobian(A, B, X, Y)
-        Jw = (W_half @ J).reshape(-1, 12)
-        cov = np.linalg.pinv(Jw.T @ Jw)
-        r = np.einsum("nij,nj->ni", W_half, e).reshape(-1)
-        sigma0 = float(np.sqrt(r @ r / max(6 * n - 12, 1)))
-        return RefinedSolution(X, Y, cov, e, sigma0, "estimated", float(sp), float(sr), iterations)
-    for _ in range(3):  # the weights depend on X and Y (lever arms); they settle in two passes
-        W_half = _whitening(residual_covariances(A, X, Y, cov_A, cov_B) + 1e-30 * np.eye(6))
-        X, Y, it = _gauss_newton(A, B, X, Y, W_half)
+        r, Jw, _ = _information(A, B, X, Y, residual_covariances(A, X, Y, cov_A, cov_B) + 1e-30 * np.eye(6))
+        sigma0 = float(np.sqrt(r @ r / dof))
+        cov = np.linalg.pinv(Jw.T @ Jw) * (1.0 if known else sigma0 ** 2)
+        C = residual_covariances(A, X, Y, cov_A, cov_B).mean(axis=0) * (1.0 if known else sigma0 ** 2)
+        return RefinedSolution(X, Y, cov, pose_residuals(A, B, X, Y), sigma0, "covariances", (), iterations, C)
+    theta = np.array([1e-6, 1e-6, 1e-6])
+    for _ in range(_MAX_COMPONENT_PASSES):
+        U = unit_covariances(A, B, X, Y, b_inverts_camera)
+        floor = 1e-12 * np.max(theta) * np.eye(6)  # keeps C invertible when a component goes to zero
+        C = np.einsum("k,knij->nij", theta, U) + floor
+        X, Y, it = _gauss_newton(A, B, X, Y, _whitening(C))
         iterations += it
-    e, J = residual_jacobian(A, B, X, Y)
-    Jw = (W_half @ J).reshape(-1, 12)
-    r = np.einsum("nij,nj->ni", W_half, e).reshape(-1)
-    sigma0 = float(np.sqrt(r @ r / max(6 * n - 12, 1)))
-    cov = np.linalg.pinv(Jw.T @ Jw) * (1.0 if known else sigma0 ** 2)
-    return RefinedSolution(X, Y, cov, e, sigma0, "covariances", None, None, iterations)
+        r, Jw, W_half = _information(A, B, X, Y, C)
+        # Foerstner: theta_k <- theta_k * (v^T W (theta_k C_k) W v) / tr(theta_k C_k (W - W J N^-1 J^T W)),
+        # here in whitened terms, pose by pose (the covariances are block diagonal).
+        N_inv = np.linalg.pinv(Jw.T @ Jw)
+        rb, Jb = r.reshape(n, 6), Jw.reshape(n, 6, 12)
+        new = theta.copy()
+        for k in range(3):
+            Ck = W_half @ (theta[k] * U[k]) @ np.swapaxes(W_half, 1, 2)
+            redundancy = float(np.trace(Ck, axis1=1, axis2=2).sum()
+                               - np.trace(N_inv @ np.einsum("nai,nab,nbj->ij", Jb, Ck, Jb)))
+            if redundancy > 1e-9 * dof:
+                new[k] = theta[k] * max(float(np.einsum("ni,nij,nj->", rb, Ck, rb)) / redundancy, 1e-12)
+        change = np.abs(np.einsum("k,kij->ij", new - theta, U.mean(axis=1))).max()
+        theta = np.maximum(new, 1e-30)
+        if change < 1e-3 * np.abs(np.einsum("k,kij->ij", theta, U.mean(axis=1))).max():
+            break
+    C = np.einsum("k,knij->nij", theta, unit_covariances(A, B, X, Y, b_inverts_camera)) + 1e-12 * np.max(theta) * np.eye(6)
+    r, Jw, _ = _information(A, B, X, Y, C)
+    sigma0 = float(np.sqrt(r @ r / dof))
+    cov = np.linalg.pinv(Jw.T @ Jw)
+    components = tuple((name, float(np.sqrt(t))) for name, t in zip(NOISE_COMPONENTS, theta, strict=True))
+    return RefinedSolution(X, Y, cov, pose_residuals(A, B, X, Y), sigma0, "estimated", components, iterations,
+                           C.mean(axis=0))

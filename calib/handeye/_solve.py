@@ -13,7 +13,7 @@ from scipy.spatial.transform import Rotation
 
 from calib import se3
 from calib.handeye._axxb import book_linear, book_nonlinear, y_from_x
-from calib.handeye._axyb import RefinedSolution, book_linear_axyb, refine_axyb, residual_jacobian
+from calib.handeye._axyb import RefinedSolution, book_linear_axyb, refine_axyb, residual_jacobian, unit_covariances
 from calib.handeye._data import HandEyeData, HandEyeError, ab_from_setup, check_setup, covariances_of_b
 from calib.handeye._degeneracy import DegeneracyCheck, DegenerateMotionError, check_directions, check_poses
 from calib.handeye._motions import relative_motions
@@ -192,7 +192,8 @@ def calibrate_hand_eye(data: HandEyeData, setup: str, method: str | None = None,
     assert start.X is not None and start.Y is not None
     noise = noise or Noise()
     cov_A, cov_B = _covariances(data, setup, noise)
-    refined = refine_axyb(A, B, start.X, start.Y, cov_A=cov_A, cov_B=cov_B, known=noise.known)
+    refined = refine_axyb(A, B, start.X, start.Y, cov_A=cov_A, cov_B=cov_B, known=noise.known,
+                          b_inverts_camera=setup == "eye-in-hand")
     answers = {a.method: a for a in closed}
     answers[DEFAULT_METHOD] = MethodAnswer(DEFAULT_METHOD, refined.X, refined.Y)
     wanted = METHODS if compare_all else (method,)
@@ -222,17 +223,19 @@ def method_distance(result: HandEyeResult, answer: MethodAnswer) -> dict[str, An
             "max_sigma": sigma, "disagrees": sigma > DISAGREE_SIGMA}
 
 
-def predicted_std(A: Array, B: Array, X: Array, Y: Array, refined: RefinedSolution) -> Array:
+def predicted_std(A: Array, B: Array, X: Array, Y: Array, refined: RefinedSolution, setup: str) -> Array:
     """(12,) std of [dp_X, dtheta_X, dp_Y, dtheta_Y] the refinement would have for poses A, B at (X, Y), with
-    the noise estimated (or given) for the actual data."""
-    e, J = residual_jacobian(A, B, X, Y)
-    if refined.sigma_position_m is not None and refined.sigma_orientation_rad is not None:
-        w = np.array([1 / refined.sigma_position_m] * 3 + [1 / refined.sigma_orientation_rad] * 3)
-        Jw = (J * w[None, :, None]).reshape(-1, 12)
-        return np.sqrt(np.diag(np.linalg.pinv(Jw.T @ Jw)))
-    # With per-pose covariances: the current information per pose, averaged, stands for a new pose's.
-    n = len(A)
-    return np.sqrt(np.diag(refined.covariance) * (refined.residuals.shape[0] / n))
+    the noise estimated for the actual data (with per-pose covariances: their mean stands for a new pose's)."""
+    if refined.noise_components:
+        theta = np.array([s for _, s in refined.noise_components]) ** 2
+        C = np.einsum("k,knij->nij", theta, unit_covariances(A, B, X, Y, setup == "eye-in-hand"))
+        C += 1e-12 * np.max(theta) * np.eye(6)
+    else:
+        C = np.tile(refined.mean_residual_covariance, (len(A), 1, 1))
+    W_half = np.linalg.inv(np.linalg.cholesky(C))
+    _, J = residual_jacobian(A, B, X, Y)
+    Jw = (W_half @ J).reshape(-1, 12)
+    return np.sqrt(np.diag(np.linalg.pinv(Jw.T @ Jw)))
 
 
 def more_poses(data: HandEyeData, result: HandEyeResult, rng: int = 0) -> dict[str, Any]:
@@ -261,7 +264,7 @@ def more_poses(data: HandEyeData, result: HandEyeResult, rng: int = 0) -> dict[s
     out = {"n_poses": data.n, "now": summary(now),
            "twice_the_poses_same_spread": summary(now / np.sqrt(2.0))}
     for label, count in (("same_count_30deg_spread", data.n), ("twice_the_poses_30deg_spread", 2 * data.n)):
-        out[label] = summary(predicted_std(*spread(count), X, Y, result.refined))
+        out[label] = summary(predicted_std(*spread(count), X, Y, result.refined, result.setup))
     return out
 
 
@@ -290,7 +293,7 @@ def result_to_json(result: HandEyeResult, data: HandEyeData | None = None) -> di
             "covariance_order": [f"{n}.{c}" for n in (x_name, y_name)
                                  for c in ("dx", "dy", "dz", "dthx", "dthy", "dthz")],
             "sigma0": ref.sigma0, "noise_source": ref.noise_source,
-            "sigma_position_m": ref.sigma_position_m, "sigma_orientation_rad": ref.sigma_orientation_rad,
+            "noise_components": dict(ref.noise_components),
         },
         "degeneracy": result.degeneracy.to_json(),
     }

@@ -1,0 +1,112 @@
+"""robocal handeye: the camera mount (book ch. 8, 10) from a pose list; robocal base: the robot's base from
+measured positions (ch. 9)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from calib.cli import command
+from calib.cli._common import check_output
+
+if TYPE_CHECKING:
+    from calib.handeye import HandEyeResult
+
+
+def _handeye_args(p: argparse.ArgumentParser) -> None:
+    from calib.handeye import METHODS, SETUPS
+
+    p.add_argument("poses", type=Path, help="pose list CSV: id, x,y,z,qw,qx,qy,qz (T_base_flange, m), "
+                                            "cam_x,...,cam_qz (T_camera_target, as solvePnP gives it)")
+    p.add_argument("--setup", required=True, choices=list(SETUPS),
+                   help="eye-in-hand: camera on the flange, target fixed; eye-to-hand: camera fixed, target on "
+                        "the flange")
+    p.add_argument("--method", choices=[*METHODS, "all"],
+                   help="default: the weighted refinement of AX=YB over all poses from the closed forms' "
+                        "consensus; all: every method side by side (the top level keeps the default's answer)")
+    for who in ("robot", "camera"):
+        p.add_argument(f"--{who}-noise-mm", type=float, help=f"{who} pose position noise std per axis, mm "
+                                                              "(default: estimated from the residuals)")
+        p.add_argument(f"--{who}-noise-mrad", type=float, help=f"{who} pose orientation noise std per axis, mrad")
+    p.add_argument("--out", required=True, type=Path, help="handeye.json to write")
+
+
+def _pose_words(T: np.ndarray) -> str:
+    from calib import se3
+
+    tu = np.rad2deg(se3.rotation_log(T[:3, :3]))
+    return (f"t = ({', '.join(f'{x * 1e3:.2f}' for x in T[:3, 3])}) mm, theta-u = "
+            f"({', '.join(f'{x:.3f}' for x in tu)}) deg")
+
+
+def _std_words(std: np.ndarray) -> str:
+    return (f"std ({', '.join(f'{x * 1e3:.3f}' for x in std[:3])}) mm, "
+            f"({', '.join(f'{np.rad2deg(x):.4f}' for x in std[3:])}) deg")
+
+
+def print_result(result: HandEyeResult, doc: dict[str, Any]) -> None:
+    """The answer, its std, the methods side by side, the degeneracy status and the advice on more poses."""
+    x_name, y_name = result.names
+    print(f"{result.setup}, {len(result.ids)} poses, "
+          f"method {result.method}")
+    print(f"  poses: {result.degeneracy.summary()}")
+    for name, T, std in ((x_name, result.X, result.std[:6]), (y_name, result.Y, result.std[6:])):
+        print(f"  {name}: {_pose_words(T)}")
+        print(f"  {' ' * len(name)}  {_std_words(std)}")
+    res = doc["residuals"]
+    unc = doc["uncertainty"]
+    noise = ", ".join(f"{k} {v * 1e3:.3f} {'mm' if k.endswith('_m') else 'mrad'}"
+                      for k, v in unc["noise_components"].items())
+    print(f"  residuals: {res['position_rms_m'] * 1e3:.3f} mm, {np.rad2deg(res['orientation_rms_rad']):.4f} deg "
+          f"RMS over the poses; noise {unc['noise_source']}{': ' + noise if noise else ''}")
+    worst = max(res["per_pose"], key=lambda r: r["position_m"])
+    print(f"  largest residual: pose {worst['id']!r}, {worst['position_m'] * 1e3:.3f} mm, "
+          f"{np.rad2deg(worst['orientation_rad']):.4f} deg")
+    if "methods" in doc:
+        print(f"  methods (distance from {result.method}: {x_name} mm / deg, {y_name} mm / deg, in predicted std):")
+        for method, entry in doc["methods"].items():
+            if "error" in entry:
+                print(f"    {method:15s} no answer: {entry['error']}")
+                continue
+            d = entry["distance"]
+            flag = "  disagrees beyond the noise" if d["disagrees"] else ""
+            print(f"    {method:15s} {d[x_name]['position_m'] * 1e3:8.3f} / {np.rad2deg(d[x_name]['orientation_rad']):7.4f}"
+                  f"   {d[y_name]['position_m'] * 1e3:8.3f} / {np.rad2deg(d[y_name]['orientation_rad']):7.4f}"
+                  f"   {d['max_sigma']:6.1f} sigma{flag}")
+    mp = doc.get("more_poses")
+    if mp is not None and (mp["n_poses"] <= 10 or result.degeneracy.warnings):
+        now = mp["now"]
+        keys = (f"{x_name}.position_m", f"{x_name}.orientation_rad")
+
+        def words(s: dict[str, float]) -> str:
+            return f"{s[keys[0]] * 1e3:.3f} mm, {np.rad2deg(s[keys[1]]):.4f} deg"
+
+        print(f"  more poses: {x_name} std now {words(now)}; with {2 * mp['n_poses']} poses of the same spread "
+              f"{words(mp['twice_the_poses_same_spread'])}; with {mp['n_poses']} poses turned +-30 deg "
+              f"{words(mp['same_count_30deg_spread'])}, with {2 * mp['n_poses']} "
+              f"{words(mp['twice_the_poses_30deg_spread'])}")
+
+
+@command("handeye", "solve the camera mount (hand/eye AX=XB, base and tool AX=YB) from a pose list")(_handeye_args)
+def handeye_cmd(args: argparse.Namespace) -> int:
+    from calib.handeye import Noise, calibrate_hand_eye, read_pose_csv, result_to_json
+    from calib.io import save_json_atomic
+
+    check_output(args.out, "--out")
+    data = read_pose_csv(args.poses)
+    given = [args.robot_noise_mm, args.robot_noise_mrad, args.camera_noise_mm, args.camera_noise_mrad]
+    noise = None
+    if any(v is not None for v in given):
+        rp, rr, cp, cr = ((v or 0.0) * 1e-3 for v in given)
+        noise = Noise(rp, rr, cp, cr)
+    compare = args.method == "all"
+    result = calibrate_hand_eye(data, args.setup, None if compare else args.method, noise=noise,
+                                compare_all=compare)
+    doc = result_to_json(result, data)
+    save_json_atomic(args.out, doc)
+    print_result(result, doc)
+    print(f"wrote {args.out}")
+    return 0
