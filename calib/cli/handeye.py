@@ -73,9 +73,9 @@ def print_result(result: HandEyeResult, doc: dict[str, Any]) -> None:
                 continue
             d = entry["distance"]
             flag = "  disagrees beyond the noise" if d["disagrees"] else ""
-            print(f"    {method:15s} {d[x_name]['position_m'] * 1e3:8.3f} / {np.rad2deg(d[x_name]['orientation_rad']):7.4f}"
-                  f"   {d[y_name]['position_m'] * 1e3:8.3f} / {np.rad2deg(d[y_name]['orientation_rad']):7.4f}"
-                  f"   {d['max_sigma']:6.1f} sigma{flag}")
+            cells = "   ".join(f"{d[n]['position_m'] * 1e3:8.3f} / {np.rad2deg(d[n]['orientation_rad']):7.4f}"
+                               for n in (x_name, y_name))
+            print(f"    {method:15s} {cells}   {d['max_sigma']:6.1f} sigma{flag}")
     mp = doc.get("more_poses")
     if mp is not None and (mp["n_poses"] <= 10 or result.degeneracy.warnings):
         now = mp["now"]
@@ -85,9 +85,9 @@ def print_result(result: HandEyeResult, doc: dict[str, Any]) -> None:
             return f"{s[keys[0]] * 1e3:.3f} mm, {np.rad2deg(s[keys[1]]):.4f} deg"
 
         print(f"  more poses: {x_name} std now {words(now)}; with {2 * mp['n_poses']} poses of the same spread "
-              f"{words(mp['twice_the_poses_same_spread'])}; with {mp['n_poses']} poses turned +-30 deg "
-              f"{words(mp['same_count_30deg_spread'])}, with {2 * mp['n_poses']} "
-              f"{words(mp['twice_the_poses_30deg_spread'])}")
+              f"{words(mp['twice_the_poses_same_spread'])}; with {mp['n_poses']} poses turned by up to "
+              f"{np.rad2deg(mp['wider_spread_rad']):.0f} deg {words(mp['same_count_wider_spread'])}, with "
+              f"{2 * mp['n_poses']} {words(mp['twice_the_poses_wider_spread'])}")
 
 
 @command("handeye", "solve the camera mount (hand/eye AX=XB, base and tool AX=YB) from a pose list")(_handeye_args)

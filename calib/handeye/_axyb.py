@@ -96,9 +96,24 @@ def _left_jacobian_inverse(phi: Array) -> Array:
     return np.eye(3) - 0.5 * K + coef * (K @ K)
 
 
+def _rotation_log(R: Array) -> Array:
+    """(N, 3) rotation vectors of (N, 3, 3) rotations: the closed form away from pi (residual rotations are
+    small; scipy's general conversion is ten times slower and stays for the rest)."""
+    cos = np.clip((np.trace(R, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
+    theta = np.arccos(cos)
+    v = np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], axis=1)
+    if np.all(theta < 3.0):
+        s = np.sin(theta)
+        factor = np.where(theta < 1e-8, 0.5, theta / (2.0 * np.where(theta < 1e-8, 1.0, s)))
+        return factor[:, None] * v
+    return se3.rotation_log(R)
+
+
 def pose_residuals(A: Array, B: Array, X: Array, Y: Array) -> Array:
     """(N, 6) e_i = [p(A_i X) - p(Y B_i); log(R(A_i X) R(Y B_i)^T)], in the base frame (m, rad)."""
-    return se3.pose_error(A @ X, Y @ B)
+    AX, YB = A @ X, Y @ B
+    return np.concatenate([AX[:, :3, 3] - YB[:, :3, 3],
+                           _rotation_log(AX[:, :3, :3] @ np.swapaxes(YB[:, :3, :3], 1, 2))], axis=1)
 
 
 def residual_jacobian(A: Array, B: Array, X: Array, Y: Array) -> tuple[Array, Array]:
@@ -165,24 +180,29 @@ class RefinedSolution:
 #: robot and camera alike, m), the robot's orientation noise (base frame) and the camera's (camera frame), rad.
 #: Rotation noise reaches the position residual through lever arms, which is why the two are kept apart.
 NOISE_COMPONENTS = ("position_m", "robot_orientation_rad", "camera_orientation_rad")
+#: With the camera poses' covariances (from PnP): their scale factor and the robot's two components.
+NOISE_COMPONENTS_WITH_CAMERA = ("camera_covariance_scale", "robot_position_m", "robot_orientation_rad")
 
 
-def unit_covariances(A: Array, B: Array, X: Array, Y: Array, b_inverts_camera: bool) -> Array:
-    """(3, N, 6, 6): the residual covariance of each NOISE_COMPONENT at unit variance (m^2 or rad^2 per axis).
+def unit_covariances(A: Array, B: Array, X: Array, Y: Array, b_inverts_camera: bool,
+                     cov_B: Array | None = None) -> Array:
+    """(3, N, 6, 6): the residual covariance of each noise component at unit variance (m^2 or rad^2 per axis):
+    NOISE_COMPONENTS, or NOISE_COMPONENTS_WITH_CAMERA when cov_B (N, 6, 6), B's covariances, are given.
 
     Args:
         b_inverts_camera: B_i is T_target_camera_i (eye-in-hand), the inverse of the camera's view.
     """
     n = len(A)
-    rot = np.diag([0.0, 0.0, 0.0, 1.0, 1.0, 1.0])
+    rot = np.tile(np.diag([0.0, 0.0, 0.0, 1.0, 1.0, 1.0]), (n, 1, 1))
     pos = np.tile(np.diag([1.0, 1.0, 1.0, 0.0, 0.0, 0.0]), (n, 1, 1))
-    cam = np.tile(rot, (n, 1, 1))
+    robot_rot = residual_covariances(A, X, Y, rot, None)
+    if cov_B is not None:
+        return np.stack([residual_covariances(A, X, Y, None, cov_B), pos, robot_rot])
+    cam = rot
     if b_inverts_camera:
-        C = se3.inverse(B)
-        J = np.array([_inverse_jacobian(T) for T in C])
+        J = np.array([_inverse_jacobian(T) for T in se3.inverse(B)])
         cam = J @ cam @ np.swapaxes(J, 1, 2)
-    return np.stack([pos, residual_covariances(A, X, Y, np.tile(rot, (n, 1, 1)), None),
-                     residual_covariances(A, X, Y, None, cam)])
+    return np.stack([pos, robot_rot, residual_covariances(A, X, Y, None, cam)])
 
 
 def _inverse_jacobian(T_a_b: Array) -> Array:
@@ -243,8 +263,10 @@ def refine_axyb(A: Array, B: Array, X0: Array, Y0: Array, *, cov_A: Array | None
         A, B: (N, 4, 4) the poses of A_i X = Y B_i.
         X0, Y0: (4, 4) the start.
         cov_A, cov_B: (N, 6, 6) covariances of A_i and B_i ([dp; dtheta] in their left frames), or None. With
-            neither, the variance components NOISE_COMPONENTS are estimated from the residuals (Foerstner's
-            iteration, alternating with the fit).
+            cov_A (or `known`) the covariances are the weights, scaled by sigma0^2 unless known; otherwise
+            three variance components are estimated from the residuals (Foerstner's iteration, alternating with
+            the fit): NOISE_COMPONENTS, or with cov_B NOISE_COMPONENTS_WITH_CAMERA (B's covariances scaled,
+            plus the robot's noise).
         known: the covariances are the true noise: the result's covariance is not scaled by sigma0^2.
         b_inverts_camera: B_i is the inverse of the camera's view (eye-in-hand), for the camera's component.
     """
@@ -252,7 +274,7 @@ def refine_axyb(A: Array, B: Array, X0: Array, Y0: Array, *, cov_A: Array | None
     X, Y = X0, Y0
     iterations = 0
     dof = max(6 * n - 12, 1)
-    if cov_A is not None or cov_B is not None:
+    if cov_A is not None or known:
         for _ in range(3):  # the weights depend on X and Y (lever arms); they settle in two passes
             C = residual_covariances(A, X, Y, cov_A, cov_B)
             X, Y, it = _gauss_newton(A, B, X, Y, _whitening(C + 1e-30 * np.eye(6)))
@@ -262,10 +284,11 @@ def refine_axyb(A: Array, B: Array, X0: Array, Y0: Array, *, cov_A: Array | None
         cov = np.linalg.pinv(Jw.T @ Jw) * (1.0 if known else sigma0 ** 2)
         C = residual_covariances(A, X, Y, cov_A, cov_B).mean(axis=0) * (1.0 if known else sigma0 ** 2)
         return RefinedSolution(X, Y, cov, pose_residuals(A, B, X, Y), sigma0, "covariances", (), iterations, C)
-    theta = np.array([1e-6, 1e-6, 1e-6])
+    names = NOISE_COMPONENTS if cov_B is None else NOISE_COMPONENTS_WITH_CAMERA
+    theta = np.array([1e-6, 1e-6, 1e-6]) if cov_B is None else np.array([1.0, 1e-8, 1e-8])
     for _ in range(_MAX_COMPONENT_PASSES):
-        U = unit_covariances(A, B, X, Y, b_inverts_camera)
-        floor = 1e-12 * np.max(theta) * np.eye(6)  # keeps C invertible when a component goes to zero
+        U = unit_covariances(A, B, X, Y, b_inverts_camera, cov_B)
+        floor = 1e-12 * np.max(theta * np.abs(U).max(axis=(1, 2, 3))) * np.eye(6)  # C stays invertible
         C = np.einsum("k,knij->nij", theta, U) + floor
         X, Y, it = _gauss_newton(A, B, X, Y, _whitening(C))
         iterations += it
@@ -285,10 +308,11 @@ def refine_axyb(A: Array, B: Array, X0: Array, Y0: Array, *, cov_A: Array | None
         theta = np.maximum(new, 1e-30)
         if change < 1e-3 * np.abs(np.einsum("k,kij->ij", theta, U.mean(axis=1))).max():
             break
-    C = np.einsum("k,knij->nij", theta, unit_covariances(A, B, X, Y, b_inverts_camera)) + 1e-12 * np.max(theta) * np.eye(6)
+    U = unit_covariances(A, B, X, Y, b_inverts_camera, cov_B)
+    C = np.einsum("k,knij->nij", theta, U) + 1e-12 * np.max(theta * np.abs(U).max(axis=(1, 2, 3))) * np.eye(6)
     r, Jw, _ = _information(A, B, X, Y, C)
     sigma0 = float(np.sqrt(r @ r / dof))
     cov = np.linalg.pinv(Jw.T @ Jw)
-    components = tuple((name, float(np.sqrt(t))) for name, t in zip(NOISE_COMPONENTS, theta, strict=True))
+    components = tuple((name, float(np.sqrt(t))) for name, t in zip(names, theta, strict=True))
     return RefinedSolution(X, Y, cov, pose_residuals(A, B, X, Y), sigma0, "estimated", components, iterations,
                            C.mean(axis=0))

@@ -9,8 +9,8 @@ angles between two poses (Lemma 8.3.2: the rows do not pair). Camera translation
 the position-only method unusable (Theorem 8.4.2); it alone is refused then.
 
 Direction: a rotation angle cannot tell an inverted pose (R_i^T R_j and R_j R_i^T are similar), so the
-linear solution is tried with the camera poses, the flange poses, and both inverted; when one of these fits
-far better than the data as given, the poses are refused with the fix.
+linear solution is tried with one list inverted; when that fits far better than the data as given, the poses
+are refused with the fix (check_directions).
 """
 
 from __future__ import annotations
@@ -137,13 +137,14 @@ def check_poses(data: HandEyeData, setup: str) -> DegeneracyCheck:
                        "180 deg the rotation axis's sign is ambiguous (book Theorem 8.3.1); leave one of them out")
     informative = m.angle_a >= MIN_ROTATION_RAD
     spread = 0.0
-    if not informative.any():
+    if informative.sum() < 2:
         reasons.append(f"rotation angles too small: the flange turns at most {np.rad2deg(max_rot):.2f} deg between "
-                       f"two poses (at least {np.rad2deg(MIN_ROTATION_RAD):.0f} deg, better 10-60 deg, are "
-                       f"needed to find the rotation of {x_name}); turn the flange between poses about different axes")
+                       f"two poses, and {informative.sum()} pose pair(s) turn by {np.rad2deg(MIN_ROTATION_RAD):.0f} "
+                       f"deg or more (two, about different axes, are needed to find the rotation of {x_name}; "
+                       "10-60 deg give a usable answer); turn the flange between poses about different axes")
     else:
         spread, axis = _spread(m.axis_a[informative])
-        if informative.sum() < 2 or spread < MIN_AXIS_SPREAD_RAD:
+        if spread < MIN_AXIS_SPREAD_RAD:
             k_base = A[m.pairs[np.flatnonzero(informative)[0], 0], :3, :3] @ axis
             reasons.append(
                 f"rotation axes (nearly) parallel: every rotation between poses is about one flange axis "
@@ -154,7 +155,7 @@ def check_poses(data: HandEyeData, setup: str) -> DegeneracyCheck:
         elif spread < SMALL_AXIS_SPREAD_RAD:
             warnings.append(f"rotation axes spread over only {np.rad2deg(spread):.1f} deg: the rotation about "
                             f"flange axis {_vec(axis)} is weakly determined")
-    if informative.any() and max_rot < SMALL_ROTATION_RAD:
+    if informative.sum() >= 2 and max_rot < SMALL_ROTATION_RAD:
         warnings.append(f"the largest rotation between poses is {np.rad2deg(max_rot):.1f} deg: the answer is "
                         "poorly determined; rotations of 30 deg and more help")
     if n < 8:
@@ -176,40 +177,42 @@ def _vec(v: Array) -> str:
 
 
 def check_directions(data: HandEyeData, setup: str) -> None:
-    """Refuse poses given inverted (T_target_camera for T_camera_target, T_flange_base for T_base_flange),
-    when the linear solution of another direction fits far better (module docstring). Call on poses that
+    """Refuse poses given inverted (T_target_camera for T_camera_target, or T_flange_base for T_base_flange),
+    when the linear solution fits far better with one list inverted (module docstring). Call on poses that
     passed check_poses.
+
+    A_i X = Y B_i^-1 is A_i^-1 Y = X B_i: inverting the camera poses fits exactly as well as inverting the
+    flange poses, with X and Y swapped (and inverting both fits as well as neither). The motions cannot tell
+    which list is inverted; the hand-side unknown (camera or target on the flange) that lies nearer the flange
+    names the likelier one.
 
     Raises:
         DegenerateMotionError: naming the inverted poses and the fix.
     """
-    def rotation_rms(d: HandEyeData) -> float:
+    def fit(d: HandEyeData) -> tuple[float, Array]:
         A, B = ab_from_setup(d, setup)
         try:
             X, Y = book_linear_axyb(A, B)
         except np.linalg.LinAlgError:
-            return np.inf
-        return float(np.sqrt(np.mean(np.sum(pose_residuals(A, B, X, Y)[:, 3:] ** 2, axis=1))))
+            return np.inf, np.eye(4)
+        return float(np.sqrt(np.mean(np.sum(pose_residuals(A, B, X, Y)[:, 3:] ** 2, axis=1)))), X
 
-    inv_c, inv_f = se3.inverse(data.Ts_camera_target), se3.inverse(data.Ts_base_flange)
-    given = rotation_rms(data)
+    given, _ = fit(data)
     if given < DIRECTION_MIN_RAD:
         return
+    x_name = check_setup(setup)[0]
+    camera_inverted, X_c = fit(HandEyeData(data.ids, data.Ts_base_flange, se3.inverse(data.Ts_camera_target)))
+    _, X_f = fit(HandEyeData(data.ids, se3.inverse(data.Ts_base_flange), data.Ts_camera_target))
+    if camera_inverted >= DIRECTION_RATIO * given:
+        return
     other = "eye-to-hand" if setup == "eye-in-hand" else "eye-in-hand"
-    variants = {
-        f"the camera poses fit inverted: T_target_camera was given where T_camera_target belongs (solvePnP's "
-        f"rvec, tvec give T_camera_target), or the setup is {other}; invert the cam_ poses or change the setup":
-            HandEyeData(data.ids, data.Ts_base_flange, inv_c),
-        "the flange poses fit inverted: T_flange_base was given where T_base_flange belongs (the flange's pose "
-        "in the robot base frame); invert the flange poses":
-            HandEyeData(data.ids, inv_f, data.Ts_camera_target),
-        "both the flange and the camera poses fit inverted (T_flange_base and T_target_camera were given); "
-        "invert both":
-            HandEyeData(data.ids, inv_f, inv_c),
-    }
-    fits = {msg: rotation_rms(d) for msg, d in variants.items()}
-    best = min(fits, key=lambda k: fits[k])
-    if fits[best] < DIRECTION_RATIO * given:
-        raise DegenerateMotionError(
-            f"{best} (the rotations fit to {np.rad2deg(fits[best]):.3f} deg RMS that way, "
-            f"{np.rad2deg(given):.2f} deg as given)")
+    camera = (f"the camera poses (T_target_camera given where T_camera_target belongs, as solvePnP's rvec, tvec "
+              f"give it; or the setup is {other}): invert the cam_ poses or change the setup")
+    flange = ("the flange poses (T_flange_base given where T_base_flange, the flange's pose in the robot base, "
+              "belongs): invert the flange poses")
+    d_c, d_f = float(np.linalg.norm(X_c[:3, 3])), float(np.linalg.norm(X_f[:3, 3]))
+    first, second = (camera, flange) if d_c <= d_f else (flange, camera)
+    raise DegenerateMotionError(
+        f"the poses fit only with one list inverted (rotations {np.rad2deg(camera_inverted):.3f} deg RMS that way, "
+        f"{np.rad2deg(given):.2f} deg as given); likelier: {first} ({x_name} then {min(d_c, d_f) * 1e3:.0f} mm "
+        f"from the flange, against {max(d_c, d_f) * 1e3:.0f} mm); otherwise {second}")

@@ -41,6 +41,18 @@ class OpenCVFailure(HandEyeError):
     """An OpenCV solver returned no answer (NaN, or TSAI's identity for motions it found uninformative)."""
 
 
+class _QuietOpenCV:
+    """Silence OpenCV's own log (TSAI's "calibration failed" line) while a solver runs: the failure is
+    reported as an OpenCVFailure instead."""
+
+    def __enter__(self) -> None:
+        self.level = cv2.utils.logging.getLogLevel()
+        cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
+
+    def __exit__(self, *exc: object) -> None:
+        cv2.utils.logging.setLogLevel(self.level)
+
+
 def _split(Ts: Array) -> tuple[list[Array], list[Array]]:
     # OpenCV's Python binding wants (3, 1) translations; (3,) trips a gemm assertion (notes 3.1).
     return ([project_rotation(T[:3, :3]) for T in Ts], [T[:3, 3].reshape(3, 1).copy() for T in Ts])
@@ -57,7 +69,8 @@ def opencv_hand_eye(data: HandEyeData, setup: str, method: str) -> tuple[Array, 
     R_g, t_g = _split(robot)
     R_c, t_c = _split(data.Ts_camera_target)
     try:
-        R, t = cv2.calibrateHandEye(R_g, t_g, R_c, t_c, method=HAND_EYE_METHODS[method])
+        with _QuietOpenCV():
+            R, t = cv2.calibrateHandEye(R_g, t_g, R_c, t_c, method=HAND_EYE_METHODS[method])
     except cv2.error as exc:
         raise OpenCVFailure(f"OpenCV {method.upper()} failed: {str(exc).strip().splitlines()[-1]}") from None
     T = se3.make_transform(np.asarray(R, dtype=np.float64), np.asarray(t, dtype=np.float64).ravel())
@@ -82,7 +95,8 @@ def opencv_robot_world(data: HandEyeData, setup: str, method: str) -> tuple[Arra
     R_w, t_w = _split(data.Ts_camera_target)
     R_b, t_b = _split(robot)
     try:
-        R1, t1, R2, t2 = cv2.calibrateRobotWorldHandEye(R_w, t_w, R_b, t_b, method=ROBOT_WORLD_METHODS[method])
+        with _QuietOpenCV():
+            R1, t1, R2, t2 = cv2.calibrateRobotWorldHandEye(R_w, t_w, R_b, t_b, method=ROBOT_WORLD_METHODS[method])
     except cv2.error as exc:
         raise OpenCVFailure(f"OpenCV {method.upper()} failed: {str(exc).strip().splitlines()[-1]}") from None
     base2world = se3.make_transform(np.asarray(R1, dtype=np.float64), np.asarray(t1, dtype=np.float64).ravel())

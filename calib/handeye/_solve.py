@@ -17,8 +17,13 @@ from calib.handeye._axyb import RefinedSolution, book_linear_axyb, refine_axyb, 
 from calib.handeye._data import HandEyeData, HandEyeError, ab_from_setup, check_setup, covariances_of_b
 from calib.handeye._degeneracy import DegeneracyCheck, DegenerateMotionError, check_directions, check_poses
 from calib.handeye._motions import relative_motions
-from calib.handeye._opencv import HAND_EYE_METHODS, ROBOT_WORLD_METHODS, OpenCVFailure, opencv_hand_eye, \
-    opencv_robot_world
+from calib.handeye._opencv import (
+    HAND_EYE_METHODS,
+    ROBOT_WORLD_METHODS,
+    OpenCVFailure,
+    opencv_hand_eye,
+    opencv_robot_world,
+)
 
 Array = npt.NDArray[np.float64]
 log = logging.getLogger(__name__)
@@ -223,13 +228,16 @@ def method_distance(result: HandEyeResult, answer: MethodAnswer) -> dict[str, An
             "max_sigma": sigma, "disagrees": sigma > DISAGREE_SIGMA}
 
 
-def predicted_std(A: Array, B: Array, X: Array, Y: Array, refined: RefinedSolution, setup: str) -> Array:
+def predicted_std(A: Array, B: Array, X: Array, Y: Array, refined: RefinedSolution, setup: str,
+                  mean_cov_B: Array | None = None) -> Array:
     """(12,) std of [dp_X, dtheta_X, dp_Y, dtheta_Y] the refinement would have for poses A, B at (X, Y), with
-    the noise estimated for the actual data (with per-pose covariances: their mean stands for a new pose's)."""
+    the noise estimated for the actual data (mean_cov_B (6, 6): the camera covariance a new pose would have,
+    when the data carry them; with fixed covariances their mean residual covariance stands for a new pose's)."""
     if refined.noise_components:
         theta = np.array([s for _, s in refined.noise_components]) ** 2
-        C = np.einsum("k,knij->nij", theta, unit_covariances(A, B, X, Y, setup == "eye-in-hand"))
-        C += 1e-12 * np.max(theta) * np.eye(6)
+        cov_B = None if mean_cov_B is None else np.tile(mean_cov_B, (len(A), 1, 1))
+        U = unit_covariances(A, B, X, Y, setup == "eye-in-hand", cov_B)
+        C = np.einsum("k,knij->nij", theta, U) + 1e-12 * np.max(theta * np.abs(U).max(axis=(1, 2, 3))) * np.eye(6)
     else:
         C = np.tile(refined.mean_residual_covariance, (len(A), 1, 1))
     W_half = np.linalg.inv(np.linalg.cholesky(C))
@@ -241,7 +249,8 @@ def predicted_std(A: Array, B: Array, X: Array, Y: Array, refined: RefinedSoluti
 def more_poses(data: HandEyeData, result: HandEyeResult, rng: int = 0) -> dict[str, Any]:
     """How much better more poses would make the answer: the predicted std of the refinement (position norm m,
     rotation norm rad, for X and Y) now, with twice the poses of the same spread, and with as many (or twice as
-    many) poses turned by +-30 deg about random axes from the mean flange orientation (a better spread)."""
+    many) poses at the same positions turned about random axes from the mean flange orientation by a wider
+    spread (1.5 times the present RMS angle, at least 30 deg), with the noise estimated from these data."""
     A, B = ab_from_setup(data, result.setup)
     X, Y = result.refined.X, result.refined.Y
 
@@ -253,18 +262,24 @@ def more_poses(data: HandEyeData, result: HandEyeResult, rng: int = 0) -> dict[s
                 f"{y_name}.orientation_rad": float(np.linalg.norm(std[9:]))}
 
     gen = np.random.default_rng(rng)
-    R_mean = Rotation.from_matrix(A[:, :3, :3]).mean().as_matrix()
+    R_mean = Rotation.from_matrix(A[:, :3, :3]).mean()
+    rms = float(np.sqrt(np.mean((Rotation.from_matrix(A[:, :3, :3]) * R_mean.inv()).magnitude() ** 2)))
+    spread_rad = max(1.5 * rms, np.deg2rad(30.0))
 
     def spread(count: int) -> tuple[Array, Array]:
-        Rs = Rotation.from_rotvec(gen.normal(size=(count, 3)) * np.deg2rad(30.0) / np.sqrt(3)).as_matrix() @ R_mean
+        v = gen.normal(size=(count, 3))
+        v *= (gen.uniform(0.5, 1.0, count) * spread_rad / np.linalg.norm(v, axis=1))[:, None]
+        Rs = (Rotation.from_rotvec(v) * R_mean).as_matrix()
         As = se3.make_transform(Rs, A[gen.integers(0, len(A), count), :3, 3])
         return As, se3.inverse(Y) @ As @ X
 
     now = result.std
-    out = {"n_poses": data.n, "now": summary(now),
-           "twice_the_poses_same_spread": summary(now / np.sqrt(2.0))}
-    for label, count in (("same_count_30deg_spread", data.n), ("twice_the_poses_30deg_spread", 2 * data.n)):
-        out[label] = summary(predicted_std(*spread(count), X, Y, result.refined, result.setup))
+    cov_B = covariances_of_b(data, result.setup)
+    mean_cov_B = None if cov_B is None else cov_B.mean(axis=0)
+    out: dict[str, Any] = {"n_poses": data.n, "wider_spread_rad": spread_rad, "now": summary(now),
+                           "twice_the_poses_same_spread": summary(now / np.sqrt(2.0))}
+    for label, count in (("same_count_wider_spread", data.n), ("twice_the_poses_wider_spread", 2 * data.n)):
+        out[label] = summary(predicted_std(*spread(count), X, Y, result.refined, result.setup, mean_cov_B))
     return out
 
 
