@@ -45,7 +45,7 @@ def load(folder: Path) -> HandEyeData:
     ids, flange, camera, covs = [], [], [], []
     for image in sorted(folder.glob("franka_image-*.png"), key=lambda p: int(p.stem.split("-")[1])):
         n = image.stem.split("-")[1]
-        gray = cv2.imread(str(image), cv2.IMREAD_GRAYSCALE)
+        gray = np.asarray(cv2.imread(str(image), cv2.IMREAD_GRAYSCALE), dtype=np.uint8)
         if chessboard:
             uv, X = detect_chessboard(gray, 9, 6), chessboard_points(9, 6, 0.0236)
         else:

@@ -110,3 +110,59 @@ def handeye_cmd(args: argparse.Namespace) -> int:
     print_result(result, doc)
     print(f"wrote {args.out}")
     return 0
+
+
+def _base_args(p: argparse.ArgumentParser) -> None:
+    from calib.handeye._base import BASE_METHODS
+
+    p.add_argument("cell", type=Path, help="cell directory (or its cell.json): measured positions of the tool point")
+    p.add_argument("--method", default="svd", choices=[*BASE_METHODS, "all"],
+                   help="svd (default), horn (quaternion eigenvector), gibbs (the book's linear Gibbs-vector "
+                        "method), or all side by side")
+    p.add_argument("--tool-xyz", type=float, nargs=3, default=(0.0, 0.0, 0.0), metavar=("X", "Y", "Z"),
+                   help="the measured point in the model's tool frame, m (chapter 9 needs it known; default 0)")
+    p.add_argument("--out", required=True, type=Path, help="base.json to write")
+
+
+@command("base", "the robot's base from measured positions and the nominal model (book ch. 9)")(_base_args)
+def base_cmd(args: argparse.Namespace) -> int:
+    from calib.cell import load_cell
+    from calib.errors import CalibrationError
+    from calib.handeye._base import BASE_METHODS, base_from_points
+    from calib.io import save_json_atomic
+
+    check_output(args.out, "--out")
+    cell = load_cell(args.cell)
+    if cell.kind == "image":
+        raise CalibrationError(f"{args.cell} is an image cell: measure it into poses first")
+    model = cell.robot_model()
+    tool = np.array([*args.tool_xyz, 1.0])
+    measured = cell.measured
+    fit_rows = np.flatnonzero(measured & (cell.splits_array == "calibration"))
+    check_rows = np.flatnonzero(measured & (cell.splits_array == "verification"))
+    u_all = (model.fk(None, cell.q) @ tool)[:, :3]
+    methods = BASE_METHODS if args.method == "all" else (args.method,)
+    doc: dict[str, Any] = {"format": "robocal-base/1", "cell": cell.name, "tool_xyz_m": list(args.tool_xyz),
+                           "methods": {}}
+    print(f"{cell.name}: base from {len(fit_rows)} measured positions (book ch. 9), "
+          f"{len(check_rows)} held out")
+    for method in methods:
+        fit = base_from_points(u_all[fit_rows], cell.positions[fit_rows], cell.weights[fit_rows], method=method)
+        entry: dict[str, Any] = {"T_world_base": fit.T.tolist(), "calibration": fit.summary(),
+                                 "position_std_m": np.sqrt(np.diag(fit.covariance)[:3]).tolist(),
+                                 "orientation_std_rad": np.sqrt(np.diag(fit.covariance)[3:]).tolist()}
+        line = (f"  {method:6s} {_pose_words(fit.T)}; residual RMS {entry['calibration']['rms_m'] * 1e3:.3f} mm")
+        if len(check_rows):
+            e = np.linalg.norm(cell.positions[check_rows] - (u_all[check_rows] @ fit.T[:3, :3].T + fit.T[:3, 3]),
+                               axis=1)
+            entry["verification"] = {"n": len(e), "mean_m": float(e.mean()), "max_m": float(e.max()),
+                                     "std_m": float(e.std())}
+            line += f"; held out mean {e.mean() * 1e3:.3f} mm, max {e.max() * 1e3:.3f} mm"
+        doc["methods"][method] = entry
+        print(line)
+    first = doc["methods"][methods[0]]
+    doc["method"] = methods[0]
+    doc["T_world_base"] = first["T_world_base"]
+    save_json_atomic(args.out, doc)
+    print(f"wrote {args.out} (T_world_base: the nominal model's frame in the measurement frame)")
+    return 0

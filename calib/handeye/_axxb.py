@@ -29,6 +29,11 @@ RECENTRE_ANGLE_RAD = np.deg2rad(90.0)
 _MAX_ITERATIONS = 30
 
 
+def lstsq(M: npt.ArrayLike, b: npt.ArrayLike) -> Array:
+    """The least-squares solution x of M x = b (minimum norm when M is rank deficient)."""
+    return np.asarray(np.linalg.lstsq(np.asarray(M), np.asarray(b), rcond=None)[0], dtype=np.float64)
+
+
 def project_rotation(M: npt.ArrayLike) -> Array:
     """The rotation nearest to M (3, 3) in the Frobenius norm (SVD, det +1)."""
     U, _, Vt = np.linalg.svd(np.asarray(M, dtype=np.float64))
@@ -51,14 +56,14 @@ def _gibbs_rotation(ka: Array, kb: Array) -> Array:
     """Least-squares Gibbs vector of Omega(k_A + k_B) z = k_B - k_A over the motions (8.3.14)."""
     G = se3.skew(ka + kb).reshape(-1, 3)
     h = (kb - ka).reshape(-1)
-    return np.linalg.lstsq(G, h, rcond=None)[0]
+    return lstsq(G, h)
 
 
 def _translation(RA: Array, pA: Array, pB: Array, R_X: Array) -> Array:
     """p_X from (R_A - I) p_X = R_X p_B - p_A stacked over the motions (8.3.21-8.3.22)."""
     M = (RA - np.eye(3)).reshape(-1, 3)
     rhs = (pB @ R_X.T - pA).reshape(-1)
-    return np.linalg.lstsq(M, rhs, rcond=None)[0]
+    return lstsq(M, rhs)
 
 
 def book_linear(m: Motions) -> Array:
@@ -111,7 +116,7 @@ def book_nonlinear(m: Motions, X0: Array, *, position_only: bool = False,
             rows_r[1] = rows_r[1] * np.sqrt(w)
             rows_J[1] = rows_J[1] * np.sqrt(w)
         r, J = np.concatenate(rows_r), np.concatenate(rows_J)
-        step = np.linalg.lstsq(J, -r, rcond=None)[0]
+        step = lstsq(J, -r)
         X = X @ se3.make_transform(rotation_from_gibbs(step[:3]), step[3:])
         if np.max(np.abs(step)) < 1e-13:
             break

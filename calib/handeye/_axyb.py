@@ -24,6 +24,7 @@ import numpy as np
 import numpy.typing as npt
 
 from calib import se3
+from calib.handeye._axxb import lstsq
 
 Array = npt.NDArray[np.float64]
 
@@ -59,7 +60,7 @@ def _rotations(RA: Array, RB: Array) -> tuple[Array, Array, float]:
     Gy = (-(a0 * b0)[:, None, None] * eye + a0[:, None, None] * se3.skew(bv) - np.einsum("ni,nj->nij", av, bv))
     G = np.concatenate([Gx, Gy], axis=2).reshape(-1, 6)
     c = (a0[:, None] * bv - b0[:, None] * av).reshape(-1)
-    w = np.linalg.lstsq(G, c, rcond=None)[0]
+    w = lstsq(G, c)
     y0 = 1.0 / np.sqrt(1.0 + w[3:] @ w[3:])
     xv, yv = y0 * w[:3], y0 * w[3:]
     # a0 x0 = a.x + b0 y0 - b.y for every pose: the least-squares x0.
@@ -82,7 +83,7 @@ def book_linear_axyb(A: Array, B: Array) -> tuple[Array, Array]:
         R_Y = R0.T @ R_Yp
     F = np.concatenate([RA, np.broadcast_to(-np.eye(3), RA.shape)], axis=2).reshape(-1, 6)
     rhs = (B[:, :3, 3] @ R_Y.T - A[:, :3, 3]).reshape(-1)
-    p = np.linalg.lstsq(F, rhs, rcond=None)[0]
+    p = lstsq(F, rhs)
     return se3.make_transform(R_X, p[:3]), se3.make_transform(R_Y, p[3:])
 
 
@@ -223,17 +224,19 @@ def _gauss_newton(A: Array, B: Array, X: Array, Y: Array, W_half: Array) -> tupl
     for it in range(1, _MAX_ITERATIONS + 1):
         e, J = residual_jacobian(A, B, X, Y)
         r = np.einsum("nij,nj->ni", W_half, e).reshape(-1)
-        Jw = (W_half @ J).reshape(-1, 12)
-        step = np.linalg.lstsq(Jw, -r, rcond=None)[0]
+        step = lstsq((W_half @ J).reshape(-1, 12), -r)
+        Xn, Yn, new = X, Y, current
         for _ in range(20):
             Xn, Yn = _apply(X, step[:6]), _apply(Y, step[6:])
             new = cost(Xn, Yn)
             if new <= current * (1.0 + 1e-12):
                 break
             step = step / 2.0
-        X, Y, converged = Xn, Yn, current - new <= 1e-14 * max(current, 1e-300) or np.max(np.abs(step)) < 1e-14
-        current = min(current, new)
-        if converged:
+        else:
+            return X, Y, it  # no step lowers the cost: at the minimum to rounding
+        done = current - new <= 1e-14 * max(current, 1e-300) or np.max(np.abs(step)) < 1e-14
+        X, Y, current = Xn, Yn, new
+        if done:
             return X, Y, it
     return X, Y, _MAX_ITERATIONS
 
@@ -243,9 +246,14 @@ def _apply(T: Array, xi: Array) -> Array:
     return se3.make_transform(R @ T[:3, :3], T[:3, 3] + xi[:3])
 
 
+def _inverse(N: Array) -> Array:
+    """The (pseudo-)inverse of a normal matrix: the covariance of the unknowns."""
+    return np.asarray(np.linalg.pinv(N), dtype=np.float64)
+
+
 def _whitening(C: Array) -> Array:
     """(N, 6, 6) L_i^-1 with C_i = L_i L_i^T."""
-    return np.linalg.inv(np.linalg.cholesky(C))
+    return np.asarray(np.linalg.inv(np.linalg.cholesky(C)), dtype=np.float64)
 
 
 def _information(A: Array, B: Array, X: Array, Y: Array, C: Array) -> tuple[Array, Array, Array]:
@@ -281,7 +289,7 @@ def refine_axyb(A: Array, B: Array, X0: Array, Y0: Array, *, cov_A: Array | None
             iterations += it
         r, Jw, _ = _information(A, B, X, Y, residual_covariances(A, X, Y, cov_A, cov_B) + 1e-30 * np.eye(6))
         sigma0 = float(np.sqrt(r @ r / dof))
-        cov = np.linalg.pinv(Jw.T @ Jw) * (1.0 if known else sigma0 ** 2)
+        cov = _inverse(Jw.T @ Jw) * (1.0 if known else sigma0 ** 2)
         C = residual_covariances(A, X, Y, cov_A, cov_B).mean(axis=0) * (1.0 if known else sigma0 ** 2)
         return RefinedSolution(X, Y, cov, pose_residuals(A, B, X, Y), sigma0, "covariances", (), iterations, C)
     names = NOISE_COMPONENTS if cov_B is None else NOISE_COMPONENTS_WITH_CAMERA
@@ -295,7 +303,7 @@ def refine_axyb(A: Array, B: Array, X0: Array, Y0: Array, *, cov_A: Array | None
         r, Jw, W_half = _information(A, B, X, Y, C)
         # Foerstner: theta_k <- theta_k * (v^T W (theta_k C_k) W v) / tr(theta_k C_k (W - W J N^-1 J^T W)),
         # here in whitened terms, pose by pose (the covariances are block diagonal).
-        N_inv = np.linalg.pinv(Jw.T @ Jw)
+        N_inv = _inverse(Jw.T @ Jw)
         rb, Jb = r.reshape(n, 6), Jw.reshape(n, 6, 12)
         new = theta.copy()
         for k in range(3):
@@ -312,7 +320,7 @@ def refine_axyb(A: Array, B: Array, X0: Array, Y0: Array, *, cov_A: Array | None
     C = np.einsum("k,knij->nij", theta, U) + 1e-12 * np.max(theta * np.abs(U).max(axis=(1, 2, 3))) * np.eye(6)
     r, Jw, _ = _information(A, B, X, Y, C)
     sigma0 = float(np.sqrt(r @ r / dof))
-    cov = np.linalg.pinv(Jw.T @ Jw)
+    cov = _inverse(Jw.T @ Jw)
     components = tuple((name, float(np.sqrt(t))) for name, t in zip(names, theta, strict=True))
     return RefinedSolution(X, Y, cov, pose_residuals(A, B, X, Y), sigma0, "estimated", components, iterations,
                            C.mean(axis=0))
