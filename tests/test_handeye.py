@@ -203,6 +203,19 @@ def test_inverted_poses_detected(setup: str) -> None:
         calibrate_hand_eye(HandEyeData(d.ids, se3.inverse(d.Ts_base_flange), d.Ts_camera_target), setup)
 
 
+def test_wrong_target_size_detected_from_the_translation_scale() -> None:
+    sim = _sim("eye-in-hand", seed=17)
+    d = noisy_camera(sim.data, 0.2e-3, 0.5e-3, np.random.default_rng(5))
+    ok = calibrate_hand_eye(d, "eye-in-hand").degeneracy
+    assert ok.camera_translation_scale == pytest.approx(1.0, abs=5 * (ok.camera_translation_scale_std or 0))
+    assert not any("target size" in w for w in ok.warnings)
+    C = d.Ts_camera_target.copy()
+    C[:, :3, 3] *= 25.0 / 23.6  # poses computed with a 25 mm square for a 23.6 mm board
+    bad = calibrate_hand_eye(HandEyeData(d.ids, d.Ts_base_flange, C), "eye-in-hand").degeneracy
+    assert bad.camera_translation_scale == pytest.approx(25.0 / 23.6, abs=0.01)
+    assert any("translations are 1.05" in w and "target size" in w for w in bad.warnings)
+
+
 # --- noise ------------------------------------------------------------------------------------------------
 
 

@@ -15,7 +15,7 @@ are refused with the fix (check_directions).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -64,6 +64,9 @@ class DegeneracyCheck:
         reasons: why the poses are refused (empty when they are not).
         warnings: what is weak but usable.
         position_only_reason: why the position-only method is refused, or None.
+        camera_translation_scale, camera_translation_scale_std: how many times larger the camera's translations
+            are than the robot's motions make them (1 for a right target size; with_translation_scale fills it in
+            after solving), or None.
     """
 
     n_poses: int
@@ -74,6 +77,8 @@ class DegeneracyCheck:
     reasons: tuple[str, ...]
     warnings: tuple[str, ...]
     position_only_reason: str | None
+    camera_translation_scale: float | None = None
+    camera_translation_scale_std: float | None = None
 
     @property
     def ok(self) -> bool:
@@ -96,7 +101,9 @@ class DegeneracyCheck:
         return {"ok": self.ok, "status": self.summary(), "n_poses": self.n_poses, "n_motions": self.n_motions,
                 "max_rotation_rad": self.max_rotation_rad, "axis_spread_rad": self.axis_spread_rad,
                 "max_angle_mismatch_rad": self.max_angle_mismatch_rad, "reasons": list(self.reasons),
-                "warnings": list(self.warnings), "position_only_reason": self.position_only_reason}
+                "warnings": list(self.warnings), "position_only_reason": self.position_only_reason,
+                "camera_translation_scale": self.camera_translation_scale,
+                "camera_translation_scale_std": self.camera_translation_scale_std}
 
 
 def _spread(axes: Array) -> tuple[float, Array]:
@@ -170,6 +177,32 @@ def check_poses(data: HandEyeData, setup: str) -> DegeneracyCheck:
         position_only = "the camera translates along one line only (Theorem 8.4.2: parallel p_B)"
     return DegeneracyCheck(n, len(m.pairs), max_rot, spread, float(mismatch.max()), tuple(reasons),
                            tuple(warnings), position_only)
+
+
+#: A camera translation scale further than this from 1 (and beyond 5 std) means a wrong target size.
+SCALE_TOLERANCE = 0.01
+
+
+def with_translation_scale(check: DegeneracyCheck, A: Array, B: Array, R_X: Array, R_Y: Array) -> DegeneracyCheck:
+    """`check` with the scale of the camera's translations, from the s of R_A p_X + p_A = s R_Y p_B + p_Y given
+    the rotations (linear in [p_X; p_Y; s]; the scale is 1/s). A board square or marker size given wrong to the pose
+    estimation scales every camera translation; the rotations do not see it. Warns when s is off 1."""
+    n = len(A)
+    M = np.concatenate([A[:, :3, :3], np.broadcast_to(-np.eye(3), (n, 3, 3)),
+                        -(B[:, :3, 3] @ R_Y.T)[:, :, None]], axis=2).reshape(-1, 7)
+    rhs = -A[:, :3, 3].reshape(-1)
+    sol, *_ = np.linalg.lstsq(M, rhs, rcond=None)
+    dof = max(3 * n - 7, 1)
+    sigma2 = float(np.sum((M @ sol - rhs) ** 2) / dof)
+    # s corrects the camera's translations; they are 1/s times what the robot's motions make them.
+    scale = float(1.0 / sol[6])
+    std = float(np.sqrt(sigma2 * np.linalg.pinv(M.T @ M)[6, 6]) * scale ** 2)
+    warnings = check.warnings
+    if abs(scale - 1.0) > max(SCALE_TOLERANCE, 5.0 * std):
+        warnings = (*warnings, f"the camera's translations are {scale:.4f} +- {std:.4f} times what the robot's "
+                               "motions make them: check the target size (board square or marker size) the camera "
+                               "poses were computed with")
+    return replace(check, warnings=warnings, camera_translation_scale=scale, camera_translation_scale_std=std)
 
 
 def _vec(v: Array) -> str:

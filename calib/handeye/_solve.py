@@ -15,7 +15,13 @@ from calib import se3
 from calib.handeye._axxb import book_linear, book_nonlinear, y_from_x
 from calib.handeye._axyb import RefinedSolution, book_linear_axyb, refine_axyb, residual_jacobian, unit_covariances
 from calib.handeye._data import HandEyeData, HandEyeError, ab_from_setup, check_setup, covariances_of_b
-from calib.handeye._degeneracy import DegeneracyCheck, DegenerateMotionError, check_directions, check_poses
+from calib.handeye._degeneracy import (
+    DegeneracyCheck,
+    DegenerateMotionError,
+    check_directions,
+    check_poses,
+    with_translation_scale,
+)
 from calib.handeye._motions import relative_motions
 from calib.handeye._opencv import (
     HAND_EYE_METHODS,
@@ -208,6 +214,7 @@ def calibrate_hand_eye(data: HandEyeData, setup: str, method: str | None = None,
     chosen = answers[method]
     if chosen.X is None or chosen.Y is None:
         raise HandEyeError(f"{chosen.error}; the default method (omit --method) solves these poses")
+    check = with_translation_scale(check, A, B, refined.X[:3, :3], refined.Y[:3, :3])
     residuals = se3.pose_error(A @ chosen.X, chosen.Y @ B)
     methods = tuple(answers[m] for m in METHODS) if compare_all else ()
     return HandEyeResult(setup, names, method, chosen.X, chosen.Y, data.ids, residuals, refined, check, methods)
