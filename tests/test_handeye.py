@@ -160,13 +160,17 @@ def test_parallel_axes_refused_naming_what_cannot_be_found() -> None:
         calibrate_hand_eye(data, "eye-in-hand")
 
 
-def test_motion_near_180_degrees_refused() -> None:
+def test_motion_near_180_degrees_refused_or_left_out() -> None:
     sim = _sim("eye-to-hand", n=6, seed=6)
     F = sim.data.Ts_base_flange.copy()
     F[1] = F[0] @ se3.axis_angle_rotation(np.array([0.0, 0.0, 1.0]), np.deg2rad(179.5))
     data = HandEyeData(sim.data.ids, F, se3.inverse(sim.Y) @ F @ sim.X)
-    with pytest.raises(DegenerateMotionError, match="differ by a rotation of 179.5 deg"):
-        calibrate_hand_eye(data, "eye-to-hand")
+    with pytest.raises(DegenerateMotionError, match="differ by a rotation of 179.5 deg.*leave one of them out"):
+        calibrate_hand_eye(data.subset([0, 1, 2]), "eye-to-hand")
+    # Among more poses the pair is left out of the motion-based rotation equations: still exact, and said.
+    result = calibrate_hand_eye(data, "eye-to-hand", "book-linear")
+    assert np.abs(result.X - sim.X).max() < 1e-9
+    assert any("179.5 deg" in w and "left out" in w for w in result.degeneracy.warnings)
 
 
 def test_unpaired_rows_refused() -> None:

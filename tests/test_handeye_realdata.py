@@ -38,6 +38,15 @@ def test_visp_recording(setup: str, folder) -> None:  # noqa: ANN001
     else:
         assert np.linalg.norm(d_t) < 3e-3 and np.linalg.norm(d_r) < np.deg2rad(1.0), (d_t, np.rad2deg(d_r))
     assert np.linalg.norm(std[:3]) > 3e-4
+    # The eye-in-hand set's camera translations are 0.878 of what the flange motions make them (with 26.9 mm
+    # squares for the stated 23.6 mm the position residual RMS falls from 5.0 mm to 1.5 mm): said, as a warning
+    # on the target size. The eye-to-hand set's scale is 1 within its std.
+    scale = result.degeneracy.camera_translation_scale
+    warned = any("target size" in w for w in result.degeneracy.warnings)
+    if setup == "eye-in-hand":
+        assert scale is not None and 0.85 < scale < 0.91 and warned
+    else:
+        assert scale is not None and abs(scale - 1.0) < 0.02 and not warned
     doc = result_to_json(result, data)
     # The separable closed forms PARK and HORAUD agree with ViSP within 2 mm (datasets README).
     name = result.names[0] if setup == "eye-in-hand" else result.names[1]

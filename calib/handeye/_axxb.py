@@ -24,6 +24,9 @@ Array = npt.NDArray[np.float64]
 #: Motions rotating less than this carry no usable axis (notes 2.10: drop below 2 deg); the book's unit-axis
 #: rows would weight them as much as a large rotation.
 MIN_AXIS_ANGLE_RAD = np.deg2rad(1.0)
+#: Motions within this of 180 deg have an axis of ambiguous sign (Theorem 8.3.1's remark): left out of the
+#: rotation rows.
+NEAR_PI_RAD = np.deg2rad(2.0)
 #: Re-centre when the rotation of X exceeds this (the Gibbs vector grows as tan(omega/2)).
 RECENTRE_ANGLE_RAD = np.deg2rad(90.0)
 _MAX_ITERATIONS = 30
@@ -48,8 +51,10 @@ def rotation_from_gibbs(z: Array) -> Array:
     return se3.axis_angle_rotation(z / n, 2.0 * np.arctan(n))[:3, :3]
 
 
-def _informative(m: Motions) -> npt.NDArray[np.bool_]:
-    return m.angle_a >= MIN_AXIS_ANGLE_RAD
+def informative(m: Motions) -> npt.NDArray[np.bool_]:
+    """(M,) the motions whose rotation axis is usable: turned by at least MIN_AXIS_ANGLE_RAD and not within
+    NEAR_PI_RAD of 180 deg."""
+    return (m.angle_a >= MIN_AXIS_ANGLE_RAD) & (np.pi - m.angle_a >= NEAR_PI_RAD)
 
 
 def _gibbs_rotation(ka: Array, kb: Array) -> Array:
@@ -72,7 +77,7 @@ def book_linear(m: Motions) -> Array:
     Args:
         m: the motions (at least two with non-parallel axes; the caller checks degeneracy).
     """
-    use = _informative(m)
+    use = informative(m)
     ka, kb = m.axis_a[use], m.axis_b[use]
     R_X = rotation_from_gibbs(_gibbs_rotation(ka, kb))
     if np.arccos(np.clip((np.trace(R_X) - 1.0) / 2.0, -1.0, 1.0)) > RECENTRE_ANGLE_RAD:
@@ -95,7 +100,7 @@ def book_nonlinear(m: Motions, X0: Array, *, position_only: bool = False,
             (the book notes that units change the answer, remark 7: w must come from the data, not be fixed).
     """
     X = np.array(X0, dtype=np.float64)
-    use = _informative(m)
+    use = informative(m)
     w = 1.0 if position_only else weight
     for _ in range(_MAX_ITERATIONS):
         # Re-centre: A' = X^-1 A X, so the correction X' is near the identity (z = 0, p' = 0).

@@ -3,8 +3,10 @@ with the notes' corrections), and poses given in the wrong direction.
 
 Refused, with the reason and what to do: fewer than 3 poses; rotations between poses all too small; rotation
 axes all (nearly) parallel (the SCARA case: the rotation of X about the common axis and its translation along
-it cannot be found, nor Y's translation along it; the notes' correction of Theorem 10.3.3, E15); a motion near
-180 degrees (the axis's sign is ambiguous, Theorem 8.3.1's remark); robot and camera turning by different
+it cannot be found, nor Y's translation along it; the notes' correction of Theorem 10.3.3, E15); motions near
+180 degrees (the axis's sign is ambiguous, Theorem 8.3.1's remark) when no others remain, or among only three
+poses (elsewhere they are left out of the motion-based rotation equations, with a warning); robot and camera
+turning by different
 angles between two poses (Lemma 8.3.2: the rows do not pair). Camera translations all zero or parallel make
 the position-only method unusable (Theorem 8.4.2); it alone is refused then.
 
@@ -22,6 +24,9 @@ import numpy as np
 import numpy.typing as npt
 
 from calib import se3
+from calib.handeye._axxb import MIN_AXIS_ANGLE_RAD as MIN_ROTATION_RAD
+from calib.handeye._axxb import NEAR_PI_RAD
+from calib.handeye._axxb import informative as informative_motions
 from calib.handeye._axyb import book_linear_axyb, pose_residuals
 from calib.handeye._data import HandEyeData, HandEyeError, ab_from_setup, check_setup
 from calib.handeye._motions import relative_motions
@@ -29,15 +34,11 @@ from calib.handeye._motions import relative_motions
 Array = npt.NDArray[np.float64]
 
 MIN_POSES = 3
-#: A motion rotating less than this carries no usable rotation axis.
-MIN_ROTATION_RAD = np.deg2rad(1.0)
 #: Below this largest rotation the answer is poorly determined: said, not refused.
 SMALL_ROTATION_RAD = np.deg2rad(10.0)
 #: Rotation axes spread over less than this (deg) are one axis.
 MIN_AXIS_SPREAD_RAD = np.deg2rad(2.0)
 SMALL_AXIS_SPREAD_RAD = np.deg2rad(10.0)
-#: A motion within this of 180 deg has an axis of ambiguous sign.
-NEAR_PI_RAD = np.deg2rad(2.0)
 #: Robot and camera turning by angles this far apart between two poses do not belong together.
 MAX_ANGLE_MISMATCH_RAD = np.deg2rad(2.0)
 #: Camera translations shorter than this (m) are zero.
@@ -139,10 +140,15 @@ def check_poses(data: HandEyeData, setup: str) -> DegeneracyCheck:
     near_pi = np.flatnonzero(np.pi - m.angle_a < NEAR_PI_RAD)
     if len(near_pi):
         i, j = m.pairs[near_pi[0]]
-        reasons.append(f"poses {ids[i]!r} and {ids[j]!r} differ by a rotation of "
-                       f"{np.rad2deg(m.angle_a[near_pi[0]]):.1f} deg: within {np.rad2deg(NEAR_PI_RAD):.0f} deg of "
-                       "180 deg the rotation axis's sign is ambiguous (book Theorem 8.3.1); leave one of them out")
-    informative = m.angle_a >= MIN_ROTATION_RAD
+        message = (f"poses {ids[i]!r} and {ids[j]!r} differ by a rotation of {np.rad2deg(m.angle_a[near_pi[0]]):.1f} "
+                   f"deg: within {np.rad2deg(NEAR_PI_RAD):.0f} deg of 180 deg the rotation axis's sign is ambiguous "
+                   "(book Theorem 8.3.1)")
+        if len(near_pi) == len(m.pairs) or (n == MIN_POSES and len(near_pi)):
+            reasons.append(message + "; leave one of them out")
+        else:  # the pair methods leave these motions out; the absolute-pose methods are not affected
+            warnings.append(f"{message}; {len(near_pi)} such pose pair(s) are left out of the motion-based "
+                            "methods' rotation equations (OpenCV's cannot leave them out)")
+    informative = informative_motions(m)
     spread = 0.0
     if informative.sum() < 2:
         reasons.append(f"rotation angles too small: the flange turns at most {np.rad2deg(max_rot):.2f} deg between "

@@ -91,6 +91,131 @@ def motions_study() -> bool:
     return r38 > r815
 
 
+#: Book eq. 10.4.1: the "actual" BASE and TOOL of chapter 10's simulation (mm; orthonormal to 1e-5 only, so
+#: projected onto SO(3), notes P9).
+BOOK_BASE = [[-0.99908, -0.03266, 0.02786, 164.226], [0.02737, 0.01553, 0.99950, 301.638],
+             [-0.03308, 0.99935, -0.01462, -962.841]]
+BOOK_TOOL = [[-0.97651, -0.09468, -0.19356, 9.190], [0.06362, -0.98493, 0.16082, 5.397],
+             [-0.20587, 0.14473, 0.96782, 62.628]]
+#: Table 10.4.2: uniform noise on the measured tool pose's Z-Y-Z Euler angles (deg) and position (mm).
+TABLE_10_4_2 = {1: (0.01, 0.1), 2: (0.05, 0.1), 3: (0.05, 0.5)}
+
+
+def _book_transform(rows: list[list[float]]) -> np.ndarray:
+    from calib import se3
+    from calib.handeye._axxb import project_rotation
+
+    M = np.array(rows)
+    return se3.make_transform(project_rotation(M[:, :3]), M[:, 3] * 1e-3)
+
+
+def base_tool_study() -> bool:
+    """Book ch. 10 section IV: PUMA 560 (Table 10.4.1 D-H), the book's BASE and TOOL (10.4.1), Table 10.4.2
+    noise on the measured tool pose; errors of the predicted tool pose on 30 verification poses (median
+    over 30 trials). Test A: number of poses at noise level 1; test B: the noise levels at 7 poses."""
+    from scipy.spatial.transform import Rotation
+
+    from calib import se3
+    from calib.handeye import DegenerateMotionError, HandEyeData, calibrate_hand_eye
+    from calib.models.robots import robot
+
+    model = robot("puma560-dh").nominal()
+    lim = model.joint_limits
+    BASE, TOOL = _book_transform(BOOK_BASE), _book_transform(BOOK_TOOL)
+
+    def trial(rng: np.random.Generator, m: int, level: int) -> dict[str, tuple[float, float]] | None:
+        qs = rng.uniform(0.8 * lim[:, 0], 0.8 * lim[:, 1], (m + 30, len(lim)))
+        F = model.fk(None, qs)  # T_base_flange
+        measured = BASE @ F @ TOOL  # T_world_tool: the "camera" is the world, the "target" the tool
+        deg, mm = TABLE_10_4_2[level]
+        noisy = measured[:m].copy()
+        for i in range(m):
+            zyz = Rotation.from_matrix(noisy[i, :3, :3]).as_euler("ZYZ") + np.deg2rad(rng.uniform(-deg, deg, 3))
+            noisy[i, :3, :3] = Rotation.from_euler("ZYZ", zyz).as_matrix()
+            noisy[i, :3, 3] += rng.uniform(-mm, mm, 3) * 1e-3
+        data = HandEyeData(tuple(f"p{i}" for i in range(m)), F[:m], noisy)
+        try:
+            r = calibrate_hand_eye(data, "eye-to-hand", compare_all=True)
+        except DegenerateMotionError:
+            return None
+        out = {}
+        for a in r.methods:
+            if a.method in ("refined", "book-axyb", "shah", "li") and a.X is not None and a.Y is not None:
+                # T_base_camera = BASE^-1, T_flange_target = TOOL: predict the held-out tool poses.
+                pred = se3.inverse(a.Y) @ F[m:] @ a.X
+                e = se3.pose_error(pred, measured[m:])
+                out[a.method] = (float(np.mean(np.linalg.norm(e[:, :3], axis=1))),
+                                 float(np.mean(np.linalg.norm(e[:, 3:], axis=1))))
+        return out
+
+    def study(m: int, level: int) -> tuple[dict[str, np.ndarray], int]:
+        rng = np.random.default_rng(10 * m + level)
+        acc: dict[str, list[tuple[float, float]]] = {}
+        refused = 0
+        while sum(1 for _ in acc.get("refined", [])) < 30:
+            res = trial(rng, m, level)
+            if res is None:
+                refused += 1
+                continue
+            for k, v in res.items():
+                acc.setdefault(k, []).append(v)
+        return {k: np.median(np.array(v), axis=0) for k, v in acc.items()}, refused
+
+    def line(label: str, med: dict[str, np.ndarray], refused: int) -> None:
+        print(f"  {label}: " + "  ".join(f"{k} {v[0] * 1e3:.3f} mm / {np.rad2deg(v[1]):.4f} deg"
+                                         for k, v in med.items()) + (f"  ({refused} draws refused)" if refused else ""))
+
+    print("Book ch. 10 section IV (PUMA 560, book BASE/TOOL): held-out tool pose error, median of 30 trials")
+    print(" test A, noise level 1, poses:")
+    trend = {}
+    for m in (3, 4, 6, 8, 12, 20):
+        med, refused = study(m, 1)
+        trend[m] = med["refined"][0]
+        line(f"{m:2d} poses", med, refused)
+    print(" test B, 7 poses, noise levels:")
+    levels = {}
+    for level in (1, 2, 3):
+        med, refused = study(7, level)
+        levels[level] = med["refined"]
+        line(f"level {level}", med, refused)
+    ok = trend[3] > trend[6] and trend[6] / trend[20] < trend[3] / trend[6]  # falls, then flattens
+    ok &= levels[1][0] < levels[2][0] < levels[3][0] and levels[1][1] < levels[2][1]
+    print(f"  trend (falls to about 6 poses then flattens; error grows with the noise): {'met' if ok else 'NOT met'}")
+    return ok
+
+
+def base_points_study() -> bool:
+    """Book ch. 9 Table 9.5.1's trend: base from m positions of a PUMA whose kinematics are off nominal
+    (0.5 mm, 0.05 deg), measured to 0.01 mm; held-out mean/max/std error on 50 positions, median of 30."""
+    from calib.handeye._base import base_from_points
+    from calib.models.robots import robot
+    from calib.sim._simulate import perturb_parameters
+
+    model = robot("puma560-dh").nominal()
+    lim = model.joint_limits
+    rng = np.random.default_rng(95)
+    T_world_base = _book_transform(BOOK_BASE)
+    print("Book ch. 9 Table 9.5.1 trend (synthetic PUMA, kinematics 0.5 mm / 0.05 deg off nominal): held-out "
+          "position error, median of 30 (mm): m, mean, max, std; the book: 0.932 at m = 3 to 0.675 at 10")
+    means = {}
+    for m in (3, 4, 5, 6, 8, 10):
+        rows = []
+        for _ in range(30):
+            true = perturb_parameters(model, rng, length_m=0.0005, angle_rad=np.deg2rad(0.05))
+            qs = rng.uniform(0.8 * lim[:, 0], 0.8 * lim[:, 1], (m + 50, len(lim)))
+            v = (T_world_base @ model.fk(true, qs))[:, :3, 3] + rng.normal(0, 1e-5, (m + 50, 3))
+            u = model.fk(None, qs)[:, :3, 3]
+            fit = base_from_points(u[:m], v[:m])
+            e = np.linalg.norm(v[m:] - (u[m:] @ fit.T[:3, :3].T + fit.T[:3, 3]), axis=1)
+            rows.append((e.mean(), e.max(), e.std()))
+        med = np.median(np.array(rows), axis=0) * 1e3
+        means[m] = med[0]
+        print(f"  {m:2d}  {med[0]:.3f}  {med[1]:.3f}  {med[2]:.3f}")
+    ok = means[3] > means[6] and abs(means[10] - means[6]) < 0.2 * means[6]
+    print(f"  trend (falls to about 6, then flat well above the 0.01 mm noise): {'met' if ok else 'NOT met'}")
+    return ok
+
+
 def timing() -> bool:
     import cv2
 
@@ -125,6 +250,8 @@ def timing() -> bool:
 def run() -> bool:
     ok = noise_table()
     ok &= motions_study()
+    ok &= base_tool_study()
+    ok &= base_points_study()
     ok &= timing()
     return ok
 
