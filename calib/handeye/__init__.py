@@ -1,5 +1,5 @@
 """Hand/eye (book chapter 8, A X = X B), base and tool together (chapter 10, A X = Y B), base from points
-(chapter 9).
+(chapter 9), joint axes and the tool frame from the camera (chapter 4 section IV).
 
 The two setups and their frame-named unknowns (eye-in-hand T_flange_camera and T_base_target, eye-to-hand
 T_base_camera and T_flange_target) are described in `calib.handeye._data`; conventions: README "Conventions".
@@ -10,6 +10,13 @@ from calib.handeye._axxb import book_nonlinear as book_nonlinear
 from calib.handeye._axyb import RefinedSolution as RefinedSolution
 from calib.handeye._axyb import book_linear_axyb as book_linear_axyb
 from calib.handeye._axyb import refine_axyb as refine_axyb
+from calib.handeye._base import BASE_METHODS as BASE_METHODS
+from calib.handeye._base import BaseFit as BaseFit
+from calib.handeye._base import base_from_points as base_from_points
+from calib.handeye._cpa import JointAxis as JointAxis
+from calib.handeye._cpa import axis_from_two_views as axis_from_two_views
+from calib.handeye._cpa import circle_point_analysis as circle_point_analysis
+from calib.handeye._cpa import tool_frame_from_axes as tool_frame_from_axes
 from calib.handeye._data import SETUPS as SETUPS
 from calib.handeye._data import HandEyeData as HandEyeData
 from calib.handeye._data import HandEyeError as HandEyeError
