@@ -128,7 +128,11 @@ def book_nonlinear(m: Motions, X0: Array, *, position_only: bool = False,
     return X
 
 
+def mean_transform(Ts: Array) -> Array:
+    """The mean of transforms (N, 4, 4): mean translation, mean rotation matrix projected onto SO(3)."""
+    return se3.make_transform(project_rotation(Ts[:, :3, :3].sum(axis=0)), Ts[:, :3, 3].mean(axis=0))
+
+
 def y_from_x(A: Array, B: Array, X: Array) -> Array:
-    """Y (4, 4) of A_i X = Y B_i given X: the mean of A_i X B_i^-1 (rotation projected onto SO(3))."""
-    Ys = A @ X @ se3.inverse(B)
-    return se3.make_transform(project_rotation(Ys[:, :3, :3].sum(axis=0)), Ys[:, :3, 3].mean(axis=0))
+    """Y (4, 4) of A_i X = Y B_i given X: the mean of A_i X B_i^-1."""
+    return mean_transform(A @ X @ se3.inverse(B))

@@ -25,6 +25,7 @@ import numpy.typing as npt
 
 from calib import se3
 from calib.handeye._axxb import lstsq
+from calib.handeye._data import inverse_perturbation_jacobian
 
 Array = npt.NDArray[np.float64]
 
@@ -201,18 +202,9 @@ def unit_covariances(A: Array, B: Array, X: Array, Y: Array, b_inverts_camera: b
         return np.stack([residual_covariances(A, X, Y, None, cov_B), pos, robot_rot])
     cam = rot
     if b_inverts_camera:
-        J = np.array([_inverse_jacobian(T) for T in se3.inverse(B)])
+        J = np.array([inverse_perturbation_jacobian(T) for T in se3.inverse(B)])
         cam = J @ cam @ np.swapaxes(J, 1, 2)
     return np.stack([pos, robot_rot, residual_covariances(A, X, Y, None, cam)])
-
-
-def _inverse_jacobian(T_a_b: Array) -> Array:
-    R, p = T_a_b[:3, :3], T_a_b[:3, 3]
-    J = np.zeros((6, 6))
-    J[:3, :3] = -R.T
-    J[:3, 3:] = -R.T @ se3.skew(p)
-    J[3:, 3:] = -R.T
-    return J
 
 
 def _gauss_newton(A: Array, B: Array, X: Array, Y: Array, W_half: Array) -> tuple[Array, Array, int]:

@@ -22,7 +22,7 @@ import numpy as np
 import numpy.typing as npt
 
 from calib import se3
-from calib.handeye._axxb import project_rotation, y_from_x
+from calib.handeye._axxb import mean_transform, project_rotation, y_from_x
 from calib.handeye._data import HandEyeData, HandEyeError, ab_from_setup, check_setup
 
 Array = npt.NDArray[np.float64]
@@ -82,10 +82,7 @@ def opencv_hand_eye(data: HandEyeData, setup: str, method: str) -> tuple[Array, 
     A, B = ab_from_setup(data, setup)
     if setup == "eye-in-hand":  # T is T_flange_camera = X
         return T, y_from_x(A, B, T)
-    # T is T_base_camera = Y; X = T_flange_target is the mean of A_i^-1 Y B_i.
-    Xs = se3.inverse(A) @ T @ B
-    X = se3.make_transform(project_rotation(Xs[:, :3, :3].sum(axis=0)), Xs[:, :3, 3].mean(axis=0))
-    return X, T
+    return mean_transform(se3.inverse(A) @ T @ B), T  # T is T_base_camera = Y; X is the mean of A_i^-1 Y B_i
 
 
 def opencv_robot_world(data: HandEyeData, setup: str, method: str) -> tuple[Array, Array]:

@@ -178,9 +178,12 @@ def base_tool_study() -> bool:
         med, refused = study(7, level)
         levels[level] = med["refined"]
         line(f"level {level}", med, refused)
-    ok = trend[3] > trend[6] and trend[6] / trend[20] < trend[3] / trend[6]  # falls, then flattens
+    # Diminishing returns: the error falls, and each pose beyond 6 gains under a quarter of what each gained
+    # from 3 to 6.
+    ok = trend[3] > trend[6] > trend[20] and (trend[6] - trend[20]) / 14 < 0.25 * (trend[3] - trend[6]) / 3
     ok &= levels[1][0] < levels[2][0] < levels[3][0] and levels[1][1] < levels[2][1]
-    print(f"  trend (falls to about 6 poses then flattens; error grows with the noise): {'met' if ok else 'NOT met'}")
+    print(f"  trend (the gain per pose beyond 6 under a quarter of that from 3 to 6; error grows with the noise): "
+          f"{'met' if ok else 'NOT met'}")
     return ok
 
 
