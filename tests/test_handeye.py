@@ -27,6 +27,7 @@ from calib.handeye import (
     read_pose_csv,
     relative_motions,
     result_to_json,
+    solve_method,
     transform_distance,
     write_pose_csv,
 )
@@ -337,3 +338,22 @@ def test_cli(tmp_path, capsys) -> None:  # noqa: ANN001
     write_pose_csv(tmp_path / "few.csv", sim.data.subset([0, 1]))
     assert main(["handeye", str(tmp_path / "few.csv"), "--setup", "eye-in-hand", "--out", str(out)]) == 2
     assert "too few poses" in capsys.readouterr().err
+
+
+def test_book_chapter_8_diminishing_returns() -> None:
+    # Book ch. 8 section V, remark 6, with the notes' bands (T23): the one-stage error falls about 2.5 times
+    # from 3 to 8 motions and only 1.2-1.9 times from 8 to 15 (Type I noise, mean over 30 X; the full study
+    # with every method is in the bench).
+    from calib.handeye._simulate import noisy_table_8_5_1
+
+    mean = {}
+    for motions in (3, 8, 15):
+        rng = np.random.default_rng(8)
+        errs = []
+        for _ in range(30):
+            sim = random_hand_eye(rng, "eye-in-hand", motions + 1, max_angle_deg=80.0)
+            X, _ = solve_method(noisy_table_8_5_1(sim.data, "I", rng), "eye-in-hand", "book-nonlinear")
+            errs.append(transform_distance(X, sim.X)[0])
+        mean[motions] = np.mean(errs)
+    assert 1.8 < mean[3] / mean[8] < 3.5
+    assert 1.2 < mean[8] / mean[15] < 1.9

@@ -80,3 +80,28 @@ def test_base_cli_on_a_simulated_cell(tmp_path) -> None:  # noqa: ANN001
     # Without the tool point the fit absorbs what it can and says so in its residuals.
     assert main(["base", str(tmp_path / "cell"), "--out", str(out)]) == 0
     assert json.loads(out.read_text())["methods"]["svd"]["calibration"]["rms_m"] > 1e-3
+
+
+def test_table_9_5_1_trend() -> None:
+    # Book Table 9.5.1's shape on a synthetic PUMA whose kinematics are 0.5 mm / 0.05 deg off nominal and whose
+    # positions are measured to 0.01 mm: the held-out mean error falls from 3 to 6 measurements, then stays
+    # flat far above the measurement noise (the robot's own errors, not the base, remain; notes T9.7).
+    from calib.models.robots import robot
+    from calib.sim._simulate import perturb_parameters
+
+    model = robot("puma560-dh").nominal()
+    lim = model.joint_limits
+    rng = np.random.default_rng(95)
+    means = {}
+    for m in (3, 6, 10):
+        rows = []
+        for _ in range(20):
+            true = perturb_parameters(model, rng, length_m=0.0005, angle_rad=np.deg2rad(0.05))
+            qs = rng.uniform(0.8 * lim[:, 0], 0.8 * lim[:, 1], (m + 50, len(lim)))
+            v = model.fk(true, qs)[:, :3, 3] + rng.normal(0, 1e-5, (m + 50, 3))
+            u = model.fk(None, qs)[:, :3, 3]
+            fit = base_from_points(u[:m], v[:m])
+            rows.append(np.linalg.norm(v[m:] - (u[m:] @ fit.T[:3, :3].T + fit.T[:3, 3]), axis=1).mean())
+        means[m] = np.median(rows)
+    assert means[3] > 1.1 * means[6]
+    assert abs(means[10] - means[6]) < 0.2 * means[6] and means[10] > 50 * 1e-5
