@@ -39,8 +39,9 @@ SMALL_ROTATION_RAD = np.deg2rad(10.0)
 #: Rotation axes spread over less than this (deg) are one axis.
 MIN_AXIS_SPREAD_RAD = np.deg2rad(2.0)
 SMALL_AXIS_SPREAD_RAD = np.deg2rad(10.0)
-#: Robot and camera turning by angles this far apart between two poses do not belong together.
-MAX_ANGLE_MISMATCH_RAD = np.deg2rad(2.0)
+#: Robot and camera turning by angles this far apart between two poses do not belong together (a small tag
+#: far away already reaches 1.6 deg in the ViSP eye-to-hand set; a wrong pairing gives tens of degrees).
+MAX_ANGLE_MISMATCH_RAD = np.deg2rad(5.0)
 #: Camera translations shorter than this (m) are zero.
 MIN_TRANSLATION_M = 1e-6
 #: Another direction convention fits if its rotation residual is below this fraction of the given one's, and
