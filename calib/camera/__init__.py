@@ -1,0 +1,1 @@
+"""Camera models, calibration (Zhang start + bundle), camera.json, uncertainty and stereo (book chapter 2)."""
