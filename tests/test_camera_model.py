@@ -7,11 +7,17 @@ central differences to 1e-6 relative (the difference quotient's own error at ste
 
 from __future__ import annotations
 
+import json
+import re
+from pathlib import Path
+
 import cv2
 import numpy as np
 import pytest
 
+from calib.camera._io import CameraFile, read_camera_json, write_camera_json
 from calib.camera._model import Camera, CameraError, convert, pixel_grid
+from calib.errors import CellError
 from tests.helpers import assert_close
 
 K = np.array([[800.0, 0.0, 330.0], [0.0, 780.0, 250.0], [0.0, 0.0, 1.0]])
@@ -149,3 +155,64 @@ def test_conversion_book_to_opencv_and_back() -> None:
     same = convert(CAMERAS["opencv5"], model="opencv5")
     assert same.max_px < 1e-9
     assert_close(same.camera.intrinsics(), CAMERAS["opencv5"].intrinsics(), atol=1e-7)
+
+
+# --- camera.json ---------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", ["opencv5", "opencv8", "book"])
+def test_camera_json_round_trip(tmp_path: Path, name: str) -> None:
+    cam = CAMERAS[name]
+    T = np.eye(4)
+    T[:3, 3] = [0.12, 0.0, 0.001]
+    cf = CameraFile(cam, 0.21, "nonlinear", {"fx": 0.4, "cx": 0.5}, camera2=CAMERAS["opencv5"], T_camera_camera2=T,
+                    rms2_px=0.3, std2={"fy": 0.2})
+    write_camera_json(tmp_path / "camera.json", cf)
+    back = read_camera_json(tmp_path / "camera.json")
+    assert back.camera.model == cam.model and back.camera.image_size_px == cam.image_size_px
+    assert_close(back.camera.K, cam.K, atol=0)
+    assert_close(back.camera.dist, cam.dist, atol=0)
+    assert (back.rms_px, back.method, back.std, back.rms2_px, back.std2) == (0.21, "nonlinear", cf.std, 0.3, cf.std2)
+    assert back.camera2 is not None and back.T_camera_camera2 is not None
+    assert_close(back.T_camera_camera2, T, atol=0)
+    raw = json.loads((tmp_path / "camera.json").read_text())
+    assert raw["format"] == "robocal-camera/1"
+    if name == "book":
+        # The top-level K/dist stay OpenCV's: an OpenCV reader projects like the book model to the stated error.
+        opencv = Camera(np.array(raw["K"]), raw["dist"], cam.image_size_px)
+        q = pixel_grid(cam.image_size_px, cols=10).reshape(-1, 2)
+        rays = np.column_stack([cam.normalize(q), np.ones(len(q))])
+        assert np.abs(opencv.project(rays) - q).max() <= raw["book"]["conversion_max_px"] * (1 + 1e-6) + 1e-9
+        assert raw["book"]["conversion_max_px"] < 0.05
+
+
+@pytest.mark.parametrize(("edit", "message"), [
+    ({"format": "robocal-camera/2"}, '"format" must be'),
+    ({"K": [[1, 0, 0], [0, 1, 0]]}, '"K" must be a 3x3'),
+    ({"K": [[500, 0, 320], [0, 500, 240], [0, 0, 2]]}, '"K": K must read'),
+    ({"K": [[-500, 0, 320], [0, 500, 240], [0, 0, 1]]}, "focal lengths must be positive"),
+    ({"dist": [0.1, 0.2, 0.0]}, '"dist" must hold 0, 4, 5 or 8'),
+    ({"dist": [0.1, "x", 0, 0, 0]}, '"dist" must be a finite number'),
+    ({"image_size_px": [640.5, 480]}, '"image_size_px" must be'),
+    ({"rms_px": -1}, '"rms_px" must not be negative'),
+    ({"model": "opencv8"}, '"model" is \'opencv8\' but "dist" has 5'),
+    ({"std": {"fx": -0.1}}, '"std.fx" must not be negative'),
+    ({"camera2": {"K": [[500, 0, 320], [0, 500, 240], [0, 0, 1]], "dist": []}}, "needs both"),
+    ({"camera2": {"K": [[500, 0, 320], [0, 500, 240], [0, 0, 1]], "dist": []}, "T_camera_camera2": np.eye(4).tolist()},
+     '"camera2.image_size_px" is missing'),
+])
+def test_bad_camera_json_names_the_key(tmp_path: Path, edit: dict, message: str) -> None:
+    obj = {"format": "robocal-camera/1", "image_size_px": [640, 480], "K": K.tolist(), "dist": [0.1, 0, 0, 0, 0]}
+    obj.update(edit)
+    (tmp_path / "camera.json").write_text(json.dumps(obj))
+    with pytest.raises(CellError, match=re.escape(message)) as info:
+        read_camera_json(tmp_path / "camera.json")
+    assert str(info.value).startswith("camera.json: ")
+
+
+def test_camera_json_missing_or_not_json(tmp_path: Path) -> None:
+    with pytest.raises(CellError, match="not found"):
+        read_camera_json(tmp_path / "camera.json")
+    (tmp_path / "camera.json").write_text("{")
+    with pytest.raises(CellError, match="cannot be read as JSON"):
+        read_camera_json(tmp_path / "camera.json")
