@@ -113,7 +113,8 @@ class CameraCalibration:
         method: "nonlinear", "opencv", ...
         model: camera model.
         iterations: function evaluations of the optimiser (OpenCV: not reported, 0).
-        fixed: names of the intrinsic parameters held fixed.
+        fixed: names of the intrinsic parameters held fixed, and "aspect" when fy/fx is held (fy then
+            follows fx: its std is fy/fx times fx's).
     """
 
     camera: Camera
@@ -207,7 +208,7 @@ def parameterize(camera: Camera, fix: Collection[str]) -> Parameterization:
             col[1] = theta0[1] / theta0[0]
         cols.append(col)
     M = np.array(cols).T if cols else np.zeros((len(names), 0))
-    fixed = tuple(n for n in names if n in held or (n == "fy" and "aspect" in held))
+    fixed = tuple(n for n in (*names, "aspect") if n in held)
     return Parameterization(camera, theta0, M, fixed)
 
 
@@ -438,7 +439,9 @@ def calibrate(object_points: Sequence[npt.ArrayLike], image_points: Sequence[npt
         names: per view its name (the image file name), for messages and reports.
         fix: parameters held at their start values: names such as "k3", groups "tangential",
             "principal_point", "distortion", and "aspect" (fy/fx). Skew is fixed by default (OpenCV has
-            none); the book's model never has skew.
+            none); the book's model never has skew. Without `initial`, held distortion is 0, a held principal
+            point the image centre ((w - 1)/2, (h - 1)/2), a held aspect 1 (square pixels), a held focal length
+            the closed form's.
         initial: start from this camera instead of the closed form (its fixed parameters stay as given).
 
     Returns:
@@ -461,7 +464,7 @@ def calibrate(object_points: Sequence[npt.ArrayLike], image_points: Sequence[npt
             raise CameraError(f"the initial camera is a {initial.model} model but model={model!r} was asked")
         start = initial
     else:
-        start = Camera(init.K, np.zeros(len(DIST_NAMES[model])), (w, h), model)
+        start = Camera(_held_start(init.K, fix, (w, h)), np.zeros(len(DIST_NAMES[model])), (w, h), model)
     if method == "opencv":
         from calib.camera._opencv import calibrate_opencv
 
@@ -471,6 +474,19 @@ def calibrate(object_points: Sequence[npt.ArrayLike], image_points: Sequence[npt
     blocks = [Block(0, v, Pv, qv) for v, (Pv, qv) in enumerate(zip(P, q, strict=True))]
     sol = solve_bundle(blocks, [param], np.eye(4)[None], init.Ts_camera_board)
     return calibration_from_solution(sol, view_names, method="nonlinear")
+
+
+def _held_start(K: Array, fix: Collection[str], image_size_px: tuple[int, int]) -> Array:
+    """The closed-form K with the held principal point at the image centre and a held aspect ratio at 1."""
+    K = np.array(K)
+    held = {n for f in fix for n in FIX_GROUPS.get(f, (f,))}
+    if "aspect" in held:
+        K[0, 0] = K[1, 1] = float(np.sqrt(K[0, 0] * K[1, 1]))
+    if "cx" in held:
+        K[0, 2] = (image_size_px[0] - 1) / 2.0
+    if "cy" in held:
+        K[1, 2] = (image_size_px[1] - 1) / 2.0
+    return K
 
 
 def calibration_from_solution(sol: BundleSolution, names: tuple[str, ...], *, method: str,

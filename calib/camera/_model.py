@@ -264,10 +264,18 @@ class Camera:
         J[:, 1, 3] = 2.0 * xy
         return xd, yd, J_xy, J[:, :, : len(self.dist)]
 
-    def _newton_undistort(self, q: Array, xd: Array, yd: Array) -> Array:
+    def _newton_undistort(self, q: Array, xd: Array, yd: Array, *, check: bool = True) -> Array:
+        xy, ok = self._undistort_opencv(xd, yd)
+        if check and not ok.all():
+            raise _outside(q[~ok], "the distortion folds over there (the distorted radius stops growing with the "
+                           "ray's angle), or the inverse did not converge")
+        return xy
+
+    def _undistort_opencv(self, xd: Array, yd: Array) -> tuple[Array, npt.NDArray[np.bool_]]:
+        """Newton's method on OpenCV's distortion: undistorted (N, 2) and where it converged inside the valid region."""
         target = np.stack([xd, yd], axis=1)
         xy = target.copy()
-        done = converged = np.zeros(len(q), dtype=bool)
+        done = converged = np.zeros(len(xd), dtype=bool)
         for _ in range(60):
             fx_, fy_, J, _ = self._distort(xy[:, 0], xy[:, 1], jacobians=True)
             r = np.stack([fx_, fy_], axis=1) - target
@@ -283,11 +291,9 @@ class Camera:
             rad = np.linalg.norm(xy, axis=1, keepdims=True) + 1e-3
             scale = np.minimum(1.0, rad / np.maximum(np.linalg.norm(step, axis=1, keepdims=True), 1e-300))
             xy = xy - step * scale
-        bad = ~converged | ~np.all(np.isfinite(xy), axis=1) | ~self._unfolded(xy)
-        if np.any(bad):
-            raise _outside(q[bad], "the distortion folds over there (the distorted radius stops growing with the "
-                           "ray's angle), or the inverse did not converge")
-        return xy
+        ok = converged & np.all(np.isfinite(xy), axis=1)
+        ok[ok] &= self._unfolded(xy[ok])
+        return xy, ok
 
     def _unfolded(self, xy: Array) -> npt.NDArray[np.bool_]:
         """True where the radial map r -> r_d grows monotonically from the centre out to the point."""
@@ -300,14 +306,12 @@ class Camera:
     def valid_pixels(self, pixels: npt.ArrayLike) -> npt.NDArray[np.bool_]:
         """(N,) True where `pixels` (N, 2) lie inside the model's valid region (:meth:`normalize` succeeds)."""
         q = _points2(pixels, "pixels")
-        ok = np.zeros(len(q), dtype=bool)
-        for i in range(len(q)):
-            try:
-                self.normalize(q[i : i + 1])
-                ok[i] = True
-            except CameraError:
-                pass
-        return ok
+        K = self.K
+        yd = (q[:, 1] - K[1, 2]) / K[1, 1]
+        xd = (q[:, 0] - K[0, 2] - K[0, 1] * yd) / K[0, 0]
+        if self.model == "book":
+            return 1.0 - self.dist[0] * K[1, 1] ** 2 * (xd**2 + yd**2) > 0
+        return self._undistort_opencv(xd, yd)[1]
 
 
 def _radial_xy_jacobian(x: Array, y: Array, g: Array, dg_dr2: Array) -> Array:
