@@ -17,6 +17,7 @@ from calib import se3
 from calib.camera._bundle import calibrate, pose_matrix
 from calib.camera._model import Camera, CameraError, DegenerateViewsError
 from calib.camera._opencv import opencv_std
+from calib.camera._stereo import stereo_calibrate
 from calib.camera._uncertainty import (
     cross_validate,
     find_outliers,
@@ -312,3 +313,43 @@ def test_visp_circles_beside_opencv() -> None:
     # 5 images: calibrate on 3, score the other 2.
     ours_held, ocv_held = _heldout(P, q, size, fix=fix)
     assert ours_held <= ocv_held * 1.01 and ours_held < 1.0
+
+
+# --- stereo --------------------------------------------------------------------------------------------------
+
+CAMERA2 = Camera(np.array([[610.0, 0.0, 318.0], [0.0, 605.0, 236.0], [0.0, 0.0, 1.0]]),
+                 [-0.2, 0.05, 0.0005, 0.001, 0.0], SIZE)
+T_CAMERA_CAMERA2 = pose_matrix(np.array([0.02, -0.15, 0.01, 0.12, 0.005, 0.01]))
+
+
+def _stereo_views(n: int, rng: np.random.Generator) -> tuple[list, list, list, np.ndarray]:
+    P, q1, q2, Ts = [], [], [], []
+    while len(Ts) < n:
+        Pv, qv, Tv = simulated_views(TRUTH, 1, rng)
+        q = CAMERA2.project_board(np.linalg.inv(T_CAMERA_CAMERA2) @ Tv[0], Pv[0])
+        if q.min() < 0 or q[:, 0].max() > SIZE[0] - 1 or q[:, 1].max() > SIZE[1] - 1:
+            continue
+        P.append(Pv[0])
+        q1.append(qv[0])
+        q2.append(q)
+        Ts.append(Tv[0])
+    return P, q1, q2, np.array(Ts)
+
+
+def test_stereo_rig_recovered_and_matches_opencv() -> None:
+    rng = np.random.default_rng(11)
+    P, q1, q2, Ts = _stereo_views(8, rng)
+    rig = stereo_calibrate(P, q1, q2, SIZE)
+    assert_poses_close(rig.T_camera_camera2, T_CAMERA_CAMERA2, position_m=1e-8, rotation_rad=1e-8)
+    assert_close(rig.camera2.camera.intrinsics()[:4] / CAMERA2.intrinsics()[:4], np.ones(4), atol=1e-8)
+    assert_poses_close(rig.camera.Ts_camera_board, Ts, position_m=1e-8, rotation_rad=1e-8)
+    assert_poses_close(rig.camera2.Ts_camera_board, np.linalg.inv(T_CAMERA_CAMERA2) @ Ts, position_m=1e-8,
+                       rotation_rad=1e-8)
+    n1, n2 = _noisy(q1, 0.3, rng), _noisy(q2, 0.3, rng)
+    ours = stereo_calibrate(P, n1, n2, SIZE)
+    ocv = stereo_calibrate(P, n1, n2, SIZE, method="opencv")
+    assert abs(ours.rms_px / ocv.rms_px - 1) < 0.01
+    # Both land within 3 sigma of the true rig, and agree with each other far inside one sigma.
+    err = se3.pose_error(ours.T_camera_camera2, T_CAMERA_CAMERA2)
+    assert np.all(np.abs(err) < 3 * ours.T_std), (err, ours.T_std)
+    assert np.all(np.abs(se3.pose_error(ours.T_camera_camera2, ocv.T_camera_camera2)) < 0.1 * ours.T_std)

@@ -107,7 +107,8 @@ class CameraCalibration:
         covariance: (n, n) covariance of the intrinsics vector, rows/columns as `parameter_names` (zeros for
             fixed parameters), marginal over the poses.
         correlation: (n, n) correlation matrix of the same (0 off-diagonal and 1 on it for fixed parameters).
-        pose_std: (V, 6) 1-sigma of each view's pose: rotation vector (rad), then translation (m).
+        pose_std: (V, 6) 1-sigma of each view's pose: translation (m), then rotation vector (rad); for the
+            second camera of a stereo rig, of the view's pose in the first camera.
         sigma_px: estimated noise per image coordinate, sqrt(sum r^2 / dof), px.
         dof: residual degrees of freedom (2 * points - free parameters).
         method: "nonlinear", "opencv", ...
@@ -356,9 +357,9 @@ def solve_bundle(blocks: Sequence[Block], params: Sequence[Parameterization], Ts
 def _minimize(fun: Callable[[Array], Array], jac: Callable[[Array], scipy.sparse.csr_matrix], x0: Array,
               max_nfev: int) -> tuple[Array, int]:
     # cast: scipy is unannotated and pyright infers jac: str from its default.
-    sol = scipy.optimize.least_squares(fun, x0, jac=cast(Any, jac), method="trf", x_scale="jac", ftol=1e-12, xtol=1e-12,
-                                       gtol=1e-12, max_nfev=max_nfev, tr_solver="lsmr",
-                                       tr_options={"atol": 1e-10, "btol": 1e-10})
+    sol = scipy.optimize.least_squares(fun, x0, jac=cast(Any, jac), method="trf", x_scale="jac", ftol=1e-10, xtol=1e-10,
+                                       gtol=1e-10, max_nfev=max_nfev, tr_solver="lsmr",
+                                       tr_options={"atol": 1e-8, "btol": 1e-8})
     x = sol.x
     # Exact Gauss-Newton polish on the dense normal equations: lsmr's inexact steps stop short of 1e-8.
     for _ in range(_GN_POLISH_STEPS):
@@ -502,7 +503,8 @@ def calibration_from_solution(sol: BundleSolution, names: tuple[str, ...], *, me
     corr = np.where(np.outer(std_theta, std_theta) > 0, corr, 0.0)
     np.fill_diagonal(corr, 1.0)
     n_cam = sol.n_intrinsic_slices
-    pose_std = np.array([np.sqrt(np.maximum(np.diag(sol.covariance[sl, sl]), 0.0))
+    # Pose parameters are [omega, t]; reported translation first, [d; delta], as everywhere in robocal.
+    pose_std = np.array([np.sqrt(np.maximum(np.diag(sol.covariance[sl, sl]), 0.0))[[3, 4, 5, 0, 1, 2]]
                          for sl in sol.layout[2 * n_cam - 1 :]])
     Ts = sol.Ts_view if camera == 0 else sol.Ts_rig[camera] @ sol.Ts_view
     res = tuple(r for r in sol.residuals)

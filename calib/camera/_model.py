@@ -297,6 +297,8 @@ class Camera:
 
     def _unfolded(self, xy: Array) -> npt.NDArray[np.bool_]:
         """True where the radial map r -> r_d grows monotonically from the centre out to the point."""
+        if len(xy) == 0:
+            return np.zeros(0, dtype=bool)
         t = np.linspace(0.0, 1.0, _FOLD_SAMPLES)[1:]
         pts = (xy[:, None, :] * t[None, :, None]).reshape(-1, 2)
         _, _, J, _ = self._distort(pts[:, 0], pts[:, 1], jacobians=True)
