@@ -15,10 +15,11 @@ import pytest
 
 from calib import se3
 from calib.camera._bundle import calibrate, pose_matrix
-from calib.camera._model import Camera, CameraError, DegenerateViewsError
+from calib.camera._model import Camera, CameraError, DegenerateViewsError, pixel_grid
 from calib.camera._opencv import opencv_std
 from calib.camera._stereo import stereo_calibrate
 from calib.camera._uncertainty import (
+    covered,
     cross_validate,
     find_outliers,
     heldout_rms_px,
@@ -41,7 +42,7 @@ def board_points(cols: int = 9, rows: int = 6, square: float = 0.025) -> np.ndar
 
 def simulated_views(camera: Camera, n: int, rng: np.random.Generator, *, tilt_deg: tuple[float, float] = (20, 45),
                     points: np.ndarray | None = None) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray]:
-    """`n` views of a board, tilted `tilt_deg` about a random in-plane axis, 0.4-0.7 m away, fully in the image.
+    """`n` views of a board, tilted `tilt_deg` about a random in-plane axis, 0.3-0.55 m away, fully in the image.
 
     Returns:
         per view the board points (M, 3), the exact pixels (M, 2), and the poses T_camera_board (n, 4, 4).
@@ -53,8 +54,8 @@ def simulated_views(camera: Camera, n: int, rng: np.random.Generator, *, tilt_de
         azimuth = rng.uniform(0, 2 * np.pi)
         w = np.radians(rng.uniform(*tilt_deg)) * np.array([np.cos(azimuth), np.sin(azimuth), 0.0])
         T = pose_matrix(np.concatenate([w + [0, 0, rng.uniform(-0.5, 0.5)], np.zeros(3)]))
-        z = rng.uniform(0.4, 0.7)
-        T[:3, 3] = np.array([*(rng.uniform(-0.1, 0.1, 2) * z), z]) - T[:3, :3] @ centre
+        z = rng.uniform(0.3, 0.55)
+        T[:3, 3] = np.array([*(rng.uniform(-0.3, 0.3, 2) * z), z]) - T[:3, :3] @ centre
         q = camera.project_board(T, P)
         if q.min() < 0 or q[:, 0].max() > camera.image_size_px[0] - 1 or q[:, 1].max() > camera.image_size_px[1] - 1:
             continue
@@ -162,16 +163,14 @@ def test_predicted_projection_uncertainty_matches_monte_carlo() -> None:
     within 30 % of the predicted 1-sigma map, pooled over the image region the boards cover."""
     rng = np.random.default_rng(7)
     P, q, _ = simulated_views(TRUTH, 8, rng)
+    seen = covered(q, pixel_grid(SIZE, cols=16))
+    assert 0.3 < seen.mean() < 1.0
     errors, predicted = [], []
     for _ in range(12):
         cal = calibrate(P, _noisy(q, 0.3, rng), SIZE)
-        errors.append(projection_difference(cal.camera, TRUTH, grid_cols=16).values_px)
-        predicted.append(projection_uncertainty(cal, grid_cols=16).values_px)
-    observed = np.sqrt(np.mean(np.square(errors), axis=0))
-    pred = np.sqrt(np.mean(np.square(predicted), axis=0))
-    inside = np.isfinite(observed) & np.isfinite(pred)
-    assert inside.mean() > 0.5
-    ratio = np.sqrt(np.mean(observed[inside] ** 2) / np.mean(pred[inside] ** 2))
+        errors.append(projection_difference(cal.camera, TRUTH, grid_cols=16).values_px[seen])
+        predicted.append(projection_uncertainty(cal, grid_cols=16).values_px[seen])
+    ratio = np.sqrt(np.mean(np.square(errors)) / np.mean(np.square(predicted)))
     assert 0.7 < ratio < 1.3, ratio
 
 
@@ -181,10 +180,10 @@ def test_cross_validation_and_outliers() -> None:
     qn = _noisy(q, 0.2, rng)
     cv = cross_validate(P, qn, SIZE, fix=("skew", "k3"))
     assert cv.views_a == (0, 2, 4, 6, 8, 10) and cv.views_b == (1, 3, 5, 7, 9, 11)
-    assert 0.4 < cv.ratio < 2.0  # the same camera: the difference is what the covariances predict
+    assert 0.5 < cv.ratio < 1.5, cv.ratio  # the same camera: the difference is what the covariances predict
     # A wrong model (distortion ignored) shows as a difference far beyond the prediction.
     wrong = cross_validate(P, qn, SIZE, fix=("skew", "distortion"))
-    assert wrong.ratio > 5
+    assert wrong.ratio > 3, wrong.ratio
     bad = [x.copy() for x in qn]
     bad[3][5] += [3.0, -2.0]
     bad[7][20] += [0.0, 2.5]

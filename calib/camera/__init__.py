@@ -1,1 +1,36 @@
-"""Camera models, calibration (Zhang start + bundle), camera.json, uncertainty and stereo (book chapter 2)."""
+"""Camera models, calibration (Zhang start + bundle), camera.json, uncertainty and stereo (book chapter 2).
+
+Conventions (issue 11, DESIGN.md 3 and 4a): pixels (u, v) right/down from the centre of the top-left pixel;
+camera frame z forward, x right, y down (OpenCV's); a view's pose is T_camera_board (4x4, metres); K and dist
+as OpenCV's. The book's Tsai model is the "book" camera model (radial k in 1/px^2, its own direction).
+"""
+
+from calib.camera._bundle import METHODS as METHODS
+from calib.camera._bundle import CameraCalibration as CameraCalibration
+from calib.camera._bundle import calibrate as calibrate
+from calib.camera._io import CAMERA_FORMAT as CAMERA_FORMAT
+from calib.camera._io import CameraFile as CameraFile
+from calib.camera._io import camera_file_from_json as camera_file_from_json
+from calib.camera._io import camera_json as camera_json
+from calib.camera._io import read_camera_json as read_camera_json
+from calib.camera._io import write_camera_json as write_camera_json
+from calib.camera._model import MODELS as MODELS
+from calib.camera._model import Camera as Camera
+from calib.camera._model import CameraError as CameraError
+from calib.camera._model import ConvertedCamera as ConvertedCamera
+from calib.camera._model import DegenerateViewsError as DegenerateViewsError
+from calib.camera._model import convert as convert
+from calib.camera._model import pixel_grid as pixel_grid
+from calib.camera._stereo import StereoCalibration as StereoCalibration
+from calib.camera._stereo import stereo_calibrate as stereo_calibrate
+from calib.camera._uncertainty import CrossValidation as CrossValidation
+from calib.camera._uncertainty import Outlier as Outlier
+from calib.camera._uncertainty import OutlierReport as OutlierReport
+from calib.camera._uncertainty import ProjectionMap as ProjectionMap
+from calib.camera._uncertainty import covered as covered
+from calib.camera._uncertainty import cross_validate as cross_validate
+from calib.camera._uncertainty import find_outliers as find_outliers
+from calib.camera._uncertainty import heldout_rms_px as heldout_rms_px
+from calib.camera._uncertainty import projection_difference as projection_difference
+from calib.camera._uncertainty import projection_std_map as projection_std_map
+from calib.camera._uncertainty import projection_uncertainty as projection_uncertainty

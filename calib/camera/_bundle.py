@@ -80,8 +80,9 @@ def pose_vector(T: Array) -> Array:
     return np.concatenate([rotvec_from_matrix(T[:3, :3]), T[:3, 3]])
 
 
-def pose_matrix(x: Array) -> Array:
+def pose_matrix(x: npt.ArrayLike) -> Array:
     """(4, 4) pose of [omega, t] (6,)."""
+    x = np.asarray(x, dtype=np.float64)
     T = np.eye(4)
     T[:3, :3] = matrix_from_rotvec(x[:3])
     T[:3, 3] = x[3:]

@@ -138,8 +138,9 @@ def _result(sol: BundleSolution, blocks: Sequence[Block], names: tuple[str, ...]
                              float(np.sqrt(np.mean(all_res))), method)
 
 
-def _pose_delta(T: Array, T0: Array) -> Array:
+def _pose_delta(T: npt.ArrayLike, T0: Array) -> Array:
     """[t - t0, rotation vector of R R0^T] (6,)."""
+    T = np.asarray(T, dtype=np.float64)
     return np.concatenate([T[:3, 3] - T0[:3, 3], pose_vector(T @ np.linalg.inv(T0))[:3]])
 
 

@@ -103,6 +103,16 @@ def projection_difference(camera_a: Camera, camera_b: Camera, *, grid_cols: int 
     return ProjectionMap(grid, values.reshape(grid.shape[:2]))
 
 
+def covered(image_points: Sequence[npt.ArrayLike], pixels: Array) -> npt.NDArray[np.bool_]:
+    """Mask (...) of `pixels` (..., 2) inside the convex hull of all observed points: where the calibration was
+    measured rather than extrapolated (outside it the distortion polynomial is unconstrained and the
+    linearised uncertainty is no longer a fair prediction)."""
+    hull = cv2.convexHull(np.concatenate([np.asarray(q, dtype=np.float32).reshape(-1, 2) for q in image_points]))
+    flat = np.asarray(pixels, dtype=np.float64).reshape(-1, 2)
+    inside = np.array([cv2.pointPolygonTest(hull, (float(u), float(v)), False) >= 0 for u, v in flat])
+    return inside.reshape(np.shape(pixels)[:-1])
+
+
 @dataclass(frozen=True, eq=False)
 class CrossValidation:
     """Two calibrations from disjoint image sets, compared.
@@ -112,8 +122,9 @@ class CrossValidation:
         views_a, views_b: indices of the views each used.
         difference: |pi_b(ray_a(q)) - q| per pixel, px.
         predicted: the 1-sigma of that difference from both covariances, sqrt(trace J (S_a + S_b) J^T), px.
-        ratio: difference.rms_px / predicted.rms_px: about 1 when the model fits and the noise is as
-            estimated; much above 1 means a model error (wrong distortion model, a moving lens, bad corners).
+        seen: (rows, cols) mask of the grid inside the hull of both sets' observed points.
+        ratio: RMS difference / RMS predicted over `seen`: about 1 when the model fits and the noise is as
+            estimated; well above 1 means a model error (wrong distortion model, a moving lens, bad corners).
     """
 
     calibration_a: CameraCalibration
@@ -122,10 +133,12 @@ class CrossValidation:
     views_b: tuple[int, ...]
     difference: ProjectionMap
     predicted: ProjectionMap
+    seen: npt.NDArray[np.bool_]
 
     @property
     def ratio(self) -> float:
-        return self.difference.rms_px / self.predicted.rms_px
+        m = self.seen & np.isfinite(self.difference.values_px) & np.isfinite(self.predicted.values_px)
+        return float(np.sqrt(np.mean(self.difference.values_px[m] ** 2) / np.mean(self.predicted.values_px[m] ** 2)))
 
 
 def cross_validate(object_points: Sequence[npt.ArrayLike], image_points: Sequence[npt.ArrayLike],
@@ -158,7 +171,8 @@ def cross_validate(object_points: Sequence[npt.ArrayLike], image_points: Sequenc
     cal_a, cal_b = sub(a), sub(b)
     diff = projection_difference(cal_a.camera, cal_b.camera, grid_cols=grid_cols)
     predicted = projection_std_map(cal_a.camera, cal_a.covariance + cal_b.covariance, grid_cols=grid_cols)
-    return CrossValidation(cal_a, cal_b, a, b, diff, predicted)
+    seen = (covered([image_points[i] for i in a], diff.pixels) & covered([image_points[i] for i in b], diff.pixels))
+    return CrossValidation(cal_a, cal_b, a, b, diff, predicted, seen)
 
 
 @dataclass(frozen=True)
