@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from calib import se3
-from calib.camera._bundle import calibrate, pose_matrix
+from calib.camera._bundle import Block, BundleProblem, calibrate, parameterize, pose_matrix
 from calib.camera._model import Camera, CameraError, DegenerateViewsError, pixel_grid
 from calib.camera._opencv import opencv_std
 from calib.camera._stereo import stereo_calibrate
@@ -352,3 +352,25 @@ def test_stereo_rig_recovered_and_matches_opencv() -> None:
     err = se3.pose_error(ours.T_camera_camera2, T_CAMERA_CAMERA2)
     assert np.all(np.abs(err) < 3 * ours.T_std), (err, ours.T_std)
     assert np.all(np.abs(se3.pose_error(ours.T_camera_camera2, ocv.T_camera_camera2)) < 0.1 * ours.T_std)
+
+
+@pytest.mark.parametrize("model", ["opencv5", "opencv8", "book"])
+def test_bundle_jacobian_matches_central_differences(model: str) -> None:
+    """The analytic sparse Jacobian of a two-camera bundle (intrinsics, rig, view poses) against differences."""
+    rng = np.random.default_rng(12)
+    P, q1, q2, Ts = _stereo_views(3, rng)
+    dist = {"opencv5": TRUTH.dist, "opencv8": [0.2, -0.1, 0.001, -0.002, 0.01, 0.5, -0.05, 0.02], "book": [5e-8]}
+    cams = [Camera(TRUTH.K, dist[model], SIZE, model), Camera(CAMERA2.K, dist[model], SIZE, model)]
+    params = [parameterize(c, ("skew", "aspect") if i else ()) for i, c in enumerate(cams)]
+    blocks = [Block(c, v, P[v], (q1, q2)[c][v]) for v in range(3) for c in (0, 1)]
+    problem = BundleProblem(blocks, params, np.array([np.eye(4), np.linalg.inv(T_CAMERA_CAMERA2)]), Ts)
+    x = problem.x0 + rng.normal(0, 1e-3, problem.n_x) * np.maximum(np.abs(problem.x0), 1e-3)
+    J = problem.jacobian(x).toarray()
+    assert problem.jacobian(x).nnz < 0.6 * J.size  # sparse: view columns touch only their own rows
+    for i in range(problem.n_x):
+        h = 1e-4 / max(np.abs(J[:, i]).max(), 1e-12)  # moves the pixels by ~1e-4 px
+        e = np.zeros(problem.n_x)
+        e[i] = h
+        num = (problem.residuals(x + e) - problem.residuals(x - e)) / (2 * h)
+        scale = max(np.abs(num).max(), 1e-12)
+        assert_close(J[:, i] / scale, num / scale, atol=1e-6, what=f"column {i}")

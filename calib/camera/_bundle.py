@@ -231,76 +231,86 @@ class BundleSolution:
     params: tuple[Parameterization, ...]
 
 
-def solve_bundle(blocks: Sequence[Block], params: Sequence[Parameterization], Ts_rig0: Array, Ts_view0: Array,
-                 *, max_nfev: int = 200, optimize: bool = True) -> BundleSolution:
-    """Minimise all blocks' reprojection errors over the cameras' free intrinsics, the rig and the view poses.
+class BundleProblem:
+    """The residuals and analytic sparse Jacobian of a bundle over cameras' intrinsics, a rig and view poses.
+
+    The unknowns x are, in order: each camera's free intrinsics (its Parameterization's z), each further camera's
+    T_cameraC_camera0 as [omega, t], and each view's T_camera0_board as [omega, t]. The residuals are predicted
+    minus observed pixels, two rows per point, blocks in the given order.
 
     Args:
         blocks: the observations.
         params: per camera its parameterization (start values included).
         Ts_rig0: (C, 4, 4) start T_cameraC_camera0 (camera 0's is the identity and stays fixed).
         Ts_view0: (V, 4, 4) start T_camera0_board.
-        max_nfev: evaluation budget of least_squares.
-        optimize: False evaluates residuals and covariance at the start values (another solver's optimum).
+
+    Raises:
+        DegenerateViewsError: fewer residuals than unknowns.
     """
-    n_cam, n_view = len(params), len(Ts_view0)
-    sizes = [p.n_free for p in params] + [6] * (n_cam - 1) + [6] * n_view
-    offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
-    layout = tuple(slice(int(a), int(b)) for a, b in zip(offsets[:-1], offsets[1:], strict=True))
-    x0 = np.concatenate([p.z0() for p in params] + [pose_vector(T) for T in Ts_rig0[1:]]
-                        + [pose_vector(T) for T in Ts_view0])
-    n_x = len(x0)
 
-    # Sparsity pattern: each block's rows touch its camera's intrinsics, its rig pose and its view pose.
-    rows_idx, cols_idx, row0 = [], [], 0
-    block_rows = []
-    for b in blocks:
-        m = 2 * len(b.object_points)
-        cols = list(range(layout[b.camera].start, layout[b.camera].stop))
-        if b.camera > 0:
-            s = layout[n_cam + b.camera - 1]
+    def __init__(self, blocks: Sequence[Block], params: Sequence[Parameterization], Ts_rig0: Array,
+                 Ts_view0: Array) -> None:
+        self.blocks, self.params = tuple(blocks), tuple(params)
+        self.n_cam, self.n_view = n_cam, n_view = len(params), len(Ts_view0)
+        sizes = [p.n_free for p in params] + [6] * (n_cam - 1) + [6] * n_view
+        offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
+        self.layout = layout = tuple(slice(int(a), int(b)) for a, b in zip(offsets[:-1], offsets[1:], strict=True))
+        self.x0 = np.concatenate([p.z0() for p in params] + [pose_vector(T) for T in Ts_rig0[1:]]
+                                 + [pose_vector(T) for T in Ts_view0])
+        self.n_x = len(self.x0)
+
+        # Sparsity pattern: each block's rows touch its camera's intrinsics, its rig pose and its view pose.
+        rows_idx, cols_idx, row0 = [], [], 0
+        block_rows = []
+        for b in blocks:
+            m = 2 * len(b.object_points)
+            cols = list(range(layout[b.camera].start, layout[b.camera].stop))
+            if b.camera > 0:
+                s = layout[n_cam + b.camera - 1]
+                cols += list(range(s.start, s.stop))
+            s = layout[2 * n_cam - 1 + b.view]
             cols += list(range(s.start, s.stop))
-        s = layout[2 * n_cam - 1 + b.view]
-        cols += list(range(s.start, s.stop))
-        r = np.arange(row0, row0 + m)
-        rows_idx.append(np.repeat(r, len(cols)))
-        cols_idx.append(np.tile(cols, m))
-        block_rows.append((row0, m, len(cols)))
-        row0 += m
-    block_data = np.concatenate([[0], np.cumsum([m * k for _, m, k in block_rows])]).astype(int)
-    rows_all, cols_all = np.concatenate(rows_idx), np.concatenate(cols_idx)
-    n_res = row0
-    if n_res <= n_x:
-        raise DegenerateViewsError(f"{n_res // 2} points cannot determine {n_x} unknowns (intrinsics and 6 per view); "
-                                   "detect more points per view or add views")
+            rows_idx.append(np.repeat(np.arange(row0, row0 + m), len(cols)))
+            cols_idx.append(np.tile(cols, m))
+            block_rows.append((row0, m, len(cols)))
+            row0 += m
+        block_data = np.concatenate([[0], np.cumsum([m * k for _, m, k in block_rows])]).astype(int)
+        self._rows, self._cols = np.concatenate(rows_idx), np.concatenate(cols_idx)
+        self.n_res = row0
+        if self.n_res <= self.n_x:
+            raise DegenerateViewsError(f"{self.n_res // 2} points cannot determine {self.n_x} unknowns (intrinsics "
+                                       "and 6 per view); detect more points per view or add views")
+        # All blocks of one camera are evaluated together: per point its view index.
+        self._groups = []
+        for c in range(n_cam):
+            idx = [k for k, b in enumerate(blocks) if b.camera == c]
+            if not idx:
+                continue
+            self._groups.append((
+                c,
+                np.concatenate([blocks[k].object_points for k in idx]),
+                np.concatenate([blocks[k].image_points for k in idx]),
+                np.concatenate([np.full(len(blocks[k].object_points), blocks[k].view) for k in idx]),
+                np.concatenate([np.arange(block_rows[k][0], block_rows[k][0] + block_rows[k][1]) for k in idx]),
+                np.concatenate([np.arange(block_data[k], block_data[k] + block_rows[k][1] * block_rows[k][2])
+                                for k in idx])))
 
-    def unpack(x: Array) -> tuple[list[Camera], list[Array], list[Array]]:
-        cams = [p.camera_at(x[layout[c]]) for c, p in enumerate(params)]
+    def unpack(self, x: Array) -> tuple[list[Camera], list[Array], list[Array]]:
+        """Cameras, rig pose vectors (camera 0's zero) and view pose vectors at x."""
+        n_cam, layout = self.n_cam, self.layout
+        cams = [p.camera_at(x[layout[c]]) for c, p in enumerate(self.params)]
         rig = [np.zeros(6)] + [x[layout[n_cam + c - 1]] for c in range(1, n_cam)]
-        views = [x[layout[2 * n_cam - 1 + v]] for v in range(n_view)]
+        views = [x[layout[2 * n_cam - 1 + v]] for v in range(self.n_view)]
         return cams, rig, views
 
-    # All blocks of one camera are evaluated together: per point its view index.
-    groups = []
-    for c in range(n_cam):
-        idx = [k for k, b in enumerate(blocks) if b.camera == c]
-        if not idx:
-            continue
-        P = np.concatenate([blocks[k].object_points for k in idx])
-        q = np.concatenate([blocks[k].image_points for k in idx])
-        view_of = np.concatenate([np.full(len(blocks[k].object_points), blocks[k].view) for k in idx])
-        rows = np.concatenate([np.arange(block_rows[k][0], block_rows[k][0] + block_rows[k][1]) for k in idx])
-        data_pos = np.concatenate([np.arange(block_data[k], block_data[k] + block_rows[k][1] * block_rows[k][2])
-                                   for k in idx])
-        groups.append((c, P, q, view_of, rows, data_pos))
-
-    def evaluate(x: Array, *, jac: bool) -> tuple[Array, scipy.sparse.csr_matrix | None]:
-        cams, rig, views = unpack(x)
+    def _evaluate(self, x: Array, *, jac: bool) -> tuple[Array, scipy.sparse.csr_matrix | None]:
+        cams, rig, views = self.unpack(x)
         V = np.array(views)
         Rv = matrix_from_rotvec(V[:, :3])
-        res = np.empty(n_res)
-        data = np.empty(len(rows_all))
-        for c, P, q, view_of, rows, data_pos in groups:
+        res = np.empty(self.n_res)
+        data = np.empty(len(self._rows))
+        Jl = np.array([left_jacobian(v[:3]) for v in V]) if jac else np.empty(0)
+        for c, P, q, view_of, rows, data_pos in self._groups:
             cam = cams[c]
             p_rot = np.einsum("nij,nj->ni", Rv[view_of], P)
             p0 = p_rot + V[view_of, 3:]
@@ -314,45 +324,61 @@ def solve_bundle(blocks: Sequence[Block], params: Sequence[Parameterization], Ts
                 continue
             _, J_theta, J_point = cam.jacobians(pc)
             eye = np.broadcast_to(np.eye(3), (len(pc), 3, 3))
-            parts = [J_theta @ params[c].M]
+            parts = [J_theta @ self.params[c].M]
             if c > 0:
                 J_rig = np.concatenate([-_skew(p0 @ Rc.T) @ left_jacobian(rig[c][:3]), eye], axis=2)
                 parts.append(J_point @ J_rig)
                 J_point = J_point @ Rc
-            Jl = np.array([left_jacobian(v[:3]) for v in V])
             J_view = np.concatenate([-_skew(p_rot) @ Jl[view_of], eye], axis=2)
             parts.append(J_point @ J_view)
             data[data_pos] = np.concatenate(parts, axis=2).reshape(-1)
         if not jac:
             return res, None
-        return np.empty(0), scipy.sparse.csr_matrix((data, (rows_all, cols_all)), shape=(n_res, n_x))
+        return res, scipy.sparse.csr_matrix((data, (self._rows, self._cols)), shape=(self.n_res, self.n_x))
 
-    def fun(x: Array) -> Array:
-        return evaluate(x, jac=False)[0]
+    def residuals(self, x: Array) -> Array:
+        """(n_res,) predicted minus observed pixels."""
+        return self._evaluate(x, jac=False)[0]
 
-    def jac(x: Array) -> scipy.sparse.csr_matrix:
-        J = evaluate(x, jac=True)[1]
+    def jacobian(self, x: Array) -> scipy.sparse.csr_matrix:
+        """(n_res, n_x) analytic sparse Jacobian of :meth:`residuals`."""
+        J = self._evaluate(x, jac=True)[1]
         assert J is not None
         return J
 
+
+def solve_bundle(blocks: Sequence[Block], params: Sequence[Parameterization], Ts_rig0: Array, Ts_view0: Array,
+                 *, max_nfev: int = 200, optimize: bool = True) -> BundleSolution:
+    """Minimise all blocks' reprojection errors over the cameras' free intrinsics, the rig and the view poses.
+
+    Args:
+        blocks, params, Ts_rig0, Ts_view0: the problem and its start (see BundleProblem).
+        max_nfev: evaluation budget of least_squares.
+        optimize: False evaluates residuals and covariance at the start values (another solver's optimum).
+
+    Raises:
+        DegenerateViewsError: too few points, or a parameter the views do not determine.
+    """
+    problem = BundleProblem(blocks, params, Ts_rig0, Ts_view0)
+    fun, jac = problem.residuals, problem.jacobian
     if not optimize:
-        x, nfev = x0, 0
+        x, nfev = problem.x0, 0
     else:
-        x, nfev = _minimize(fun, jac, x0, max_nfev)
+        x, nfev = _minimize(fun, jac, problem.x0, max_nfev)
     r, J = fun(x), jac(x)
-    _check_conditioning(J.toarray(), params, n_cam)
-    dof = n_res - n_x
+    _check_conditioning(J.toarray(), params, problem.n_cam)
+    dof = problem.n_res - problem.n_x
     sigma2 = float(r @ r) / dof
     cov = sigma2 * np.linalg.inv((J.T @ J).toarray())
-    cams, rig, views = unpack(x)
+    cams, rig, views = problem.unpack(x)
     residuals, row = [], 0
     for b in blocks:
         m = len(b.object_points)
         residuals.append(-r[row : row + 2 * m].reshape(m, 2))
         row += 2 * m
     return BundleSolution(tuple(cams), np.array([pose_matrix(v) for v in rig]),
-                          np.array([pose_matrix(v) for v in views]), tuple(residuals), cov, layout, n_cam,
-                          float(np.sqrt(sigma2)), dof, nfev, tuple(params))
+                          np.array([pose_matrix(v) for v in views]), tuple(residuals), cov, problem.layout,
+                          problem.n_cam, float(np.sqrt(sigma2)), dof, nfev, tuple(params))
 
 
 def _minimize(fun: Callable[[Array], Array], jac: Callable[[Array], scipy.sparse.csr_matrix], x0: Array,
