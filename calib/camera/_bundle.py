@@ -202,7 +202,7 @@ def parameterize(camera: Camera, fix: Collection[str]) -> Parameterization:
     theta0 = camera.intrinsics()
     cols = []
     for i, n in enumerate(names):
-        if n in held or (n == "fy" and "aspect" in held and "fx" not in held):
+        if n in held or (n == "fy" and "aspect" in held):
             continue
         col = np.zeros(len(names))
         col[i] = 1.0
@@ -224,7 +224,7 @@ class BundleSolution:
     residuals: tuple[Array, ...]  # per block (M, 2), observed minus predicted
     covariance: Array  # (n, n) over all free parameters
     layout: tuple[slice, ...]  # per camera its intrinsics' slice, then rig slices, then view slices
-    n_intrinsic_slices: int
+    n_cam: int
     sigma_px: float
     dof: int
     nfev: int
@@ -497,7 +497,7 @@ def calibrate(object_points: Sequence[npt.ArrayLike], image_points: Sequence[npt
         from calib.camera._opencv import calibrate_opencv
 
         return calibrate_opencv(P, q, (w, h), model=model, names=view_names, fix=fix, initial=start,
-                                Ts_camera_board0=init.Ts_camera_board, planar=init.planar)
+                                planar=init.planar, use_guess=initial is not None)
     param = parameterize(start, fix)
     blocks = [Block(0, v, Pv, qv) for v, (Pv, qv) in enumerate(zip(P, q, strict=True))]
     sol = solve_bundle(blocks, [param], np.eye(4)[None], init.Ts_camera_board)
@@ -517,24 +517,30 @@ def _held_start(K: Array, fix: Collection[str], image_size_px: tuple[int, int]) 
     return K
 
 
-def calibration_from_solution(sol: BundleSolution, names: tuple[str, ...], *, method: str,
-                              camera: int = 0) -> CameraCalibration:
-    """The single-camera result of one camera of a bundle solution."""
+def calibration_from_solution(sol: BundleSolution, names: tuple[str, ...], *, method: str, camera: int = 0,
+                              residuals: tuple[Array, ...] | None = None) -> CameraCalibration:
+    """The single-camera result of one camera of a bundle solution.
+
+    Args:
+        sol: the solution.
+        names: view names.
+        method: the method to report.
+        camera: which camera of the rig.
+        residuals: that camera's per-view residuals (default all of the solution's, for one camera).
+    """
     param = sol.params[camera]
     cam = sol.cameras[camera]
     s = sol.layout[camera]
     cov_theta = param.M @ sol.covariance[s, s] @ param.M.T
     std_theta = np.sqrt(np.maximum(np.diag(cov_theta), 0.0))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        corr = cov_theta / np.outer(std_theta, std_theta)
-    corr = np.where(np.outer(std_theta, std_theta) > 0, corr, 0.0)
+    outer = np.outer(std_theta, std_theta)
+    corr = np.divide(cov_theta, outer, out=np.zeros_like(cov_theta), where=outer > 0)
     np.fill_diagonal(corr, 1.0)
-    n_cam = sol.n_intrinsic_slices
     # Pose parameters are [omega, t]; reported translation first, [d; delta], as everywhere in robocal.
     pose_std = np.array([np.sqrt(np.maximum(np.diag(sol.covariance[sl, sl]), 0.0))[[3, 4, 5, 0, 1, 2]]
-                         for sl in sol.layout[2 * n_cam - 1 :]])
+                         for sl in sol.layout[2 * sol.n_cam - 1 :]])
     Ts = sol.Ts_view if camera == 0 else sol.Ts_rig[camera] @ sol.Ts_view
-    res = tuple(r for r in sol.residuals)
+    res = sol.residuals if residuals is None else residuals
     sq = [np.sum(r**2, axis=1) for r in res]
     return CameraCalibration(
         camera=cam, Ts_camera_board=Ts, names=names, residuals_px=res,

@@ -60,7 +60,7 @@ def opencv_flags(model: str, fix: Collection[str]) -> int:
 
 def calibrate_opencv(object_points: Sequence[Array], image_points: Sequence[Array], image_size_px: tuple[int, int],
                      *, model: str, names: tuple[str, ...], fix: Collection[str], initial: Camera,
-                     Ts_camera_board0: Array, planar: bool, use_guess: bool = False) -> CameraCalibration:
+                     planar: bool, use_guess: bool = False) -> CameraCalibration:
     """cv2.calibrateCamera on the observations (called by `calibrate(..., method="opencv")`).
 
     Args:
@@ -71,11 +71,9 @@ def calibrate_opencv(object_points: Sequence[Array], image_points: Sequence[Arra
         fix: parameters to hold (see `calibrate`).
         initial: start camera; used as OpenCV's intrinsic guess for non-planar points, when `use_guess`, or when
             a parameter of K is fixed (so that it is held at the same value as by the nonlinear method).
-        Ts_camera_board0: unused start poses (OpenCV makes its own); kept for a uniform call.
         planar: whether the points are coplanar.
         use_guess: pass CALIB_USE_INTRINSIC_GUESS.
     """
-    del Ts_camera_board0
     flags = opencv_flags(model, fix)
     if not planar or use_guess or flags & (cv2.CALIB_FIX_ASPECT_RATIO | cv2.CALIB_FIX_PRINCIPAL_POINT
                                            | cv2.CALIB_FIX_FOCAL_LENGTH):

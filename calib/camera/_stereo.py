@@ -115,15 +115,12 @@ def stereo_calibrate(object_points: Sequence[npt.ArrayLike], image_points: Seque
 
 def _result(sol: BundleSolution, blocks: Sequence[Block], names: tuple[str, ...], method: str) -> StereoCalibration:
     def one(c: int) -> CameraCalibration:
-        # The single-camera view of the joint solution: this camera's blocks' residuals only.
         res = tuple(r for b, r in zip(blocks, sol.residuals, strict=True) if b.camera == c)
-        part = BundleSolution(sol.cameras, sol.Ts_rig, sol.Ts_view, res, sol.covariance, sol.layout,
-                              sol.n_intrinsic_slices, sol.sigma_px, sol.dof, sol.nfev, sol.params)
-        return calibration_from_solution(part, names, method=method, camera=c)
+        return calibration_from_solution(sol, names, method=method, camera=c, residuals=res)
 
     T21 = sol.Ts_rig[1]
     T12 = np.linalg.inv(T21)
-    rig = sol.layout[sol.n_intrinsic_slices]
+    rig = sol.layout[sol.n_cam]
     # T_camera_camera2 = T21^-1: propagate the rig covariance through the inverse by central differences.
     x = pose_vector(T21)
     J = np.zeros((6, 6))
