@@ -232,6 +232,8 @@ def test_too_few_views_or_points_are_refused() -> None:
         calibrate([p[corners] for p in P], [x[corners] for x in q], SIZE)
     with pytest.raises(CameraError, match="expected \\(M, 3\\) board points"):
         calibrate(P, [x[:-1] for x in q], SIZE)
+    with pytest.raises(CameraError, match=r"'view0': point \(.*\) px lies outside the 320x240 image"):
+        calibrate(P, q, (320, 240))
     with pytest.raises(CameraError, match="unknown calibration method"):
         calibrate(P, q, SIZE, method="magic")
 

@@ -486,6 +486,7 @@ def calibrate(object_points: Sequence[npt.ArrayLike], image_points: Sequence[npt
         raise CameraError(f"unknown calibration method {method!r}; use one of {', '.join(METHODS)}")
     P, q, view_names = check_observations(object_points, image_points, names)
     w, h = (int(x) for x in image_size_px)
+    _check_inside_image(q, view_names, (w, h))
     init = initial_estimate(P, q, (w, h), view_names, skew="skew" not in fix and model != "book")
     if initial is not None:
         if initial.model != model:
@@ -496,12 +497,40 @@ def calibrate(object_points: Sequence[npt.ArrayLike], image_points: Sequence[npt
     if method == "opencv":
         from calib.camera._opencv import calibrate_opencv
 
-        return calibrate_opencv(P, q, (w, h), model=model, names=view_names, fix=fix, initial=start,
-                                planar=init.planar, use_guess=initial is not None)
-    param = parameterize(start, fix)
-    blocks = [Block(0, v, Pv, qv) for v, (Pv, qv) in enumerate(zip(P, q, strict=True))]
-    sol = solve_bundle(blocks, [param], np.eye(4)[None], init.Ts_camera_board)
-    return calibration_from_solution(sol, view_names, method="nonlinear")
+        cal = calibrate_opencv(P, q, (w, h), model=model, names=view_names, fix=fix, initial=start,
+                               planar=init.planar, use_guess=initial is not None)
+    else:
+        param = parameterize(start, fix)
+        blocks = [Block(0, v, Pv, qv) for v, (Pv, qv) in enumerate(zip(P, q, strict=True))]
+        sol = solve_bundle(blocks, [param], np.eye(4)[None], init.Ts_camera_board)
+        cal = calibration_from_solution(sol, view_names, method="nonlinear")
+    check_unfolded(cal.camera, q)
+    return cal
+
+
+def _check_inside_image(image_points: Sequence[Array], names: Sequence[str], image_size_px: tuple[int, int]) -> None:
+    w, h = image_size_px
+    for qv, name in zip(image_points, names, strict=True):
+        out = (qv[:, 0] < -0.5) | (qv[:, 0] > w - 0.5) | (qv[:, 1] < -0.5) | (qv[:, 1] > h - 0.5)
+        if np.any(out):
+            u, v = qv[np.flatnonzero(out)[0]]
+            raise CameraError(f"view {name!r}: point ({u:.1f}, {v:.1f}) px lies outside the {w}x{h} image; check "
+                              "image_size_px (all images of one calibration must have the same size)")
+
+
+def check_unfolded(camera: Camera, image_points: Sequence[Array]) -> None:
+    """Refuse a fitted camera whose distortion folds over where points were observed (a wrong camera).
+
+    Raises:
+        CameraError: naming the model and what to fix.
+    """
+    q = np.concatenate(image_points)
+    bad = ~camera.valid_pixels(q)
+    if np.any(bad):
+        raise CameraError(f"the fitted {camera.model} distortion folds over at {int(bad.sum())} observed point(s) "
+                          "(its inverse is not unique there), so the calibration is unusable; fix the higher "
+                          "coefficients (fix k3, or use opencv5 instead of opencv8) or add views covering the image "
+                          "corners")
 
 
 def _held_start(K: Array, fix: Collection[str], image_size_px: tuple[int, int]) -> Array:
