@@ -15,6 +15,7 @@ import pytest
 
 from calib import se3
 from calib.camera._bundle import Block, BundleProblem, calibrate, parameterize, pose_matrix
+from calib.camera._io import CameraFile, camera_file_from_json, camera_json
 from calib.camera._model import Camera, CameraError, DegenerateViewsError, pixel_grid
 from calib.camera._opencv import opencv_std
 from calib.camera._stereo import stereo_calibrate
@@ -354,6 +355,10 @@ def test_stereo_rig_recovered_and_matches_opencv() -> None:
     err = se3.pose_error(ours.T_camera_camera2, T_CAMERA_CAMERA2)
     assert np.all(np.abs(err) < 3 * ours.T_std), (err, ours.T_std)
     assert np.all(np.abs(se3.pose_error(ours.T_camera_camera2, ocv.T_camera_camera2)) < 0.1 * ours.T_std)
+    back = camera_file_from_json(camera_json(CameraFile.from_stereo(ours)))
+    assert back.camera2 is not None and back.T_camera_camera2 is not None
+    assert_close(back.T_camera_camera2, ours.T_camera_camera2, atol=0)
+    assert set(back.std2) == {"fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3"}
 
 
 @pytest.mark.parametrize("model", ["opencv5", "opencv8", "book"])

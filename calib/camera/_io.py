@@ -27,6 +27,7 @@ import numpy.typing as npt
 
 from calib.camera._bundle import CameraCalibration
 from calib.camera._model import MODELS, Camera, CameraError, convert
+from calib.camera._stereo import StereoCalibration
 from calib.errors import CellError
 from calib.io import finite_or_none, save_json_atomic
 
@@ -60,8 +61,18 @@ class CameraFile:
     @classmethod
     def from_calibration(cls, calibration: CameraCalibration) -> CameraFile:
         """The camera.json of a single-camera calibration (fixed parameters' std of 0 left out)."""
-        std = {k: v for k, v in calibration.std.items() if k not in calibration.fixed}
-        return cls(calibration.camera, calibration.rms_px, calibration.method, std)
+        return cls(calibration.camera, calibration.rms_px, calibration.method, _free_std(calibration))
+
+    @classmethod
+    def from_stereo(cls, rig: StereoCalibration) -> CameraFile:
+        """The camera.json of a stereo calibration: both cameras and T_camera_camera2."""
+        return cls(rig.camera.camera, rig.camera.rms_px, rig.method, _free_std(rig.camera), rig.camera2.camera,
+                   rig.T_camera_camera2, rig.camera2.rms_px, _free_std(rig.camera2))
+
+
+def _free_std(calibration: CameraCalibration) -> dict[str, float]:
+    # Held parameters have std 0 by construction; camera.json lists the estimated ones.
+    return {k: v for k, v in calibration.std.items() if k not in calibration.fixed}
 
 
 def camera_json(cf: CameraFile) -> dict[str, Any]:
