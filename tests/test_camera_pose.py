@@ -11,12 +11,15 @@ import numpy as np
 import pytest
 
 from calib import se3
+from calib.camera import Camera
 from calib.camera._pose import MIN_SIGMA_PX, PoseEstimationError, board_pose, stereo_board_pose
 
 K = np.array([[820.0, 0.0, 640.5], [0.0, 818.0, 511.0], [0.0, 0.0, 1.0]])
 DIST = np.array([-0.21, 0.09, 4e-4, -3e-4, -0.01])
 K2 = np.array([[790.0, 0.0, 630.0], [0.0, 792.0, 505.0], [0.0, 0.0, 1.0]])
 DIST2 = np.array([-0.18, 0.05, 0.0, 0.0, 0.0])
+CAM = Camera(K, DIST, (1280, 1024))
+CAM2 = Camera(K2, DIST2, (1280, 1024))
 VISP = Path(__file__).resolve().parents[2] / "shared" / "datasets" / "visp-eye-in-hand"
 
 
@@ -32,7 +35,8 @@ def _pose(rng: np.random.Generator, distance: float = 0.6) -> np.ndarray:
 
 
 def _project(X: np.ndarray, T: np.ndarray, K_: np.ndarray, dist: np.ndarray) -> np.ndarray:
-    return cv2.projectPoints(X, cv2.Rodrigues(T[:3, :3])[0], T[:3, 3], K_, dist)[0].reshape(-1, 2)
+    """cv2.projectPoints: the reference the camera model's own projection is checked against."""
+    return np.asarray(cv2.projectPoints(X, cv2.Rodrigues(T[:3, :3])[0], T[:3, 3], K_, dist)[0]).reshape(-1, 2)
 
 
 def _xi(T_est: np.ndarray, T_true: np.ndarray) -> np.ndarray:
@@ -47,7 +51,7 @@ def test_noise_free_points_give_the_exact_pose(planar: bool) -> None:
     if not planar:
         X = X + np.column_stack([np.zeros((len(X), 2)), rng.uniform(-0.02, 0.02, len(X))])
     T = _pose(rng)
-    est = board_pose(X, _project(X, T, K, DIST), K, DIST)
+    est = board_pose(X, _project(X, T, K, DIST), CAM)
     assert np.max(np.abs(_xi(est.T, T))) < 1e-10
     assert est.rms_px < 1e-8 and est.sigma_px == MIN_SIGMA_PX
 
@@ -57,7 +61,7 @@ def test_the_covariance_matches_the_monte_carlo_spread_and_survives_the_inverse(
     X, T = _board(), _pose(rng)
     uv = _project(X, T, K, DIST)
     sigma = 0.3
-    trials = [board_pose(X, uv + rng.normal(0, sigma, uv.shape), K, DIST, sigma_px=sigma) for _ in range(400)]
+    trials = [board_pose(X, uv + rng.normal(0, sigma, uv.shape), CAM, sigma_px=sigma) for _ in range(400)]
     xi = np.array([_xi(t.T, T) for t in trials])
     predicted = trials[0].covariance
     observed_std, predicted_std = xi.std(axis=0), np.sqrt(np.diag(predicted))
@@ -69,7 +73,7 @@ def test_the_covariance_matches_the_monte_carlo_spread_and_survives_the_inverse(
     predicted_inv = trials[0].inverse().covariance
     assert np.allclose(inverse.std(axis=0), np.sqrt(np.diag(predicted_inv)), rtol=0.15)
     # the sigma estimated from the residuals (dof-corrected) is the noise put in
-    estimated = [board_pose(X, uv + rng.normal(0, sigma, uv.shape), K, DIST).sigma_px for _ in range(50)]
+    estimated = [board_pose(X, uv + rng.normal(0, sigma, uv.shape), CAM).sigma_px for _ in range(50)]
     assert np.mean(estimated) == pytest.approx(sigma, rel=0.05)
 
 
@@ -79,15 +83,15 @@ def test_a_stereo_pair_is_exact_without_noise_and_better_in_depth_with_it() -> N
     T_c_c2 = se3.make_transform(cv2.Rodrigues(np.array([0.0, -0.35, 0.0]))[0], np.array([0.25, 0.0, 0.05]))
     T2 = se3.inverse(T_c_c2) @ T
     uv, uv2 = _project(X, T, K, DIST), _project(X, T2, K2, DIST2)
-    est = stereo_board_pose(X, uv, uv2, K, DIST, K2, DIST2, T_c_c2)
+    est = stereo_board_pose(X, uv, uv2, CAM, CAM2, T_c_c2)
     assert np.max(np.abs(_xi(est.T, T))) < 1e-10
 
     sigma = 0.3
     trials = [stereo_board_pose(X, uv + rng.normal(0, sigma, uv.shape), uv2 + rng.normal(0, sigma, uv.shape),
-                                K, DIST, K2, DIST2, T_c_c2, sigma_px=sigma) for _ in range(300)]
+                                CAM, CAM2, T_c_c2, sigma_px=sigma) for _ in range(300)]
     xi = np.array([_xi(t.T, T) for t in trials])
     assert np.allclose(xi.std(axis=0), np.sqrt(np.diag(trials[0].covariance)), rtol=0.15)
-    mono = board_pose(X, uv, K, DIST, sigma_px=sigma)
+    mono = board_pose(X, uv, CAM, sigma_px=sigma)
     assert trials[0].position_std_m[2] < 0.7 * mono.position_std_m[2]  # depth is what the second view adds
 
 
@@ -96,19 +100,28 @@ def test_points_that_do_not_fix_a_pose_are_refused() -> None:
     T = _pose(np.random.default_rng(4))
     uv = _project(X, T, K, DIST)
     with pytest.raises(PoseEstimationError, match="too few"):
-        board_pose(X[:3], uv[:3], K, DIST)
+        board_pose(X[:3], uv[:3], CAM)
     with pytest.raises(PoseEstimationError, match="collinear"):
-        board_pose(X[:9], uv[:9], K, DIST)  # one row of the board
+        board_pose(X[:9], uv[:9], CAM)  # one row of the board
     with pytest.raises(PoseEstimationError, match="same M"):
-        board_pose(X, uv[:-1], K, DIST)
+        board_pose(X, uv[:-1], CAM)
     with pytest.raises(PoseEstimationError, match="NaN"):
-        board_pose(X, np.where(np.arange(len(uv))[:, None] == 3, np.nan, uv), K, DIST)
-    with pytest.raises(PoseEstimationError, match="focal"):
-        board_pose(X, uv, np.diag([0.0, 1.0, 1.0]), DIST)
+        board_pose(X, np.where(np.arange(len(uv))[:, None] == 3, np.nan, uv), CAM)
     with pytest.raises(PoseEstimationError, match="positive"):
-        board_pose(X, uv, K, DIST, sigma_px=0.0)
+        board_pose(X, uv, CAM, sigma_px=0.0)
     with pytest.raises(PoseEstimationError, match="baseline"):
-        stereo_board_pose(X, uv, uv, K, DIST, K, DIST, np.eye(4))
+        stereo_board_pose(X, uv, uv, CAM, CAM, np.eye(4))
+
+
+def test_the_books_camera_model_measures_poses_too() -> None:
+    """Tsai's radial model (distorted to ideal pixels) has no OpenCV form: the pose uses the model itself."""
+    book = Camera(K, np.array([2e-7]), (1280, 1024), model="book")
+    X = _board()
+    T = _pose(np.random.default_rng(6))
+    uv = book.project_board(T, X)
+    assert np.max(np.abs(uv - _project(X, T, K, np.zeros(5)))) > 1.0  # the distortion matters
+    est = board_pose(X, uv, book)
+    assert np.max(np.abs(_xi(est.T, T))) < 1e-10
 
 
 @pytest.mark.realdata
@@ -126,7 +139,7 @@ def test_the_visp_hand_camera_images_agree_with_opencv() -> None:
         assert found, k
         corners = cv2.cornerSubPix(grey, corners, (5, 5), (-1, -1),
                                    (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-4)).reshape(-1, 2)
-        est = board_pose(X, corners, K_visp, ())
+        est = board_pose(X, corners, Camera(K_visp, np.zeros(5), (640, 480)))
         assert 0.2 < est.rms_px < 0.65, (k, est.rms_px)
         _, rvec, tvec = cv2.solvePnP(X, corners, K_visp, None, flags=cv2.SOLVEPNP_ITERATIVE)
         T_cv = se3.make_transform(cv2.Rodrigues(rvec)[0], tvec.ravel())

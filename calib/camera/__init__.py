@@ -5,15 +5,29 @@ camera frame z forward, x right, y down (OpenCV's); a view's pose is T_camera_bo
 as OpenCV's. The book's Tsai model is the "book" camera model (radial k in 1/px^2, its own direction).
 """
 
+from calib.camera._board import Board as Board
+from calib.camera._board import BoardError as BoardError
+from calib.camera._board import read_board as read_board
+from calib.camera._board import write_board as write_board
 from calib.camera._bundle import METHODS as METHODS
 from calib.camera._bundle import CameraCalibration as CameraCalibration
 from calib.camera._bundle import calibrate as calibrate
+from calib.camera._detect import Detection as Detection
+from calib.camera._detect import DetectionError as DetectionError
+from calib.camera._detect import calibration_views as calibration_views
+from calib.camera._detect import detect as detect
+from calib.camera._detect import detect_folder as detect_folder
 from calib.camera._io import CAMERA_FORMAT as CAMERA_FORMAT
 from calib.camera._io import CameraFile as CameraFile
 from calib.camera._io import camera_file_from_json as camera_file_from_json
 from calib.camera._io import camera_json as camera_json
 from calib.camera._io import read_camera_json as read_camera_json
 from calib.camera._io import write_camera_json as write_camera_json
+from calib.camera._measure import MeasuredCell as MeasuredCell
+from calib.camera._measure import MeasurementError as MeasurementError
+from calib.camera._measure import RowMeasurement as RowMeasurement
+from calib.camera._measure import image_cell_setup as image_cell_setup
+from calib.camera._measure import measure_image_cell as measure_image_cell
 from calib.camera._model import MODELS as MODELS
 from calib.camera._model import Camera as Camera
 from calib.camera._model import CameraError as CameraError
@@ -21,8 +35,16 @@ from calib.camera._model import ConvertedCamera as ConvertedCamera
 from calib.camera._model import DegenerateViewsError as DegenerateViewsError
 from calib.camera._model import convert as convert
 from calib.camera._model import pixel_grid as pixel_grid
+from calib.camera._pose import PoseEstimate as PoseEstimate
+from calib.camera._pose import PoseEstimationError as PoseEstimationError
+from calib.camera._pose import board_pose as board_pose
+from calib.camera._pose import stereo_board_pose as stereo_board_pose
+from calib.camera._print import write_board_files as write_board_files
+from calib.camera._render import render as render
 from calib.camera._stereo import StereoCalibration as StereoCalibration
 from calib.camera._stereo import stereo_calibrate as stereo_calibrate
+from calib.camera._tsai import BookCalibration as BookCalibration
+from calib.camera._tsai import calibrate_tsai as calibrate_tsai
 from calib.camera._uncertainty import CrossValidation as CrossValidation
 from calib.camera._uncertainty import Outlier as Outlier
 from calib.camera._uncertainty import OutlierReport as OutlierReport

@@ -12,7 +12,6 @@ independent corner noise sigma_px in u and v, cov(xi) = sigma^2 (J^T J)^-1 for J
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass
 
 import cv2
@@ -21,6 +20,7 @@ import numpy.typing as npt
 from scipy.spatial.transform import Rotation
 
 from calib import se3
+from calib.camera._model import Camera
 from calib.errors import CalibrationError
 
 Array = npt.NDArray[np.float64]
@@ -77,33 +77,33 @@ class PoseEstimate:
                             self.residuals_px)
 
 
-def board_pose(object_points: npt.ArrayLike, image_points: npt.ArrayLike, K: npt.ArrayLike,
-               dist: Sequence[float] | npt.ArrayLike = (), *, sigma_px: float | None = None) -> PoseEstimate:
+def board_pose(object_points: npt.ArrayLike, image_points: npt.ArrayLike, camera: Camera, *,
+               sigma_px: float | None = None) -> PoseEstimate:
     """T_camera_board from one image.
 
     Args:
         object_points: (M, 3) board points in the board frame, m (M >= 4, not collinear).
         image_points: (M, 2) their detected pixels, same order.
-        K: (3, 3) camera matrix; dist: OpenCV distortion coefficients (empty for none).
+        camera: the calibrated camera (any of calib.camera's models).
         sigma_px: corner noise per coordinate; None estimates it from the residuals.
 
     Raises:
         PoseEstimationError: too few or collinear points, mismatched arrays, a pose the points do not fix.
     """
     X, uv = _check_points(object_points, image_points)
-    K_, d_ = _camera(K, dist)
+    xy = _normalized(camera, uv)
     flag = cv2.SOLVEPNP_IPPE if np.ptp(X[:, 2]) < 1e-9 * max(1.0, float(np.ptp(X))) else cv2.SOLVEPNP_EPNP
-    ok, rvec, tvec = cv2.solvePnP(X, uv, K_, d_, flags=flag)
+    # the start from undistorted normalized coordinates, so that it holds for every camera model
+    ok, rvec, tvec = cv2.solvePnP(X, xy, np.eye(3), None, flags=flag)
     if not ok:
         raise PoseEstimationError("OpenCV found no pose for these points; check that the board description matches "
                                   "the image and that the points are in the same order")
-    T = se3.make_transform(cv2.Rodrigues(rvec)[0], tvec.ravel())
-    return _refine(X, [(uv, K_, d_, np.eye(4))], T, sigma_px)
+    T = se3.make_transform(cv2.Rodrigues(rvec)[0], np.asarray(tvec, dtype=np.float64).ravel())
+    return _refine(X, [(uv, camera, np.eye(4))], T, sigma_px)
 
 
 def stereo_board_pose(object_points: npt.ArrayLike, image_points: npt.ArrayLike, image_points2: npt.ArrayLike,
-                      K: npt.ArrayLike, dist: Sequence[float] | npt.ArrayLike, K2: npt.ArrayLike,
-                      dist2: Sequence[float] | npt.ArrayLike, T_camera_camera2: npt.ArrayLike, *,
+                      camera: Camera, camera2: Camera, T_camera_camera2: npt.ArrayLike, *,
                       sigma_px: float | None = None) -> PoseEstimate:
     """T_camera_board from a calibrated stereo pair (the first camera's frame), by triangulation then the
     joint refinement over both images.
@@ -111,22 +111,18 @@ def stereo_board_pose(object_points: npt.ArrayLike, image_points: npt.ArrayLike,
     Args:
         object_points: (M, 3) board points seen by both cameras (M >= 3, not collinear).
         image_points, image_points2: (M, 2) their pixels in the first and second camera, same order.
-        K, dist, K2, dist2: the two cameras' intrinsics.
+        camera, camera2: the two cameras.
         T_camera_camera2: (4, 4) the second camera's pose in the first camera's frame.
         sigma_px: corner noise per coordinate; None estimates it from the residuals.
     """
     X, uv = _check_points(object_points, image_points, minimum=3)
     _, uv2 = _check_points(object_points, image_points2, minimum=3)
-    K_, d_ = _camera(K, dist)
-    K2_, d2_ = _camera(K2, dist2)
     T_c2_c = se3.inverse(np.asarray(T_camera_camera2, dtype=np.float64))
     if np.linalg.norm(T_c2_c[:3, 3]) < 1e-9:
         raise PoseEstimationError("the stereo baseline is zero: T_camera_camera2 has no translation")
-    n1 = cv2.undistortPoints(uv.reshape(-1, 1, 2), K_, d_).reshape(-1, 2)
-    n2 = cv2.undistortPoints(uv2.reshape(-1, 1, 2), K2_, d2_).reshape(-1, 2)
+    n1, n2 = _normalized(camera, uv), _normalized(camera2, uv2)
     P1 = np.hstack([np.eye(3), np.zeros((3, 1))])
-    P2 = T_c2_c[:3]
-    H = cv2.triangulatePoints(P1, P2, n1.T, n2.T)
+    H = cv2.triangulatePoints(P1, T_c2_c[:3], n1.T, n2.T)
     if np.any(np.abs(H[3]) < 1e-12):
         raise PoseEstimationError("a board point lies at infinity for this stereo pair (rays parallel); check "
                                   "T_camera_camera2 and the point order of the two images")
@@ -135,7 +131,14 @@ def stereo_board_pose(object_points: npt.ArrayLike, image_points: npt.ArrayLike,
 
     R, t = kabsch(X, points_camera)
     T = se3.make_transform(R, t)
-    return _refine(X, [(uv, K_, d_, np.eye(4)), (uv2, K2_, d2_, T_c2_c)], T, sigma_px)
+    return _refine(X, [(uv, camera, np.eye(4)), (uv2, camera2, T_c2_c)], T, sigma_px)
+
+
+def _normalized(camera: Camera, uv: Array) -> Array:
+    try:
+        return camera.normalize(uv)
+    except CalibrationError as exc:
+        raise PoseEstimationError(f"a detected point cannot be undistorted: {exc}") from None
 
 
 def _check_points(object_points: npt.ArrayLike, image_points: npt.ArrayLike, minimum: int = 4) -> tuple[Array, Array]:
@@ -154,36 +157,26 @@ def _check_points(object_points: npt.ArrayLike, image_points: npt.ArrayLike, min
     return X, uv
 
 
-def _camera(K: npt.ArrayLike, dist: Sequence[float] | npt.ArrayLike) -> tuple[Array, Array]:
-    K_ = np.asarray(K, dtype=np.float64)
-    d_ = np.asarray(dist, dtype=np.float64).ravel()
-    if K_.shape != (3, 3) or not np.all(np.isfinite(K_)) or K_[0, 0] <= 0 or K_[1, 1] <= 0:
-        raise PoseEstimationError(f"the camera matrix K must be 3x3 with positive focal lengths, got {K_.tolist()}")
-    if len(d_) not in (0, 4, 5, 8, 12, 14):
-        raise PoseEstimationError(f"OpenCV takes 4, 5, 8, 12 or 14 distortion coefficients, got {len(d_)}")
-    return K_, d_
-
-
-def _project(X: Array, T: Array, K: Array, d: Array, T_cam_ref: Array) -> tuple[Array, Array]:
+def _project(X: Array, T: Array, camera: Camera, T_cam_ref: Array) -> tuple[Array, Array]:
     """Pixels (M, 2) of X in a camera at T_cam_ref (the reference camera's frame to this camera's) with the
     board at T (reference camera frame), and d pixels / d xi (M, 2, 6)."""
     T_cam_board = T_cam_ref @ T
-    rvec = cv2.Rodrigues(T_cam_board[:3, :3])[0]
-    uv, jac = cv2.projectPoints(X, rvec, T_cam_board[:3, 3], K, d)
-    d_uv_d_point = jac[:, 3:6].reshape(len(X), 2, 3)  # d pixel / d (camera-frame point) = d / d tvec
+    points = X @ T_cam_board[:3, :3].T + T_cam_board[:3, 3]
+    if np.any(points[:, 2] <= 0):
+        raise PoseEstimationError("the pose puts board points behind the camera; check the point order")
+    uv, _, d_uv_d_point = camera.jacobians(points)
     A = T_cam_ref[:3, :3]
     RX = X @ T[:3, :3].T  # board points rotated into the reference frame (before the translation)
     d_point_d_xi = np.zeros((len(X), 3, 6))
     d_point_d_xi[:, :, :3] = A
     d_point_d_xi[:, :, 3:] = -A @ se3.skew(RX)
-    return np.asarray(uv, dtype=np.float64).reshape(-1, 2), d_uv_d_point @ d_point_d_xi
+    return uv, d_uv_d_point @ d_point_d_xi
 
 
-def _refine(X: Array, views: list[tuple[Array, Array, Array, Array]], T: Array,
-            sigma_px: float | None) -> PoseEstimate:
-    """Gauss-Newton on the reprojection error of `views` (pixels, K, dist, T_cam_ref) from the start T."""
+def _refine(X: Array, views: list[tuple[Array, Camera, Array]], T: Array, sigma_px: float | None) -> PoseEstimate:
+    """Gauss-Newton on the reprojection error of `views` (pixels, camera, T_cam_ref) from the start T."""
     def evaluate(T: Array) -> tuple[Array, Array]:
-        parts = [_project(X, T, K, d, T_cam_ref) for _, K, d, T_cam_ref in views]
+        parts = [_project(X, T, camera, T_cam_ref) for _, camera, T_cam_ref in views]
         r = np.concatenate([uv - view[0] for (uv, _), view in zip(parts, views, strict=True)])
         return r, np.concatenate([J for _, J in parts])
 
