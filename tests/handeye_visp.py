@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 
 from calib import se3
-from calib.camera import _pose
+from calib.camera import Camera, _pose
 from calib.handeye import HandEyeData
 from calib.handeye._images import chessboard_points, detect_chessboard, detect_marker, marker_points
 
@@ -53,7 +53,7 @@ def load(folder: Path) -> HandEyeData:
         assert uv is not None, image
         # Unit pixel noise: the refinement estimates the common scale (a 4-corner tag leaves 2 residual degrees
         # of freedom per image, too few for each image's own noise estimate).
-        est = _pose.board_pose(X, uv, K, sigma_px=1.0)
+        est = _pose.board_pose(X, uv, Camera(K, np.zeros(5), (640, 480)), sigma_px=1.0)
         ids.append(n)
         flange.append(_flange(folder / f"franka_pose_rPe_{n}.yaml"))
         camera.append(est.T)
