@@ -38,7 +38,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from app.state import SESSION_FILE
-from calib.cell import CELL_JSON, RESULT_FILE, SELECTION_FILE, Cell, load_cell
+from calib.cell import CELL_JSON, RESULT_FILE, SELECTION_FILE, Cell, load_cell, save_cell
 from calib.errors import CalibrationError, CellError
 from calib.io import save_json_atomic
 
@@ -280,6 +280,37 @@ def import_figaroh_cell(workspace: Path, *, csv_name: str, csv_data: bytes, urdf
         raise
     finally:
         shutil.rmtree(staging, ignore_errors=True)
+    return target
+
+
+def measure_images_cell(cell: Cell, workspace: Path, ctx: Any) -> Path:
+    """The pose cell of an image cell (calib.camera.measure_image_cell: the board's pose in every row's
+    image, each with its covariance) as a new workspace cell beside it; the rows left out (board not found,
+    ...) are listed in its cell.json measurement.measured_from.left_out.
+
+    Raises:
+        CalibrationError: not an image cell, its camera or board missing, no row measured, cancelled.
+    """
+    from calib.camera import measure_image_cell
+
+    def progress(done: int, total: int, row: Any) -> None:
+        ctx.progress(done / max(total, 1), f"{done} of {total} images: {row.id} {row.status}")
+
+    measured = measure_image_cell(cell, progress=progress, cancel=ctx.cancel)
+    pose_cell = measured.cell
+    config = {**pose_cell.config}
+    config["measurement"] = {**config["measurement"], "measured_from": {
+        **config["measurement"]["measured_from"],
+        "left_out": [{"id": r.id, "split": r.split, "status": r.status, "message": r.message}
+                     for r in measured.failed]}}
+    assert cell.path is not None
+    target = new_directory(workspace, f"{cell.path.name}-measured")
+    try:
+        save_cell(pose_cell.replace(config=config), target)
+        claim_title(target, workspace)
+    except BaseException:
+        shutil.rmtree(target, ignore_errors=True)
+        raise
     return target
 
 

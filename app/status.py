@@ -111,6 +111,10 @@ def _plan_status(session: Session) -> StepStatus:
 def _measure_status(session: Session) -> StepStatus:
     sel = session.selection
     cell = session.cell
+    if cell.kind == "image":
+        n = len(cell) - cell.split_counts()["candidate"]
+        return StepStatus("amber", f"The cell holds {n} board images: measure them here to get the poses that "
+                          "identification uses (a new pose cell).", True)
     if sel is None:
         return StepStatus("red", "Select the poses to measure in step 3 first.", False)
     ids = chosen_ids(sel)

@@ -32,7 +32,19 @@ class MeasurePanel(StepPanel):
                                              hint="a measurements.csv for this cell: the same ids and joints, with "
                                                   "x, y, z (and qw, qx, qy, qz) filled in for the measured rows")
         self._import.on_upload(self.guarded(self._import_csv))
+        self._images = self.run_button("Measure the board images", icon=Icon.CAMERA,
+                                       hint="detect the board in every row's image and measure its pose (with "
+                                            "its uncertainty): the result is a pose cell, opened next")
+        self._images.on_click(self.guarded(self._measure_images))
+        self._left_out = gui.add_markdown("")
         self._flags = gui.add_markdown("")
+
+    def _measure_images(self, _: Any) -> None:
+        session = self._session
+        cell = session.cell
+        self.start_job("open", lambda ctx: cellio.measure_images_cell(cell, session.workspace, ctx),
+                       cellio.opener(session), f"measuring the {len(cell.indices('calibration'))} calibration and "
+                       f"{len(cell.indices('verification'))} verification images")
 
     def _selected_ids(self) -> list[str]:
         sel = self._session.selection
@@ -85,9 +97,23 @@ class MeasurePanel(StepPanel):
 
     def update(self, topics: frozenset[str], status: StepStatus) -> None:
         cell = self._session.cell
-        self._acquire.visible = cell.truth is not None
+        images = cell.kind == "image"
+        self._acquire.visible = cell.truth is not None and not images
+        self._import.visible = not images
+        self._images.visible = images
         if not topics & {"selection", "cell", "cell-data", "measure", "init"}:
             return
+        if images:
+            self._left_out.content = ""
+            self._plan.content = ("Each row holds an image of the board: measuring detects the board, finds its pose "
+                                  "in each image with its uncertainty, and opens the resulting pose cell (a new "
+                                  "workspace cell; this one is kept).")
+            self._flags.content = ""
+            return
+        left_out = ((cell.config.get("measurement") or {}).get("measured_from") or {}).get("left_out") or []
+        self._left_out.content = "" if not left_out else (
+            "Measured from board images; rows left out:\n\n| row | why |\n|---|---|\n" + "\n".join(
+                f"| {r.get('id')} | {r.get('status')}: {r.get('message')} |" for r in left_out))
         sel = self._session.selection
         if sel is None:
             self._plan.content = "Nothing to measure yet: select poses in step 3."
