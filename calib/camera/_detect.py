@@ -34,7 +34,7 @@ import logging
 import math
 import os
 import zipfile
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -679,9 +679,15 @@ def _read_images(source: Path) -> list[tuple[str, bytes]]:
                          "holds the calibration images")
 
 
-def detect_folder(source: str | os.PathLike[str], board: Board, *, centres: Centres | None = None
-                  ) -> tuple[Detection, ...]:
+def detect_folder(source: str | os.PathLike[str], board: Board, *, centres: Centres | None = None,
+                  progress: Callable[[int, int], None] | None = None) -> tuple[Detection, ...]:
     """Detect `board` in every image of a folder or zip file (PNG, JPEG, BMP, TIFF, PGM), in name order.
+
+    Args:
+        source: the folder or .zip file.
+        board: the board to look for.
+        centres: circle grids' centre estimate (see :func:`detect`).
+        progress: called as progress(done, total) after each image is detected.
 
     Returns:
         One Detection per image, named by file name (the path inside the zip).
@@ -711,9 +717,13 @@ def detect_folder(source: str | os.PathLike[str], board: Board, *, centres: Cent
                  for (w, h), v in sorted(sizes.items(), key=lambda kv: -len(kv[1]))]
         raise DetectionError(f"the images have different sizes: {'; '.join(parts)}; a calibration needs one camera at "
                              "one resolution: put each size in its own folder")
-    out = tuple(detect(img, board, name=name, centres=centres) for name, img in images)
-    log.info("detected %s in %d images: %d usable", board.describe(), len(out), sum(d.usable for d in out))
-    return out
+    found: list[Detection] = []
+    for name, img in images:
+        found.append(detect(img, board, name=name, centres=centres))
+        if progress is not None:
+            progress(len(found), len(images))
+    log.info("detected %s in %d images: %d usable", board.describe(), len(found), sum(d.usable for d in found))
+    return tuple(found)
 
 
 def calibration_views(detections: Sequence[Detection]) -> tuple[list[Array], list[Array], list[str]]:
