@@ -148,20 +148,20 @@ def calibrate_detections(detections: Sequence[Detection], board: Board, *, metho
                                                                                                  strict=True))
         good = [v.result for v in book_views if v.result is not None]
         if not good:
-            why = "; ".join(f"{v.name}: {v.message}" for v in book_views[:3])
-            raise DegenerateViewsError(f"the {method} method failed on every view ({why}{' ...' if len(book_views) > 3 else ''}); "
-                                       "use --method nonlinear, or views that suit the method")
+            why = "; ".join(f"{v.name}: {v.message}" for v in book_views[:3]) + (" ..." if len(book_views) > 3 else "")
+            raise DegenerateViewsError(f"the {method} method failed on every view ({why}); use --method nonlinear, or "
+                                       "views that suit the method")
         start = _consensus(good, size, model)
         if method == "perpendicular":
             held = tuple(dict.fromkeys([*held, "fx", "fy", "cx", "cy"]))
     bundle_method = "opencv" if method == "opencv" else "nonlinear"
     cal = calibrate(P, q, size, method=bundle_method, model=model, names=names, fix=held, initial=start)
     cal = dataclasses.replace(cal, method=method)
-    outliers = find_outliers(P, q, size, names=names, fix=held, model=model, method=bundle_method)
+    outliers = find_outliers(P, q, size, names=names, fix=held, model=model, method=bundle_method, initial=start)
     cv, heldout = None, ()
     if len(P) >= MIN_HELDOUT_VIEWS:
         try:
-            cv = cross_validate(P, q, size, names=names, model=model, fix=held, method=bundle_method)
+            cv = cross_validate(P, q, size, names=names, model=model, fix=held, method=bundle_method, initial=start)
             scores = {}
             for cal_x, views in ((cv.calibration_a, cv.views_b), (cv.calibration_b, cv.views_a)):
                 rms = heldout_rms_px(cal_x.camera, [P[i] for i in views], [q[i] for i in views])
@@ -205,7 +205,7 @@ def _consensus(views: Sequence[BookCalibration], size: tuple[int, int], model: s
     fx, fy, cx, cy, k = (float(np.median([getattr(v.camera, a) for v in views]))
                          for a in ("fx_px", "fy_px", "cx_px", "cy_px", "k_per_px2"))
     K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
-    book = Camera(K, [k], size, "book")
+    book = Camera(K, np.array([k]), size, "book")
     if model == "book":
         return book
     try:

@@ -214,7 +214,7 @@ class OutlierReport:
 def find_outliers(object_points: Sequence[npt.ArrayLike], image_points: Sequence[npt.ArrayLike],
                   image_size_px: Sequence[int], *, names: Sequence[str] | None = None, threshold: float = 4.0,
                   max_rounds: int = 5, refit: bool = True, fix: Collection[str] = ("skew",), model: str = "opencv5",
-                  method: str = "nonlinear") -> OutlierReport:
+                  method: str = "nonlinear", initial: Camera | None = None) -> OutlierReport:
     """Points whose residual exceeds `threshold` sigma, found by fitting, flagging and refitting until stable.
 
     Each round calibrates on the current inliers, estimates sigma from their residuals, and flags every point
@@ -223,7 +223,7 @@ def find_outliers(object_points: Sequence[npt.ArrayLike], image_points: Sequence
     flags about 1 clean point in 3000.
 
     Args:
-        object_points, image_points, image_size_px, names, fix, model, method: as for `calibrate`.
+        object_points, image_points, image_size_px, names, fix, model, method, initial: as for `calibrate`.
         threshold: normalized residual above which a point is an outlier.
         max_rounds: most fit-and-flag rounds.
         refit: return the calibration without the outliers (otherwise the one on all points).
@@ -237,7 +237,7 @@ def find_outliers(object_points: Sequence[npt.ArrayLike], image_points: Sequence
     sigma = float("nan")
     for rounds in range(1, max_rounds + 1):  # noqa: B007 (rounds is reported)
         cal = calibrate([p[k] for p, k in zip(P, keep, strict=True)], [x[k] for x, k in zip(q, keep, strict=True)],
-                        image_size_px, names=view_names, fix=fix, model=model, method=method)
+                        image_size_px, names=view_names, fix=fix, model=model, method=method, initial=initial)
         first = first or cal
         sigma = cal.sigma_px
         found = []

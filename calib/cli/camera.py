@@ -48,8 +48,8 @@ def _camera_args(p: argparse.ArgumentParser) -> None:
 
 @command("camera", "camera calibration from images of a board")(_camera_args)
 def camera_cmd(args: argparse.Namespace) -> int:
-    from calib.camera import CameraFile, read_board, read_camera_json, write_camera_json
-    from calib.camera._pipeline import calibrate_images
+    from calib.camera import CameraFile, detect_folder, read_board, read_camera_json, write_camera_json
+    from calib.camera._pipeline import calibrate_detections
     from calib.camera._report import camera_report_html
     from calib.io import write_text_atomic
 
@@ -70,12 +70,12 @@ def camera_cmd(args: argparse.Namespace) -> int:
         bar.update(done - bar.n)
 
     try:
-        run = calibrate_images(args.images, board, method=args.method, model=args.model, fix=fix, prior=prior,
-                               progress=progress)
-    except CalibrationError:
+        detections = detect_folder(args.images, board, progress=progress)
+    finally:
         bar.close()
-        raise
-    bar.close()
+    for d in detections:  # before any refusal: the per-image messages say what to fix
+        print(f"{d.name}: {d.status}: {d.message}")
+    run = calibrate_detections(detections, board, method=args.method, model=args.model, fix=fix, prior=prior)
     _print_run(run)
     write_camera_json(args.out, CameraFile.from_calibration(run.calibration))
     write_text_atomic(report, camera_report_html(run, camera_file=args.out.name))
@@ -86,8 +86,6 @@ def camera_cmd(args: argparse.Namespace) -> int:
 def _print_run(run: CameraRun) -> None:
     cal = run.calibration
     cam = cal.camera
-    for d in run.detections:
-        print(f"{d.name}: {d.status}: {d.message}")
     for v in run.book_views:
         if v.result is None:
             print(f"{run.method} {v.name}: failed: {v.message}")
