@@ -4,12 +4,24 @@ from __future__ import annotations
 
 import sys
 
-from tests.bench import bench_app, bench_identify, bench_models, bench_noise, bench_select
+from tests.bench import (
+    bench_app,
+    bench_camera,
+    bench_camera_book,
+    bench_camera_pipeline,
+    bench_detect,
+    bench_handeye,
+    bench_identify,
+    bench_models,
+    bench_noise,
+    bench_select,
+)
 
 
 def main() -> int:
     ok = True
-    for bench in (bench_identify, bench_noise, bench_select, bench_app, bench_models):
+    for bench in (bench_identify, bench_noise, bench_select, bench_app, bench_models, bench_camera, bench_camera_book,
+                  bench_detect, bench_camera_pipeline, bench_handeye):
         print(f"== {bench.__name__}")
         ok &= bench.run()
     return 0 if ok else 1
