@@ -20,8 +20,8 @@ from calib.camera._uncertainty import covered, projection_uncertainty
 from calib.io import jsonable
 
 TEMPLATE = "camera.html.j2"
-#: The residual vectors' longest arrow, as a fraction of the image width.
-ARROW_FRACTION = 0.04
+#: A typical residual vector's arrow (the 95th percentile of their lengths), as a fraction of the image width.
+ARROW_FRACTION = 0.03
 #: Correlations listed (the strongest pairs of free parameters).
 N_CORRELATIONS = 6
 
@@ -134,8 +134,10 @@ def residual_figure(run: CameraRun) -> dict[str, Any]:
     obs = [d.image_points for d in run.detections if d.usable]
     q = np.concatenate(obs)
     r = np.concatenate(cal.residuals_px)
-    longest = float(np.max(np.linalg.norm(r, axis=1))) if len(r) else 0.0
-    scale = ARROW_FRACTION * cal.camera.image_size_px[0] / longest if longest > 0 else 1.0
+    lengths = np.linalg.norm(r, axis=1)
+    longest = float(lengths.max()) if len(r) else 0.0
+    typical = float(np.percentile(lengths, 95)) if len(r) else 0.0
+    scale = ARROW_FRACTION * cal.camera.image_size_px[0] / typical if typical > 0 else 1.0
     tips = q + scale * r
     seg = np.full((3 * len(q), 2), np.nan)
     seg[0::3], seg[1::3] = q, tips
@@ -144,7 +146,7 @@ def residual_figure(run: CameraRun) -> dict[str, Any]:
         go.Scatter(x=seg[:, 0].tolist(), y=seg[:, 1].tolist(), mode="lines", line={"color": BEFORE_COLOR, "width": 1},
                    name=f"residual x {scale:.3g}", hoverinfo="skip"),
         go.Scatter(x=q[:, 0].tolist(), y=q[:, 1].tolist(), mode="markers", marker={"color": AFTER_COLOR, "size": 3},
-                   name="detected corner", customdata=np.linalg.norm(r, axis=1).tolist(),
+                   name="detected corner", customdata=lengths.tolist(),
                    hovertemplate="(%{x:.1f}, %{y:.1f}) px: residual %{customdata:.4f} px<extra></extra>")])
     height = int(60 + (WIDTH - 80) * h / w)
     fig.update_layout(**_layout(f"Corner residuals over the image (arrows scaled x {scale:.3g}; longest "
