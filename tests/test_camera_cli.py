@@ -233,3 +233,10 @@ def test_perpendicular_needs_a_prior_camera(rendered: Path, tmp_path: Path,
         shutil.copy(rendered / "img" / name, folder / name)
     _, err = _refused(capsys, folder, rendered / "board.json", tmp_path / "c.json", "--method", "perpendicular")
     assert "--camera PRIOR.json" in err
+
+
+def test_a_prior_camera_of_another_resolution_is_refused(rendered: Path) -> None:
+    from calib.camera import CameraError, calibrate_images
+
+    with pytest.raises(CameraError, match="prior camera is for 800 x 600 px images but these are 640 x 480"):
+        calibrate_images(rendered / "img", BOARD, prior=Camera(K, np.zeros(5), (800, 600)))

@@ -35,12 +35,17 @@ from calib.camera._model import ConvertedCamera as ConvertedCamera
 from calib.camera._model import DegenerateViewsError as DegenerateViewsError
 from calib.camera._model import convert as convert
 from calib.camera._model import pixel_grid as pixel_grid
+from calib.camera._pipeline import BookView as BookView
+from calib.camera._pipeline import CameraRun as CameraRun
+from calib.camera._pipeline import calibrate_detections as calibrate_detections
+from calib.camera._pipeline import calibrate_images as calibrate_images
 from calib.camera._pose import PoseEstimate as PoseEstimate
 from calib.camera._pose import PoseEstimationError as PoseEstimationError
 from calib.camera._pose import board_pose as board_pose
 from calib.camera._pose import stereo_board_pose as stereo_board_pose
 from calib.camera._print import write_board_files as write_board_files
 from calib.camera._render import render as render
+from calib.camera._report import camera_report_html as camera_report_html
 from calib.camera._stereo import StereoCalibration as StereoCalibration
 from calib.camera._stereo import stereo_calibrate as stereo_calibrate
 from calib.camera._tsai import BookCalibration as BookCalibration

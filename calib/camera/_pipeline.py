@@ -139,11 +139,13 @@ def calibrate_detections(detections: Sequence[Detection], board: Board, *, metho
             f"a calibration needs at least {MIN_VIEWS}, better 10-20 views tilted in different directions: fix "
             "what the per-image messages say, or check board.json against the printed board")
     size = detections[0].image_size_px
+    if prior is not None and prior.image_size_px != size:
+        raise CameraError(f"the prior camera is for {prior.image_size_px[0]} x {prior.image_size_px[1]} px images but "
+                          f"these are {size[0]} x {size[1]} px; give the camera.json of this camera at this resolution")
     start = None if prior is None else _in_model(prior, model)
     book_views: tuple[BookView, ...] = ()
     held = tuple(fix)
     if method in BOOK_METHODS:
-        assert prior is None or start is not None
         book_views = tuple(_book_view(method, Pv, qv, size, name, prior) for Pv, qv, name in zip(P, q, names,
                                                                                                  strict=True))
         good = [v.result for v in book_views if v.result is not None]
