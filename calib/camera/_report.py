@@ -70,7 +70,6 @@ def report_context(run: CameraRun, *, camera_file: str = "camera.json") -> dict[
                     "cv_ratio": None if cv is None else cv.ratio,
                     "uncertainty_rms_px": projection_uncertainty(cal).rms_px},
         "detections": [{"name": d.name, "status": d.status, "message": d.message} for d in run.detections],
-        "views": _views(run),
         "parameters": parameters,
         "correlations": [{"a": a, "b": b, "r": r} for r, a, b in pairs[:N_CORRELATIONS]],
         "outliers": [{"name": o.name, "index": o.index, "du": o.residual_px[0], "dv": o.residual_px[1],
