@@ -14,3 +14,8 @@ from calib.sim._simulate import simulate as simulate
 from calib.sim._simulate import write_simulated_cell as write_simulated_cell
 from calib.sim._twin import measure_points_with_truth as measure_points_with_truth
 from calib.sim._twin import measure_with_truth as measure_with_truth
+from calib.sim._images import MOUNTS as MOUNTS
+from calib.sim._images import RenderOptions as RenderOptions
+from calib.sim._images import SimulatedImageCell as SimulatedImageCell
+from calib.sim._images import simulate_image_cell as simulate_image_cell
+from calib.sim._images import write_image_cell as write_image_cell

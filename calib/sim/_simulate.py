@@ -281,15 +281,13 @@ def _stated_noise(sim: SimulatedCell) -> dict[str, float | str]:
             "note": f"standard deviations of the simulated noise ({sim.noise.name}); a noise-free cell states 1e-6"}
 
 
-def write_simulated_cell(sim: SimulatedCell, out_dir: str | Path, *, length_unit: str = "m",
-                         angle_unit: str = "rad") -> Cell:
-    """Write `sim` as a robocal-cell/1 directory with robot.urdf (primitive geometry) and truth.json.
+def simulated_cell_files(sim: SimulatedCell) -> tuple[str, dict[str, Any]]:
+    """The robot.urdf text (the nominal robot, primitive geometry) and the truth.json contents of `sim`.
 
     truth.json holds the true parameters in the URDF joint-origin structure the cell loads as
     (`model`), the robot's own convention (`robot_model`, with `nominal_robot_model` beside it), the
     placement and tool, the perturbation and the noise, so later tests can score any identification.
     """
-    from calib.cell import new_cell, save_cell
     from calib.models import model_to_dict, urdf_from_model, urdf_model_from_urdf
 
     urdf_text = urdf_from_model(sim.model, name=sim.robot_key)
@@ -308,6 +306,15 @@ def write_simulated_cell(sim: SimulatedCell, out_dir: str | Path, *, length_unit
                   "position_std_m": sim.noise.position_std_m, "orientation_std_rad": sim.noise.orientation_std_rad},
         "seed": sim.seed,
     }
+    return urdf_text, truth
+
+
+def write_simulated_cell(sim: SimulatedCell, out_dir: str | Path, *, length_unit: str = "m",
+                         angle_unit: str = "rad") -> Cell:
+    """Write `sim` as a robocal-cell/1 directory with robot.urdf and truth.json (`simulated_cell_files`)."""
+    from calib.cell import new_cell, save_cell
+
+    urdf_text, truth = simulated_cell_files(sim)
     Ts = sim.Ts_world_measured
     quats = np.full((len(sim.ids), 4), np.nan)
     measured = ~np.isnan(Ts[:, 0, 0])
