@@ -28,6 +28,7 @@ from calib.camera._measure import MeasurementError as MeasurementError
 from calib.camera._measure import RowMeasurement as RowMeasurement
 from calib.camera._measure import image_cell_setup as image_cell_setup
 from calib.camera._measure import measure_image_cell as measure_image_cell
+from calib.camera._measure import write_measured_cell as write_measured_cell
 from calib.camera._model import MODELS as MODELS
 from calib.camera._model import Camera as Camera
 from calib.camera._model import CameraError as CameraError

@@ -10,7 +10,8 @@
 Each pose keeps its covariance (calib.camera._pose, from the corner noise), so the pose cell has the
 per-row cov_ columns and identification whitens each row by its own. A row whose board is not found, or
 whose points do not fix a pose, is reported and left out of the pose cell; candidate rows (no image yet)
-stay candidates.
+stay candidates. An image of another size than camera.json's refuses the whole cell (it is not from that
+camera, or it was resized).
 """
 
 from __future__ import annotations
@@ -122,7 +123,8 @@ def measure_image_cell(cell: Cell, *, progress: Callable[[int, int, RowMeasureme
         cancel: set it to stop; what was measured so far is discarded (MeasurementError).
 
     Raises:
-        MeasurementError: see image_cell_setup; no row measured; cancelled.
+        MeasurementError: see image_cell_setup; an image of another size than the camera's; no row measured;
+            cancelled.
     """
     camera_file, board, mount = image_cell_setup(cell)
     camera = camera_file.camera
@@ -164,6 +166,12 @@ def measure_image_cell(cell: Cell, *, progress: Callable[[int, int, RowMeasureme
         outcomes.append(outcome)
         if progress is not None:
             progress(done, len(todo), outcome)
+    wrong_size = [o for o in outcomes if o.status == "wrong size"]
+    if wrong_size:
+        # An image of another size is not from the calibrated camera (or was resized): its pose would be wrong.
+        raise MeasurementError(f"{len(wrong_size)} of the {len(todo)} images are not of the size camera.json was "
+                               f"calibrated at ({wrong_size[0].message}); give the camera.json of the camera that "
+                               "took them, or retake them at that size")
     if not poses:
         worst = "; ".join(f"{o.id}: {o.message}" for o in outcomes[:3])
         raise MeasurementError(f"the board was measured in none of the {len(todo)} images ({worst}); check board.json "

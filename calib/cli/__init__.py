@@ -19,7 +19,8 @@ from calib.errors import CalibrationError
 Command = Callable[[argparse.Namespace], int]
 ArgumentBuilder = Callable[[argparse.ArgumentParser], None]
 #: The command groups, in the pipeline's order (the order `robocal --help` lists their sub-commands).
-COMMAND_MODULES = ("simulate", "model", "board", "identify", "check", "select", "importers", "report", "handeye")
+COMMAND_MODULES = ("simulate", "model", "board", "measure", "identify", "check", "select", "importers", "report",
+                   "handeye")
 _COMMANDS: dict[str, tuple[Command, ArgumentBuilder, str]] = {}
 
 

@@ -78,5 +78,6 @@ def check_cmd(args: argparse.Namespace) -> int:
     if planning_only:
         print("note: no row is measured yet: plan and measure configurations, then identify", file=sys.stderr)
     if cell.kind == "image":
-        print("note: an image cell: its poses are measured from the images before identification", file=sys.stderr)
+        print("note: an image cell: measure its images into a pose cell (robocal measure CELL --out POSE_CELL) before "
+              "identification", file=sys.stderr)
     return 0

@@ -134,7 +134,8 @@ def base_cmd(args: argparse.Namespace) -> int:
     check_output(args.out, "--out")
     cell = load_cell(args.cell)
     if cell.kind == "image":
-        raise CalibrationError(f"{args.cell} is an image cell: measure it into poses first")
+        raise CalibrationError(f"{args.cell} is an image cell: measure it into poses first (robocal measure CELL "
+                               "--out POSE_CELL)")
     model = cell.robot_model()
     tool = np.array([*args.tool_xyz, 1.0])
     measured = cell.measured

@@ -30,9 +30,20 @@ def _simulate_args(p: argparse.ArgumentParser) -> None:
                    help="kinematic errors: random U[+-size], or the book's 'actual' table (puma560)")
     p.add_argument("--error-mm", type=float, default=2.0, help="random length error half-width, mm")
     p.add_argument("--error-mrad", type=float, default=5.0, help="random angle error half-width, mrad")
-    p.add_argument("--camera", default="fixed", choices=["fixed", "none"],
+    p.add_argument("--camera", default="fixed", choices=["fixed", "hand", "none"],
                    help="measure with a stationary camera that must see the measured frame (written to cell.json "
-                        "planning), or from anywhere")
+                        "planning), or from anywhere; with --measure images: a stationary camera watching a board "
+                        "on the flange (fixed) or a camera on the flange watching a fixed board (hand)")
+    p.add_argument("--measure", default="pose", choices=["pose", "images"],
+                   help="what the cell holds: measurements (--kind), or the camera's images of the board (an image "
+                        "cell: camera.json, board.json, images/; measure it with robocal measure)")
+    p.add_argument("--image-px", type=int, nargs=2, metavar=("W", "H"), default=[1280, 1024],
+                   help="image size with --measure images, px")
+    p.add_argument("--blur-px", type=float, default=1.0, help="image defocus blur (Gaussian sigma), px")
+    p.add_argument("--image-noise", type=float, default=6.0, help="image noise standard deviation, grey levels")
+    p.add_argument("--camera-error", type=float, nargs="?", const=0.005, default=0.0, metavar="FRACTION",
+                   help="state a slightly wrong camera in camera.json: focal lengths off by FRACTION, the principal "
+                        "point by FRACTION of half the image, k1 by 10 FRACTION (0.005 when given alone)")
     p.add_argument("--units", default="m", choices=["m", "mm"], help="length unit of measurements.csv")
     p.add_argument("--angle-units", default="rad", choices=["rad", "deg"], help="angle unit of measurements.csv")
     p.add_argument("--seed", type=int, default=0, help="random seed (the cell is reproducible)")
@@ -51,10 +62,42 @@ def simulate_cmd(args: argparse.Namespace) -> int:
             distribution="gaussian" if args.gaussian else "uniform", name="custom")
     if args.out.exists() and any(args.out.iterdir()) and not (args.out / "cell.json").exists():
         raise CalibrationError(f"{args.out} exists and is not a cell; choose an empty or new directory")
+    if args.measure == "images":
+        return _simulate_images(args)
+    if args.camera == "hand":
+        raise CalibrationError("a hand camera is simulated with its images: add --measure images (or use --camera "
+                               "fixed or none for a pose cell)")
     sim = simulate(args.robot, n_calibration=args.poses, n_verification=args.verify, n_candidates=args.candidates,
                    noise=noise, rng=np.random.default_rng(args.seed), kind=args.kind, errors=args.errors,
                    length_m=args.error_mm * 1e-3, angle_rad=args.error_mrad * 1e-3, camera=args.camera, seed=args.seed)
     cell = write_simulated_cell(sim, args.out, length_unit=args.units, angle_unit=args.angle_units)
     print(f"wrote {args.out}: {cell.name}; {args.poses} calibration, {args.verify} verification, "
           f"{args.candidates} candidate rows; truth in truth.json")
+    return 0
+
+
+def _simulate_images(args: argparse.Namespace) -> int:
+    from calib.cli._common import progress_bar
+    from calib.sim import RenderOptions, simulate_image_cell, write_image_cell
+
+    if args.camera == "none":
+        raise CalibrationError("an image cell needs a camera: --camera hand (on the flange) or --camera fixed")
+    if args.kind != "pose" or args.noise_mm is not None or args.noise_mrad is not None or args.gaussian:
+        raise CalibrationError("an image cell's measurements are its images, and their noise the images' own: drop "
+                               "--kind and the pose noise options, and set --image-noise and --blur-px instead")
+    options = RenderOptions(image_size_px=(args.image_px[0], args.image_px[1]), blur_px=args.blur_px,
+                            noise_std=args.image_noise)
+    sim = simulate_image_cell(args.robot, mount=args.camera, n_calibration=args.poses, n_verification=args.verify,
+                              n_candidates=args.candidates, rng=np.random.default_rng(args.seed), options=options,
+                              camera_error=args.camera_error, errors=args.errors, length_m=args.error_mm * 1e-3,
+                              angle_rad=args.error_mrad * 1e-3, seed=args.seed)
+    with progress_bar("rendering", total=args.poses + args.verify, unit="image") as bar:
+        cell = write_image_cell(sim, args.out, length_unit=args.units, angle_unit=args.angle_units,
+                                progress=lambda done, total: bar.update(1))
+    where = "a camera on the flange watching a fixed board" if args.camera == "hand" else \
+        "a fixed camera watching a board on the flange"
+    print(f"wrote {args.out}: {cell.name}; {where}; {args.poses} calibration and {args.verify} verification images "
+          f"({args.image_px[0]} x {args.image_px[1]} px) in images/, {args.candidates} candidate rows; "
+          f"camera.json ({'slightly wrong' if args.camera_error else 'the true camera'}), board.json; truth in "
+          f"truth.json; measure it with: robocal measure {args.out} --out POSE_CELL")
     return 0

@@ -208,8 +208,8 @@ def _observations_of_rows(cell: Cell, rows: npt.NDArray[np.intp]) -> Observation
         assert cell.points is not None
         return Observations("points", ids, cell.q[rows], points_tool=tool_points_from_config(cell.config),
                             points_meas=cell.points[rows], weights=cell.weights[rows])
-    raise CalibrationError(f"cell kind {cell.kind!r} has no direct pose or position measurements; calibrate its "
-                           "camera first (image cells are handled by the camera steps)")
+    raise CalibrationError(f"cell kind {cell.kind!r} has no direct pose or position measurements; measure its images "
+                           "into a pose cell first (robocal measure CELL --out POSE_CELL) and identify that")
 
 
 def noise_from_cell(cell: Cell) -> MeasurementNoise:
