@@ -31,7 +31,10 @@ def measure_cmd(args: argparse.Namespace) -> int:
     cell = load_cell(args.cell)
     total = int(np.sum([s != "candidate" for s in cell.splits]))
     with progress_bar("measuring", total=total, unit="image") as bar:
-        measured = measure_image_cell(cell, progress=lambda done, total, row: bar.update(1))
+        def advance(*_: object) -> None:
+            bar.update(1)
+
+        measured = measure_image_cell(cell, progress=advance)
     print(f"{cell.name}: mount {measured.mount} (world: the {'board' if measured.mount == 'hand' else 'camera'}, "
           f"measured frame: the {'camera' if measured.mount == 'hand' else 'board'})")
     print(f"{'id':<12} {'split':<12} {'status':<12} {'points':>6} {'rms px':>8} {'std mm':>8} {'std deg':>8}")

@@ -92,8 +92,10 @@ def _simulate_images(args: argparse.Namespace) -> int:
                               camera_error=args.camera_error, errors=args.errors, length_m=args.error_mm * 1e-3,
                               angle_rad=args.error_mrad * 1e-3, seed=args.seed)
     with progress_bar("rendering", total=args.poses + args.verify, unit="image") as bar:
-        cell = write_image_cell(sim, args.out, length_unit=args.units, angle_unit=args.angle_units,
-                                progress=lambda done, total: bar.update(1))
+        def advance(*_: object) -> None:
+            bar.update(1)
+
+        cell = write_image_cell(sim, args.out, length_unit=args.units, angle_unit=args.angle_units, progress=advance)
     where = "a camera on the flange watching a fixed board" if args.camera == "hand" else \
         "a fixed camera watching a board on the flange"
     print(f"wrote {args.out}: {cell.name}; {where}; {args.poses} calibration and {args.verify} verification images "

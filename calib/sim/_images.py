@@ -38,8 +38,8 @@ from calib.sim._simulate import (
     SimulatedCell,
     _surveyed,
     fixed_camera_placement,
-    perturb_parameters,
     simulated_cell_files,
+    true_robot,
 )
 
 if TYPE_CHECKING:
@@ -238,15 +238,7 @@ def simulate_image_cell(robot_key: str, *, mount: Mount, n_calibration: int, n_v
         raise CalibrationError("an image cell needs at least one measured row and no negative counts")
     if not (0.0 <= camera_error < 0.2):
         raise CalibrationError(f"the camera error is a small fraction (0 to 0.2), got {camera_error}")
-    entry = robot(robot_key)
-    model = entry.nominal()
-    if errors == "book":
-        if entry.actual is None:
-            raise CalibrationError(f"robot {robot_key!r} has no 'actual' table in the book; use errors='random'")
-        true_params, perturbation = entry.actual().nominal, {"source": entry.source}
-    else:
-        true_params = perturb_parameters(model, rng, length_m=length_m, angle_rad=angle_rad)
-        perturbation = {"length_m": length_m, "angle_rad": angle_rad}
+    model, true_params, perturbation = true_robot(robot_key, errors, rng, length_m=length_m, angle_rad=angle_rad)
 
     camera = simulated_camera(options, HAND_FOV_DEG if mount == "hand" else FIXED_FOV_DEG)
     n_measured = n_calibration + n_verification
@@ -293,7 +285,7 @@ def simulate_image_cell(robot_key: str, *, mount: Mount, n_calibration: int, n_v
         "T_world_base": _surveyed(T_world_cell @ model.shapes(model.nominal)[0], rng).tolist(),
         "T_tool_measured": design.tolist(), **planning_view}
     what = "hand camera" if mount == "hand" else "fixed camera"
-    sim = SimulatedCell(name=f"{entry.title}, simulated ({what} images)", robot_key=robot_key, model=model,
+    sim = SimulatedCell(name=f"{robot(robot_key).title}, simulated ({what} images)", robot_key=robot_key, model=model,
                         true_params=true_params, T_world_cell=T_world_cell, T_tool_marker=T_tool_marker, kind="pose",
                         ids=ids, splits=splits, q=q, Ts_world_measured=Ts,
                         noise=NoiseModel(0.0, 0.0, "gaussian", name="images"), seed=seed,

@@ -170,6 +170,20 @@ class SimulatedCell:
         return p
 
 
+def true_robot(robot_key: str, errors: Literal["random", "book"], rng: np.random.Generator, *, length_m: float,
+               angle_rad: float) -> tuple[KinematicModel, Array, dict[str, float | str]]:
+    """A library robot's nominal model, its true parameters (`perturb_parameters`, or the book's "actual"
+    table) and the perturbation as truth.json records it."""
+    entry = robot(robot_key)
+    model = entry.nominal()
+    if errors == "book":
+        if entry.actual is None:
+            raise CalibrationError(f"robot {robot_key!r} has no 'actual' table in the book; use errors='random'")
+        return model, entry.actual().nominal, {"source": entry.source}
+    return model, perturb_parameters(model, rng, length_m=length_m, angle_rad=angle_rad), \
+        {"length_m": length_m, "angle_rad": angle_rad}
+
+
 #: The known points of a simulated "points" measurement: a marker plate of three non-collinear dots, m.
 DEFAULT_TOOL_POINTS = np.array([[0.0, 0.0, 0.0], [0.06, 0.0, 0.0], [0.0, 0.04, 0.02]])
 
@@ -204,16 +218,8 @@ def simulate(robot_key: str, *, n_calibration: int, n_verification: int, n_candi
         raise CalibrationError(f"simulated measurements are 'pose', 'position' or 'points', got {kind!r}")
     if camera not in ("none", "fixed"):
         raise CalibrationError(f"the simulated camera is 'none' or 'fixed', got {camera!r}")
+    model, true_params, perturbation = true_robot(robot_key, errors, rng, length_m=length_m, angle_rad=angle_rad)
     entry = robot(robot_key)
-    model = entry.nominal()
-    if errors == "book":
-        if entry.actual is None:
-            raise CalibrationError(f"robot {robot_key!r} has no 'actual' table in the book; use errors='random'")
-        true_params = entry.actual().nominal
-        perturbation: dict[str, float | str] = {"source": entry.source}
-    else:
-        true_params = perturb_parameters(model, rng, length_m=length_m, angle_rad=angle_rad)
-        perturbation = {"length_m": length_m, "angle_rad": angle_rad}
     T_world_cell = random_placement(rng)
     T_tool_marker = random_tool(rng)
 
