@@ -53,24 +53,24 @@ def cells(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFacto
     return _built(str(request.param), tmp_path_factory)
 
 
-def _exact_poses(cell: Cell) -> Array:
+def exact_poses(cell: Cell) -> Array:
     """(N, 4, 4) the true measured poses of the cell's rows: truth.json's twin (in the mount's frames)."""
     assert cell.truth is not None
     return model_from_dict(cell.truth["model"]).fk(None, cell.q)
 
 
-def _nees(cell: Cell) -> Array:
+def nees_per_row(cell: Cell) -> Array:
     """(N,) each measured row's error against the truth, squared in the metric of its own covariance."""
-    e = se3.pose_error(cell.Ts_world_measured(), _exact_poses(cell))
+    e = se3.pose_error(cell.Ts_world_measured(), exact_poses(cell))
     assert cell.covariances is not None
     return np.einsum("ni,ni->n", e, np.linalg.solve(cell.covariances, e[..., None])[..., 0])
 
 
-def _twin(cell: Cell, rng: np.random.Generator) -> Cell:
+def twin_cell(cell: Cell, rng: np.random.Generator) -> Cell:
     """The same cell measured perfectly plus Gaussian noise drawn from each row's own covariance (the pose error
     [dp; dtheta] of calib.se3.pose_error), the covariances kept; candidates stay unmeasured."""
     rows = np.flatnonzero(cell.measured)
-    T = _exact_poses(cell)[rows]
+    T = exact_poses(cell)[rows]
     assert cell.covariances is not None
     xi = np.einsum("nij,nj->ni", np.linalg.cholesky(cell.covariances[rows]), rng.normal(size=(len(rows), 6)))
     positions, quaternions = np.array(cell.positions), np.array(cell.quaternions)
@@ -79,7 +79,7 @@ def _twin(cell: Cell, rng: np.random.Generator) -> Cell:
     return cell.replace(positions=positions, quaternions=quaternions)
 
 
-def _heldout_rms_m(cell: Cell) -> tuple[float, float]:
+def heldout_rms_m(cell: Cell) -> tuple[float, float]:
     """The verification rows' position RMS after and before calibration (result JSON keys)."""
     verification = run_to_json(calibrate_cell(cell, cross_validation="never"))["verification"]
     return verification["after"]["position_rms_m"], verification["before"]["position_rms_m"]
@@ -109,7 +109,7 @@ def test_the_image_cell_is_what_design_4a_describes(cells: tuple[str, Path, Path
     det = detect(cv2.imread(str(images / cell.images[0]), cv2.IMREAD_UNCHANGED), board)
     assert det.status == "found"
     est = board_pose(det.object_points, det.image_points, camera)
-    T_true = _exact_poses(cell)[0]
+    T_true = exact_poses(cell)[0]
     T_camera_board = se3.inverse(T_true) if mount == "hand" else T_true
     e = se3.pose_error(est.T, T_camera_board)
     assert float(e @ np.linalg.solve(est.covariance, e)) < chi2.ppf(0.9999, 6)
@@ -142,7 +142,7 @@ def test_measured_poses_agree_with_their_covariances(cells: tuple[str, Path, Pat
     cell = load_cell(poses)
     measured = cell.measured
     assert int(measured.sum()) == N_CAL + N_VER and len(cell) == N_CAL + N_VER + N_CAND
-    nees = _nees(cell.with_rows(np.flatnonzero(measured)))
+    nees = nees_per_row(cell.with_rows(np.flatnonzero(measured)))
     n = len(nees)
     assert chi2.ppf(0.005, 6 * n) / n < nees.mean() < chi2.ppf(0.995, 6 * n) / n, nees
     assert nees.max() < chi2.ppf(0.9999, 6), nees
@@ -154,9 +154,9 @@ def test_identification_from_images_reaches_the_exact_pose_twin(cells: tuple[str
     within the twin's 90 % range."""
     _, _, poses = cells
     cell = load_cell(poses)
-    after, before = _heldout_rms_m(cell)
+    after, before = heldout_rms_m(cell)
     rng = np.random.default_rng(11)
-    twins = np.array([_heldout_rms_m(_twin(cell, rng))[0] for _ in range(TWIN_DRAWS)])
+    twins = np.array([heldout_rms_m(twin_cell(cell, rng))[0] for _ in range(TWIN_DRAWS)])
     assert after <= max(1.2 * twins.mean(), float(np.quantile(twins, 0.9))), (after, twins)
     assert after < 0.2 * before  # the calibration corrects what the nominal robot gets wrong
 

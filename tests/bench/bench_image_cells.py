@@ -1,0 +1,63 @@
+"""Image cells end to end over seeds (issue 11, "Must show"): simulated hand- and fixed-camera cells rendered as
+images, measured and identified; the held-out position RMS as a ratio to the same cell given the exact poses plus
+noise drawn from each measured pose's own covariance (the twin, measured in the same run: the mean over its
+draws); NEES per row; time per image. Floor: the mean ratio over seeds at most 1.2 for each mount.
+
+    python -m tests.bench.bench_image_cells [SEEDS] [WIDTH HEIGHT]
+"""
+
+from __future__ import annotations
+
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+TWIN_DRAWS = 16
+
+
+def run(seeds: int = 5, image_px: tuple[int, int] = (640, 480)) -> bool:
+    from calib.camera import measure_image_cell
+    from calib.cell import load_cell
+    from calib.sim import RenderOptions, simulate_image_cell, write_image_cell
+    from tests.test_image_cells import N_CAL, N_VER, heldout_rms_m, nees_per_row, twin_cell
+
+    ok = True
+    for mount in ("hand", "fixed"):
+        ratios, nees_all, render_s, measure_s = [], [], [], []
+        for seed in range(seeds):
+            with tempfile.TemporaryDirectory() as tmp:
+                sim = simulate_image_cell("puma560", mount=mount, n_calibration=N_CAL, n_verification=N_VER,
+                                          n_candidates=0, rng=np.random.default_rng(seed),
+                                          options=RenderOptions(image_size_px=image_px))
+                t = time.perf_counter()
+                write_image_cell(sim, Path(tmp) / "cell")
+                render_s.append((time.perf_counter() - t) / (N_CAL + N_VER))
+                t = time.perf_counter()
+                cell = measure_image_cell(load_cell(Path(tmp) / "cell")).cell
+                measure_s.append((time.perf_counter() - t) / (N_CAL + N_VER))
+            after, before = heldout_rms_m(cell)
+            rng = np.random.default_rng(1000 + seed)
+            twins = np.array([heldout_rms_m(twin_cell(cell, rng))[0] for _ in range(TWIN_DRAWS)])
+            nees = nees_per_row(cell)
+            ratios.append(after / twins.mean())
+            nees_all.append(nees)
+            print(f"{mount} seed {seed}: held-out {after * 1e3:.4f} mm (before {before * 1e3:.2f} mm), twin "
+                  f"{twins.mean() * 1e3:.4f} mm (median {np.median(twins) * 1e3:.4f}, draws {twins.min() * 1e3:.4f}-"
+                  f"{twins.max() * 1e3:.4f}), ratio "
+                  f"{ratios[-1]:.3f}; NEES per row mean {nees.mean():.2f} (median {np.median(nees):.2f})")
+        pooled = np.concatenate(nees_all)
+        mean_ratio = float(np.mean(ratios))
+        ok &= mean_ratio <= 1.2
+        print(f"{mount}: mean ratio to the twin {mean_ratio:.3f} over {seeds} seeds (floor 1.2: "
+              f"{'met' if mean_ratio <= 1.2 else 'NOT met'}); NEES per row {pooled.mean():.2f} over {len(pooled)} "
+              f"rows (6 expected); {image_px[0]} x {image_px[1]} px: render {np.mean(render_s):.2f} s, measure "
+              f"{np.mean(measure_s) * 1e3:.0f} ms per image")
+    return ok
+
+
+if __name__ == "__main__":
+    args = [int(a) for a in sys.argv[1:]]
+    sys.exit(0 if run(args[0] if args else 5, (args[1], args[2]) if len(args) == 3 else (640, 480)) else 1)
