@@ -20,7 +20,7 @@ poses in the mount's frames.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
@@ -61,9 +61,13 @@ FIXED_BOARD_OFFSET_M = 0.02
 #: Camera fields of view (horizontal, vertical), degrees.
 HAND_FOV_DEG = (60.0, 45.0)
 FIXED_FOV_DEG = (60.0, 45.0)
-#: The view limits of a measured row.
+#: The fixed camera is as near as this fraction of the tool positions needs (closer than a pose cell's camera,
+#: so that the board's squares are large enough in the image).
+FIXED_IN_VIEW = 0.6
+#: The view limits of a measured row (squares smaller than MIN_SQUARE_PX, foreshortened when oblique, are
+#: located with a bias the corner noise does not show).
 MAX_OBLIQUITY_DEG = 50.0
-MIN_SQUARE_PX = 10.0
+MIN_SQUARE_PX = 15.0
 HAND_DISTANCE_M = (0.2, 0.7)
 MARGIN_FRACTION = 0.03
 #: How far the true mount is from its design (uniform half-widths).
@@ -148,13 +152,6 @@ def perturbed_camera(camera: Camera, error: float) -> Camera:
     return Camera(K, dist, camera.image_size_px, camera.model)
 
 
-def _small_error(rng: np.random.Generator) -> Array:
-    E = se3.rot_z(rng.uniform(-1, 1) * MOUNT_ERROR_RAD) @ se3.rot_y(rng.uniform(-1, 1) * MOUNT_ERROR_RAD) \
-        @ se3.rot_x(rng.uniform(-1, 1) * MOUNT_ERROR_RAD)
-    E[:3, 3] = rng.uniform(-1, 1, 3) * MOUNT_ERROR_M
-    return E
-
-
 def _board_rectangle(board: Board) -> tuple[Array, tuple[float, float]]:
     """The printed board's rectangle for the visibility checks: its corner frame in the board frame, its size."""
     lo, hi = board.extent()
@@ -171,24 +168,22 @@ def _pinhole(camera: Camera) -> PinholeCamera:
     return PinholeCamera(np.array(camera.K), *camera.image_size_px)
 
 
-def _hand_board_placement(model: KinematicModel, true_params: Array, T_tool_camera: Array, check: HandCamera,
-                          rng: np.random.Generator, *, samples: int = 3000, tries: int = 150) -> Array:
-    """T_model_board of the fixed board that the most of `samples` random configurations see: of boards
-    facing one of the sampled cameras squarely in the middle of the distance range, the best."""
-    T_cam = model.fk(true_params, random_configurations(model, samples, rng)) @ T_tool_camera
-    rect, _ = _board_rectangle(HAND_BOARD)
-    assert check.limits.distance_m is not None
-    depth = float(np.mean(check.limits.distance_m))
-    centre = np.append(HAND_BOARD.object_points().mean(axis=0), 1.0)
-    best, best_count = None, -1
-    for k in rng.choice(samples, size=min(tries, samples), replace=False):
-        T_board = np.array(T_cam[k])  # the board's axes along the camera's: z away from it, into the board
-        T_board[:3, 3] = T_cam[k, :3, 3] + depth * T_cam[k, :3, 2] - T_board[:3, :3] @ centre[:3]
-        count = int(hand_camera_visibility(replace(check, T_world_board=T_board @ rect), T_cam @ se3.inverse(
-            T_tool_camera))["visible"].sum())
+def _hand_board_placement(Ts_model_camera: Array, board: Board, camera: PinholeCamera, limits: ViewLimits,
+                          rng: np.random.Generator, *, tries: int = 150) -> Array:
+    """T_model_board of the fixed board that the most of the cameras Ts_model_camera (N, 4, 4) see: of boards
+    facing one of them squarely in the middle of the distance range, the best."""
+    rect, size = _board_rectangle(board)
+    assert limits.distance_m is not None
+    depth = float(np.mean(limits.distance_m))
+    centre = board.object_points().mean(axis=0)
+    best, best_count = np.eye(4), -1
+    for k in rng.choice(len(Ts_model_camera), size=min(tries, len(Ts_model_camera)), replace=False):
+        T_board = np.array(Ts_model_camera[k])  # the board's axes along the camera's: z away from it, into the board
+        T_board[:3, 3] += depth * T_board[:3, 2] - T_board[:3, :3] @ centre
+        count = int(visibility(Ts_model_camera, np.broadcast_to(T_board @ rect, Ts_model_camera.shape), size, camera,
+                               limits)["visible"].sum())
         if count > best_count:
             best, best_count = T_board, count
-    assert best is not None
     if best_count < 3:
         raise CalibrationError("the hand camera finds no place for the board that it sees from several "
                                "configurations of this robot; simulate a fixed camera instead")
@@ -245,23 +240,24 @@ def simulate_image_cell(robot_key: str, *, mount: Mount, n_calibration: int, n_v
     if mount == "hand":
         board = HAND_BOARD
         design = HAND_CAMERA_MOUNT
-        T_tool_marker = design @ _small_error(rng)
+        T_tool_marker = design @ _surveyed(np.eye(4), rng, position_m=MOUNT_ERROR_M, angle_rad=MOUNT_ERROR_RAD)
         rect, size = _board_rectangle(board)
-        check = HandCamera(T_tool_marker, _pinhole(camera), np.eye(4), size, _limits(camera, board, HAND_DISTANCE_M))
-        T_model_board = _hand_board_placement(model, true_params, T_tool_marker, check, rng)
-        check = replace(check, T_world_board=T_model_board @ rect)
+        limits = _limits(camera, board, HAND_DISTANCE_M)
+        Ts_camera = model.fk(true_params, random_configurations(model, 3000, rng)) @ T_tool_marker
+        T_model_board = _hand_board_placement(Ts_camera, board, _pinhole(camera), limits, rng)
+        check = HandCamera(T_tool_marker, _pinhole(camera), T_model_board @ rect, size, limits)
         q = _draw_visible(model, n_measured, rng,
                           lambda q: hand_camera_visibility(check, model.fk(true_params, q))["visible"])
         T_world_cell = se3.inverse(T_model_board)
-        planning_view = {"hand_camera": {"T_tool_camera": np.eye(4).tolist(), **_planning_camera(camera, check.limits)},
+        planning_view = {"hand_camera": {"T_tool_camera": np.eye(4).tolist(), **_planning_camera(camera, limits)},
                          "board": {"T_world_board": rect.tolist(), "size_m": list(size)}}
     else:
         board = FIXED_BOARD
         rect, size = _board_rectangle(board)
         centre = board.object_points().mean(axis=0)
         design = se3.translation([0.0, 0.0, FIXED_BOARD_OFFSET_M]) @ se3.rot_x(np.pi) @ se3.translation(-centre)
-        T_tool_marker = design @ _small_error(rng)
-        T_model_camera = fixed_camera_placement(model, np.eye(4), rng, fov_deg=FIXED_FOV_DEG)
+        T_tool_marker = design @ _surveyed(np.eye(4), rng, position_m=MOUNT_ERROR_M, angle_rad=MOUNT_ERROR_RAD)
+        T_model_camera = fixed_camera_placement(model, np.eye(4), rng, fov_deg=FIXED_FOV_DEG, in_view=FIXED_IN_VIEW)
         limits = _limits(camera, board, (0.3, np.inf))
 
         def seen(q: Array) -> npt.NDArray[np.bool_]:

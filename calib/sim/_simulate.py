@@ -76,15 +76,17 @@ FIXED_CAMERA_MARGIN_PX = 20.0
 
 
 def fixed_camera_placement(model: KinematicModel, T_world_cell: Array, rng: np.random.Generator, *,
-                           fov_deg: tuple[float, float] = FIXED_CAMERA_FOV_DEG, samples: int = 500) -> Array:
+                           fov_deg: tuple[float, float] = FIXED_CAMERA_FOV_DEG, samples: int = 500,
+                           in_view: float = 0.9) -> Array:
     """T_world_camera of a stationary camera that sees the robot's workspace: on the far side of the
     cell from the workbench's default viewpoint (world direction (-1, 0.8, 0.6), above the robot), so
     that the default view shows the robot in front of the camera, looking at the middle of the reachable
-    tool positions from about as far as nine in ten of them need to fall inside the narrower half-angle."""
+    tool positions from about as far as the fraction `in_view` of them (nine in ten by default) need to fall
+    inside the narrower half-angle."""
     q = random_configurations(model, samples, rng)
     P = (T_world_cell @ model.fk(None, q))[:, :3, 3]  # model.fk includes the model's own BASE
     centre = P.mean(axis=0)
-    radius = float(np.quantile(np.linalg.norm(P - centre, axis=1), 0.9))
+    radius = float(np.quantile(np.linalg.norm(P - centre, axis=1), in_view))
     up = T_world_cell[:3, 2]  # the floor's normal (a model's frame 0 may point down, as the SCARA's)
     away = np.array([-1.0, 0.8, 0.6]) / np.linalg.norm([-1.0, 0.8, 0.6])
     distance = radius / np.tan(np.radians(min(fov_deg)) / 2)
