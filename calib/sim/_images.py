@@ -32,7 +32,15 @@ from calib.camera import Board, Camera, CameraFile, camera_json, render, write_b
 from calib.errors import CalibrationError
 from calib.models import KinematicModel, random_configurations
 from calib.models.robots import robot
-from calib.select._visibility import HandCamera, PinholeCamera, ViewLimits, hand_camera_visibility, visibility
+from calib.select._visibility import (
+    FixedCamera,
+    HandCamera,
+    PinholeCamera,
+    ViewLimits,
+    fixed_camera_visibility,
+    hand_camera_visibility,
+    visibility,
+)
 from calib.sim._noise import NoiseModel
 from calib.sim._simulate import (
     SimulatedCell,
@@ -259,13 +267,9 @@ def simulate_image_cell(robot_key: str, *, mount: Mount, n_calibration: int, n_v
         T_tool_marker = design @ _surveyed(np.eye(4), rng, position_m=MOUNT_ERROR_M, angle_rad=MOUNT_ERROR_RAD)
         T_model_camera = fixed_camera_placement(model, np.eye(4), rng, fov_deg=FIXED_FOV_DEG, in_view=FIXED_IN_VIEW)
         limits = _limits(camera, board, (0.3, np.inf))
-
-        def seen(q: Array) -> npt.NDArray[np.bool_]:
-            Ts_board = model.fk(true_params, q) @ T_tool_marker @ rect
-            return visibility(np.broadcast_to(T_model_camera, Ts_board.shape), Ts_board, size, _pinhole(camera),
-                              limits)["visible"]
-
-        q = _draw_visible(model, n_measured, rng, seen)
+        fixed = FixedCamera(T_model_camera, _pinhole(camera), T_tool_marker @ rect, size, limits)
+        q = _draw_visible(model, n_measured, rng,
+                          lambda q: fixed_camera_visibility(fixed, model.fk(true_params, q))["visible"])
         T_world_cell = se3.inverse(T_model_camera)
         planning_view = {"fixed_camera": {"T_world_camera": np.eye(4).tolist(), "fov_deg": list(FIXED_FOV_DEG),
                                           **_planning_camera(camera, limits)},
@@ -293,10 +297,9 @@ def simulate_image_cell(robot_key: str, *, mount: Mount, n_calibration: int, n_v
 def _planning_camera(camera: Camera, limits: ViewLimits) -> dict[str, Any]:
     """The camera and view limits of a cell.json planning camera block (calib.select._pool)."""
     assert limits.max_obliquity_rad is not None and limits.distance_m is not None
-    far = limits.distance_m[1]
     return {"K": np.array(camera.K).tolist(), "image_size_px": list(camera.image_size_px),
             "margin_px": limits.margin_px, "max_obliquity_deg": float(np.degrees(limits.max_obliquity_rad)),
-            "distance_m": [limits.distance_m[0], far if np.isfinite(far) else 1e3]}
+            "distance_m": list(limits.distance_m)}
 
 
 def write_image_cell(sim: SimulatedImageCell, out_dir: str | Path, *, length_unit: str = "m",
