@@ -76,15 +76,17 @@ FIXED_CAMERA_MARGIN_PX = 20.0
 
 
 def fixed_camera_placement(model: KinematicModel, T_world_cell: Array, rng: np.random.Generator, *,
-                           fov_deg: tuple[float, float] = FIXED_CAMERA_FOV_DEG, samples: int = 500) -> Array:
+                           fov_deg: tuple[float, float] = FIXED_CAMERA_FOV_DEG, samples: int = 500,
+                           in_view: float = 0.9) -> Array:
     """T_world_camera of a stationary camera that sees the robot's workspace: on the far side of the
     cell from the workbench's default viewpoint (world direction (-1, 0.8, 0.6), above the robot), so
     that the default view shows the robot in front of the camera, looking at the middle of the reachable
-    tool positions from about as far as nine in ten of them need to fall inside the narrower half-angle."""
+    tool positions from about as far as the fraction `in_view` of them (nine in ten by default) need to fall
+    inside the narrower half-angle."""
     q = random_configurations(model, samples, rng)
     P = (T_world_cell @ model.fk(None, q))[:, :3, 3]  # model.fk includes the model's own BASE
     centre = P.mean(axis=0)
-    radius = float(np.quantile(np.linalg.norm(P - centre, axis=1), 0.9))
+    radius = float(np.quantile(np.linalg.norm(P - centre, axis=1), in_view))
     up = T_world_cell[:3, 2]  # the floor's normal (a model's frame 0 may point down, as the SCARA's)
     away = np.array([-1.0, 0.8, 0.6]) / np.linalg.norm([-1.0, 0.8, 0.6])
     distance = radius / np.tan(np.radians(min(fov_deg)) / 2)
@@ -170,6 +172,20 @@ class SimulatedCell:
         return p
 
 
+def true_robot(robot_key: str, errors: Literal["random", "book"], rng: np.random.Generator, *, length_m: float,
+               angle_rad: float) -> tuple[KinematicModel, Array, dict[str, float | str]]:
+    """A library robot's nominal model, its true parameters (`perturb_parameters`, or the book's "actual"
+    table) and the perturbation as truth.json records it."""
+    entry = robot(robot_key)
+    model = entry.nominal()
+    if errors == "book":
+        if entry.actual is None:
+            raise CalibrationError(f"robot {robot_key!r} has no 'actual' table in the book; use errors='random'")
+        return model, entry.actual().nominal, {"source": entry.source}
+    return model, perturb_parameters(model, rng, length_m=length_m, angle_rad=angle_rad), \
+        {"length_m": length_m, "angle_rad": angle_rad}
+
+
 #: The known points of a simulated "points" measurement: a marker plate of three non-collinear dots, m.
 DEFAULT_TOOL_POINTS = np.array([[0.0, 0.0, 0.0], [0.06, 0.0, 0.0], [0.0, 0.04, 0.02]])
 
@@ -204,16 +220,8 @@ def simulate(robot_key: str, *, n_calibration: int, n_verification: int, n_candi
         raise CalibrationError(f"simulated measurements are 'pose', 'position' or 'points', got {kind!r}")
     if camera not in ("none", "fixed"):
         raise CalibrationError(f"the simulated camera is 'none' or 'fixed', got {camera!r}")
+    model, true_params, perturbation = true_robot(robot_key, errors, rng, length_m=length_m, angle_rad=angle_rad)
     entry = robot(robot_key)
-    model = entry.nominal()
-    if errors == "book":
-        if entry.actual is None:
-            raise CalibrationError(f"robot {robot_key!r} has no 'actual' table in the book; use errors='random'")
-        true_params = entry.actual().nominal
-        perturbation: dict[str, float | str] = {"source": entry.source}
-    else:
-        true_params = perturb_parameters(model, rng, length_m=length_m, angle_rad=angle_rad)
-        perturbation = {"length_m": length_m, "angle_rad": angle_rad}
     T_world_cell = random_placement(rng)
     T_tool_marker = random_tool(rng)
 
@@ -281,15 +289,13 @@ def _stated_noise(sim: SimulatedCell) -> dict[str, float | str]:
             "note": f"standard deviations of the simulated noise ({sim.noise.name}); a noise-free cell states 1e-6"}
 
 
-def write_simulated_cell(sim: SimulatedCell, out_dir: str | Path, *, length_unit: str = "m",
-                         angle_unit: str = "rad") -> Cell:
-    """Write `sim` as a robocal-cell/1 directory with robot.urdf (primitive geometry) and truth.json.
+def simulated_cell_files(sim: SimulatedCell) -> tuple[str, dict[str, Any]]:
+    """The robot.urdf text (the nominal robot, primitive geometry) and the truth.json contents of `sim`.
 
     truth.json holds the true parameters in the URDF joint-origin structure the cell loads as
     (`model`), the robot's own convention (`robot_model`, with `nominal_robot_model` beside it), the
     placement and tool, the perturbation and the noise, so later tests can score any identification.
     """
-    from calib.cell import new_cell, save_cell
     from calib.models import model_to_dict, urdf_from_model, urdf_model_from_urdf
 
     urdf_text = urdf_from_model(sim.model, name=sim.robot_key)
@@ -308,6 +314,15 @@ def write_simulated_cell(sim: SimulatedCell, out_dir: str | Path, *, length_unit
                   "position_std_m": sim.noise.position_std_m, "orientation_std_rad": sim.noise.orientation_std_rad},
         "seed": sim.seed,
     }
+    return urdf_text, truth
+
+
+def write_simulated_cell(sim: SimulatedCell, out_dir: str | Path, *, length_unit: str = "m",
+                         angle_unit: str = "rad") -> Cell:
+    """Write `sim` as a robocal-cell/1 directory with robot.urdf and truth.json (`simulated_cell_files`)."""
+    from calib.cell import new_cell, save_cell
+
+    urdf_text, truth = simulated_cell_files(sim)
     Ts = sim.Ts_world_measured
     quats = np.full((len(sim.ids), 4), np.nan)
     measured = ~np.isnan(Ts[:, 0, 0])
