@@ -72,11 +72,10 @@ def identifiability_check(cell: Cell, convention: str, subset: str, *, seed: int
     qs = np.asarray(cell.q, dtype=np.float64)
     if len(qs) < needed:
         qs = np.vstack([qs, random_configurations(model, needed - len(qs), np.random.default_rng(seed))])
-    if cell.kind not in ("pose", "position", "points"):
-        raise CalibrationError(f"this cell measures {cell.kind}s; the identifiability check needs pose, position or "
-                               "points measurements (image cells need the camera steps of a later version)")
-    tool_points = tool_points_from_config(cell.config) if cell.kind == "points" else None
-    J3 = whitened_jacobian(model, model.nominal, qs, cell.kind, noise_from_cell(cell), points_tool=tool_points)
+    # an image of the board gives the full pose of the measured frame once measured (step 4)
+    kind = "pose" if cell.kind == "image" else cell.kind
+    tool_points = tool_points_from_config(cell.config) if kind == "points" else None
+    J3 = whitened_jacobian(model, model.nominal, qs, kind, noise_from_cell(cell), points_tool=tool_points)
     J = J3.reshape(-1, model.n_params)
     sel = select_parameters(model, J, subset)
     names = [n for n, f in zip(model.param_names, sel.free, strict=True) if f]

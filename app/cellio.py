@@ -461,7 +461,8 @@ def _row_counts(path: str, _stamp: tuple[tuple[str, int], ...]) -> tuple[int, in
         cell = load_cell(path)
     except CalibrationError as exc:
         return 0, 0, str(exc)
-    return len(cell), int(np.sum(cell.measured)), ""
+    # an image cell's rows hold images, not measurements, until step 4 measures them into a pose cell
+    return len(cell), 0 if cell.kind == "image" else int(np.sum(cell.measured)), ""
 
 
 def _reports(workspace: Path) -> dict[str, Any]:

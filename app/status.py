@@ -42,8 +42,8 @@ def _cell_status(session: Session) -> StepStatus:
     where = (f"{counts['calibration']} calibration, {counts['verification']} verification and "
              f"{counts['candidate']} candidate rows")
     if cell.kind == "image":
-        return StepStatus("amber", f"{where}; image measurements need the camera steps of a later version: "
-                          "steps 2 to 6 use pose or position cells", True)
+        return StepStatus("amber", f"{where} of board images: step 4 measures them into a pose cell (a new "
+                          "workspace cell), which steps 5 to 7 identify and verify", True)
     outside = joints_outside_limits(cell)
     if outside:
         rid, joint, _ = outside[0]
@@ -57,8 +57,6 @@ def _cell_status(session: Session) -> StepStatus:
 
 
 def _model_status(session: Session) -> StepStatus:
-    if session.cell.kind == "image":
-        return StepStatus("red", "image cells cannot be checked here yet", False)
     check = session.identifiability
     if check is None:
         return StepStatus("amber", "Not checked yet: choose the convention and parameter subset, then press "
@@ -70,8 +68,8 @@ def _already_measured(session: Session) -> StepStatus | None:
     """Plan and Measure are not needed for a cell whose calibration rows are measured and which has no
     candidate configurations to plan from (a FIGAROH import, an uploaded measured cell)."""
     cell = session.cell
-    if session.selection is not None or cell.split_counts()["candidate"]:
-        return None
+    if cell.kind == "image" or session.selection is not None or cell.split_counts()["candidate"]:
+        return None  # an image cell's rows hold images, not yet measurements
     measured = int(np.sum(cell.measured & (cell.splits_array == "calibration")))
     if not measured:
         return None

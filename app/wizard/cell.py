@@ -26,6 +26,9 @@ RECENT_SHOWN = 8
 
 def measurement_words(cell: Cell, selection: dict[str, Any] | None) -> str:
     """What step 1 says about the cell's measurements: what is measured and what, if anything, still needs it."""
+    if cell.kind == "image":
+        n = int(np.sum(cell.splits_array != "candidate"))
+        return f"{n} rows hold a board image: step 4 measures the board's pose in each (a new pose cell)."
     how = "measure them with the digital twin (truth.json)" if cell.truth is not None else "import them"
     chosen = cell.rows_of(chosen_ids(selection))
     if len(chosen):
