@@ -7,7 +7,6 @@ Screenshots: tests/artifacts/image_cell_step1.png, image_cell_step4.png, image_c
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 from typing import Any
 
@@ -15,19 +14,10 @@ import pytest
 
 from calib.cell import load_cell
 from calib.cli import main
-from tests.workbench import ARTIFACTS, drawn, goto_step, screenshot_when, serve
+from tests.workbench import ARTIFACTS, drawn, goto_step, screenshot_when, serve, wait_for_state
 
 pytestmark = pytest.mark.browser
 
-
-def _wait_for(served: Any, ready: Any, timeout_s: float = 120.0) -> dict[str, Any]:
-    deadline = time.monotonic() + timeout_s
-    while True:
-        state = served.state()
-        if ready(state):
-            return state
-        assert time.monotonic() < deadline, f"timed out; last state: {state.get('job')}"
-        time.sleep(0.5)
 
 
 def test_an_image_cell_is_measured_and_identified_in_the_workbench(tmp_path: Path, chromium: Any) -> None:
@@ -52,7 +42,7 @@ def test_an_image_cell_is_measured_and_identified_in_the_workbench(tmp_path: Pat
 
             goto_step(page, 4)
             page.get_by_role("button", name="Measure the board images").click()
-            state = _wait_for(served, lambda s: s["job"]["state"] != "running" and "measured" in s["cell"]["name"])
+            state = wait_for_state(served, lambda s: s["job"]["state"] != "running" and "measured" in s["cell"]["name"])
             pose_dir = Path(state["cell"]["path"])
             assert pose_dir.parent == workspace and pose_dir != cell
             pose_cell = load_cell(pose_dir)
@@ -64,7 +54,7 @@ def test_an_image_cell_is_measured_and_identified_in_the_workbench(tmp_path: Pat
 
             goto_step(page, 5)
             page.get_by_role("button", name="Identify", exact=True).click()
-            state = _wait_for(served, lambda s: s.get("result") is not None and s["job"]["state"] != "running")
+            state = wait_for_state(served, lambda s: s.get("result") is not None and s["job"]["state"] != "running")
             result = state["result"]
             assert result["converged"]
             after = result["verification"]["after"]["position_rms_m"]

@@ -5,28 +5,18 @@ tests/artifacts/ur10_step<N>.png, with ur10_step6_complete.png and ur10_step6_re
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 from typing import Any
 
 import pytest
 
 from calib.cli import main
-from tests.workbench import ARTIFACTS, drawn, goto_step, screenshot_when, serve
+from tests.workbench import ARTIFACTS, drawn, goto_step, screenshot_when, serve, wait_for_state
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "datasets" / "ur10-figaroh"
 pytestmark = [pytest.mark.browser, pytest.mark.realdata,
               pytest.mark.skipif(not (DATA / "calibration.csv").exists(), reason="shared UR10 data set not present")]
 
-
-def _wait_for(served: Any, ready: Any, timeout_s: float = 120.0) -> dict[str, Any]:
-    deadline = time.monotonic() + timeout_s
-    while True:
-        state = served.state()
-        if ready(state):
-            return state
-        assert time.monotonic() < deadline, f"timed out; last state: {state.get('job')}"
-        time.sleep(0.5)
 
 
 def test_ur10_verdict_follows_cross_validation(tmp_path: Path, chromium: Any) -> None:
@@ -53,7 +43,7 @@ def test_ur10_verdict_follows_cross_validation(tmp_path: Path, chromium: Any) ->
             screenshot_when(page, ARTIFACTS / "ur10_step4.png", drawn)
             goto_step(page, 5)
             page.get_by_role("button", name="Identify", exact=True).click()
-            state = _wait_for(served, lambda s: s.get("result") is not None)
+            state = wait_for_state(served, lambda s: s.get("result") is not None)
             assert state["result"]["subset"] == "complete"
             page.get_by_text("Converged in").first.wait_for(timeout=30000)
             screenshot_when(page, ARTIFACTS / "ur10_step5.png", drawn)
@@ -70,7 +60,7 @@ def test_ur10_verdict_follows_cross_validation(tmp_path: Path, chromium: Any) ->
             subset = recommended.partition("(")[2].rstrip(")").split(",")[0]  # "... fit (base-tool)"
             assert subset and subset != "complete", recommended
             button.click()
-            state = _wait_for(served, lambda s: s.get("result") is not None and s["result"]["subset"] == subset
+            state = wait_for_state(served, lambda s: s.get("result") is not None and s["result"]["subset"] == subset
                               and s["job"]["state"] != "running")
             new = state["steps"]["6"]
             assert "cross-validation prefers another fit" not in new["text"], new

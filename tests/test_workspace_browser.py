@@ -6,26 +6,16 @@ Screenshots: tests/artifacts/workspace_*.png."""
 from __future__ import annotations
 
 import re
-import time
 from pathlib import Path
 from typing import Any
 
 import pytest
 
 from app import cellio
-from tests.workbench import ARTIFACTS, drawn, goto_step, screenshot_when, serve
+from tests.workbench import ARTIFACTS, drawn, goto_step, screenshot_when, serve, wait_for_state
 
 pytestmark = pytest.mark.browser
 
-
-def _wait_for(served: Any, ready: Any, timeout_s: float = 60.0) -> dict[str, Any]:
-    deadline = time.monotonic() + timeout_s
-    while True:
-        state = served.state()
-        if ready(state):
-            return state
-        assert time.monotonic() < deadline, f"timed out; last state: {state.get('job')}"
-        time.sleep(0.25)
 
 
 def _lights(state: dict[str, Any]) -> dict[str, tuple[str, str]]:
@@ -44,7 +34,7 @@ def test_reopen_a_workspace_cell_after_a_restart(tmp_path: Path, chromium: Any) 
             page.wait_for_selector("canvas")
             goto_step(page, 5)
             page.get_by_role("button", name="Identify", exact=True).click()
-            before = _wait_for(served, lambda s: s["result"] is not None and s["job"]["state"] == "done")
+            before = wait_for_state(served, lambda s: s["result"] is not None and s["job"]["state"] == "done")
         finally:
             page.close()
 
@@ -61,7 +51,7 @@ def test_reopen_a_workspace_cell_after_a_restart(tmp_path: Path, chromium: Any) 
             screenshot_when(page, ARTIFACTS / "workspace_step1_recent.png", drawn)
 
             page.get_by_role("button", name="Open", exact=True).click()
-            after = _wait_for(served, lambda s: s["cell"]["path"] == str(cell) and s["job"]["state"] == "done")
+            after = wait_for_state(served, lambda s: s["cell"]["path"] == str(cell) and s["job"]["state"] == "done")
             assert after["restored"] and after["step"] == 5 == before["step"]
             assert after["result"] == before["result"] and after["result"]["stale"] is False
             assert _lights(after) == _lights(before), "the step lights differ from the first server's"

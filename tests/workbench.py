@@ -190,6 +190,17 @@ def screenshot_when(page: Any, path: Path, ready: Callable[[bytes], bool], timeo
         page.wait_for_timeout(250)
 
 
+def wait_for_state(served: Served, ready: Callable[[dict[str, Any]], bool], timeout_s: float = 120.0) -> dict[str, Any]:
+    """Poll GET /api/state until `ready(state)` holds; the last state's job in the failure message."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        state = served.state()
+        if ready(state):
+            return state
+        assert time.monotonic() < deadline, f"timed out; last state: {state.get('job')}"
+        time.sleep(0.25)
+
+
 def goto_step(page: Any, step: int) -> None:
     """Click the step's button in the step list and wait for its panel (a folder of the same title) to open."""
     title = re.compile(rf"^{step}\. ")
