@@ -31,8 +31,9 @@ chromium:
 	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
 	  $$SUDO apt-get update -qq && $$SUDO apt-get install -y -qq chromium >/dev/null; }
 
+# Two test workers on two cores: one BLAS thread each, or the camera bundles' BLAS threads fight for the cores.
 test: $(BIN)/.installed chromium
-	@$(BIN)/python -m pytest -q -n 2 tests; rc=$$?; \
+	@OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 $(BIN)/python -m pytest -q -n 2 tests; rc=$$?; \
 	  if [ $$rc -eq 5 ]; then echo "no tests were collected: failing"; exit 1; fi; exit $$rc
 
 lint: $(BIN)/.installed
