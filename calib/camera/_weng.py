@@ -35,22 +35,12 @@ from calib.camera._tsai import (
     orthonormalise,
     point_layout,
 )
-
-
-def _normaliser(points: Array) -> Array:
-    """Hartley's similarity (n+1, n+1): centroid to 0, mean distance to sqrt(n)."""
-    n = points.shape[1]
-    c = points.mean(axis=0)
-    scale = np.sqrt(n) / np.linalg.norm(points - c, axis=1).mean()
-    T = np.eye(n + 1)
-    T[:n, :n] *= scale
-    T[:n, n] = -scale * c
-    return T
+from calib.camera._zhang import hartley_normalizer
 
 
 def linear_projection(P: Array, uv: Array) -> Array:
     """The 3x4 projection matrix K [R | t] (up to scale) of 3-D points by the normalised homogeneous DLT."""
-    Tw, Ti = _normaliser(P), _normaliser(uv)
+    Tw, Ti = hartley_normalizer(P), hartley_normalizer(uv)
     Pn = np.c_[P, np.ones(len(P))] @ Tw.T
     un = np.c_[uv, np.ones(len(uv))] @ Ti.T
     zeros = np.zeros_like(Pn)

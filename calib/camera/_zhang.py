@@ -80,7 +80,7 @@ def check_view_points(object_points: Array, image_points: Array, name: str, plan
                                    "drop the view")
 
 
-def _normalizer(p: Array) -> Array:
+def hartley_normalizer(p: Array) -> Array:
     """Hartley's similarity: centroid to 0, mean distance sqrt(d)."""
     d = p.shape[1]
     c = p.mean(axis=0)
@@ -93,7 +93,7 @@ def _normalizer(p: Array) -> Array:
 
 def homography(plane_xy: Array, pixels: Array) -> Array:
     """(3, 3) homography H with pixels ~ H (x, y, 1), from >= 4 points by the normalized DLT."""
-    Tp, Tq = _normalizer(plane_xy), _normalizer(pixels)
+    Tp, Tq = hartley_normalizer(plane_xy), hartley_normalizer(pixels)
     a = np.column_stack([plane_xy, np.ones(len(plane_xy))]) @ Tp.T
     b = np.column_stack([pixels, np.ones(len(pixels))]) @ Tq.T
     n = len(a)
@@ -177,7 +177,7 @@ def pose_from_homography(K: Array, H: Array) -> Array:
 
 def projection_matrix(points: Array, pixels: Array) -> Array:
     """(3, 4) projection matrix P with pixels ~ P (p, 1) from >= 6 non-coplanar points, normalized DLT."""
-    Tp, Tq = _normalizer(points), _normalizer(pixels)
+    Tp, Tq = hartley_normalizer(points), hartley_normalizer(pixels)
     a = np.column_stack([points, np.ones(len(points))]) @ Tp.T
     b = np.column_stack([pixels, np.ones(len(pixels))]) @ Tq.T
     n = len(a)
