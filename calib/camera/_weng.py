@@ -35,21 +35,16 @@ from calib.camera._tsai import (
     orthonormalise,
     point_layout,
 )
-from calib.camera._zhang import hartley_normalizer
+from calib.camera._zhang import normalized_dlt
 
 
 def linear_projection(P: Array, uv: Array) -> Array:
     """The 3x4 projection matrix K [R | t] (up to scale) of 3-D points by the normalised homogeneous DLT."""
-    Tw, Ti = hartley_normalizer(P), hartley_normalizer(uv)
-    Pn = np.c_[P, np.ones(len(P))] @ Tw.T
-    un = np.c_[uv, np.ones(len(uv))] @ Ti.T
-    zeros = np.zeros_like(Pn)
-    A = np.concatenate([np.c_[Pn, zeros, -un[:, :1] * Pn], np.c_[zeros, Pn, -un[:, 1:2] * Pn]])
-    _, s, Vt = np.linalg.svd(A)
+    M, s = normalized_dlt(P, uv)
     if s[-2] < 1e-10 * s[0]:
         raise DegenerateViewError("Weng's linear phase: the projection matrix is not determined by these points "
                                   "(they are coplanar, or lie on a twisted cubic with the camera centre)")
-    return np.linalg.inv(Ti) @ Vt[-1].reshape(3, 4) @ Tw
+    return M
 
 
 def decompose(M: Array, P: Array, uv: Array) -> tuple[BookCamera, Array]:

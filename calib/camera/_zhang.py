@@ -91,19 +91,26 @@ def hartley_normalizer(p: Array) -> Array:
     return T
 
 
+def normalized_dlt(points: Array, pixels: Array) -> tuple[Array, Array]:
+    """(3, d + 1) matrix M with pixels ~ M (p, 1) for points (N, d), by the homogeneous DLT with Hartley's
+    normalization, and the singular values of its system (descending: a second-smallest near 0 means the
+    points do not determine M)."""
+    Tp, Tq = hartley_normalizer(points), hartley_normalizer(pixels)
+    a = np.column_stack([points, np.ones(len(points))]) @ Tp.T
+    b = np.column_stack([pixels, np.ones(len(pixels))]) @ Tq.T
+    n, m = a.shape
+    A = np.zeros((2 * n, 3 * m))
+    A[0::2, 0:m] = a
+    A[0::2, 2 * m:] = -b[:, 0:1] * a
+    A[1::2, m:2 * m] = a
+    A[1::2, 2 * m:] = -b[:, 1:2] * a
+    _, s, Vt = np.linalg.svd(A)  # full V: with 4 points the null vector is V's last row, beyond A's 8 rows
+    return np.linalg.solve(Tq, Vt[-1].reshape(3, m) @ Tp), s
+
+
 def homography(plane_xy: Array, pixels: Array) -> Array:
     """(3, 3) homography H with pixels ~ H (x, y, 1), from >= 4 points by the normalized DLT."""
-    Tp, Tq = hartley_normalizer(plane_xy), hartley_normalizer(pixels)
-    a = np.column_stack([plane_xy, np.ones(len(plane_xy))]) @ Tp.T
-    b = np.column_stack([pixels, np.ones(len(pixels))]) @ Tq.T
-    n = len(a)
-    A = np.zeros((2 * n, 9))
-    A[0::2, 0:3] = a
-    A[0::2, 6:9] = -b[:, 0:1] * a
-    A[1::2, 3:6] = a
-    A[1::2, 6:9] = -b[:, 1:2] * a
-    H = np.linalg.svd(A)[2][-1].reshape(3, 3)
-    H = np.linalg.solve(Tq, H @ Tp)
+    H = normalized_dlt(plane_xy, pixels)[0]
     return H / H[2, 2] if abs(H[2, 2]) > 1e-300 else H
 
 
@@ -177,17 +184,7 @@ def pose_from_homography(K: Array, H: Array) -> Array:
 
 def projection_matrix(points: Array, pixels: Array) -> Array:
     """(3, 4) projection matrix P with pixels ~ P (p, 1) from >= 6 non-coplanar points, normalized DLT."""
-    Tp, Tq = hartley_normalizer(points), hartley_normalizer(pixels)
-    a = np.column_stack([points, np.ones(len(points))]) @ Tp.T
-    b = np.column_stack([pixels, np.ones(len(pixels))]) @ Tq.T
-    n = len(a)
-    A = np.zeros((2 * n, 12))
-    A[0::2, 0:4] = a
-    A[0::2, 8:12] = -b[:, 0:1] * a
-    A[1::2, 4:8] = a
-    A[1::2, 8:12] = -b[:, 1:2] * a
-    P = np.linalg.svd(A)[2][-1].reshape(3, 4)
-    return np.linalg.solve(Tq, P @ Tp)
+    return normalized_dlt(points, pixels)[0]
 
 
 def decompose_projection(P: Array) -> tuple[Array, Array]:
