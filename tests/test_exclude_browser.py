@@ -18,7 +18,7 @@ from typing import Any
 
 import pytest
 
-from tests.workbench import ARTIFACTS, copy_default_cell, drawn, goto_step, screenshot_when, serve
+from tests.workbench import ARTIFACTS, copy_default_cell, drawn, goto_step, open_view, screenshot_when, serve
 
 pytestmark = pytest.mark.browser
 
@@ -53,10 +53,8 @@ def _identify(page: Any, served: Any, n_verification: int) -> dict[str, Any]:
 def test_exclude_the_worst_pose_rerun_and_undo(tmp_path: Path, chromium: Any) -> None:
     cell = copy_default_cell(tmp_path)
     with serve(cell, tmp_path / "ws") as served:
-        page = chromium.new_page(viewport={"width": 1280, "height": 800})
+        page = open_view(chromium, served)
         try:
-            page.goto(served.view_url)
-            page.wait_for_selector("canvas")
             page.get_by_text("Cell ready").wait_for(timeout=20000)
             first = _identify(page, served, 10)["result"]["verification"]
 

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from tests.workbench import ARTIFACTS, REPO, saturated, serve
+from tests.workbench import ARTIFACTS, REPO, open_view, saturated, serve
 
 pytestmark = pytest.mark.browser
 
@@ -124,10 +124,8 @@ def test_opened_and_uploaded_cells_frame_their_robot(tmp_path: Path, chromium) -
     scara = tmp_path / "scara-sim"
     shutil.copytree(REPO / "datasets" / "scara-sim", scara)
     with serve(scara, tmp_path / "ws") as served:
-        page = chromium.new_page(viewport={"width": 1280, "height": 800})
+        page = open_view(chromium, served)
         try:
-            page.goto(served.view_url)
-            page.wait_for_selector("canvas")
             page.get_by_text("Intelledex SCARA", exact=False).first.wait_for()
             canvas, framed = _robot_box(page, "scara")
             _assert_framed(framed, "SCARA")

@@ -14,7 +14,7 @@ import pytest
 
 from calib.cell import load_cell
 from calib.cli import main
-from tests.workbench import ARTIFACTS, drawn, goto_step, screenshot_when, serve, wait_for_state
+from tests.workbench import ARTIFACTS, drawn, goto_step, open_view, screenshot_when, serve, wait_for_state
 
 pytestmark = pytest.mark.browser
 
@@ -28,10 +28,8 @@ def test_an_image_cell_is_measured_and_identified_in_the_workbench(tmp_path: Pat
                  "--verify", "10", "--candidates", "0", "--image-px", "640", "480", "--seed", "3",
                  "--out", str(cell)]) == 0
     with serve(cell, workspace) as served:
-        page = chromium.new_page(viewport={"width": 1280, "height": 800})
+        page = open_view(chromium, served)
         try:
-            page.goto(served.view_url)
-            page.wait_for_selector("canvas")
             page.get_by_text("board images").first.wait_for(timeout=20000)
             screenshot_when(page, ARTIFACTS / "image_cell_step1.png", drawn)
             assert served.state()["steps"]["4"]["level"] == "amber"

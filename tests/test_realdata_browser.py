@@ -11,7 +11,7 @@ from typing import Any
 import pytest
 
 from calib.cli import main
-from tests.workbench import ARTIFACTS, drawn, goto_step, screenshot_when, serve, wait_for_state
+from tests.workbench import ARTIFACTS, drawn, goto_step, open_view, screenshot_when, serve, wait_for_state
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "datasets" / "ur10-figaroh"
 pytestmark = [pytest.mark.browser, pytest.mark.realdata,
@@ -24,10 +24,8 @@ def test_ur10_verdict_follows_cross_validation(tmp_path: Path, chromium: Any) ->
     assert main(["import", "figaroh", str(DATA / "calibration.csv"), "--urdf", str(DATA / "urdf" / "ur10_robot.urdf"),
                  "--base-link", "base_link", "--tool-link", "wrist_3_link", "--out", str(cell)]) == 0
     with serve(cell, tmp_path / "ws") as served:
-        page = chromium.new_page(viewport={"width": 1280, "height": 800})
+        page = open_view(chromium, served)
         try:
-            page.goto(served.view_url)
-            page.wait_for_selector("canvas")
             page.get_by_text("Cell ready").wait_for(timeout=20000)
             screenshot_when(page, ARTIFACTS / "ur10_step1.png", drawn)
             goto_step(page, 2)

@@ -14,7 +14,7 @@ from typing import Any
 
 import pytest
 
-from tests.workbench import ARTIFACTS, REPO, drawn, goto_step, orange_mask, screenshot_when, serve
+from tests.workbench import ARTIFACTS, REPO, drawn, goto_step, open_view, orange_mask, screenshot_when, serve
 
 pytestmark = pytest.mark.browser
 
@@ -36,10 +36,8 @@ def test_every_step_on_the_scara_cell(tmp_path: Path, chromium: Any) -> None:
     cell = tmp_path / "scara-sim"
     shutil.copytree(SCARA, cell)
     with serve(cell, tmp_path / "ws") as served:
-        page = chromium.new_page(viewport={"width": 1280, "height": 800})
+        page = open_view(chromium, served)
         try:
-            page.goto(served.view_url)
-            page.wait_for_selector("canvas")
             page.get_by_text("Cell ready").wait_for(timeout=20000)
             assert "SCARA" in page.get_by_text("SCARA").first.inner_text()
             _shot(page, 1)

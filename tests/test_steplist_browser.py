@@ -9,7 +9,7 @@ from typing import Any
 
 import pytest
 
-from tests.workbench import ARTIFACTS, copy_default_cell, drawn, goto_step, screenshot_when, serve
+from tests.workbench import ARTIFACTS, copy_default_cell, drawn, goto_step, open_view, screenshot_when, serve
 
 pytestmark = pytest.mark.browser
 
@@ -17,10 +17,8 @@ pytestmark = pytest.mark.browser
 def test_a_click_on_a_step_in_the_list_opens_it(tmp_path: Path, chromium: Any) -> None:
     cell = copy_default_cell(tmp_path)
     with serve(cell, tmp_path / "ws") as served:
-        page = chromium.new_page(viewport={"width": 1280, "height": 800})
+        page = open_view(chromium, served)
         try:
-            page.goto(served.view_url)
-            page.wait_for_selector("canvas")
             page.get_by_text("Cell ready").wait_for(timeout=20000)
             assert served.state()["step"] == 1
             screenshot_when(page, ARTIFACTS / "steplist_step1.png", drawn)

@@ -12,7 +12,7 @@ from typing import Any
 import pytest
 
 from app import cellio
-from tests.workbench import ARTIFACTS, drawn, goto_step, screenshot_when, serve, wait_for_state
+from tests.workbench import ARTIFACTS, drawn, goto_step, open_view, screenshot_when, serve, wait_for_state
 
 pytestmark = pytest.mark.browser
 
@@ -28,10 +28,8 @@ def test_reopen_a_workspace_cell_after_a_restart(tmp_path: Path, chromium: Any) 
                                 noise="II", errors="random", seed=2)
     title = cellio.title_of(cell)
     with serve(cell, ws) as served:
-        page = chromium.new_page(viewport={"width": 1280, "height": 800})
+        page = open_view(chromium, served)
         try:
-            page.goto(served.view_url)
-            page.wait_for_selector("canvas")
             goto_step(page, 5)
             page.get_by_role("button", name="Identify", exact=True).click()
             before = wait_for_state(served, lambda s: s["result"] is not None and s["job"]["state"] == "done")
@@ -39,10 +37,8 @@ def test_reopen_a_workspace_cell_after_a_restart(tmp_path: Path, chromium: Any) 
             page.close()
 
     with serve(None, ws) as served:  # the default cell, in the same workspace
-        page = chromium.new_page(viewport={"width": 1280, "height": 800})
+        page = open_view(chromium, served)
         try:
-            page.goto(served.view_url)
-            page.wait_for_selector("canvas")
             page.get_by_text("Cell ready").first.wait_for(timeout=20000)
             assert served.state()["cell"]["path"] != str(cell)
             page.get_by_role("combobox", name="Workspace cell", exact=True).click()

@@ -190,6 +190,14 @@ def screenshot_when(page: Any, path: Path, ready: Callable[[bytes], bool], timeo
         page.wait_for_timeout(250)
 
 
+def open_view(browser: Any, served: Served) -> Any:
+    """A 1280x800 page on the served workbench, once its 3-D canvas is there."""
+    page = browser.new_page(viewport={"width": 1280, "height": 800})
+    page.goto(served.view_url)
+    page.wait_for_selector("canvas")
+    return page
+
+
 def wait_for_state(served: Served, ready: Callable[[dict[str, Any]], bool], timeout_s: float = 120.0) -> dict[str, Any]:
     """Poll GET /api/state until `ready(state)` holds; the last state's job in the failure message."""
     deadline = time.monotonic() + timeout_s
