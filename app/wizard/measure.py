@@ -99,7 +99,7 @@ class MeasurePanel(StepPanel):
         cell = self._session.cell
         images = cell.kind == "image"
         self._acquire.visible = cell.truth is not None and not images
-        self._import.visible = not images
+        self._import.disabled = images  # viser's upload button ignores `visible` (its client never reads it)
         self._images.visible = images
         if not topics & {"selection", "cell", "cell-data", "measure", "init"}:
             return
