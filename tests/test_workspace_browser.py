@@ -68,6 +68,9 @@ def test_reopen_a_workspace_cell_after_a_restart(tmp_path: Path, chromium: Any) 
             default_copy = ws / "puma560-sim"
             page.get_by_role("combobox", name="Workspace cell", exact=True).click()
             page.get_by_role("option", name=cellio.title_of(default_copy), exact=True).click()
+            # choosing a cell clears the confirmation: tick it only once the server shows the chosen cell
+            chosen = re.compile(rf"^{re.escape(default_copy.name)}$")
+            page.locator("code", has_text=chosen).first.wait_for(timeout=10000)
             delete = page.get_by_role("button", name="Delete", exact=True)
             assert delete.is_disabled(), "Delete is enabled before the confirmation is ticked"
             page.get_by_label("Yes, delete it", exact=True).check()
