@@ -49,6 +49,11 @@ def _identify_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--prior", default="none", type=_prior_strength, metavar="STRENGTH|none",
                    help="a prior on deviations from nominal of STRENGTH times the manufacturing tolerances "
                         "(1 mm, 0.1 deg; a MAP fit), or none (ignored with --params auto, which chooses it)")
+    p.add_argument("--method", default="auto", choices=["auto", "error-model", "linear", "linear+error-model"],
+                   help="error-model: from the nominal robot; linear: the linear solution of book chapter 6 (full "
+                        "poses, rows releasing one joint at a time); linear+error-model: the error model started "
+                        "from the linear solution; auto: the error model, or linear+error-model when the error "
+                        "model from the nominal fails or ends far above the noise")
     p.add_argument("--loss", default="linear", choices=LOSSES, help="linear (Levenberg-Marquardt) or robust")
     p.add_argument("--scaling", default="unit", choices=SCALINGS, help="Jacobian column scaling for observability")
     add_noise_args(p)
@@ -99,7 +104,7 @@ def identify_cmd(args: argparse.Namespace) -> int:
         run = calibrate_cell(cell, convention=args.model, subset=args.params, loss=args.loss, scaling=args.scaling,
                              noise=noise, cross_validation=args.cross_validation, folds=args.folds, seed=args.seed,
                              progress=progress, pose_study=args.pose_study,
-                             allow_large_changes=args.allow_large_changes, prior=args.prior)
+                             allow_large_changes=args.allow_large_changes, prior=args.prior, method=args.method)
     finally:
         for bar in bars.values():
             bar.close()
@@ -133,6 +138,9 @@ def _print_result(r: dict) -> None:
         print(f"model: {choice['reason']}")
         for c in choice.get("frame_choices", []):
             print(f"  frame: {c}")
+    method = r.get("method")
+    if method:
+        print(f"method: {method['used']} ({method['reason']})")
     prior = r.get("prior")
     print("prior: none" if not prior else f"prior: {prior['strength']:g} times the manufacturing tolerances "
           "(deviations from nominal held softly: a MAP fit)")

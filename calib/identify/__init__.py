@@ -1,5 +1,6 @@
-"""Kinematic identification (book chapters 5 and 13): error-model Jacobians, observability, solvers,
-measurement noise from the data, a prior on deviations from nominal, uncertainty and held-out verification."""
+"""Kinematic identification (book chapters 5, 6 and 13): error-model Jacobians, observability, solvers, the
+linear methods, measurement noise from the data, a prior on deviations from nominal, uncertainty and held-out
+verification."""
 
 from calib.identify._calibrate import RESULT_FILE as RESULT_FILE
 from calib.identify._calibrate import CalibrationRun as CalibrationRun
@@ -19,6 +20,13 @@ from calib.identify._initial import initial_from_positions as initial_from_posit
 from calib.identify._initial import kabsch as kabsch
 from calib.identify._jacobian import pose_jacobian as pose_jacobian
 from calib.identify._jacobian import pose_jacobian_central as pose_jacobian_central
+from calib.identify._linear import LINEAR_METHODS as LINEAR_METHODS
+from calib.identify._linear import LinearIdentificationError as LinearIdentificationError
+from calib.identify._linear import LinearSolution as LinearSolution
+from calib.identify._linear import linear_identify as linear_identify
+from calib.identify._linear import release_configurations as release_configurations
+from calib.identify._linear_cell import METHODS as METHODS
+from calib.identify._linear_cell import MethodChoice as MethodChoice
 from calib.identify._observability import SCALINGS as SCALINGS
 from calib.identify._observability import Observability as Observability
 from calib.identify._observability import observability as observability

@@ -23,13 +23,14 @@ from calib.cell import RESULT_FILE
 from calib.errors import CalibrationError
 from calib.identify._error_stats import pose_error_stats
 from calib.identify._initial import initial_from_poses
+from calib.identify._linear_cell import MethodChoice, choose_method
 from calib.identify._observations import (
     MeasurementNoise,
     excluded_observations,
     noise_from_cell,
     observations_from_cell,
 )
-from calib.identify._plausibility import check_changes, preflight
+from calib.identify._plausibility import check_changes
 from calib.identify._prior import PRIOR_STRENGTHS, prior_from_strength
 from calib.identify._solve import Identification, Outlier, Progress, TooFewMeasurementsError, identify
 from calib.identify._subsets import SUBSETS
@@ -61,6 +62,7 @@ class CalibrationRun:
     seed: int = 0
     choice: ModelChoice | None = None
     weighted_rows: list[dict[str, Any]] = dataclasses.field(default_factory=list)
+    method: dict[str, Any] | None = None
 
 
 def _measured_tool(cell: Cell) -> np.ndarray | None:
@@ -103,7 +105,8 @@ def calibrate_cell(cell: Cell, *, convention: str = "auto", subset: str = "compl
                    folds: int | None = None, seed: int = 0, progress: Callable[[str, Progress], None] | None = None,
                    cancel: Any = None, pose_study: bool = False, pose_study_repeats: int = 5,
                    allow_large_changes: bool = False, prior: float | None = None,
-                   prior_strengths: Sequence[float | None] = PRIOR_STRENGTHS) -> CalibrationRun:
+                   prior_strengths: Sequence[float | None] = PRIOR_STRENGTHS,
+                   method: str = "error-model") -> CalibrationRun:
     """Identify a cell's robot and verify it.
 
     Args:
@@ -130,6 +133,11 @@ def calibrate_cell(cell: Cell, *, convention: str = "auto", subset: str = "compl
             manufacturing tolerances of `calib.identify.TOLERANCES`), None for none; ignored with subset "auto".
         prior_strengths: the prior strengths cross-validation tries with each subset but base-tool (which
             has no parameters with a tolerance).
+        method: "error-model" (from the nominal robot), "linear" (the linear solution of book chapter 6,
+            BASE and TOOL refined; no cross-validation), "linear+error-model" (the error model from the
+            linear solution; the prior, if any, is then about the linear solution), or "auto" (the error
+            model from the nominal, unless it fails or ends far above the noise: `_linear_cell`). The run's
+            `method` says which was used and why.
 
     Raises:
         ImplausibleDataError: the data cannot belong to the nominal robot (units, another robot), checked
@@ -144,8 +152,9 @@ def calibrate_cell(cell: Cell, *, convention: str = "auto", subset: str = "compl
     if subset == "auto" and cross_validation == "never":
         raise CalibrationError("subset auto takes the subset and prior that cross-validation recommends; allow "
                                "cross-validation or name a subset")
-    if len(cal):
-        notes += preflight(model, cal)
+    if method == "linear" and subset == "auto":
+        raise CalibrationError("the linear method identifies every parameter; subset auto chooses among "
+                               "error-model fits: use --method linear+error-model or name no subset")
 
     def stage(name: str) -> Callable[[Progress], None] | None:
         if progress is None:
@@ -156,17 +165,25 @@ def calibrate_cell(cell: Cell, *, convention: str = "auto", subset: str = "compl
     common = {"loss": loss, "noise": noise, "scaling": scaling, "cancel": cancel}
     n_excluded = int(np.sum((cell.splits_array == "calibration") & (cell.weights == 0)))
 
-    def fit(**kwargs: Any) -> Identification:
+    def fit(fit_model: KinematicModel = model, **kwargs: Any) -> Identification:
         try:
-            return identify(model, cal, **kwargs, **common)
+            return identify(fit_model, cal, **kwargs, **common)
         except TooFewMeasurementsError as exc:
             raise after_exclusions(exc, n_excluded) from None
 
+    trial_subset = "complete" if subset == "auto" else subset
+    resolved = choose_method(method, model, cal, lambda m: fit(m, subset=trial_subset, progress=stage("after"),
+                                                               prior=None if subset == "auto" else
+                                                               prior_from_strength(prior)),
+                             declared_noise=noise.given) if len(cal) else \
+        MethodChoice(method, "error-model", "no calibration rows", model)
+    notes += list(resolved.notes)
+    fit_model = resolved.model
     before = fit(subset="base-tool", progress=stage("before"))
     cv: list[CrossValidation] = []
     recommendation = None
-    run_cv = subset == "auto" or cross_validation == "always" or \
-        (cross_validation == "auto" and (len(cal) < 40 or len(ver) == 0))
+    run_cv = resolved.used != "linear" and (subset == "auto" or cross_validation == "always" or
+                                            (cross_validation == "auto" and (len(cal) < 40 or len(ver) == 0)))
     if run_cv:
         rng = np.random.default_rng(seed)
         n_folds = folds if folds is not None or len(cal) <= LOO_MAX_ROWS else 10
@@ -175,7 +192,7 @@ def calibrate_cell(cell: Cell, *, convention: str = "auto", subset: str = "compl
                 candidate = prior_from_strength(strength)
                 label = sub if candidate is None else f"{sub}, {candidate.label()}"
                 try:
-                    cv.append(cross_validate(model, cal, subset=sub, rng=rng, folds=n_folds, prior=candidate,
+                    cv.append(cross_validate(fit_model, cal, subset=sub, rng=rng, folds=n_folds, prior=candidate,
                                              progress=None if progress is None else
                                              (lambda k, n, s=label: progress(f"cv:{s}", Progress(k, 0.0, n))),
                                              **common))
@@ -188,9 +205,14 @@ def calibrate_cell(cell: Cell, *, convention: str = "auto", subset: str = "compl
             raise CalibrationError("subset auto needs cross-validation, and it failed for every candidate: "
                                    + "; ".join(notes))
         subset, prior = recommendation["recommended"], recommendation["recommended_prior_strength"]
-    after = fit(subset=subset, progress=stage("after"), prior=prior_from_strength(prior))
+    if resolved.used == "linear":
+        after = fit(fit_model, subset="base-tool", progress=stage("after"))
+    elif resolved.trial is not None and subset == trial_subset:
+        after = resolved.trial
+    else:
+        after = fit(fit_model, subset=subset, progress=stage("after"), prior=prior_from_strength(prior))
     if not allow_large_changes:
-        check_changes(model, after.params, after.start, after.selection.free)
+        check_changes(after.model, after.params, after.start, after.selection.free)
     v_before = verify(before, ver) if len(ver) else None
     v_after = verify(after, ver) if len(ver) else None
     study = None
@@ -200,11 +222,12 @@ def calibrate_cell(cell: Cell, *, convention: str = "auto", subset: str = "compl
         per = cal.equations_per_row
         smallest = after.selection.n_expected // per + 1
         counts = sorted({int(c) for c in np.linspace(smallest, len(cal), min(8, len(cal) - smallest + 1))})
-        study = error_versus_pose_count(model, cal, ver, counts=counts, repeats=pose_study_repeats,
+        study = error_versus_pose_count(fit_model, cal, ver, counts=counts, repeats=pose_study_repeats,
                                         rng=np.random.default_rng(seed + 1), subset=subset,
                                         prior=prior_from_strength(prior), **common)
-    return CalibrationRun(cell.name, model, before, after, v_before, v_after, cv, recommendation, notes, study, seed,
-                          choice, weighted_rows(cell, after))
+    return CalibrationRun(cell.name, model if resolved.nominal_frames else fit_model, before, after, v_before,
+                          v_after, cv, recommendation, notes, study, seed, choice, weighted_rows(cell, after),
+                          resolved.as_dict())
 
 
 def after_exclusions(exc: TooFewMeasurementsError, n_excluded: int) -> TooFewMeasurementsError:
@@ -277,6 +300,7 @@ def run_to_json(run: CalibrationRun, *, cell_path: str | None = None) -> dict[st
         "seeds": {"cross_validation": run.seed},
         "converged": a.convergence.converged,
         "iterations": a.convergence.iterations,
+        "method": run.method,
         "convergence": {"reason": a.convergence.reason, "method": a.convergence.method,
                         "cost_history": a.convergence.cost_history, "evaluations": a.convergence.evaluations},
         "observability": {**obs.as_dict(), "cond": finite_or_none(obs.cond), "log_det": finite_or_none(obs.log_det)},
