@@ -55,6 +55,8 @@ SAME_READING = 1e-6
 #: A pair of rows must move the released joint by at least this (rad for revolute, m for prismatic).
 MIN_MOTION_RAD = 0.05
 MIN_MOTION_M = 0.005
+#: Each row is paired with at most this many others of its group (the pairs grow linearly with the rows).
+MAX_PARTNERS = 30
 #: Below this ratio of the smallest to the second-smallest singular value of a stacked (C - I), the axis
 #: is well defined; above it the pairs do not fix it (motions near 0 or 2 pi, or noise larger than them).
 AXIS_AMBIGUITY = 0.3
@@ -103,22 +105,23 @@ def _motions(joints: Sequence[Joint], qs: Array, i: int) -> Array:
 
 
 def _pairs(qs: Array, same: Sequence[int], moved: int, min_motion: float, tol: float) -> npt.NDArray[np.intp]:
-    """(P, 2) row pairs (a, b), a < b, equal in the joints `same` and apart by `min_motion` in joint `moved`."""
+    """(P, 2) row pairs (a, b) equal in the joints `same` and apart by `min_motion` in joint `moved`.
+
+    Within a group of rows equal in `same`, each row is paired with the next MAX_PARTNERS rows (all pairs
+    in groups up to that size), so that the pairs grow linearly with the rows.
+    """
     if same:
         key = np.round(qs[:, list(same)] / tol).astype(np.int64)
-        _, group = np.unique(key, axis=0, return_inverse=True)
-        group = group.reshape(-1)
+        group = np.unique(key, axis=0, return_inverse=True)[1].reshape(-1)
     else:
         group = np.zeros(len(qs), dtype=np.int64)
     out = []
     for g in np.unique(group):
         rows = np.flatnonzero(group == g)
-        if rows.size < 2:
-            continue
-        a, b = np.triu_indices(rows.size, 1)
-        a, b = rows[a], rows[b]
-        keep = np.abs(qs[a, moved] - qs[b, moved]) >= min_motion
-        out.append(np.stack([a[keep], b[keep]], axis=1))
+        for offset in range(1, min(rows.size, MAX_PARTNERS + 1)):
+            a, b = rows[:-offset], rows[offset:]
+            keep = np.abs(qs[a, moved] - qs[b, moved]) >= min_motion
+            out.append(np.stack([a[keep], b[keep]], axis=1))
     return np.concatenate(out) if out else np.zeros((0, 2), dtype=np.intp)
 
 
@@ -177,7 +180,7 @@ def _vee(W: Array) -> Array:
 def _axis_from_rotations(C: Array, dq: Array, what: str) -> Array:
     """The unit axis b of relative rotations C_k = Rot(b, dq_k) (eq. 6.3.4 stacked; sign from the sense)."""
     A = (C - np.eye(3)).reshape(-1, 3)
-    _, s, Vt = np.linalg.svd(A)
+    _, s, Vt = np.linalg.svd(A, full_matrices=False)
     if s[2] > AXIS_AMBIGUITY * s[1]:
         raise LinearIdentificationError(
             f"the relative rotations of {what} do not fix its axis (singular values {s[1]:.2g}, {s[2]:.2g}): move "
