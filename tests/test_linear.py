@@ -35,9 +35,18 @@ from calib.identify import (
     observations_from_cell,
     release_configurations,
 )
-from calib.identify._linear_cell import choose_method, start_model
-from calib.models import CONVENTIONS, CPCModel, Joint, URDFModel, convert, random_configurations, robots
-from calib.sim import noise_preset, perturb_parameters, random_placement, random_tool
+from calib.identify._linear_cell import choose_method, linear_solution, start_model
+from calib.models import (
+    CONVENTIONS,
+    CPCModel,
+    Joint,
+    URDFModel,
+    convert,
+    random_configurations,
+    robots,
+    urdf_model_from_urdf,
+)
+from calib.sim import DEFAULT_TOOL_POINTS, noise_preset, perturb_parameters, random_placement, random_tool
 from tests.test_industrial_urdfs import ROBOTS, _urdf_text
 
 METHODS = ("hybrid", "recursive")
@@ -136,8 +145,6 @@ def test_prismatic_joints_parallel_to_the_previous_axis(method: str) -> None:
 def test_industrial_urdf() -> None:
     """The KUKA KR16 of rtb-data (parallel joints 2 and 3, a spherical wrist), joint origins perturbed, any
     world and tool: both methods exact from 7 rows."""
-    from calib.models import urdf_model_from_urdf
-
     _, _, base, tool = next(r for r in ROBOTS if r[0] == "kr16_2")
     nominal = urdf_model_from_urdf(_urdf_text("kr16_2"), base, tool)
     rng = np.random.default_rng(5)
@@ -317,8 +324,6 @@ def test_start_model_keeps_the_nominal_structure() -> None:
     cell, _ = _far_cell(20.0, seed=4)
     cal = observations_from_cell(cell, "calibration")
     model = cell_model_choice(cell, "auto").model
-    from calib.identify._linear_cell import linear_solution
-
     solution = linear_solution(model, cal)
     start, notes = start_model(model, solution)
     assert not notes and start.param_names == model.param_names and start.placement is model.placement
@@ -327,3 +332,15 @@ def test_start_model_keeps_the_nominal_structure() -> None:
     big = linear_solution(model, Observations("pose", cal.ids, cal.qs, T_meas=T))
     with pytest.raises(ImplausibleDataError, match="times as far as the nominal robot"):
         start_model(model, big)
+
+
+def test_points_cells_give_their_frames() -> None:
+    """Three known points per row fix the measured frame (point-set fit): the linear methods take it."""
+    truth, nominal = robots.puma560_cpc_actual(), robots.puma560_cpc_nominal()
+    qs = release_configurations(truth.joints, 1, np.random.default_rng(10))
+    Ts = truth.fk(None, qs)
+    points = np.einsum("nij,kj->nki", Ts[:, :3, :3], DEFAULT_TOOL_POINTS) + Ts[:, None, :3, 3]
+    cell = new_cell(name="points", kind="points", q=qs, positions=points[:, 0], points=points,
+                    tool_points=DEFAULT_TOOL_POINTS, model=nominal)
+    solution = linear_solution(nominal, observations_from_cell(cell, "calibration"))
+    np.testing.assert_allclose(solution.model.nominal, truth.nominal, rtol=0, atol=1e-9)

@@ -115,9 +115,10 @@ def _pairs(qs: Array, same: Sequence[int], moved: int, min_motion: float, tol: f
         group = np.unique(key, axis=0, return_inverse=True)[1].reshape(-1)
     else:
         group = np.zeros(len(qs), dtype=np.int64)
+    order = np.argsort(group, kind="stable")
+    starts = np.flatnonzero(np.diff(group[order], prepend=-1))
     out = []
-    for g in np.unique(group):
-        rows = np.flatnonzero(group == g)
+    for rows in np.split(order, starts[1:]):
         for offset in range(1, min(rows.size, MAX_PARTNERS + 1)):
             a, b = rows[:-offset], rows[offset:]
             keep = np.abs(qs[a, moved] - qs[b, moved]) >= min_motion
