@@ -240,7 +240,7 @@ def test_twenty_degrees_off_nominal() -> None:
         run = calibrate_cell(cell, method="auto", cross_validation="never")
         linear = calibrate_cell(cell, method="linear", cross_validation="never")
     assert run.method["used"] == "linear+error-model"
-    assert run.method["reason"].startswith("the error-model fit from the nominal failed")
+    assert run.method["reason"].startswith("the error-model fit from the nominal was refused (the measured orient")
     assert _held_out_ratio(run, floor) < 1.25
     assert any("differs from the nominal robot more than a calibration would" in n for n in run.notes)
     # The linear solution alone is further from the floor (its stages are not jointly optimal, section 6.VI.D).
@@ -315,7 +315,7 @@ def test_cli_method_and_result_json(tmp_path, capsys) -> None:  # noqa: ANN001
     assert set(result["method"]["linear"]["pairs"]) == {f"q{i}" for i in range(1, 7)}
     for key in ("model", "converged", "iterations", "observability", "parameters", "calibration", "verification"):
         assert key in result
-    assert "method: linear+error-model (the error-model fit from the nominal failed" in capsys.readouterr().out
+    assert "method: linear+error-model (the error-model fit from the nominal was refused" in capsys.readouterr().out
 
 
 def test_start_model_keeps_the_nominal_structure() -> None:
@@ -344,3 +344,13 @@ def test_points_cells_give_their_frames() -> None:
                     tool_points=DEFAULT_TOOL_POINTS, model=nominal)
     solution = linear_solution(nominal, observations_from_cell(cell, "calibration"))
     np.testing.assert_allclose(solution.model.nominal, truth.nominal, rtol=0, atol=1e-9)
+
+
+def test_auto_keeps_the_plausibility_check_s_words() -> None:
+    """Positions in inches while cell.json says m: the linear solution would be a robot 39 times the size, so
+    auto does not take it and the preflight's refusal, which names the likely causes, stands."""
+    cell, _ = _far_cell(2.0, seed=5)
+    scaled = new_cell(name="inches", kind="pose", q=cell.q, positions=cell.positions / 0.0254,
+                      quaternions=cell.quaternions, splits=cell.splits, model=robots.puma560_cpc_nominal())
+    with pytest.raises(ImplausibleDataError, match="times as far as the nominal robot's flange"):
+        calibrate_cell(scaled, method="auto", cross_validation="never")

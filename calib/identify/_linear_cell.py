@@ -33,6 +33,9 @@ FAR_FLOOR_M = 1e-6
 FAR_VARIANCE_FACTOR = 9.0
 #: The linear robot's reach against the nominal's beyond this ratio (either way) is another robot or unit.
 REACH_RATIO = 1.5
+#: A linear solution that leaves the measured orientations further off than this (RMS, rad) fits no robot of
+#: these joint types: the joint readings are in another unit or order, or the rows are not this robot's.
+LINEAR_FIT_MAX_RAD = np.radians(1.0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -104,6 +107,14 @@ def linear_solution(model: KinematicModel, obs: Observations) -> LinearSolution:
             raise LinearIdentificationError(text) from None
 
 
+def _check_fit(solution: LinearSolution) -> None:
+    if solution.orientation_rms_rad > LINEAR_FIT_MAX_RAD:
+        raise LinearIdentificationError(
+            f"the linear solution leaves the measured orientations {np.degrees(solution.orientation_rms_rad):.3g} deg "
+            "off (RMS), which no robot with these joints and readings would: check that the joint readings are in "
+            "the declared unit and in the robot's joint order, and that the quaternions are (qw, qx, qy, qz)")
+
+
 def _same_structure(a: KinematicModel, b: KinematicModel) -> bool:
     """Whether the parameters of `b` mean the same joint geometry in `a` (BASE and TOOL aside)."""
     ones = (1,) * a.n_joints
@@ -166,6 +177,7 @@ def choose_method(requested: str, model: KinematicModel, cal: Observations,
                             notes=tuple(preflight(model, cal)))
     if requested != "auto":
         solution = linear_solution(model, cal)
+        _check_fit(solution)
         start, notes = start_model(model, solution)
         notes += preflight(start, cal) + _changes_note(model, start)
         what = "the linear solution" if requested == "linear" else "the error model from the linear solution"
@@ -178,11 +190,14 @@ def choose_method(requested: str, model: KinematicModel, cal: Observations,
                             f"run on these rows ({exc})", model, notes=tuple(preflight(model, cal)))
     why = None
     trial = None
+    refusal: ImplausibleDataError | None = None
     notes: list[str] = []
     try:
         notes = preflight(model, cal)
         trial = fit(model)
-    except (ConvergenceError, ImplausibleDataError) as exc:
+    except ImplausibleDataError as exc:
+        why, refusal = f"the error-model fit from the nominal was refused ({exc})", exc
+    except ConvergenceError as exc:
         why = f"the error-model fit from the nominal failed ({exc})"
     if trial is not None:
         rms = trial.calibration_rms[0]
@@ -197,7 +212,13 @@ def choose_method(requested: str, model: KinematicModel, cal: Observations,
             return MethodChoice(requested, "error-model", f"the error model from the nominal converged to "
                                 f"{rms * 1e3:.4g} mm in-sample RMS (the linear solution: "
                                 f"{solution.position_rms_m * 1e3:.4g} mm)", model, solution, trial, tuple(notes))
-    start, notes = start_model(model, solution)  # refuses a solution of another size (units, another robot)
+    try:
+        _check_fit(solution)
+        start, notes = start_model(model, solution)  # refuses a solution of another size (units, another robot)
+    except CalibrationError:
+        if refusal is not None:
+            raise refusal from None  # its words name the likely cause (units, joint order) best
+        raise
     notes += _changes_note(model, start)
     return MethodChoice(requested, "linear+error-model", f"{why}; so the error model from the linear solution "
                         f"({solution.method} method)", start, solution, notes=tuple(notes),
