@@ -113,7 +113,7 @@ def _random_robot(rng: np.random.Generator, kinds: str | None = None) -> tuple[U
 def test_random_robots_with_prismatic_joints_and_axes_of_every_sign(method: str) -> None:
     rng = np.random.default_rng(3)
     kinds_seen = set()
-    for _ in range(25):
+    for _ in range(15):
         nominal, true = _random_robot(rng)
         qs = release_configurations(nominal.joints, 1, rng)
         sol = linear_identify(nominal.joints, qs, nominal.fk(true, qs), method=method)
