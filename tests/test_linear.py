@@ -283,10 +283,9 @@ def test_auto_judges_a_fit_far_above_the_noise() -> None:
     cal = observations_from_cell(cell, "calibration")
     model = cell_model_choice(cell, "auto").model
     noise = MeasurementNoise(1e-4, 5e-4, True)
-    poor = choose_method("auto", model, cal, lambda m: identify(m, cal, subset="base-tool", noise=noise),
-                         declared_noise=True)
+    poor = choose_method("auto", model, cal, lambda m: identify(m, cal, subset="base-tool", noise=noise))
     assert poor.used == "linear+error-model" and "ended far above the noise" in poor.reason
-    good = choose_method("auto", model, cal, lambda m: identify(m, cal, noise=noise), declared_noise=True)
+    good = choose_method("auto", model, cal, lambda m: identify(m, cal, noise=noise))
     assert good.used == "error-model" and good.trial is not None and good.model is model
 
 

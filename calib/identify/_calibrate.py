@@ -153,8 +153,8 @@ def calibrate_cell(cell: Cell, *, convention: str = "auto", subset: str = "compl
         raise CalibrationError("subset auto takes the subset and prior that cross-validation recommends; allow "
                                "cross-validation or name a subset")
     if method == "linear" and subset == "auto":
-        raise CalibrationError("the linear method identifies every parameter; subset auto chooses among "
-                               "error-model fits: use --method linear+error-model or name no subset")
+        raise CalibrationError("the linear method identifies every parameter, while subset auto chooses among "
+                               "error-model fits: use --method linear+error-model, or leave --params at complete")
 
     def stage(name: str) -> Callable[[Progress], None] | None:
         if progress is None:
@@ -171,12 +171,11 @@ def calibrate_cell(cell: Cell, *, convention: str = "auto", subset: str = "compl
         except TooFewMeasurementsError as exc:
             raise after_exclusions(exc, n_excluded) from None
 
-    trial_subset = "complete" if subset == "auto" else subset
-    resolved = choose_method(method, model, cal, lambda m: fit(m, subset=trial_subset, progress=stage("after"),
-                                                               prior=None if subset == "auto" else
-                                                               prior_from_strength(prior)),
-                             declared_noise=noise.given) if len(cal) else \
-        MethodChoice(method, "error-model", "no calibration rows", model)
+    # auto's trial from the nominal is the "after" fit itself when the subset is named (then reused).
+    trial_subset, trial_prior = ("complete", None) if subset == "auto" else (subset, prior_from_strength(prior))
+    resolved = MethodChoice(method, "error-model", "no calibration rows", model) if not len(cal) else \
+        choose_method(method, model, cal, lambda m: fit(m, subset=trial_subset, progress=stage("after"),
+                                                        prior=trial_prior))
     notes += list(resolved.notes)
     fit_model = resolved.model
     before = fit(subset="base-tool", progress=stage("before"))

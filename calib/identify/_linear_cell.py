@@ -26,11 +26,11 @@ from calib.models import KinematicModel, convert
 METHODS: tuple[str, ...] = ("auto", "error-model", "linear", "linear+error-model")
 
 #: auto: the error-model fit from the nominal "ends far above the noise" when its in-sample position RMS
-#: exceeds this multiple of the linear solution's own (and FAR_FLOOR_M), or, with declared noise, when its
-#: a-posteriori variance factor exceeds FAR_VARIANCE_FACTOR (residuals 3 times the noise).
+#: exceeds this multiple of the linear solution's own (and FAR_FLOOR_M). The linear solution is a few times
+#: the noise at most (bench_linear: 1.5 to 4 times the error model's), and a wrong minimum is millimetres to
+#: metres; unlike the variance factor, this needs no declared noise and a wrongly declared one does not fool it.
 FAR_ABOVE_LINEAR = 2.0
 FAR_FLOOR_M = 1e-6
-FAR_VARIANCE_FACTOR = 9.0
 #: The linear robot's reach against the nominal's beyond this ratio (either way) is another robot or unit.
 REACH_RATIO = 1.5
 #: A linear solution that leaves the measured orientations further off than this (RMS, rad) fits no robot of
@@ -156,7 +156,7 @@ def _changes_note(model: KinematicModel, start: KinematicModel) -> list[str]:
 
 
 def choose_method(requested: str, model: KinematicModel, cal: Observations,
-                  fit: Callable[[KinematicModel], Identification], *, declared_noise: bool) -> MethodChoice:
+                  fit: Callable[[KinematicModel], Identification]) -> MethodChoice:
     """Resolve `requested` (one of METHODS) on the calibration rows.
 
     Args:
@@ -164,7 +164,6 @@ def choose_method(requested: str, model: KinematicModel, cal: Observations,
         model: the nominal robot in the cell's convention.
         cal: the calibration rows.
         fit: auto's trial: the error-model fit of a model from its nominal (the "after" fit's settings).
-        declared_noise: whether the noise is declared (auto then also tests the trial's variance factor).
 
     Raises:
         CalibrationError: an unknown method; the linear methods on rows that do not suit them (requested);
@@ -205,9 +204,6 @@ def choose_method(requested: str, model: KinematicModel, cal: Observations,
             why = (f"the error-model fit from the nominal ended far above the noise: {rms * 1e3:.4g} mm in-sample "
                    f"RMS, {rms / solution.position_rms_m:.3g} times the linear solution's "
                    f"{solution.position_rms_m * 1e3:.4g} mm (a wrong minimum)")
-        elif declared_noise and trial.variance_factor > FAR_VARIANCE_FACTOR:
-            why = (f"the error-model fit from the nominal ended far above the declared noise (variance factor "
-                   f"{trial.variance_factor:.3g})")
         else:
             return MethodChoice(requested, "error-model", f"the error model from the nominal converged to "
                                 f"{rms * 1e3:.4g} mm in-sample RMS (the linear solution: "
