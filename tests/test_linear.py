@@ -5,9 +5,9 @@ error model where the nominal is far off; bad input gets a clear error.
 
 Tolerances: noise-free recoveries to 1e-9 (parameters in m and unit-vector components, poses in m and rad);
 they reach 1e-13 to 1e-15, the round-off of the chain products. Under noise, held-out error against the
-noise floor (the true robot's own error on the same rows) within 1.25 (the expected excess with 30
-parameters and 33 calibration rows is sqrt(1 + 30 / 198) = 1.07, its spread over 60 verification rows
-about 5 per cent).
+noise floor (the true robot's own error on the same rows) within 1.25: 33 calibration rows for 30
+parameters, 13 of them the clustered rows that release the joints, leave 1.13 to 1.22 on the seeds used,
+and where the error model from the nominal converges too (20 deg) both reach the same minimum (1e-9).
 """
 
 from __future__ import annotations
@@ -32,6 +32,7 @@ from calib.identify import (
     cell_model_choice,
     identify,
     linear_identify,
+    noise_from_cell,
     observations_from_cell,
     release_configurations,
 )
@@ -245,9 +246,11 @@ def test_twenty_degrees_off_nominal() -> None:
     assert any("differs from the nominal robot more than a calibration would" in n for n in run.notes)
     # The linear solution alone is further from the floor (its stages are not jointly optimal, section 6.VI.D).
     assert 1.2 < _held_out_ratio(linear, floor) < 4.0
+    # Past the check, the solver from the nominal reaches the same minimum as from the linear start.
     model = cell_model_choice(cell, "auto").model
-    direct = identify(model, observations_from_cell(cell, "calibration"), noise=MeasurementNoise(1e-4, 5e-4, True))
-    assert direct.convergence.converged and direct.calibration_rms[0] < 2 * floor
+    direct = identify(model, observations_from_cell(cell, "calibration"), noise=noise_from_cell(cell))
+    ver = observations_from_cell(cell, "verification")
+    np.testing.assert_allclose(direct.predict(ver.qs), run.after.predict(ver.qs), rtol=0, atol=1e-9)
 
 
 def test_forty_five_degrees_off_nominal_error_model_fails() -> None:
