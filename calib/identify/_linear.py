@@ -50,7 +50,7 @@ Array = npt.NDArray[np.float64]
 LinearMethod = Literal["hybrid", "recursive"]
 LINEAR_METHODS: tuple[str, ...] = ("hybrid", "recursive")
 
-#: Joint readings within this of each other (rad or m) count as the same joint position.
+#: Joint readings that round to the same multiple of this (rad or m) count as the same joint position.
 SAME_READING = 1e-6
 #: A pair of rows must move the released joint by at least this (rad for revolute, m for prismatic).
 MIN_MOTION_RAD = 0.05
@@ -342,7 +342,7 @@ def linear_identify(joints: Sequence[Joint], qs: npt.ArrayLike, Ts_world_measure
         qs: (N, n) joint readings, rad or m.
         Ts_world_measured: (N, 4, 4) measured poses of the measured frame in the world frame.
         method: "hybrid" (sections 6.III and 6.V) or "recursive" (section 6.IV).
-        same_reading: readings within this of each other (rad or m) are the same joint position.
+        same_reading: readings that round to the same multiple of this (rad or m) are the same joint position.
 
     Returns:
         The solution; its model's FK is T_world_measured.
