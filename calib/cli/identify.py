@@ -67,6 +67,12 @@ def _identify_args(p: argparse.ArgumentParser) -> None:
                         "the cell's accuracy_target")
     p.add_argument("--pose-study", action="store_true",
                    help="also report verification error against the number of calibration poses (Fig. 13.3.2)")
+    p.add_argument("--one-stage", action="store_true",
+                   help="image cells: calibrate robot and camera together from the image points (book chapter 7); "
+                        "--params is then the level: tool, base-tool, offsets-lengths or complete")
+    p.add_argument("--refine-camera", default="auto", choices=["auto", "none", "intrinsics", "all"],
+                   help="with --one-stage: which intrinsics to refine (auto: what the views determine; intrinsics: "
+                        "fx, fy, cx, cy; all: also the distortion)")
 
 
 @command("identify", "identify the robot's kinematic parameters from a cell and verify them on held-out rows"
@@ -82,6 +88,10 @@ def identify_cmd(args: argparse.Namespace) -> int:
     cell = load_cell(args.cell)
     cell_dir = cell.path  # the directory, also when args.cell names its cell.json
     assert cell_dir is not None
+    if args.one_stage:
+        from calib.cli._identify_one_stage import one_stage_cmd
+
+        return one_stage_cmd(args, cell)
     noise = noise_from_args(cell, args)
     bars: dict[str, tqdm] = {}
 

@@ -1,5 +1,6 @@
-"""Kinematic identification (book chapters 5 and 13): error-model Jacobians, observability, solvers,
-measurement noise from the data, a prior on deviations from nominal, uncertainty and held-out verification."""
+"""Kinematic identification (book chapters 5, 7 and 13): error-model Jacobians, observability, solvers,
+measurement noise from the data, a prior on deviations from nominal, uncertainty and held-out verification, and
+the one-stage calibration of robot and camera from image points."""
 
 from calib.identify._calibrate import RESULT_FILE as RESULT_FILE
 from calib.identify._calibrate import CalibrationRun as CalibrationRun
@@ -32,6 +33,16 @@ from calib.identify._observations import observations_from_cell as observations_
 from calib.identify._observations import residual_jacobian as residual_jacobian
 from calib.identify._observations import residuals as residuals
 from calib.identify._observations import whitened_jacobian as whitened_jacobian
+from calib.identify._one_stage import CAMERA_MODES as CAMERA_MODES
+from calib.identify._one_stage import LEVELS as LEVELS
+from calib.identify._one_stage import ImagePoints as ImagePoints
+from calib.identify._one_stage import ImagePointsError as ImagePointsError
+from calib.identify._one_stage import OneStage as OneStage
+from calib.identify._one_stage import one_stage as one_stage
+from calib.identify._one_stage import two_stage as two_stage
+from calib.identify._one_stage_cell import OneStageRun as OneStageRun
+from calib.identify._one_stage_cell import calibrate_image_cell as calibrate_image_cell
+from calib.identify._one_stage_cell import one_stage_to_json as one_stage_to_json
 from calib.identify._plausibility import ImplausibleDataError as ImplausibleDataError
 from calib.identify._plausibility import implausible_changes as implausible_changes
 from calib.identify._plausibility import preflight as preflight

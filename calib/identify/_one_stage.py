@@ -131,10 +131,9 @@ class ImagePoints:
             if len(a) != len(b):
                 raise ImagePointsError(f"view {ids[i]}: {len(a)} board points but {len(b)} pixels; each detected "
                                        "pixel needs its board point")
-        idx = np.concatenate([np.full(len(a), i, dtype=np.intp) for i, a in enumerate(X)]) if X else \
-            np.zeros(0, dtype=np.intp)
-        cat = (lambda parts, k: np.concatenate(parts) if parts else np.zeros((0, k)))
-        return cls(mount, tuple(ids), np.asarray(qs, dtype=np.float64), idx, cat(X, 3), cat(uv, 2))
+        idx = np.concatenate([np.full(len(a), i, dtype=np.intp) for i, a in enumerate(X)] + [np.zeros(0, np.intp)])
+        return cls(mount, tuple(ids), np.asarray(qs, dtype=np.float64), idx, np.concatenate([*X, np.zeros((0, 3))]),
+                   np.concatenate([*uv, np.zeros((0, 2))]))
 
     def __len__(self) -> int:
         return len(self.ids)
