@@ -385,13 +385,13 @@ def one_stage(model: KinematicModel, obs: ImagePoints, camera: Camera, *, start:
     robot_cols = np.flatnonzero(selection.free)
     n_eq = 2 * obs.n_points
     t_robot = max(selection.n_free, selection.n_expected)
-    if n_eq <= t_robot + len(camera_columns(camera, "intrinsics" if refine_camera == "auto" else refine_camera)):
-        per_view = max(1, obs.n_points // len(obs))
-        need = (t_robot + 4) // (2 * per_view) + 1
+    # Each view fixes at most the 6 degrees of freedom of its pose, whatever its number of points.
+    if 6 * len(obs) <= t_robot or n_eq <= t_robot + len(INTRINSICS):
+        need = t_robot // 6 + 1
         raise TooFewMeasurementsError(
-            f"too few image points: {obs.n_points} points in {len(obs)} views give {n_eq} equations for at least "
-            f"{t_robot} robot and the camera's parameters; measure at least {need} views or identify a smaller "
-            "level (base-tool)", rows=len(obs), needed=need)
+            f"too few views: {len(obs)} view(s) ({obs.n_points} image points) fix at most {6 * len(obs)} of the "
+            f"{t_robot} robot parameters of level {selection.subset!r} (each view fixes a pose: 6 per view); measure "
+            f"at least {need} views or identify a smaller level (base-tool)", rows=len(obs), needed=need)
     mode, _, notes = resolve_camera_mode(model, p0, W, camera, obs, robot_cols, refine_camera)
     cam_names = camera_columns(camera, mode)
     cam_idx = np.array([camera.parameter_names.index(n) for n in cam_names], dtype=np.intp)
