@@ -23,6 +23,7 @@ from calib.identify import (
     two_stage,
 )
 from calib.identify._one_stage import camera_columns, pixel_jacobian, pixel_residuals, pose_observations
+from calib.identify._one_stage_cell import camera_cross_validation
 from calib.models import KinematicModel, choose_model, model_from_dict, urdf_model_from_urdf
 from calib.sim._images import RenderOptions, simulate_image_cell
 from calib.sim._simulate import simulated_cell_files
@@ -53,13 +54,15 @@ def imperfect(camera: Camera, *, focal: float = 0.005, centre_px: float = 3.0) -
 
 
 def scene(mount: str, *, robot: str = "puma560", n_cal: int = 20, n_ver: int = 10, seed: int = 1,
-          noise_px: float = 0.0, convention: str = "cpc", board_step: int = 1) -> Scene:
-    """Exact (or `noise_px` Gaussian) pixels of every `board_step`-th board point, for a library robot."""
+          noise_px: float = 0.0, convention: str = "cpc", point_ids: npt.ArrayLike | None = None) -> Scene:
+    """Exact (or `noise_px` Gaussian) pixels of the board points `point_ids` (default all), for a library robot
+    whose true parameters are the nominal plus U[+-2 mm] and U[+-5 mrad] (the book's section 13.III.C)."""
     rng = np.random.default_rng(seed)
     sim = simulate_image_cell(robot, mount=mount, n_calibration=n_cal, n_verification=n_ver, n_candidates=0, rng=rng,
                               options=RenderOptions(image_size_px=(640, 480)))
     urdf, truth = simulated_cell_files(sim.sim)
-    X = sim.board.object_points()[::board_step]
+    X = sim.board.object_points()
+    X = X if point_ids is None else X[np.asarray(point_ids)]
     views = []
     for r in range(n_cal + n_ver):
         uv = sim.camera.project_board(sim.T_camera_board(r), X)
@@ -164,19 +167,22 @@ def test_levels_are_observable_with_the_camera() -> None:
 
 
 def test_one_stage_against_two_stage_on_fresh_configurations() -> None:
-    """The issue's comparison on the same (noisy, 0.1 px) image points: with the imperfect prior camera
-    one-stage's true position error is at least 5x below two-stage's; with the perfect prior it is no worse
-    (within 10 %: both then use the same information, one-stage with the camera's parameters to spare)."""
+    """The issue's comparison on the same (noisy, 0.1 px) image points, the camera mode chosen as
+    `--refine-camera auto` chooses it on a cell (cross-validation): with the imperfect prior camera one-stage's
+    true position error is at least 5x below two-stage's; with the perfect prior it is no worse (within 10 %, the
+    scatter of one seed: both then use the same information)."""
     s = cached("hand", 0.1)
-    ratios = {}
+    ratios, modes = {}, {}
     for label, prior in (("imperfect", imperfect(s.camera)), ("perfect", s.camera)):
         two = two_stage(s.model, s.calibration, prior)
-        fit = one_stage(s.model, s.calibration, prior, start=two.params, W=two.W)
+        cv = camera_cross_validation(s.model, s.calibration, prior, two, level="complete", folds=3,
+                                     rng=np.random.default_rng(0))
+        fit = one_stage(s.model, s.calibration, prior, start=two.params, W=two.W, refine_camera=cv["recommended"])
         ratios[label] = true_position_rms_m(two, s) / true_position_rms_m(fit, s)
-        if label == "imperfect":
-            assert fit.camera_mode == "all"  # auto: the views determine the whole camera
+        modes[label] = (cv["recommended"], cv["refining_helps"])
     assert ratios["imperfect"] >= 5.0, ratios
     assert ratios["perfect"] >= 1 / 1.1, ratios
+    assert modes["imperfect"][1] is True, modes  # cross-validation tells the user that refining helps
 
 
 def test_bad_input_is_refused_clearly() -> None:

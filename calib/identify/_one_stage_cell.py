@@ -11,7 +11,8 @@ Verification on the verification rows (section IV.E): in the image, the pixel er
 verification views with the identified robot and camera, against its known board coordinates, and (b) forward
 pose verification: each view's PnP pose (through the refined camera) against the pose the identified robot
 predicts. Cross-validation over the calibration views (folds of views) fits each camera mode and reports the
-held-out pixel and pose errors, which tell whether refining the intrinsics helps on these data.
+held-out pixel and pose errors, which tell whether refining the intrinsics helps on these data; with
+--refine-camera auto its recommendation is the mode used.
 """
 
 from __future__ import annotations
@@ -44,6 +45,8 @@ Array = npt.NDArray[np.float64]
 #: and training sets that still calibrate).
 MIN_VIEWS_FOR_CV = 8
 CV_FOLDS = 5
+#: Held-out pixel RMS within this fraction of the best counts as no better (cross-validation's own scatter).
+SAME_HELD_OUT = 0.02
 
 
 @dataclass(frozen=True, eq=False)
@@ -167,7 +170,8 @@ def camera_cross_validation(model: KinematicModel, obs: ImagePoints, camera: Cam
 
     Returns:
         results (one per mode: mode, folds, held_out {rms_px, position_rms_m, orientation_rms_rad},
-        in_sample_rms_px), recommended (the mode of the lowest held-out pixel RMS), refining_helps, notes.
+        in_sample_rms_px), recommended (the fewest camera parameters within SAME_HELD_OUT of the lowest
+        held-out pixel RMS), refining_helps, rule (that rule in words), notes.
     """
     parts = fold_indices(len(obs), folds, rng)
     results, notes = [], []
@@ -196,10 +200,14 @@ def camera_cross_validation(model: KinematicModel, obs: ImagePoints, camera: Cam
                         "in_sample_rms_px": float(np.sqrt(np.mean(np.square(in_sample))))})
     if not results:
         return {"results": [], "recommended": None, "refining_helps": None, "notes": notes}
-    best = min(results, key=lambda r: r["held_out"]["rms_px"])
-    none = next((r for r in results if r["mode"] == "none"), None)
-    helps = None if none is None else best["mode"] != "none"
-    return {"results": results, "recommended": best["mode"], "refining_helps": helps, "notes": notes}
+    # Refining is worth its parameters only when it predicts held-out pixels clearly better: the fewest camera
+    # parameters within SAME_HELD_OUT of the best (modes are ordered by their parameter count).
+    best = min(r["held_out"]["rms_px"] for r in results)
+    chosen = next(r for r in results if r["held_out"]["rms_px"] <= (1 + SAME_HELD_OUT) * best)
+    helps = None if results[0]["mode"] != "none" else chosen["mode"] != "none"
+    return {"results": results, "recommended": chosen["mode"], "refining_helps": helps,
+            "rule": f"the fewest camera parameters within {SAME_HELD_OUT:.0%} of the best held-out pixel RMS",
+            "notes": notes}
 
 
 def calibrate_image_cell(cell: Cell, *, convention: str = "auto", level: str = "complete",
@@ -212,7 +220,8 @@ def calibrate_image_cell(cell: Cell, *, convention: str = "auto", level: str = "
         cell: an image cell (measurement.kind "image").
         convention: the kinematic convention ("auto", "dh", "hayati", "cpc", "mcpc", "urdf").
         level: "tool", "base-tool", "offsets-lengths" or "complete".
-        refine_camera: "auto", "none", "intrinsics" or "all".
+        refine_camera: "auto", "none", "intrinsics" or "all". "auto" takes the mode cross-validation recommends
+            when it runs, else the most the views determine (calib.identify._one_stage.resolve_camera_mode).
         cross_validation: of the camera modes: "auto" (with at least MIN_VIEWS_FOR_CV calibration views),
             "always" or "never".
         seed: seeds the folds.
@@ -248,15 +257,18 @@ def calibrate_image_cell(cell: Cell, *, convention: str = "auto", level: str = "
 
     two = two_stage(model, cal, prior, level=level, cancel=cancel)
     two_bt = two if level in ("tool", "base-tool") else two_stage(model, cal, prior, level="base-tool", cancel=cancel)
+    cv = None
+    if cross_validation == "always" or (cross_validation == "auto" and len(cal) >= MIN_VIEWS_FOR_CV):
+        cv = camera_cross_validation(model, cal, prior, two, level=level, rng=np.random.default_rng(seed))
+        notes += cv["notes"]
+    if refine_camera == "auto" and cv is not None and cv["recommended"] is not None:
+        refine_camera = cv["recommended"]
+        notes.append(f"refine-camera auto: {refine_camera!r}, which cross-validation recommends ({cv['rule']})")
     after = one_stage(model, cal, prior, start=two.params, W=two.W, level=level, refine_camera=refine_camera,
                       progress=stage("after"), cancel=cancel)
     # The camera held: refined along with BASE and TOOL alone, it would soak up the robot's errors.
     before = one_stage(model, cal, prior, start=two_bt.params, W=two_bt.W, level="base-tool", refine_camera="none",
                        progress=stage("before"), cancel=cancel)
-    cv = None
-    if cross_validation == "always" or (cross_validation == "auto" and len(cal) >= MIN_VIEWS_FOR_CV):
-        cv = camera_cross_validation(model, cal, prior, two, level=level, rng=np.random.default_rng(seed))
-        notes += cv["notes"]
     return OneStageRun(cell.name, mount, choice, cal, ver, two, before, after, cv, skipped, notes)
 
 
