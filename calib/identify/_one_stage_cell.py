@@ -241,8 +241,9 @@ def calibrate_image_cell(cell: Cell, *, convention: str = "auto", level: str = "
         worst = "; ".join(f"{s['id']}: {s['message']}" for s in skipped[:3])
         raise CalibrationError(f"the board was detected in none of the calibration images ({worst or 'none'}); check "
                                "board.json against the printed board")
-    poses, _ = pose_observations(cal, prior)
-    T_tool_measured = initial_from_poses(cell.robot_model().fk(None, cal.qs), poses.T_meas).T_tool_measured \
+    Ts, _ = view_poses(cal, prior)
+    # The TOOL placed for the camera (board) frame, so that the convention's TOOL form is regular there.
+    T_tool_measured = initial_from_poses(cell.robot_model().fk(None, cal.qs), Ts).T_tool_measured \
         if len(cal) >= 3 else None
     choice = choose_model(cell.robot_model(), convention, T_tool_measured=T_tool_measured)
     model = choice.model

@@ -11,8 +11,9 @@
    nominal + U[+-2 mm, +-5 mrad], 52 configurations (39 calibration, 13 held out), 5 image points per
    configuration, image noise set so that the camera's ED error (a pixel's error carried to the board at its
    depth) is about 0.05 mm; iterations (book: at most 5), held-out true position error (book: about 0.2 mm),
-   one-stage against two-stage, and with against without modelling the lens distortion (book: markedly better
-   with it).
+   one-stage against two-stage, both from a prior camera as a good calibration leaves it (focal lengths 0.1 %
+   off, centre 1 px off; the camera mode chosen by cross-validation), and with against without modelling the
+   lens distortion (book: markedly better with it).
 
     python -m tests.bench.bench_one_stage [SEEDS]
 """
@@ -23,6 +24,10 @@ import sys
 import time
 
 import numpy as np
+
+#: The PUMA study's prior camera: as a good camera calibration leaves it (focal lengths 0.1 % off, centre 1 px).
+PRIOR_FOCAL = 0.001
+PRIOR_CENTRE_PX = 1.0
 
 
 def _timing() -> bool:
@@ -74,31 +79,34 @@ def _comparison(seeds: int) -> bool:
 def _puma_study(seeds: int) -> bool:
     from calib.camera import Camera
     from calib.identify import one_stage, two_stage
-    from tests.test_one_stage import scene, true_position_rms_m
+    from calib.identify._one_stage_cell import camera_cross_validation
+    from tests.test_one_stage import imperfect, scene, true_position_rms_m
 
     five = [0, 8, 22, 45, 53]  # the board's four corners and a point near its centre
     ed_target_m = 0.05e-3
     rows = []
     for seed in range(seeds):
         probe = scene("hand", n_cal=39, n_ver=13, seed=200 + seed, convention="mcpc", point_ids=five)
-        X, _ = probe.calibration.view(0)
         # the camera's ED error: a pixel's error at the board's depth; noise chosen so that it is about 0.05 mm
-        depths = [np.linalg.norm(probe.true_model.fk(None, probe.calibration.qs)[:, :3, 3], axis=1).mean()]
-        noise_px = ed_target_m * probe.camera.K[0, 0] / float(np.mean(depths))
+        depth_m = float(np.linalg.norm(probe.true_model.fk(None, probe.calibration.qs)[:, :3, 3], axis=1).mean())
+        noise_px = ed_target_m * probe.camera.K[0, 0] / depth_m
         s = scene("hand", n_cal=39, n_ver=13, seed=200 + seed, convention="mcpc", point_ids=five, noise_px=noise_px)
         s = type(s)(s.camera, s.model, s.true_model, s.calibration, s.verification, s.verification.qs)
-        no_dist = Camera(s.camera.K, np.zeros_like(s.camera.dist), s.camera.image_size_px)
-        two = two_stage(s.model, s.calibration, s.camera)
-        fit = one_stage(s.model, s.calibration, s.camera, start=two.params, W=two.W, refine_camera="all")
+        prior = imperfect(s.camera, focal=PRIOR_FOCAL, centre_px=PRIOR_CENTRE_PX)
+        no_dist = Camera(prior.K, np.zeros_like(prior.dist), prior.image_size_px)
+        two = two_stage(s.model, s.calibration, prior)
+        mode = camera_cross_validation(s.model, s.calibration, prior, two, level="complete",
+                                       rng=np.random.default_rng(seed))["recommended"]
+        fit = one_stage(s.model, s.calibration, prior, start=two.params, W=two.W, refine_camera=mode)
         two_nd = two_stage(s.model, s.calibration, no_dist)
         fit_nd = one_stage(s.model, s.calibration, no_dist, start=two_nd.params, W=two_nd.W,
                            refine_camera="intrinsics")
         rows.append((noise_px, fit.iterations, true_position_rms_m(fit, s), true_position_rms_m(two, s),
                      true_position_rms_m(fit_nd, s)))
         print(f"PUMA seed {seed}: MCPC, {fit.observability.n_parameters} parameters, image noise {noise_px:.3f} px "
-              f"(ED 0.05 mm at the board's mean depth); one-stage {fit.iterations} iterations; held-out true position "
-              f"RMS one-stage {rows[-1][2] * 1e3:.4f} mm, two-stage {rows[-1][3] * 1e3:.4f} mm, one-stage without "
-              f"distortion {rows[-1][4] * 1e3:.4f} mm")
+              f"(ED 0.05 mm at the board's mean depth); camera {mode}; one-stage {fit.iterations} iterations; "
+              f"held-out true position RMS one-stage {rows[-1][2] * 1e3:.4f} mm, two-stage {rows[-1][3] * 1e3:.4f} "
+              f"mm, one-stage without distortion {rows[-1][4] * 1e3:.4f} mm")
     a = np.array(rows)
     print(f"PUMA monocular study over {seeds} seeds (39 + 13 configurations, 5 points each): iterations max "
           f"{int(a[:, 1].max())} (book: at most 5), held-out position RMS one-stage {a[:, 2].mean() * 1e3:.4f} mm "
