@@ -71,8 +71,8 @@ def _identify_args(p: argparse.ArgumentParser) -> None:
                    help="image cells: calibrate robot and camera together from the image points (book chapter 7); "
                         "--params is then the level: tool, base-tool, offsets-lengths or complete")
     p.add_argument("--refine-camera", default="auto", choices=["auto", "none", "intrinsics", "all"],
-                   help="with --one-stage: which intrinsics to refine (auto: what the views determine; intrinsics: "
-                        "fx, fy, cx, cy; all: also the distortion)")
+                   help="with --one-stage: which intrinsics to refine (auto: the mode cross-validation recommends, "
+                        "else the most the views determine; intrinsics: fx, fy, cx, cy; all: also the distortion)")
 
 
 @command("identify", "identify the robot's kinematic parameters from a cell and verify them on held-out rows"

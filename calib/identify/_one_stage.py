@@ -24,8 +24,9 @@ the book's route of section III with the change of reference frame of section IV
 for FK = (R, t) (the printed 7.4.6 is wrong, erratum E7-6; these are checked against central differences in
 tests/test_one_stage.py). Camera-parameter modes (book section IV.A): "none" keeps the prior camera,
 "intrinsics" refines fx, fy, cx, cy, "all" also the distortion; "auto" refines the most the data determine
-(the rank of the whitened, unit-scaled Jacobian at the start). Levels (section IV.B): "tool" (camera mount
-only: level 1), "base-tool" (level 2), "offsets-lengths", "complete" (level 3).
+(the rank of the whitened, unit-scaled Jacobian at the start; on a cell, calib.identify._one_stage_cell lets
+cross-validation choose instead, since a good prior camera is better held than refined). Levels (section
+IV.B): "tool" (camera mount only: level 1), "base-tool" (level 2), "offsets-lengths", "complete" (level 3).
 """
 
 from __future__ import annotations
