@@ -14,6 +14,9 @@
    one-stage against two-stage, both from a prior camera as a good calibration leaves it (focal lengths 0.1 %
    off, centre 1 px off; the camera mode chosen by cross-validation), and with against without modelling the
    lens distortion (book: markedly better with it).
+4. The notes' T11 on the same twin: two image noise levels (1:5, as Table 13.3.4's Type I and III position
+   noise) and 8 to 30 configurations: error against noise and against the number of configurations, one-stage
+   against two-stage.
 
     python -m tests.bench.bench_one_stage [SEEDS]
 """
@@ -115,10 +118,54 @@ def _puma_study(seeds: int) -> bool:
     return bool(a[:, 2].mean() <= a[:, 3].mean() and a[:, 2].mean() < a[:, 4].mean())
 
 
+def _noise_and_count_study(seeds: int) -> bool:
+    """Notes ch12-13 T11 on the twin: errors roughly proportional to the noise (two image noise levels in the ratio
+    of Table 13.3.4's Type I and III position noise, 1:5), little gain beyond about ten configurations, one-stage
+    at most two-stage's error (both from the good prior camera of the PUMA study, 5 points per configuration)."""
+    from calib.identify import one_stage, two_stage
+    from tests.test_one_stage import imperfect, scene, true_position_rms_m
+
+    five = [0, 8, 22, 45, 53]
+    counts = (8, 10, 15, 20, 30)
+    table: dict[tuple[float, int], list[tuple[float, float]]] = {}
+    for noise_px in (0.05, 0.25):
+        for seed in range(seeds):
+            full = scene("hand", n_cal=max(counts), n_ver=13, seed=300 + seed, convention="mcpc", point_ids=five,
+                         noise_px=noise_px)
+            prior = imperfect(full.camera, focal=PRIOR_FOCAL, centre_px=PRIOR_CENTRE_PX)
+            for m in counts:
+                s = type(full)(full.camera, full.model, full.true_model, full.calibration.subset(np.arange(m)),
+                               full.verification, full.verification.qs)
+                try:
+                    two = two_stage(s.model, s.calibration, prior)
+                    fit = one_stage(s.model, s.calibration, prior, start=two.params, W=two.W,
+                                    refine_camera="intrinsics")
+                except Exception as exc:  # noqa: BLE001 (a study row that fails is reported, not fatal)
+                    print(f"T11 noise {noise_px} px, {m} configurations, seed {seed}: failed ({exc})")
+                    continue
+                table.setdefault((noise_px, m), []).append((true_position_rms_m(fit, s), true_position_rms_m(two, s)))
+    ok = True
+    for noise_px in (0.05, 0.25):
+        line = []
+        for m in counts:
+            rows = np.array(table.get((noise_px, m), [(np.nan, np.nan)]))
+            line.append(f"{m}: {np.nanmean(rows[:, 0]) * 1e3:.3f} / {np.nanmean(rows[:, 1]) * 1e3:.3f}")
+        print(f"T11 image noise {noise_px} px, held-out true position RMS mm (one-stage / two-stage) by configurations "
+              "(5 points each): " + ", ".join(line))
+    hi, lo = (np.nanmean(np.array(table[(n, 20)])[:, 0]) for n in (0.25, 0.05))
+    plateau = np.nanmean(np.array(table[(0.05, 10)])[:, 0]) / np.nanmean(np.array(table[(0.05, 30)])[:, 0])
+    one_le_two = all(np.nanmean(np.array(v)[:, 0]) <= np.nanmean(np.array(v)[:, 1]) for v in table.values())
+    print(f"T11: error ratio at 5x the noise {hi / lo:.2f} (roughly proportional: 5); 10 against 30 configurations "
+          f"{plateau:.2f}; one-stage at most two-stage in every row: {one_le_two}")
+    ok &= one_le_two
+    return ok
+
+
 def run(seeds: int = 5) -> bool:
     ok = _timing()
     ok &= _comparison(seeds)
     ok &= _puma_study(seeds)
+    ok &= _noise_and_count_study(seeds)
     return ok
 
 
