@@ -15,8 +15,10 @@ import pytest
 from calib.camera import Camera
 from calib.cli import main
 from calib.identify import (
+    Identification,
     ImagePoints,
     ImagePointsError,
+    OneStage,
     TooFewMeasurementsError,
     initial_from_poses,
     one_stage,
@@ -80,9 +82,9 @@ def scene(mount: str, *, robot: str = "puma560", n_cal: int = 20, n_ver: int = 1
                  fresh)
 
 
-def true_position_rms_m(fit: object, s: Scene) -> float:
+def true_position_rms_m(fit: OneStage | Identification, s: Scene) -> float:
     """RMS over the fresh configurations of the measured frame's position error against the truth."""
-    T = fit.predict(s.fresh_qs)  # type: ignore[attr-defined]
+    T = fit.predict(s.fresh_qs)
     e = T[:, :3, 3] - s.true_model.fk(None, s.fresh_qs)[:, :3, 3]
     return float(np.sqrt(np.mean(np.sum(e * e, axis=1))))
 
