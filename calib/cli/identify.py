@@ -37,7 +37,7 @@ def _positive_mm(text: str) -> float:
 
 
 def _identify_args(p: argparse.ArgumentParser) -> None:
-    from calib.identify import LOSSES, SCALINGS, SUBSETS
+    from calib.identify import CAMERA_MODES, LOSSES, SCALINGS, SUBSETS
     from calib.models import CONVENTIONS
 
     p.add_argument("cell", type=Path, help="cell directory (or its cell.json)")
@@ -70,7 +70,7 @@ def _identify_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--one-stage", action="store_true",
                    help="image cells: calibrate robot and camera together from the image points (book chapter 7); "
                         "--params is then the level: tool, base-tool, offsets-lengths or complete")
-    p.add_argument("--refine-camera", default="auto", choices=["auto", "none", "intrinsics", "all"],
+    p.add_argument("--refine-camera", default="auto", choices=CAMERA_MODES,
                    help="with --one-stage: which intrinsics to refine (auto: the mode cross-validation recommends, "
                         "else the most the views determine; intrinsics: fx, fy, cx, cy; all: also the distortion)")
 
