@@ -1,5 +1,5 @@
-"""robocal handeye: the camera mount (book ch. 8, 10) from a pose list; robocal base: the robot's base from
-measured positions (ch. 9)."""
+"""robocal handeye: the camera mount (book ch. 8, 10) from a pose list or a cell; robocal base: the robot's base
+from measured positions (ch. 9)."""
 
 from __future__ import annotations
 
@@ -13,17 +13,24 @@ from calib.cli import command
 from calib.cli._common import check_output
 
 if TYPE_CHECKING:
-    from calib.handeye import HandEyeResult
+    from calib.handeye import CellHandEye, HandEyeResult
 
 
 def _handeye_args(p: argparse.ArgumentParser) -> None:
     from calib.handeye import METHODS, SETUPS
 
     p.add_argument("poses", type=Path, help="pose list CSV: id, x,y,z,qw,qx,qy,qz (T_base_flange, m), "
-                                            "cam_x,...,cam_qz (T_camera_target, as solvePnP gives it)")
-    p.add_argument("--setup", required=True, choices=list(SETUPS),
+                                            "cam_x,...,cam_qz (T_camera_target, as solvePnP gives it); or a cell "
+                                            "directory (or its cell.json): an image cell, whose images are measured "
+                                            "by PnP, or a pose cell")
+    p.add_argument("--setup", choices=list(SETUPS),
                    help="eye-in-hand: camera on the flange, target fixed; eye-to-hand: camera fixed, target on "
-                        "the flange")
+                        "the flange (required for a pose list; a cell's measurement.mount gives it)")
+    p.add_argument("--model", choices=["nominal", "identified"], default="nominal",
+                   help="for a cell: the flange poses from the nominal robot (default) or the identified one "
+                        "(--result, default the cell's latest identification)")
+    p.add_argument("--result", type=Path, help="for a cell: the identification result.json whose robot gives the "
+                                               "flange poses (implies --model identified)")
     p.add_argument("--method", choices=[*METHODS, "all"],
                    help="default: the weighted refinement of AX=YB over all poses from the closed forms' "
                         "consensus; all: every method side by side (the top level keeps the default's answer)")
@@ -47,6 +54,14 @@ def _std_words(std: np.ndarray) -> str:
             f"({', '.join(f'{np.rad2deg(x):.4f}' for x in std[3:])}) deg")
 
 
+def _noise_words(name: str, value: float) -> str:
+    if name.endswith("_m"):
+        return f"{value * 1e3:.3f} mm"
+    if name.endswith("_rad"):
+        return f"{value * 1e3:.3f} mrad"
+    return f"{value:.3f}"  # a scale factor of the given covariances
+
+
 def print_result(result: HandEyeResult, doc: dict[str, Any]) -> None:
     """The answer, its std, the methods side by side, the degeneracy status and the advice on more poses."""
     x_name, y_name = result.names
@@ -58,8 +73,7 @@ def print_result(result: HandEyeResult, doc: dict[str, Any]) -> None:
         print(f"  {' ' * len(name)}  {_std_words(std)}")
     res = doc["residuals"]
     unc = doc["uncertainty"]
-    noise = ", ".join(f"{k} {v * 1e3:.3f} {'mm' if k.endswith('_m') else 'mrad'}"
-                      for k, v in unc["noise_components"].items())
+    noise = ", ".join(f"{k} {_noise_words(k, v)}" for k, v in unc["noise_components"].items())
     print(f"  residuals: {res['position_rms_m'] * 1e3:.3f} mm, {np.rad2deg(res['orientation_rms_rad']):.4f} deg "
           f"RMS over the poses; noise {unc['noise_source']}{': ' + noise if noise else ''}")
     worst = max(res["per_pose"], key=lambda r: r["position_m"])
@@ -92,24 +106,61 @@ def print_result(result: HandEyeResult, doc: dict[str, Any]) -> None:
 
 @command("handeye", "solve the camera mount (hand/eye AX=XB, base and tool AX=YB) from a pose list")(_handeye_args)
 def handeye_cmd(args: argparse.Namespace) -> int:
-    from calib.handeye import Noise, calibrate_hand_eye, read_pose_csv, result_to_json
+    from calib.handeye import HandEyeError, Noise, calibrate_hand_eye, read_pose_csv, result_to_json
     from calib.io import save_json_atomic
 
     check_output(args.out, "--out")
-    data = read_pose_csv(args.poses)
+    source = None
+    if args.poses.is_dir() or args.poses.name == "cell.json":
+        source = _cell_data(args)
+        data, setup = source.data, source.setup
+    else:
+        if args.setup is None:
+            raise HandEyeError("a pose list does not say where the camera is: give --setup eye-in-hand (camera on "
+                               "the flange) or --setup eye-to-hand (camera fixed)")
+        if args.result is not None or args.model != "nominal":
+            raise HandEyeError("--model and --result choose the robot for a cell's joints; a pose list already "
+                               "holds the flange poses")
+        data, setup = read_pose_csv(args.poses), args.setup
     given = [args.robot_noise_mm, args.robot_noise_mrad, args.camera_noise_mm, args.camera_noise_mrad]
     noise = None
     if any(v is not None for v in given):
         rp, rr, cp, cr = ((v or 0.0) * 1e-3 for v in given)
         noise = Noise(rp, rr, cp, cr)
     compare = args.method == "all"
-    result = calibrate_hand_eye(data, args.setup, None if compare else args.method, noise=noise,
+    result = calibrate_hand_eye(data, setup, None if compare else args.method, noise=noise,
                                 compare_all=compare)
     doc = result_to_json(result, data)
+    if source is not None:
+        doc["source"] = {"cell": str(args.poses), **source.to_json()}
     save_json_atomic(args.out, doc)
     print_result(result, doc)
     print(f"wrote {args.out}")
     return 0
+
+
+def _cell_data(args: argparse.Namespace) -> CellHandEye:
+    """The cell's pose pairs, with the rows left out and where the poses came from printed."""
+    from calib.cell import RESULT_FILE, load_cell
+    from calib.cell._files import read_json_object
+    from calib.errors import CalibrationError
+    from calib.handeye import hand_eye_data_from_cell
+
+    cell = load_cell(args.poses)
+    result = None
+    if args.result is not None or args.model == "identified":
+        assert cell.path is not None
+        path = args.result or cell.path / str(cell.config.get("latest_identification") or RESULT_FILE)
+        if not path.is_file():
+            raise CalibrationError(f"{path} not found: identify the cell first (robocal identify CELL) or give "
+                                   "--result RESULT.json")
+        result = read_json_object(path, path.name)
+    source = hand_eye_data_from_cell(cell, setup=args.setup, result=result)
+    print(f"{cell.name}: {source.data.n} pose pairs; camera poses: {source.camera_source}; flange poses: "
+          f"{source.flange_source}")
+    for row in source.left_out:
+        print(f"  left out {row.id}: {row.reason}")
+    return source
 
 
 def _base_args(p: argparse.ArgumentParser) -> None:

@@ -13,6 +13,10 @@ from calib.handeye._axyb import refine_axyb as refine_axyb
 from calib.handeye._base import BASE_METHODS as BASE_METHODS
 from calib.handeye._base import BaseFit as BaseFit
 from calib.handeye._base import base_from_points as base_from_points
+from calib.handeye._cell import CellHandEye as CellHandEye
+from calib.handeye._cell import LeftOutRow as LeftOutRow
+from calib.handeye._cell import flange_poses as flange_poses
+from calib.handeye._cell import hand_eye_data_from_cell as hand_eye_data_from_cell
 from calib.handeye._cpa import JointAxis as JointAxis
 from calib.handeye._cpa import axis_from_two_views as axis_from_two_views
 from calib.handeye._cpa import circle_point_analysis as circle_point_analysis
