@@ -11,13 +11,14 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 import pytest
+from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
 
 from calib import se3
 from calib.cell import Cell, load_cell
 from calib.cli import main
 from calib.errors import CalibrationError
-from calib.handeye import HandEyeError, calibrate_hand_eye, flange_poses, hand_eye_data_from_cell
+from calib.handeye import HandEyeError, calibrate_hand_eye, flange_poses, hand_eye_data_from_cell, result_to_json
 from calib.identify import calibrate_cell, run_to_json
 from calib.models import model_from_dict
 
@@ -163,3 +164,56 @@ def test_a_pose_list_still_needs_its_setup(tmp_path: Path, capsys: pytest.Captur
     poses.write_text("id,x,y,z,qw,qx,qy,qz,cam_x,cam_y,cam_z,cam_qw,cam_qx,cam_qy,cam_qz\n")
     assert main(["handeye", str(poses), "--out", str(tmp_path / "h.json")]) == 2
     assert "give --setup" in capsys.readouterr().err
+
+
+def moved_world(cell: Cell) -> Cell:
+    """The cell with its world frame (board or camera) moved by 1 m and turned by 90 deg about z."""
+    S = se3.make_transform(Rotation.from_euler("z", 90, degrees=True).as_matrix(), [1.0, 0.0, 0.0])
+    T = S @ cell.Ts_world_measured()
+    rows = cell.measured
+    positions, quaternions = np.array(cell.positions), np.array(cell.quaternions)
+    positions[rows], quaternions[rows] = T[rows, :3, 3], se3.quat_from_matrix(T[rows, :3, :3])
+    return cell.replace(positions=positions, quaternions=quaternions)
+
+
+def test_identification_started_from_handeye_json_reaches_the_same_robot(image_cell: tuple[str, Path],
+                                                                         tmp_path: Path) -> None:
+    # Noise-free poses, the world 1 m and 90 deg from where it was: hand/eye on the nominal robot gives BASE and
+    # TOOL, and identification started there finds the robot the closed-form start finds: the same poses at
+    # every row, candidates included, to 1e-9 m and rad (the parameters themselves may differ along the
+    # model's redundancy, which the start's frame alignment resolves). The hand/eye start is the closer one.
+    mount, path = image_cell
+    cell = moved_world(exact_pose_cell(load_cell(path)))
+    source = hand_eye_data_from_cell(cell)
+    handeye = result_to_json(calibrate_hand_eye(source.data, source.setup))
+    plain = calibrate_cell(cell, cross_validation="never")
+    started = calibrate_cell(cell, cross_validation="never", handeye=handeye)
+    assert started.after.initial.source == "handeye" and plain.after.initial.source == "data"
+    assert np.abs(se3.pose_error(started.after.predict(cell.q), plain.after.predict(cell.q))).max() < 1e-9
+    assert max(started.after.calibration_rms) < 1e-9
+    assert started.before.convergence.cost_history[0] < plain.before.convergence.cost_history[0]
+    doc = run_to_json(started)
+    assert doc["initial_base_tool"]["source"] == "handeye" and "hand/eye" in doc["initial_base_tool"]["method"]
+    other = "eye-to-hand" if mount == "hand" else "eye-in-hand"
+    with pytest.raises(CalibrationError, match=f"handeye.json solves {other}"):
+        calibrate_cell(cell, cross_validation="never", handeye={**handeye, "setup": other})
+    with pytest.raises(CalibrationError, match="not a robocal hand/eye result"):
+        calibrate_cell(cell, cross_validation="never", handeye={"setup": source.setup})
+
+
+def test_robocal_identify_takes_handeye_json(tmp_path_factory: pytest.TempPathFactory, tmp_path: Path,
+                                             capsys: pytest.CaptureFixture[str]) -> None:
+    from calib.cell import save_cell
+
+    cell_dir = tmp_path / "poses"
+    save_cell(exact_pose_cell(load_cell(_image_cell("hand", tmp_path_factory))), cell_dir)
+    handeye = tmp_path / "handeye.json"
+    assert main(["handeye", str(cell_dir), "--out", str(handeye)]) == 0
+    out = tmp_path / "result.json"
+    assert main(["identify", str(cell_dir), "--handeye", str(handeye), "--cross-validation", "never",
+                 "--no-record", "--out", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    assert doc["initial_base_tool"]["source"] == "handeye" and doc["converged"]
+    capsys.readouterr()
+    assert main(["identify", str(cell_dir), "--handeye", str(tmp_path / "none.json"), "--out", str(out)]) == 2
+    assert "none.json" in capsys.readouterr().err

@@ -65,6 +65,9 @@ def _identify_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--target-mm", type=_positive_mm, metavar="MM",
                    help="judge the verdict against this held-out position RMS accuracy target, in mm, instead of "
                         "the cell's accuracy_target")
+    p.add_argument("--handeye", type=Path, metavar="HANDEYE_JSON",
+                   help="start BASE and TOOL from this hand/eye solution (robocal handeye --out) instead of the "
+                        "closed form from the data")
     p.add_argument("--pose-study", action="store_true",
                    help="also report verification error against the number of calibration poses (Fig. 13.3.2)")
 
@@ -73,6 +76,7 @@ def _identify_args(p: argparse.ArgumentParser) -> None:
          )(_identify_args)
 def identify_cmd(args: argparse.Namespace) -> int:
     from calib.cell import load_cell
+    from calib.cell._files import read_json_object
     from calib.identify import calibrate_cell, record_in_cell, run_to_json
     from calib.io import save_json_atomic, write_text_atomic
     from calib.models import urdf_from_model
@@ -99,7 +103,9 @@ def identify_cmd(args: argparse.Namespace) -> int:
         run = calibrate_cell(cell, convention=args.model, subset=args.params, loss=args.loss, scaling=args.scaling,
                              noise=noise, cross_validation=args.cross_validation, folds=args.folds, seed=args.seed,
                              progress=progress, pose_study=args.pose_study,
-                             allow_large_changes=args.allow_large_changes, prior=args.prior)
+                             allow_large_changes=args.allow_large_changes, prior=args.prior,
+                             handeye=None if args.handeye is None else read_json_object(args.handeye,
+                                                                                       args.handeye.name))
     finally:
         for bar in bars.values():
             bar.close()

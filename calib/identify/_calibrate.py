@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -22,7 +22,7 @@ from calib import __version__
 from calib.cell import RESULT_FILE
 from calib.errors import CalibrationError
 from calib.identify._error_stats import pose_error_stats
-from calib.identify._initial import initial_from_poses
+from calib.identify._initial import initial_from_hand_eye, initial_from_poses
 from calib.identify._observations import (
     MeasurementNoise,
     excluded_observations,
@@ -103,7 +103,8 @@ def calibrate_cell(cell: Cell, *, convention: str = "auto", subset: str = "compl
                    folds: int | None = None, seed: int = 0, progress: Callable[[str, Progress], None] | None = None,
                    cancel: Any = None, pose_study: bool = False, pose_study_repeats: int = 5,
                    allow_large_changes: bool = False, prior: float | None = None,
-                   prior_strengths: Sequence[float | None] = PRIOR_STRENGTHS) -> CalibrationRun:
+                   prior_strengths: Sequence[float | None] = PRIOR_STRENGTHS,
+                   handeye: Mapping[str, Any] | None = None) -> CalibrationRun:
     """Identify a cell's robot and verify it.
 
     Args:
@@ -130,6 +131,8 @@ def calibrate_cell(cell: Cell, *, convention: str = "auto", subset: str = "compl
             manufacturing tolerances of `calib.identify.TOLERANCES`), None for none; ignored with subset "auto".
         prior_strengths: the prior strengths cross-validation tries with each subset but base-tool (which
             has no parameters with a tolerance).
+        handeye: a hand/eye solution of the cell (handeye.json): the "before" and "after" fits start from its
+            BASE and TOOL (`initial_from_hand_eye`) instead of the closed form from the data.
 
     Raises:
         ImplausibleDataError: the data cannot belong to the nominal robot (units, another robot), checked
@@ -146,6 +149,15 @@ def calibrate_cell(cell: Cell, *, convention: str = "auto", subset: str = "compl
                                "cross-validation or name a subset")
     if len(cal):
         notes += preflight(model, cal)
+    initial = None
+    if handeye is not None:
+        if cell.kind != "pose" or not len(cal):
+            raise CalibrationError("a hand/eye start needs measured poses; measure the image cell into a pose cell "
+                                   "(robocal measure) and identify that")
+        from calib.handeye._cell import cell_mount
+
+        initial = initial_from_hand_eye(handeye, model.fk(None, cal.qs), cell.robot_model().fk(None, cal.qs),
+                                        np.asarray(cal.T_meas), mount=cell_mount(cell))
 
     def stage(name: str) -> Callable[[Progress], None] | None:
         if progress is None:
@@ -158,7 +170,7 @@ def calibrate_cell(cell: Cell, *, convention: str = "auto", subset: str = "compl
 
     def fit(**kwargs: Any) -> Identification:
         try:
-            return identify(model, cal, **kwargs, **common)
+            return identify(model, cal, **kwargs, **common, initial=initial)
         except TooFewMeasurementsError as exc:
             raise after_exclusions(exc, n_excluded) from None
 
@@ -292,7 +304,8 @@ def run_to_json(run: CalibrationRun, *, cell_path: str | None = None) -> dict[st
         "warnings": a.warnings + run.notes,
         "outliers": [_outlier(o) for o in a.outliers],
         "flagged_rows": [_outlier(o) for o in a.flagged_rows],
-        "initial_base_tool": {"method": a.initial.method, "position_rms_m": finite_or_none(a.initial.rms_m)},
+        "initial_base_tool": {"method": a.initial.method, "position_rms_m": finite_or_none(a.initial.rms_m),
+                              "source": a.initial.source},
         "T_world_base": a.T_world_base().tolist(),
         "measurement_frame_rotation": a.W[:3, :3].tolist(),
         "calibration": {"n": len(a.calibration_ids), "position_rms_m": a.calibration_rms[0],

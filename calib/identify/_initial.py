@@ -9,11 +9,14 @@ errors, T_i = X F(q_i) Y with X = T_world_base and Y the measured frame on the t
   the translations of X and Y follow from one linear least-squares problem.
 - Positions: p_i = R_X (R_Fi y + p_Fi) + p_X. The point-set fit (Kabsch) of F's tool points to the
   measured points gives X for a guessed y, the linear problem then gives y; a few alternations settle.
+- A hand/eye solution (handeye.json) gives X and Y directly (`initial_from_hand_eye`).
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -33,12 +36,14 @@ class BaseToolGuess:
         T_tool_measured: (4, 4) the measured frame in the nominal model's tool frame.
         rms_m: position RMS of the fit over the rows used, m.
         method: how it was found.
+        source: "data" (a closed form from the measurements) or "handeye" (a hand/eye solution).
     """
 
     T_world_base: Array
     T_tool_measured: Array
     rms_m: float
     method: str
+    source: str = "data"
 
 
 def kabsch(src: npt.ArrayLike, dst: npt.ArrayLike) -> tuple[Array, Array]:
@@ -138,3 +143,62 @@ def initial_from_poses(F: Array, T_meas: Array) -> BaseToolGuess:
     pred = X @ F @ Y
     rms = float(np.sqrt(np.mean(np.sum((pred[:, :3, 3] - T_meas[:, :3, 3]) ** 2, axis=1))))
     return BaseToolGuess(X, Y, rms, method)
+
+
+def _rigid(value: Any, name: str) -> Array:
+    try:
+        T = np.array(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        T = np.zeros(0)
+    if T.shape != (4, 4) or not np.all(np.isfinite(T)) or np.abs(T[3] - [0, 0, 0, 1]).max() > 1e-9 or \
+            np.abs(T[:3, :3].T @ T[:3, :3] - np.eye(3)).max() > 1e-6:
+        raise CalibrationError(f"handeye.json: {name} is not a 4x4 rigid transform; give the file robocal "
+                               "handeye --out wrote")
+    return T
+
+
+def initial_from_hand_eye(handeye: Mapping[str, Any], F_model: Array, F_robot: Array, T_meas: Array, *,
+                          mount: str | None = None) -> BaseToolGuess:
+    """BASE and TOOL from a hand/eye solution (handeye.json, DESIGN.md 4a) instead of from the data.
+
+    The cell's world and measured frames are the mount's (DESIGN.md 4a): eye-in-hand (mount hand) world =
+    target, measured = camera, so T_world_base = T_base_target^-1 and T_flange_measured = T_flange_camera;
+    eye-to-hand (mount fixed) world = camera, measured = target, so T_world_base = T_base_camera^-1 and
+    T_flange_measured = T_flange_target. Hand/eye's flange is the robot's tool link (`F_robot`); the model's
+    nominal forward kinematics is the same robot in its own base and tool frames, F_model = P F_robot Q
+    (constant P, Q, found exactly from the rows), so the guess is T_world_base P^-1 and Q^-1 T_flange_measured.
+
+    Args:
+        handeye: the handeye.json object.
+        F_model: (N, 4, 4) the model's nominal forward kinematics at the rows.
+        F_robot: (N, 4, 4) the robot's base link to tool link (the cell's robot) at the same rows.
+        T_meas: (N, 4, 4) the measured poses of the rows (for the guess's position RMS).
+        mount: the cell's mount ("hand", "fixed") where it says, checked against the setup.
+
+    Raises:
+        CalibrationError: not a handeye.json, a setup that contradicts the mount, malformed transforms.
+    """
+    from calib.handeye._axyb import book_linear_axyb
+    from calib.handeye._cell import SETUP_OF_MOUNT
+    from calib.handeye._data import SETUPS
+    from calib.handeye._solve import FORMAT
+
+    setup = handeye.get("setup")
+    if handeye.get("format") != FORMAT or setup not in SETUPS:
+        raise CalibrationError("handeye.json: not a robocal hand/eye result (format robocal-handeye/1 with setup "
+                               "eye-in-hand or eye-to-hand); give the file robocal handeye --out wrote")
+    if mount in SETUP_OF_MOUNT and SETUP_OF_MOUNT[mount] != setup:
+        raise CalibrationError(f"handeye.json solves {setup}, but the cell's camera is "
+                               f"{'on the hand' if mount == 'hand' else 'fixed'} (mount {mount!r}); give the "
+                               "hand/eye result of this cell")
+    x_name, y_name = SETUPS[setup]
+    T_flange_measured = _rigid(handeye.get(x_name), x_name)
+    T_world_base = se3.inverse(_rigid(handeye.get(y_name), y_name))
+    Q_inv, P = book_linear_axyb(F_model, F_robot)  # F_model Q^-1 = P F_robot, exact for a model of this robot
+    if np.abs(F_model @ Q_inv - P @ F_robot).max() > 1e-9:
+        raise CalibrationError("the model is not the cell's robot in other frames; cannot place handeye.json's "
+                               "base and tool in it")
+    X, Y = T_world_base @ se3.inverse(P), Q_inv @ T_flange_measured
+    pred = X @ F_model @ Y
+    rms = float(np.sqrt(np.mean(np.sum((pred[:, :3, 3] - T_meas[:, :3, 3]) ** 2, axis=1))))
+    return BaseToolGuess(X, Y, rms, f"hand/eye solution ({setup}, method {handeye.get('method')})", "handeye")

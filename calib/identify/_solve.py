@@ -286,7 +286,7 @@ def identify(model: KinematicModel, obs: Observations, *, subset: str | Sequence
              progress: Callable[[Progress], None] | None = None,
              cancel: threading.Event | Callable[[], bool] | None = None,
              start: npt.ArrayLike | None = None, outlier_probability: float = 0.999,
-             prior: Prior | None = None) -> Identification:
+             prior: Prior | None = None, initial: BaseToolGuess | None = None) -> Identification:
     """Identify the parameters of `model` from calibration observations.
 
     Args:
@@ -309,6 +309,8 @@ def identify(model: KinematicModel, obs: Observations, *, subset: str | Sequence
         outlier_probability: rows whose chi-square exceeds this quantile are reported as outliers.
         prior: a prior on the deviations from the model's nominal parameters (`_prior`): the fit is then
             maximum a posteriori and the covariance the posterior one.
+        initial: BASE and TOOL to start from (for the model's nominal forward kinematics, as `_initial`
+            gives them) instead of the closed-form placement from `obs`, such as a hand/eye solution's.
 
     Raises:
         CalibrationError: too few rows for the parameters (6m > t for poses, 3m > t for positions),
@@ -320,7 +322,7 @@ def identify(model: KinematicModel, obs: Observations, *, subset: str | Sequence
     check_rows(model, obs)
 
     if start is None:
-        guess = _initial_guess(model, obs)
+        guess = initial or _initial_guess(model, obs)
         W = se3.make_transform(guess.T_world_base[:3, :3].T, np.zeros(3))
         obs_a = obs.rotated(W)
         try:
