@@ -32,8 +32,9 @@ from calib.handeye import (
     write_pose_csv,
 )
 from calib.handeye._axxb import rotation_from_gibbs
-from calib.handeye._axyb import residual_jacobian
-from calib.handeye._simulate import noisy_camera, random_hand_eye
+from calib.handeye._axyb import cramer_rao_bound, refine_axyb, residual_jacobian
+from calib.handeye._data import covariances_of_b
+from calib.handeye._simulate import noisy_camera, noisy_table_8_5_1, random_hand_eye, table_8_5_1_covariances
 
 ALL_SETUPS = list(SETUPS)
 
@@ -261,6 +262,62 @@ def test_known_noise_is_not_rescaled() -> None:
     assert known.refined.noise_source == "covariances"
     assert 0.5 < known.refined.sigma0 < 1.5  # the data fit the noise they were made with
     assert np.abs(known.X - sim.X).max() < 5e-3
+
+
+@pytest.mark.parametrize("kind", ["I", "III"])
+def test_table_8_5_1_noise_has_the_stated_covariances(kind: str) -> None:
+    # The bench's Cramer-Rao bound and its true-noise refinement rest on these: the empirical covariance of the
+    # drawn perturbations [dp; dtheta] of 4000 copies of two poses must match the stated one (sampling error of
+    # a variance from 4000 draws: about 2 %; 6 % of the largest entry leaves room).
+    sim = _sim("eye-in-hand", n=2, seed=5)
+    idx = np.repeat([0, 1], 4000)
+    data = sim.data.subset(idx)
+    noisy = noisy_table_8_5_1(data, kind, np.random.default_rng(3))
+    cov_A, cov_C = table_8_5_1_covariances(data, kind)
+    for Ts, Ts0, cov in ((noisy.Ts_base_flange, data.Ts_base_flange, cov_A),
+                         (noisy.Ts_camera_target, data.Ts_camera_target, cov_C)):
+        xi = se3.pose_error(Ts, Ts0)
+        for pose in (0, 1):
+            rows = idx == pose
+            emp = np.cov(xi[rows].T)
+            stated = cov[np.flatnonzero(rows)[0]]
+            assert np.abs(emp - stated).max() < 0.06 * np.abs(stated).max(), (kind, pose)
+
+
+@pytest.mark.parametrize("setup", ALL_SETUPS)
+def test_the_refinement_given_the_true_noise_reaches_the_cramer_rao_bound(setup: str) -> None:
+    # Gaussian camera and robot noise of known covariance on one geometry, 150 draws: the refinement's errors
+    # in the metric of the bound are chi-square with 12 degrees of freedom, so their mean is 12 (its sampling
+    # std over 150 draws is 0.4; 1.6 either side is four of those).
+    sim = _sim(setup, seed=21)
+    rng = np.random.default_rng(4)
+    n = sim.data.n
+    cov_A = np.tile(np.diag([0.1e-3 ** 2] * 3 + [0.3e-3 ** 2] * 3), (n, 1, 1))
+    data = HandEyeData(sim.data.ids, sim.data.Ts_base_flange, sim.data.Ts_camera_target,
+                       np.tile(np.diag([0.2e-3 ** 2] * 3 + [0.5e-3 ** 2] * 3), (n, 1, 1)))
+    A, B = ab_from_setup(data, setup)
+    cov_B = covariances_of_b(data, setup)
+    assert cov_B is not None
+    bound = cramer_rao_bound(A, B, sim.X, sim.Y, cov_A, cov_B)
+    info = np.linalg.inv(bound)
+    nees = []
+    for _ in range(150):
+        xa = np.einsum("nij,nj->ni", np.linalg.cholesky(cov_A), rng.normal(size=(n, 6)))
+        xb = np.einsum("nij,nj->ni", np.linalg.cholesky(cov_B), rng.normal(size=(n, 6)))
+        An = np.array([_perturbed(T, x) for T, x in zip(A, xa, strict=True)])
+        Bn = np.array([_perturbed(T, x) for T, x in zip(B, xb, strict=True)])
+        r = refine_axyb(An, Bn, sim.X, sim.Y, cov_A=cov_A, cov_B=cov_B, known=True,
+                        b_inverts_camera=setup == "eye-in-hand")
+        e = np.concatenate([se3.pose_error(r.X, sim.X), se3.pose_error(r.Y, sim.Y)])
+        nees.append(e @ info @ e)
+    assert 10.4 < np.mean(nees) < 13.6, np.mean(nees)
+
+
+def _perturbed(T: np.ndarray, xi: np.ndarray) -> np.ndarray:
+    """T perturbed as p' = p + dp, R' = exp(dtheta) R (the convention of the covariances)."""
+    from scipy.spatial.transform import Rotation
+
+    return se3.make_transform(Rotation.from_rotvec(xi[3:]).as_matrix() @ T[:3, :3], T[:3, 3] + xi[:3])
 
 
 # --- files and the command line --------------------------------------------------------------------------

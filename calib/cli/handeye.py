@@ -104,7 +104,8 @@ def print_result(result: HandEyeResult, doc: dict[str, Any]) -> None:
               f"{2 * mp['n_poses']} {words(mp['twice_the_poses_wider_spread'])}")
 
 
-@command("handeye", "solve the camera mount (hand/eye AX=XB, base and tool AX=YB) from a pose list")(_handeye_args)
+@command("handeye", "solve the camera mount (hand/eye AX=XB, base and tool AX=YB) from a pose list or a cell"
+         )(_handeye_args)
 def handeye_cmd(args: argparse.Namespace) -> int:
     from calib.handeye import HandEyeError, Noise, calibrate_hand_eye, read_pose_csv, result_to_json
     from calib.io import save_json_atomic

@@ -255,6 +255,19 @@ def _information(A: Array, B: Array, X: Array, Y: Array, C: Array) -> tuple[Arra
     return np.einsum("nij,nj->ni", W_half, e).reshape(-1), (W_half @ J).reshape(-1, 12), W_half
 
 
+def cramer_rao_bound(A: Array, B: Array, X: Array, Y: Array, cov_A: Array | None, cov_B: Array | None) -> Array:
+    """(12, 12) the first-order Cramer-Rao bound on [dp_X, dtheta_X, dp_Y, dtheta_Y] for Gaussian pose noise of
+    covariances cov_A, cov_B (N, 6, 6, or None for noise-free), at the true A_i, B_i, X, Y.
+
+    With the residual e_i's covariance C_i = G_i blockdiag(cov_A_i, cov_B_i) G_i^T (residual_covariances), the
+    Fisher information of the errors-in-variables model A_i X = Y B_i is sum J_i^T C_i^-1 J_i to first order
+    (the nuisance true poses eliminated), which is the normal matrix of the weighted refinement: with the true
+    noise, its covariance is this bound.
+    """
+    _, Jw, _ = _information(A, B, X, Y, residual_covariances(A, X, Y, cov_A, cov_B) + 1e-30 * np.eye(6))
+    return _inverse(Jw.T @ Jw)
+
+
 def refine_axyb(A: Array, B: Array, X0: Array, Y0: Array, *, cov_A: Array | None = None,
                 cov_B: Array | None = None, known: bool = False, b_inverts_camera: bool = False) -> RefinedSolution:
     """Weighted nonlinear least squares of A_i X = Y B_i over all poses, from (X0, Y0).
@@ -279,9 +292,9 @@ def refine_axyb(A: Array, B: Array, X0: Array, Y0: Array, *, cov_A: Array | None
             C = residual_covariances(A, X, Y, cov_A, cov_B)
             X, Y, it = _gauss_newton(A, B, X, Y, _whitening(C + 1e-30 * np.eye(6)))
             iterations += it
-        r, Jw, _ = _information(A, B, X, Y, residual_covariances(A, X, Y, cov_A, cov_B) + 1e-30 * np.eye(6))
+        r = _information(A, B, X, Y, residual_covariances(A, X, Y, cov_A, cov_B) + 1e-30 * np.eye(6))[0]
         sigma0 = float(np.sqrt(r @ r / dof))
-        cov = _inverse(Jw.T @ Jw) * (1.0 if known else sigma0 ** 2)
+        cov = cramer_rao_bound(A, B, X, Y, cov_A, cov_B) * (1.0 if known else sigma0 ** 2)
         C = residual_covariances(A, X, Y, cov_A, cov_B).mean(axis=0) * (1.0 if known else sigma0 ** 2)
         return RefinedSolution(X, Y, cov, pose_residuals(A, B, X, Y), sigma0, "covariances", (), iterations, C)
     names = NOISE_COMPONENTS if cov_B is None else NOISE_COMPONENTS_WITH_CAMERA

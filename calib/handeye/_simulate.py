@@ -78,6 +78,28 @@ def noisy_table_8_5_1(data: HandEyeData, kind: str, rng: np.random.Generator) ->
     return HandEyeData(data.ids, F, C)
 
 
+def table_8_5_1_covariances(data: HandEyeData, kind: str) -> tuple[Array, Array]:
+    """The covariances of noisy_table_8_5_1's noise at data's (noise-free) poses: ((N, 6, 6) of each
+    T_base_flange in the base frame, (N, 6, 6) of each T_camera_target in the camera frame), [dp; dtheta].
+
+    Uniform on [-h, h] has variance h^2 / 3. ZYX Euler angle noise turns the flange about z, then about the
+    once-turned y, then about the twice-turned x: dtheta = E [dz; dy; dx] with E's columns those axes in the base
+    frame, so cov = E E^T b^2 / 3 (anisotropic and pose-dependent). Noise e on the nine elements of R, projected
+    back onto SO(3), turns it by the skew part of e R^T, whose three components have variance c^2 / 3 / 2.
+    """
+    a, b, c = TABLE_8_5_1[kind]
+    cov_A = np.zeros((data.n, 6, 6))
+    cov_C = np.zeros((data.n, 6, 6))
+    for i, F in enumerate(data.Ts_base_flange):
+        z, y, _ = Rotation.from_matrix(F[:3, :3]).as_euler("ZYX")
+        Rz, Ry = se3.rot_z(z)[:3, :3], se3.rot_y(y)[:3, :3]
+        E = np.stack([[0.0, 0.0, 1.0], Rz[:, 1], (Rz @ Ry)[:, 0]], axis=1)
+        cov_A[i, :3, :3] = cov_C[i, :3, :3] = a * a / 3.0 * np.eye(3)
+        cov_A[i, 3:, 3:] = E @ E.T * b * b / 3.0
+        cov_C[i, 3:, 3:] = c * c / 6.0 * np.eye(3)
+    return cov_A, cov_C
+
+
 def noisy_camera(data: HandEyeData, position_m: float, orientation_rad: float, rng: np.random.Generator) -> HandEyeData:
     """The camera poses perturbed per axis by N(0, sigma^2): p' = p + dp, R' = exp(dtheta) R (camera frame)."""
     C = data.Ts_camera_target.copy()

@@ -1,6 +1,7 @@
 """Hand/eye benchmarks (issue 12): the default method against OpenCV's on the same data under the book's
-noise (Table 8.5.1 Types I-III) and per-axis camera noise, both setups, medians over 30 seeds; the predicted
-std against the observed spread; the book's chapter 8 section V study of the number of motions; the time per
+noise (Table 8.5.1 Types I-III) and per-axis camera noise, both setups, medians over 30 seeds; every
+estimator against the Cramer-Rao bound of the same draws; the predicted std against the observed spread; the
+book's chapter 8 section V study of the number of motions; the time per
 solve for 20 poses against cv2.calibrateHandEye in the same run.
 """
 
@@ -21,47 +22,142 @@ def _noisy(sim, level: str, rng):  # noqa: ANN001, ANN202
 
     if level in ("I", "II", "III"):
         return noisy_table_8_5_1(sim.data, level, rng)
+    return noisy_camera(sim.data, *_camera_noise(level), rng)
+
+
+def _camera_noise(level: str) -> tuple[float, float]:
     position_mm, orientation_mrad = (0.2, 0.5) if level.startswith("0.2") else (1.0, 2.0)
-    return noisy_camera(sim.data, position_mm * 1e-3, orientation_mrad * 1e-3, rng)
+    return position_mm * 1e-3, orientation_mrad * 1e-3
+
+
+def _true_covariances(sim, level: str):  # noqa: ANN001, ANN202
+    """(cov of T_base_flange or None, cov of T_camera_target): the noise _noisy draws, (N, 6, 6) each."""
+    from calib.handeye._simulate import table_8_5_1_covariances
+
+    if level in ("I", "II", "III"):
+        return table_8_5_1_covariances(sim.data, level)
+    p, r = _camera_noise(level)
+    return None, np.tile(np.diag([p * p] * 3 + [r * r] * 3), (sim.data.n, 1, 1))
+
+
+def _trial(sim, level: str, rng):  # noqa: ANN001, ANN202
+    """One draw: every method's X error [dp; dtheta] (6,), the refinement's with the true noise covariances
+    ("true-noise"), the refinement's predicted variance (6,) and the Cramer-Rao bound on X (6, 6)."""
+    from calib import se3
+    from calib.handeye import HandEyeData, calibrate_hand_eye
+    from calib.handeye._axyb import cramer_rao_bound, refine_axyb
+    from calib.handeye._data import ab_from_setup, covariances_of_b
+
+    noisy = _noisy(sim, level, rng)
+    r = calibrate_hand_eye(noisy, sim.setup, compare_all=True)
+    errors = {a.method: se3.pose_error(a.X, sim.X) for a in r.methods if a.X is not None}
+    cov_A, cov_C = _true_covariances(sim, level)
+    true = HandEyeData(sim.data.ids, sim.data.Ts_base_flange, sim.data.Ts_camera_target, cov_C)
+    A, B = ab_from_setup(true, sim.setup)
+    bound = cramer_rao_bound(A, B, sim.X, sim.Y, cov_A, covariances_of_b(true, sim.setup))[:6, :6]
+    measured = HandEyeData(noisy.ids, noisy.Ts_base_flange, noisy.Ts_camera_target, cov_C)
+    A, B = ab_from_setup(measured, sim.setup)
+    weighted = refine_axyb(A, B, r.X, r.Y, cov_A=cov_A, cov_B=covariances_of_b(measured, sim.setup), known=True,
+                           b_inverts_camera=sim.setup == "eye-in-hand")
+    errors["true-noise"] = se3.pose_error(weighted.X, sim.X)
+    return errors, r.std[:6] ** 2, bound
+
+
+def _norms(e: np.ndarray) -> np.ndarray:
+    """(S, 2) position and rotation norms of (S, 6) errors."""
+    return np.stack([np.linalg.norm(e[:, :3], axis=1), np.linalg.norm(e[:, 3:], axis=1)], axis=1)
 
 
 def noise_table() -> bool:
-    from calib import se3
-    from calib.handeye import calibrate_hand_eye, transform_distance
+    """The Must-show table (medians of 30 seeds), with the Cramer-Rao bound of the same draws: its median is that
+    of errors drawn from N(0, bound) (200 per draw), the error an efficient estimator has."""
     from calib.handeye._simulate import random_hand_eye
 
     print(f"X error, median over {SEEDS} seeds of {STATIONS} stations (mm / mrad); ratio = default / best OpenCV "
-          "method for that figure; spread = observed RMS / predicted std (X position, X rotation)")
+          "method by median for that figure; bound = the median error at the Cramer-Rao bound; spread = observed "
+          "RMS / predicted std (X position, X rotation)")
     print(f"{'setup':12s} {'noise':14s} {'default':>15s} {'best OpenCV pos':>22s} {'best OpenCV rot':>22s} "
-          f"{'ratio pos':>9s} {'ratio rot':>9s} {'spread':>11s}")
+          f"{'ratio pos':>9s} {'ratio rot':>9s} {'bound':>15s} {'default/bound':>13s} {'OpenCV/bound':>12s} "
+          f"{'spread':>11s}")
     ok = True
     for setup in ("eye-in-hand", "eye-to-hand"):
         for level in LEVELS:
             rng = np.random.default_rng(2026)
-            errs: dict[str, list[tuple[float, float]]] = {}
-            delta, var = [], []
+            gen = np.random.default_rng(1)
+            errs: dict[str, list[np.ndarray]] = {}
+            var, at_bound = [], []
             for _ in range(SEEDS):
-                sim = random_hand_eye(rng, setup, STATIONS)
-                r = calibrate_hand_eye(_noisy(sim, level, rng), setup, compare_all=True)
-                for a in r.methods:
-                    if a.X is not None:
-                        errs.setdefault(a.method, []).append(transform_distance(a.X, sim.X))
-                delta.append(se3.pose_error(r.X, sim.X))
-                var.append(r.std[:6] ** 2)
-            med = {k: np.median(np.array(v), axis=0) for k, v in errs.items()}
+                errors, v, bound = _trial(random_hand_eye(rng, setup, STATIONS), level, rng)
+                for k, e in errors.items():
+                    errs.setdefault(k, []).append(e)
+                var.append(v)
+                at_bound.append(gen.multivariate_normal(np.zeros(6), bound, size=200))
+            med = {k: np.median(_norms(np.array(v)), axis=0) for k, v in errs.items()}
+            b = np.median(_norms(np.concatenate(at_bound)), axis=0)
             bp = min(OPENCV, key=lambda k: med[k][0])
             br = min(OPENCV, key=lambda k: med[k][1])
             rp, rr = med["refined"][0] / med[bp][0], med["refined"][1] / med[br][1]
-            d, v = np.array(delta), np.array(var)
+            d, v = np.array(errs["refined"]), np.array(var)
             sp = np.sqrt(np.mean(d[:, :3] ** 2) / np.mean(v[:, :3]))
             sr = np.sqrt(np.mean(d[:, 3:] ** 2) / np.mean(v[:, 3:]))
             print(f"{setup:12s} {level:14s} {med['refined'][0] * 1e3:7.3f} / {med['refined'][1] * 1e3:5.3f} "
                   f"{bp:>10s} {med[bp][0] * 1e3:6.3f} mm {br:>11s} {med[br][1] * 1e3:6.3f} mrad "
-                  f"{rp:9.2f} {rr:9.2f} {sp:5.2f} {sr:5.2f}")
+                  f"{rp:9.2f} {rr:9.2f} {b[0] * 1e3:7.3f} / {b[1] * 1e3:5.3f} "
+                  f"{med['refined'][0] / b[0]:6.2f} {med['refined'][1] / b[1]:6.2f} "
+                  f"{med[bp][0] / b[0]:5.2f} {med[br][1] / b[1]:6.2f} {sp:5.2f} {sr:5.2f}")
             ok &= 0.7 < sp < 1.3 and 0.7 < sr < 1.3
     print(f"floor (predicted std within 30 % of the observed spread everywhere): {'met' if ok else 'NOT met'}; "
           "the 10 % margin over the best OpenCV method is reported, not asserted (ratio columns)")
     return ok
+
+
+BOUND_SEEDS = 200
+
+
+def bound_study() -> bool:
+    """How close each estimator comes to the Cramer-Rao bound, on 200 draws per level: efficiency = RMS error /
+    RMS error at the bound (sqrt(mean |e|^2 / mean tr(bound))), position and rotation of X; 1 is efficient, and no
+    unbiased estimator is below 1 for Gaussian noise (the book's Types are uniform, for which the Gaussian bound
+    of the same covariance is that of the best linear estimator). The best OpenCV method is chosen by its median
+    on the first half of the draws and compared on the second (choosing on the same draws favours OpenCV by the
+    luck of the best of seven)."""
+    from calib.handeye._simulate import random_hand_eye
+
+    print(f"Efficiency against the Cramer-Rao bound, {BOUND_SEEDS} draws of {STATIONS} stations per level "
+          "(position / rotation of X; 1.00 = at the bound): the default, the refinement given the true noise "
+          "covariances, and OpenCV's methods; held-out ratio = default / best OpenCV method, medians on the "
+          "second half")
+    print(f"{'setup':12s} {'noise':14s} {'default':>11s} {'true-noise':>11s} " +
+          " ".join(f"{m:>11s}" for m in OPENCV) + f" {'held-out ratio (best OpenCV)':>38s}")
+    half = BOUND_SEEDS // 2
+    for setup in ("eye-in-hand", "eye-to-hand"):
+        for level in LEVELS:
+            rng = np.random.default_rng(77)
+            errs: dict[str, list[np.ndarray]] = {}
+            bound_trace = []
+            for _ in range(BOUND_SEEDS):
+                errors, _, bound = _trial(random_hand_eye(rng, setup, STATIONS), level, rng)
+                for k, e in errors.items():
+                    errs.setdefault(k, []).append(e)
+                bound_trace.append([np.trace(bound[:3, :3]), np.trace(bound[3:, 3:])])
+            tr = np.mean(bound_trace, axis=0)
+
+            def eff(k: str, errs: dict[str, list[np.ndarray]] = errs, tr: np.ndarray = tr) -> str:
+                e = np.array(errs[k])
+                if len(e) < BOUND_SEEDS:
+                    return f"{'(failed)':>11s}"
+                return f"{np.sqrt(np.mean(np.sum(e[:, :3] ** 2, axis=1)) / tr[0]):5.2f}/" \
+                       f"{np.sqrt(np.mean(np.sum(e[:, 3:] ** 2, axis=1)) / tr[1]):<5.2f}"
+
+            first = {k: np.median(_norms(np.array(v[:half])), axis=0) for k, v in errs.items() if k in OPENCV}
+            second = {k: np.median(_norms(np.array(v[half:])), axis=0) for k, v in errs.items()}
+            bp = min(first, key=lambda k: first[k][0])
+            br = min(first, key=lambda k: first[k][1])
+            held = (f"{second['refined'][0] / second[bp][0]:.2f} ({bp}) / "
+                    f"{second['refined'][1] / second[br][1]:.2f} ({br})")
+            print(f"{setup:12s} {level:14s} {eff('refined'):>11s} {eff('true-noise'):>11s} " +
+                  " ".join(f"{eff(m):>11s}" for m in OPENCV) + f" {held:>38s}")
+    return True
 
 
 def motions_study() -> bool:
@@ -252,6 +348,7 @@ def timing() -> bool:
 
 def run() -> bool:
     ok = noise_table()
+    ok &= bound_study()
     ok &= motions_study()
     ok &= base_tool_study()
     ok &= base_points_study()
