@@ -28,6 +28,7 @@ import numpy.typing as npt
 
 from calib import se3
 from calib.errors import CalibrationError
+from calib.handeye._axyb import book_linear_axyb
 from calib.handeye._data import HandEyeData, HandEyeError, check_setup, inverse_perturbation_jacobian
 
 if TYPE_CHECKING:
@@ -37,8 +38,8 @@ Array = npt.NDArray[np.float64]
 
 #: The setup each mount implies.
 SETUP_OF_MOUNT = {"hand": "eye-in-hand", "fixed": "eye-to-hand"}
-#: The nominal registration of an identification result must reproduce its "before" poses to this (m, rad):
-#: it is exact arithmetic on the nominal robot, so anything larger means another robot.
+#: Two descriptions of one robot must agree to this (m, rad) once registered (frames_between): it is exact
+#: arithmetic on the same kinematics, so anything larger means another robot.
 REGISTRATION_TOL = 1e-7
 
 
@@ -120,7 +121,6 @@ def flange_poses(cell: Cell, result: dict[str, Any] | None = None) -> tuple[Arra
     F = cell.robot_model().fk(None, cell.q)
     if result is None:
         return F, "nominal robot model"
-    from calib.handeye._axyb import book_linear_axyb
     from calib.identify import nominal_model
 
     convention = str(result.get("model", "auto"))
@@ -142,14 +142,26 @@ def flange_poses(cell: Cell, result: dict[str, Any] | None = None) -> tuple[Arra
     if names != list(model.param_names) or before.shape != identified.shape:
         raise CalibrationError(f"the identification result is not of this cell's robot in the {convention} model; "
                                "give the result of identifying this cell")
-    G = model.fk(before, cell.q)
-    # G_i = B F_i T is A_i X = Y B_i with A_i = G_i, X = T^-1, Y = B: noise-free, so the closed form is exact.
-    T_inv, B = book_linear_axyb(G, F)
-    if not np.all(np.abs(se3.pose_error(G @ T_inv, B @ F)) < REGISTRATION_TOL):
+    frames = frames_between(model.fk(before, cell.q), F)
+    if frames is None:
         raise CalibrationError("the identification result's nominal robot is not this cell's robot (its 'before' "
                                "poses are no rigid registration of the cell's nominal kinematics); give the result "
                                "of identifying this cell")
-    return se3.inverse(B) @ model.fk(identified, cell.q) @ T_inv, "identified robot model (from the result)"
+    B, T = frames
+    return se3.inverse(B) @ model.fk(identified, cell.q) @ se3.inverse(T), "identified robot model (from the result)"
+
+
+def frames_between(G: Array, F: Array) -> tuple[Array, Array] | None:
+    """(P, Q) (4, 4) each with G_i = P F_i Q for every i, to REGISTRATION_TOL: one robot described in two pairs
+    of base and tool frames (G, F: (N, 4, 4) at the same joints), or None when no such pair fits.
+
+    G_i = P F_i Q is A_i X = Y B_i with A_i = G_i, X = Q^-1, Y = P, B_i = F_i: noise-free, so the book's closed
+    form is exact (given motions about non-parallel axes, as every calibration has).
+    """
+    Q_inv, P = book_linear_axyb(G, F)
+    if not np.all(np.abs(se3.pose_error(G @ Q_inv, P @ F)) < REGISTRATION_TOL):
+        return None
+    return P, se3.inverse(Q_inv)
 
 
 def hand_eye_data_from_cell(cell: Cell, *, setup: str | None = None, result: dict[str, Any] | None = None,

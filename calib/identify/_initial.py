@@ -166,7 +166,8 @@ def initial_from_hand_eye(handeye: Mapping[str, Any], F_model: Array, F_robot: A
     eye-to-hand (mount fixed) world = camera, measured = target, so T_world_base = T_base_camera^-1 and
     T_flange_measured = T_flange_target. Hand/eye's flange is the robot's tool link (`F_robot`); the model's
     nominal forward kinematics is the same robot in its own base and tool frames, F_model = P F_robot Q
-    (constant P, Q, found exactly from the rows), so the guess is T_world_base P^-1 and Q^-1 T_flange_measured.
+    (constant P, Q, found exactly from the rows: calib.handeye's frames_between), so the guess is
+    T_world_base P^-1 and Q^-1 T_flange_measured.
 
     Args:
         handeye: the handeye.json object.
@@ -178,8 +179,7 @@ def initial_from_hand_eye(handeye: Mapping[str, Any], F_model: Array, F_robot: A
     Raises:
         CalibrationError: not a handeye.json, a setup that contradicts the mount, malformed transforms.
     """
-    from calib.handeye._axyb import book_linear_axyb
-    from calib.handeye._cell import SETUP_OF_MOUNT
+    from calib.handeye._cell import SETUP_OF_MOUNT, frames_between
     from calib.handeye._data import SETUPS
     from calib.handeye._solve import FORMAT
 
@@ -194,11 +194,12 @@ def initial_from_hand_eye(handeye: Mapping[str, Any], F_model: Array, F_robot: A
     x_name, y_name = SETUPS[setup]
     T_flange_measured = _rigid(handeye.get(x_name), x_name)
     T_world_base = se3.inverse(_rigid(handeye.get(y_name), y_name))
-    Q_inv, P = book_linear_axyb(F_model, F_robot)  # F_model Q^-1 = P F_robot, exact for a model of this robot
-    if np.abs(F_model @ Q_inv - P @ F_robot).max() > 1e-9:
+    frames = frames_between(F_model, F_robot)
+    if frames is None:
         raise CalibrationError("the model is not the cell's robot in other frames; cannot place handeye.json's "
                                "base and tool in it")
-    X, Y = T_world_base @ se3.inverse(P), Q_inv @ T_flange_measured
+    P, Q = frames
+    X, Y = T_world_base @ se3.inverse(P), se3.inverse(Q) @ T_flange_measured
     pred = X @ F_model @ Y
     rms = float(np.sqrt(np.mean(np.sum((pred[:, :3, 3] - T_meas[:, :3, 3]) ** 2, axis=1))))
     return BaseToolGuess(X, Y, rms, f"hand/eye solution ({setup}, method {handeye.get('method')})", "handeye")
