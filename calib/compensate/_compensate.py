@@ -12,6 +12,7 @@ compensated.
 from __future__ import annotations
 
 import dataclasses
+import logging
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Literal
@@ -25,9 +26,10 @@ from calib.compensate._solve import STATUSES, JointSolution, SolverOptions, solv
 from calib.errors import CalibrationError
 from calib.models import KinematicModel, URDFModel, random_configurations, urdf_model_from_model
 
+log = logging.getLogger(__name__)
 Array = npt.NDArray[np.float64]
-Method = Literal["redefine", "newton", "dls", "lqr", "map"]
-METHODS: tuple[str, ...] = ("dls", "lqr", "newton", "redefine", "map")
+Method = Literal["redefine", "newton", "dls", "lqr"]
+METHODS: tuple[str, ...] = ("dls", "lqr", "newton", "redefine")
 #: The default: it reaches every target Newton-Raphson reaches, to the same round-off, and stays bounded
 #: near singular configurations and inside the joint limits where Newton-Raphson does not.
 DEFAULT_METHOD = "dls"
@@ -247,7 +249,9 @@ def inverse_kinematics(model: KinematicModel, Ts_target: Array, seeds: Array, *,
     ones failed, and the best outcome kept (ok, then singular, joint-limit, unreachable; then the error)."""
     n_t = len(Ts_target)
     pos_only = np.zeros(n_t, bool) if position_only is None else np.asarray(position_only, bool)
-    seeds = np.asarray(seeds, dtype=np.float64).reshape(n_t, -1, model.n_joints)
+    seeds = np.asarray(seeds, dtype=np.float64)
+    if seeds.ndim == 2:
+        seeds = seeds[:, None, :]
     best = solve_joints(model, None, Ts_target, seeds[:, 0], method=method,  # type: ignore[arg-type]
                         position_only=pos_only, options=options, reach_origin=reach_origin)
     for j in range(1, seeds.shape[1]):
@@ -274,8 +278,9 @@ def _redefine(setup: CompensationSetup, targets: Targets, seeds: Array, options:
     opt = options or SolverOptions()
     for _ in range(iterations):
         reached = _model_error(A, sol.q, T0, targets.position_only)
-        open_ = (sol.status == "ok") & ((np.linalg.norm(reached[:, :3], axis=1) > opt.tol_m) |
-                                        (np.linalg.norm(reached[:, 3:], axis=1) > opt.tol_rad))
+        # Also where the nominal robot cannot reach T0 itself: the redefined T' is what it must reach.
+        open_ = (np.linalg.norm(reached[:, :3], axis=1) > opt.tol_m) | \
+            (np.linalg.norm(reached[:, 3:], axis=1) > opt.tol_rad)
         idx = np.flatnonzero(open_)
         if not idx.size:
             break
@@ -291,10 +296,19 @@ def _redefine(setup: CompensationSetup, targets: Targets, seeds: Array, options:
     error = _model_error(A, sol.q, T0, targets.position_only)
     # The status is the calibrated robot's: on target (ok), or the controller's inverse kinematics failure.
     status = np.array(sol.status, dtype=object)
-    missed = (status == "ok") & ((np.linalg.norm(error[:, :3], axis=1) > opt.accept_m) |
-                                 (np.linalg.norm(error[:, 3:], axis=1) > opt.accept_rad))
-    status[missed] = "unreachable"
-    return JointSolution(sol.q, error, sol.sigma_min, sol.iterations, status.astype(str)), steps
+    missed = (np.linalg.norm(error[:, :3], axis=1) > opt.accept_m) | \
+        (np.linalg.norm(error[:, 3:], axis=1) > opt.accept_rad)
+    status[missed & (status == "ok")] = "unreachable"
+    sol = JointSolution(sol.q, error, sol.sigma_min, sol.iterations, status.astype(str))
+    # Where the nominal inverse kinematics fails (near the workspace boundary, notes ch. 11 pitfalls), fall back
+    # to damped least squares on the calibrated robot, from the redefinition's joints and then the seeds.
+    idx = np.flatnonzero(sol.status != "ok")
+    if idx.size:
+        log.info("pose redefinition: %d target(s) fall back to damped least squares", idx.size)
+        fallback = inverse_kinematics(A, T0[idx], np.concatenate([sol.q[idx, None], seeds[idx]], axis=1),
+                                      position_only=targets.position_only[idx], options=options)
+        sol = _assign(sol, idx, fallback)
+    return sol, steps
 
 
 def _model_error(model: KinematicModel, q: Array, T0: Array, position_only: npt.NDArray[np.bool_]) -> Array:
@@ -326,19 +340,18 @@ def predicted_errors(setup: CompensationSetup, q: Array, residual: Array) -> tup
 
 def compensate(setup: CompensationSetup, targets: Targets, *, method: str = DEFAULT_METHOD,
                options: SolverOptions | None = None, form: RedefinitionForm = "exact",
-               redefine_iterations: int = 20, error_map: Any = None,
+               redefine_iterations: int = 20,
                progress: Callable[[int, int], None] | None = None, chunk: int = 500) -> Compensation:
     """Compensate target poses (book chapter 11).
 
     Args:
         setup: the calibrated robot and the controller (`setup_from_result` builds it for a cell).
         targets: desired tool poses in the world frame.
-        method: "dls" (default), "lqr", "newton", "redefine" (pose redefinition on the controller's nominal
-            model, iterated) or "map" (workspace mapping: `error_map` interpolates measured errors).
+        method: "dls" (default), "lqr", "newton" or "redefine" (pose redefinition on the controller's nominal
+            model, iterated).
         options: weights, damping and tolerances of the gradient methods.
         form: the pose redefinition's form ("exact" or "first-order").
         redefine_iterations: at most this many redefinition steps.
-        error_map: a `calib.compensate.ErrorMap` for method "map".
         progress: called with (targets done, total) after each chunk.
         chunk: targets per batch.
 
@@ -346,7 +359,7 @@ def compensate(setup: CompensationSetup, targets: Targets, *, method: str = DEFA
         Per-target joints, redefined targets, predicted errors and statuses.
 
     Raises:
-        CalibrationError: an unknown method, targets with another number of joints, or "map" without a map.
+        CalibrationError: an unknown method, or targets with another number of joints.
     """
     if method not in METHODS:
         raise CalibrationError(f"unknown compensation method {method!r}; choose one of {', '.join(METHODS)}")
@@ -355,11 +368,6 @@ def compensate(setup: CompensationSetup, targets: Targets, *, method: str = DEFA
     if targets.seeds is not None and targets.seeds.shape[1] != n:
         raise CalibrationError(f"the targets' seed joints have {targets.seeds.shape[1]} columns but the robot has {n} "
                                "joints")
-    if method == "map":
-        if error_map is None:
-            raise CalibrationError("method map needs a measured error map (a grid of measured errors); use a model-"
-                                   "based method (dls, lqr, newton, redefine) or give the map")
-        return error_map.compensate(setup, targets)
     cfg = None if targets.seeds is not None else seed_configurations(model, setup.configurations)
     N = len(targets)
     q = np.zeros((N, n))

@@ -135,10 +135,11 @@ def lqr_step(J: Array, y: Array, Q: Array, G: Array) -> tuple[Array, Array]:
 
 def smallest_singular_value(J: Array, Q: Array) -> Array:
     """sigma_min of Q^(1/2) J, the weighted Jacobian: (*batch,). Small means near a singular configuration
-    (in the weighted units, a fraction of the reach per rad); the number of columns bounds the rank."""
+    (in the weighted units, a fraction of the reach per rad). The rank counted is that of the weighted rows
+    (3 for a position-only target), bounded by the joints."""
     s = np.linalg.svd(np.sqrt(Q)[..., :, None] * J, compute_uv=False)
-    rows = int((Q > 0).sum(axis=-1).min()) if Q.size else J.shape[-2]
-    return s[..., min(rows, J.shape[-1]) - 1]
+    rank = np.minimum((Q > 0).sum(axis=-1), J.shape[-1])  # 3 for a position-only target
+    return np.asarray(np.take_along_axis(s, np.maximum(rank - 1, 0)[..., None], axis=-1)[..., 0], dtype=np.float64)
 
 
 def flop_counts(n: int, m: int = 6) -> tuple[float, float]:

@@ -124,7 +124,8 @@ class JointSolution:
         return np.linalg.norm(self.error[:, 3:], axis=1)
 
 
-def _errors(model: KinematicModel, params: Array, q: Array, targets: Array, position_only: Array) -> Array:
+def _errors(model: KinematicModel, params: Array, q: Array, targets: Array,
+            position_only: npt.NDArray[np.bool_]) -> Array:
     y = se3.pose_error(model.fk(params, q), targets)  # predicted minus desired, as y of eq. 11.4.1
     y[position_only, 3:] = 0.0
     return y
@@ -217,7 +218,8 @@ def solve_joints(model: KinematicModel, params: npt.ArrayLike | None, Ts_target:
     return JointSolution(q, y, sigma, iterations, status)
 
 
-def _status(q: Array, y: Array, sigma: Array, refused: Array, pos_only: Array, limits: Array,
+def _status(q: Array, y: Array, sigma: Array, refused: npt.NDArray[np.bool_], pos_only: npt.NDArray[np.bool_],
+            limits: Array,
             opt: SolverOptions) -> npt.NDArray[np.str_]:
     d = np.linalg.norm(y[:, :3], axis=1)
     r = np.linalg.norm(y[:, 3:], axis=1)
