@@ -7,6 +7,7 @@
 - `redefined_pose`: model-based pose redefinition (section 11.III).
 - `compensate`: targets to joint commands and redefined targets (DESIGN.md 4a); `setup_from_result`
   builds its setup from a cell and its identification, `read_targets` / `write_compensation_csv` the files.
+- `inverse_verification`: on a simulated cell's twin, where the true robot lands before and after (ch. 13 Q7).
 """
 
 from calib.compensate._compensate import DEFAULT_METHOD as DEFAULT_METHOD
@@ -39,3 +40,5 @@ from calib.compensate._solve import STATUSES as STATUSES
 from calib.compensate._solve import JointSolution as JointSolution
 from calib.compensate._solve import SolverOptions as SolverOptions
 from calib.compensate._solve import solve_joints as solve_joints
+from calib.compensate._verify import inverse_verification as inverse_verification
+from calib.compensate._verify import landing_errors as landing_errors

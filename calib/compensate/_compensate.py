@@ -267,7 +267,7 @@ def inverse_kinematics(model: KinematicModel, Ts_target: Array, seeds: Array, *,
 
 def _redefine(setup: CompensationSetup, targets: Targets, seeds: Array, options: SolverOptions | None,
               form: RedefinitionForm, iterations: int) -> tuple[JointSolution, npt.NDArray[np.int_]]:
-    """Iterated pose redefinition: the nominal controller's inverse kinematics of T' = T0 E^-1."""
+    """Iterated pose redefinition: the nominal controller's inverse kinematics of T'_{k+1} = T'_k E_k^-1."""
     C = setup.controller.world_model()
     A = setup.identified
     T0 = targets.Ts_world_tool
@@ -285,11 +285,11 @@ def _redefine(setup: CompensationSetup, targets: Targets, seeds: Array, options:
         if not idx.size:
             break
         steps[idx] += 1
-        E = se3.inverse(C.fk(None, sol.q[idx])) @ A.fk(None, sol.q[idx])
+        E = se3.inverse(T0[idx]) @ A.fk(None, sol.q[idx])
         if targets.position_only.any():  # a position-only target: correct the position, keep the orientation free
             po = targets.position_only[idx]
             E[po, :3, :3] = np.eye(3)
-        T_cmd[idx] = redefined_pose(T0[idx], E, form=form)
+        T_cmd[idx] = redefined_pose(T_cmd[idx], E, form=form)
         part = solve_joints(C, None, T_cmd[idx], sol.q[idx], position_only=targets.position_only[idx], options=options,
                             reach_origin=origin)
         sol = _assign(sol, idx, part)

@@ -3,8 +3,10 @@
 A controller that knows only its nominal model C reaches C(q) = T' for a commanded pose T'; the
 calibrated robot then lands at A(q) = T' E with E = C(q)^-1 A(q), the error in the tool frame (eq.
 11.3.1, T = T0 (I + dT)). Commanding the redefined pose T' = T0 E^-1 instead puts the robot on the desired
-T0 to first order; iterating (predict E at the new joints, redefine again) converges quickly (notes,
-[verified]: 4.44 mm -> 0.080 / 0.0007 / 0.0000 mm).
+T0 to first order. Iterated, each step corrects the command by the error that remains, E_k = T0^-1 A(q_k)
+(the first step, from T' = T0, is the book's): T'_{k+1} = T'_k E_k^-1, whose fixed point A(q) = T0 is
+exact for either form below, and which converges quickly (notes, [verified]: 4.44 mm -> 0.080 / 0.0007 /
+0.0000 mm).
 
 The redefinition is multiplicative, so T' is always a rigid transform: `form="exact"` uses E^-1 itself,
 `form="first-order"` the book's reversed small-angle product Trans(-d) Rot(x,-dx) Rot(y,-dy) Rot(z,-dz)
@@ -24,18 +26,18 @@ Array = npt.NDArray[np.float64]
 RedefinitionForm = Literal["exact", "first-order"]
 
 
-def redefined_pose(T_desired: npt.ArrayLike, E: npt.ArrayLike, *, form: RedefinitionForm = "exact") -> Array:
-    """T' = T0 E^-1 (eq. 11.3.5 in its exact multiplicative form, or the book's first-order product).
+def redefined_pose(T_command: npt.ArrayLike, E: npt.ArrayLike, *, form: RedefinitionForm = "exact") -> Array:
+    """T' = T_command E^-1 (eq. 11.3.5 in its exact multiplicative form, or the book's first-order product).
 
     Args:
-        T_desired: (*batch, 4, 4) the desired pose T0.
-        E: (*batch, 4, 4) the tool-frame error C(q)^-1 A(q) of the pose reached when T0 is commanded.
+        T_command: (*batch, 4, 4) the pose commanded so far (the desired T0 at the first step).
+        E: (*batch, 4, 4) the tool-frame error T0^-1 A(q) of the pose the robot reaches from it.
         form: "exact" or "first-order".
 
     Returns:
         (*batch, 4, 4) the redefined pose, a rigid transform.
     """
-    T0 = np.asarray(T_desired, dtype=np.float64)
+    T0 = np.asarray(T_command, dtype=np.float64)
     E = np.asarray(E, dtype=np.float64)
     if form == "exact":
         return T0 @ se3.inverse(E)
