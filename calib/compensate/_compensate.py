@@ -24,7 +24,7 @@ from calib import se3
 from calib.compensate._redefine import RedefinitionForm, redefined_pose
 from calib.compensate._solve import STATUSES, JointSolution, SolverOptions, solve_joints
 from calib.errors import CalibrationError
-from calib.models import KinematicModel, URDFModel, random_configurations, urdf_model_from_model
+from calib.models import KinematicModel, URDFModel, urdf_model_from_model
 
 log = logging.getLogger(__name__)
 Array = npt.NDArray[np.float64]
@@ -204,11 +204,21 @@ def nearest_seeds(model: KinematicModel, configurations: Array, Ts_target: Array
 
 
 def seed_configurations(model: KinematicModel, configurations: Array, *, samples: int = SEED_SAMPLES) -> Array:
-    """The setup's configurations plus `samples` random ones within the limits (a fixed generator, so that
-    the same targets give the same commands)."""
-    extra = random_configurations(model, samples, np.random.default_rng(9283))
+    """The setup's configurations plus `samples` random ones (a fixed generator, so that the same targets
+    give the same commands).
+
+    A revolute joint with more than a turn of travel is sampled within one turn about its mid-travel:
+    every pose it reaches has a reading there, and a start a turn away would only lead the solver into a
+    limit (a wrist near alignment trades joints 4 and 6 and runs one into its stop).
+    """
+    lim = np.array(model.joint_limits)
+    mid = lim.mean(axis=1)
+    wide = np.array([j.kind == "revolute" for j in model.joints]) & (lim[:, 1] - lim[:, 0] > 2 * np.pi)
+    lim[wide] = np.column_stack([mid[wide] - np.pi, mid[wide] + np.pi])
+    extra = np.random.default_rng(9283).uniform(lim[:, 0], lim[:, 1], (samples, model.n_joints))
     cfg = np.asarray(configurations, dtype=np.float64).reshape(-1, model.n_joints) if configurations.size else \
         np.zeros((0, model.n_joints))
+    cfg = np.where(wide, cfg - 2 * np.pi * np.round((cfg - mid) / (2 * np.pi)), cfg)  # the same poses, one turn
     return np.vstack([cfg, extra])
 
 

@@ -140,7 +140,8 @@ def _penalty(q: Array, limits: Array, margin: float) -> Array:
 
 def solve_joints(model: KinematicModel, params: npt.ArrayLike | None, Ts_target: npt.ArrayLike,
                  seeds: npt.ArrayLike, *, method: GradientMethod = "dls", position_only: npt.ArrayLike | None = None,
-                 options: SolverOptions | None = None, reach_origin: npt.ArrayLike | None = None) -> JointSolution:
+                 options: SolverOptions | None = None, reach_origin: npt.ArrayLike | None = None,
+                 limits: bool = True) -> JointSolution:
     """Iterate a gradient method from `seeds` until the model's tool is on each target.
 
     Args:
@@ -153,6 +154,8 @@ def solve_joints(model: KinematicModel, params: npt.ArrayLike | None, Ts_target:
         options: weights, damping and tolerances.
         reach_origin: (3,) the point the reach |p| of eq. 11.4.26 is measured from (default: the model's
             frame 0, its base).
+        limits: keep dls and lqr inside the joint limits. A target they leave unreached with a joint at a
+            limit is solved again without the limits: "joint-limit" if that reaches it, its status if not.
 
     Returns:
         The joints, their remaining errors and a status per target.
@@ -163,14 +166,15 @@ def solve_joints(model: KinematicModel, params: npt.ArrayLike | None, Ts_target:
     n_t = targets.shape[0]
     q = np.array(seeds, dtype=np.float64).reshape(n_t, model.n_joints)
     pos_only = np.zeros(n_t, bool) if position_only is None else np.asarray(position_only, bool).reshape(n_t)
-    limits = model.joint_limits
-    travel = limits[:, 1] - limits[:, 0]
+    bounds = model.joint_limits
+    limits_ = bounds if limits else np.array([[-np.inf, np.inf]] * model.n_joints)
+    travel = bounds[:, 1] - bounds[:, 0]
     origin = model.shapes(p)[0][:3, 3] if reach_origin is None else np.asarray(reach_origin, dtype=np.float64)
     reach = np.maximum(np.linalg.norm(targets[:, :3, 3] - origin, axis=1), 0.05)
     Q = pose_weights(reach, k_p=opt.k_p, k_o=opt.k_o)
     Q[pos_only, 3:] = 0.0
     if method != "newton":
-        q = np.clip(q, limits[:, 0], limits[:, 1])
+        q = np.clip(q, limits_[:, 0], limits_[:, 1])
     y = _errors(model, p, q, targets, pos_only)
     cost = np.einsum("ni,ni->n", y * Q, y)
     mu = np.zeros(n_t)
@@ -197,9 +201,10 @@ def solve_joints(model: KinematicModel, params: npt.ArrayLike | None, Ts_target:
             q[k] += newton_step(W[:, :, None] * J, W * y[k])
             y[k] = _errors(model, p, q[k], targets[k], pos_only[k])
             continue
-        G = joint_damping(opt.gamma, travel, _penalty(q[k], limits, opt.limit_margin)) + mu[k, None]
+        penalty = _penalty(q[k], bounds, opt.limit_margin) if limits else None
+        G = joint_damping(opt.gamma, travel, penalty) + mu[k, None]
         step = dls_step(J, y[k], Q[k], G) if method == "dls" else lqr_step(J, y[k], Q[k], G)[0]
-        q_new = np.clip(q[k] + step, limits[:, 0], limits[:, 1])
+        q_new = np.clip(q[k] + step, limits_[:, 0], limits_[:, 1])
         y_new = _errors(model, p, q_new, targets[k], pos_only[k])
         cost_new = np.einsum("ni,ni->n", y_new * Q[k], y_new)
         better = cost_new < cost[k]
@@ -214,13 +219,17 @@ def solve_joints(model: KinematicModel, params: npt.ArrayLike | None, Ts_target:
         active[acc[moved[better] < 1e-15]] = False
     J, _ = manipulator_jacobian(model, p, q)
     sigma = smallest_singular_value(J, Q)
-    status = _status(q, y, sigma, refused, pos_only, limits, opt)
+    status, retry = _status(q, y, sigma, refused, pos_only, bounds, opt)
+    if limits and method != "newton" and retry.any():
+        free = solve_joints(model, p, targets[retry], q[retry], method=method, position_only=pos_only[retry],
+                            options=opt, reach_origin=origin, limits=False)
+        status[retry] = np.where(free.status == "ok", "joint-limit", free.status)
     return JointSolution(q, y, sigma, iterations, status)
 
 
 def _status(q: Array, y: Array, sigma: Array, refused: npt.NDArray[np.bool_], pos_only: npt.NDArray[np.bool_],
-            limits: Array,
-            opt: SolverOptions) -> npt.NDArray[np.str_]:
+            limits: Array, opt: SolverOptions) -> tuple[npt.NDArray[np.str_], npt.NDArray[np.bool_]]:
+    """Each target's status, and which unreached ones have a joint at a limit (to be solved without)."""
     d = np.linalg.norm(y[:, :3], axis=1)
     r = np.linalg.norm(y[:, 3:], axis=1)
     reached = (d < opt.accept_m) & (pos_only | (r < opt.accept_rad))
@@ -231,9 +240,7 @@ def _status(q: Array, y: Array, sigma: Array, refused: npt.NDArray[np.bool_], po
     singular = refused | (sigma < opt.singular_sigma)
     status = np.full(q.shape[0], "unreachable", dtype=object)
     status[~reached & ~far & singular] = "singular"
-    status[~reached & ~far & at_limit] = "joint-limit"
-    status[reached & singular] = "singular"
-    status[reached & ~singular] = "ok"
-    status[outside] = "joint-limit"
+    status[reached] = np.where(singular[reached], "singular", "ok")
+    status[outside] = "joint-limit"  # Newton-Raphson, which ignores the limits
     status[refused & ~outside] = "singular"
-    return status.astype(str)
+    return status.astype(str), ~reached & at_limit & ~outside
