@@ -20,7 +20,8 @@ Command = Callable[[argparse.Namespace], int]
 ArgumentBuilder = Callable[[argparse.ArgumentParser], None]
 #: The command groups, in the pipeline's order (the order `robocal --help` lists their sub-commands).
 COMMAND_MODULES = ("simulate", "model", "board", "camera", "measure", "identify", "check", "select", "importers",
-                   "report", "handeye", "compensate")
+                   "report", "handeye", "compensate",
+                   "iso9283")
 _COMMANDS: dict[str, tuple[Command, ArgumentBuilder, str]] = {}
 
 
