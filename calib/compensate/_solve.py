@@ -178,6 +178,7 @@ def solve_joints(model: KinematicModel, params: npt.ArrayLike | None, Ts_target:
     y = _errors(model, p, q, targets, pos_only)
     cost = np.einsum("ni,ni->n", y * Q, y)
     mu = np.zeros(n_t)
+    slow = np.zeros(n_t, dtype=int)
     iterations = np.zeros(n_t, dtype=int)
     refused = np.zeros(n_t, bool)  # Newton-Raphson met a singular configuration
     active = np.ones(n_t, bool)
@@ -209,6 +210,7 @@ def solve_joints(model: KinematicModel, params: npt.ArrayLike | None, Ts_target:
         cost_new = np.einsum("ni,ni->n", y_new * Q[k], y_new)
         better = cost_new < cost[k]
         acc = k[better]
+        slow[acc] = np.where(cost_new[better] > 0.9 * cost[acc], slow[acc] + 1, 0)
         q[acc], y[acc], cost[acc] = q_new[better], y_new[better], cost_new[better]
         mu[acc] = np.where(mu[acc] > 1e-12, mu[acc] / 10.0, 0.0)
         rej = k[~better]
@@ -217,6 +219,9 @@ def solve_joints(model: KinematicModel, params: npt.ArrayLike | None, Ts_target:
         # Stalled: no step reduces the error (a local minimum, a limit) or the steps have vanished.
         active[rej[mu[rej] > 1e6]] = False
         active[acc[moved[better] < 1e-15]] = False
+        # Creeping: twenty accepted steps in a row that reduce the error by less than a tenth (a singular
+        # direction, where it falls only linearly); converging steps reduce it by orders of magnitude.
+        active[acc[slow[acc] >= 20]] = False
     J, _ = manipulator_jacobian(model, p, q)
     sigma = smallest_singular_value(J, Q)
     status, retry = _status(q, y, sigma, refused, pos_only, bounds, opt)

@@ -9,6 +9,7 @@ from tests.bench import (
     bench_camera,
     bench_camera_book,
     bench_camera_pipeline,
+    bench_compensate,
     bench_detect,
     bench_handeye,
     bench_identify,
@@ -22,7 +23,7 @@ from tests.bench import (
 def main() -> int:
     ok = True
     for bench in (bench_identify, bench_noise, bench_select, bench_app, bench_models, bench_camera, bench_camera_book,
-                  bench_detect, bench_camera_pipeline, bench_handeye, bench_image_cells):
+                  bench_detect, bench_camera_pipeline, bench_handeye, bench_image_cells, bench_compensate):
         print(f"== {bench.__name__}")
         ok &= bench.run()
     return 0 if ok else 1
