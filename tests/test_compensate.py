@@ -282,3 +282,55 @@ def test_position_only_targets_ignore_the_orientation() -> None:
     for method in ("newton", "dls", "lqr"):
         sol = solve_joints(model, None, T, q + 0.1, method=method, position_only=[True])  # type: ignore[arg-type]
         assert sol.status[0] == "ok" and sol.position_error_m[0] < 1e-11 and sol.orientation_error_rad[0] == 0.0
+
+
+# --------------------------------------------------------------------------------------------------
+# Workspace mapping (T11.7)
+
+
+def test_bilinear_map_is_exact_at_corners_mean_at_centre_and_refuses_outside() -> None:
+    """T11.7: the bilinear rule (11.2.1) reproduces the corner errors, gives their mean at a cell's centre
+    and is linear along its edges, with non-unit grid spacing (x step 0.1 m, y step 0.25 m); outside the
+    grid (or off its plane) it gives NaN and the command refuses the target. Trilinear: exact at the eight
+    corners, the mean at the centre."""
+    from calib.compensate import ErrorMap
+
+    rng = np.random.default_rng(5)
+    x, y = np.array([0.0, 0.1, 0.2]), np.array([-0.5, -0.25])
+    E = rng.normal(0, 1e-3, (3, 2, 2))
+    emap = ErrorMap((x, y), E, plane_z_m=0.3)
+    nodes = np.array([[xi, yi, 0.3] for xi in x for yi in y])
+    assert_close(emap.error_at(nodes)[:, :2], E.reshape(-1, 2), atol=1e-18)
+    assert_close(emap.error_at(nodes)[:, 2], 0.0)
+    centre = emap.error_at([[0.05, -0.375, 0.3]])[0, :2]
+    assert_close(centre, E[:2, :2].reshape(-1, 2).mean(axis=0), atol=1e-18)
+    edge = emap.error_at([[0.1 + 0.03, -0.5, 0.3]])[0, :2]
+    assert_close(edge, 0.7 * E[1, 0] + 0.3 * E[2, 0], atol=1e-18)
+    outside = np.array([[0.25, -0.3, 0.3], [0.1, -0.3, 0.31]])
+    assert np.all(np.isnan(emap.error_at(outside)))
+    _, covered = emap.command(outside)
+    assert not covered.any()
+    z = np.array([0.0, 0.2])
+    E3 = rng.normal(0, 1e-3, (3, 2, 2, 3))
+    vol = ErrorMap((x, y, z), E3)
+    corners = np.array([[xi, yi, zi] for xi in x[:2] for yi in y for zi in z])
+    assert_close(vol.error_at(corners), E3[:2].reshape(-1, 3), atol=1e-18)
+    assert_close(vol.error_at([[0.05, -0.375, 0.1]])[0], E3[:2].reshape(-1, 3).mean(axis=0), atol=1e-18)
+
+
+def test_map_command_cancels_a_smooth_error() -> None:
+    """The fixed-point command c = t - e(c) lands a robot with a smooth (affine) error field on the target:
+    the bilinear rule is exact for it, so the remaining error is round-off."""
+    from calib.compensate import ErrorMap
+
+    x, y = np.linspace(0.0, 0.4, 5), np.linspace(0.0, 0.3, 4)
+
+    def field(p: np.ndarray) -> np.ndarray:
+        return np.stack([1e-3 + 2e-3 * p[..., 0], -5e-4 + 1e-3 * p[..., 1]], axis=-1)
+
+    X, Y = np.meshgrid(x, y, indexing="ij")
+    emap = ErrorMap((x, y), field(np.stack([X, Y], axis=-1)))
+    t = np.array([[0.13, 0.21, 0.0], [0.35, 0.05, 0.0]])
+    c, covered = emap.command(t)
+    assert covered.all()
+    assert_close(c[:, :2] + field(c[:, :2]), t[:, :2], atol=1e-15)

@@ -235,3 +235,41 @@ def test_position_only_targets(puma_cell: Cell, tmp_path: Path) -> None:
     assert main(["compensate", str(puma_cell.path), "--targets", str(path), "--out", str(out)]) == 0
     rows = list(csv.DictReader(out.open()))
     assert {r["status"] for r in rows} == {"ok"} and all(float(r["predicted_error_rad"]) == 0.0 for r in rows)
+
+
+def test_workspace_map_from_the_twin(puma_cell: Cell, tmp_path: Path) -> None:
+    """Section 11.II on the twin: errors measured on a 5 x 5 x 3 grid of commanded positions (fixed
+    orientation, the nominal controller's joints) make a map; targets inside it, compensated with
+    `robocal compensate --method map`, land at least 5 times closer than uncompensated; a target outside the
+    map is refused; the predicted error is the stated repeatability."""
+    from calib.compensate import inverse_kinematics
+    from calib.compensate._compensate import nearest_seeds, seed_configurations
+
+    setup = setup_from_result(puma_cell, json.loads((puma_cell.path / "result.json").read_text()))  # type: ignore[operator]
+    C = setup.controller.world_model()
+    targets, _ = _true_targets(puma_cell, 1, 3)
+    centre, R = targets.Ts_world_tool[0, :3, 3], targets.Ts_world_tool[0, :3, :3]
+    axes = [centre[i] + np.linspace(-0.05, 0.05, k) for i, k in enumerate((5, 5, 3))]
+    nodes = np.array([[a, b, c] for a in axes[0] for b in axes[1] for c in axes[2]])
+    Tn = se3.make_transform(np.broadcast_to(R, (len(nodes), 3, 3)), nodes)
+    cfg = seed_configurations(C, setup.configurations)
+    qn = inverse_kinematics(C, Tn, nearest_seeds(C, cfg, Tn, 4)).q
+    assert puma_cell.truth is not None
+    landed = Tn[:, :3, 3] + inverse_verification(puma_cell.truth, Tn, qn, qn)["per_target"]["after"][:, :3]
+    with (tmp_path / "map.csv").open("w") as f:
+        f.write("x,y,z,ex,ey,ez\n" + "".join(",".join(repr(float(v)) for v in (*n, *(m - n))) + "\n"
+                                             for n, m in zip(nodes, landed, strict=True)))
+    rng = np.random.default_rng(4)
+    inner = centre + rng.uniform(-0.04, 0.04, (6, 3))
+    Tt = se3.make_transform(np.broadcast_to(R, (7, 3, 3)), np.vstack([inner, centre + 0.2]))
+    _write_targets(tmp_path / "targets.csv", [*(f"m{i}" for i in range(6)), "outside"], Tt, None, puma_cell.joint_names)
+    out = tmp_path / "mapped.csv"
+    assert main(["compensate", str(puma_cell.path), "--targets", str(tmp_path / "targets.csv"), "--out", str(out),
+                 "--method", "map", "--map", str(tmp_path / "map.csv"), "--repeatability-mm", "0.02"]) == 0
+    rows = list(csv.DictReader(out.open()))
+    assert [r["status"] for r in rows] == ["ok"] * 6 + ["unreachable"]
+    assert all(float(r["predicted_error_m"]) == pytest.approx(2e-5, rel=1e-3) for r in rows[:6])
+    q = np.array([[float(r[j]) for j in puma_cell.joint_names] for r in rows[:6]])
+    q0 = inverse_kinematics(C, Tt[:6], nearest_seeds(C, cfg, Tt[:6], 4)).q
+    iv = inverse_verification(puma_cell.truth, Tt[:6], q0, q)
+    assert iv["before"]["position_rms_m"] >= 5 * iv["after"]["position_rms_m"], iv["after"]

@@ -26,6 +26,11 @@ def _compensate_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--k-p", type=float, default=1.0, help="position weight k_p of eq. 11.4.26")
     p.add_argument("--k-o", type=float, default=1.0, help="orientation weight k_o of eq. 11.4.26")
     p.add_argument("--gamma", type=float, default=1e-4, help="joint damping gamma of eq. 11.4.27 (dls, lqr)")
+    p.add_argument("--map", type=Path,
+                   help="measured error map for --method map: x,y[,z],ex,ey[,ez] on a grid (measured minus commanded "
+                        "position, the cell's world frame and units)")
+    p.add_argument("--repeatability-mm", type=float, default=0.0,
+                   help="the robot's repeatability, the floor of the map's predicted error, mm")
 
 
 @command("compensate", "compensate target poses with the identified robot: corrected joints and redefined targets "
@@ -53,11 +58,21 @@ def compensate_cmd(args: argparse.Namespace) -> int:
     setup = setup_from_result(cell, load_result(result_path))
     targets = read_targets(args.targets, cell)
     options = SolverOptions(k_p=args.k_p, k_o=args.k_o, gamma=args.gamma)
+    error_map = None
+    if args.method == "map" or args.map is not None:
+        from calib.compensate import read_error_map
+        from calib.errors import CalibrationError
+
+        if args.method != "map" or args.map is None:
+            raise CalibrationError("--map goes with --method map (workspace mapping), and --method map needs --map")
+        error_map = read_error_map(args.map, length_unit=cell.length_unit,
+                                   repeatability_m=args.repeatability_mm * 1e-3)
     with progress_bar("compensate", total=len(targets), unit="target") as bar:
         def advance(done: int, total: int) -> None:
             bar.update(done - bar.n)
 
-        comp = compensate(setup, targets, method=args.method, options=options, progress=advance)
+        comp = compensate(setup, targets, method=args.method, options=options, progress=advance,
+                          error_map=error_map)
     write_compensation_csv(args.out, comp, cell)
     json_path = args.out.with_suffix(".json")
     save_json_atomic(json_path, compensation_json(comp, cell, result_path=str(result_path)))

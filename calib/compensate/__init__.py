@@ -4,7 +4,7 @@
 - `newton_step`, `dls_step`, `lqr_step` and the weights `pose_weights`, `joint_damping` (section 11.IV).
 - `solve_joints`: those steps iterated to the exact inverse kinematics, with limits, damping and a status
   per target.
-- `redefined_pose`: model-based pose redefinition (section 11.III).
+- `redefined_pose`: model-based pose redefinition (section 11.III); `ErrorMap`: workspace mapping (11.II).
 - `compensate`: targets to joint commands and redefined targets (DESIGN.md 4a); `setup_from_result`
   builds its setup from a cell and its identification, `read_targets` / `write_compensation_csv` the files.
 - `inverse_verification`: on a simulated cell's twin, where the true robot lands before and after (ch. 13 Q7).
@@ -34,6 +34,8 @@ from calib.compensate._gradient import newton_step as newton_step
 from calib.compensate._gradient import pose_weights as pose_weights
 from calib.compensate._gradient import smallest_singular_value as smallest_singular_value
 from calib.compensate._jacobian import manipulator_jacobian as manipulator_jacobian
+from calib.compensate._map import ErrorMap as ErrorMap
+from calib.compensate._map import read_error_map as read_error_map
 from calib.compensate._redefine import redefined_pose as redefined_pose
 from calib.compensate._solve import STATUS_TEXT as STATUS_TEXT
 from calib.compensate._solve import STATUSES as STATUSES

@@ -21,6 +21,7 @@ import numpy as np
 import numpy.typing as npt
 
 from calib import se3
+from calib.compensate._map import ErrorMap
 from calib.compensate._redefine import RedefinitionForm, redefined_pose
 from calib.compensate._solve import STATUSES, JointSolution, SolverOptions, solve_joints
 from calib.errors import CalibrationError
@@ -28,8 +29,8 @@ from calib.models import KinematicModel, URDFModel, urdf_model_from_model
 
 log = logging.getLogger(__name__)
 Array = npt.NDArray[np.float64]
-Method = Literal["redefine", "newton", "dls", "lqr"]
-METHODS: tuple[str, ...] = ("dls", "lqr", "newton", "redefine")
+Method = Literal["redefine", "newton", "dls", "lqr", "map"]
+METHODS: tuple[str, ...] = ("dls", "lqr", "newton", "redefine", "map")
 #: The default: it reaches every target Newton-Raphson reaches, to the same round-off, and stays bounded
 #: near singular configurations and inside the joint limits where Newton-Raphson does not.
 DEFAULT_METHOD = "dls"
@@ -321,6 +322,20 @@ def _redefine(setup: CompensationSetup, targets: Targets, seeds: Array, options:
     return sol, steps
 
 
+def _map_compensate(setup: CompensationSetup, targets: Targets, seeds: Array, emap: ErrorMap,
+                    options: SolverOptions | None) -> JointSolution:
+    """Workspace mapping: each target's position corrected by the map, then the nominal controller's inverse
+    kinematics; a target outside the map is refused as unreachable (a map never extrapolates)."""
+    T_cmd = np.array(targets.Ts_world_tool)
+    T_cmd[:, :3, 3], covered = emap.command(T_cmd[:, :3, 3])
+    C = setup.controller.world_model()
+    sol = inverse_kinematics(C, T_cmd, seeds, position_only=targets.position_only, options=options)
+    if not covered.all():
+        log.info("workspace map: %d target(s) outside the map", int(np.sum(~covered)))
+    status = np.where(covered, sol.status, "unreachable")
+    return JointSolution(sol.q, sol.error, sol.sigma_min, sol.iterations, status)
+
+
 def _model_error(model: KinematicModel, q: Array, T0: Array, position_only: npt.NDArray[np.bool_]) -> Array:
     y = se3.pose_error(model.fk(None, q), T0)
     y[position_only, 3:] = 0.0
@@ -350,18 +365,20 @@ def predicted_errors(setup: CompensationSetup, q: Array, residual: Array) -> tup
 
 def compensate(setup: CompensationSetup, targets: Targets, *, method: str = DEFAULT_METHOD,
                options: SolverOptions | None = None, form: RedefinitionForm = "exact",
-               redefine_iterations: int = 20,
+               redefine_iterations: int = 20, error_map: ErrorMap | None = None,
                progress: Callable[[int, int], None] | None = None, chunk: int = 500) -> Compensation:
     """Compensate target poses (book chapter 11).
 
     Args:
         setup: the calibrated robot and the controller (`setup_from_result` builds it for a cell).
         targets: desired tool poses in the world frame.
-        method: "dls" (default), "lqr", "newton" or "redefine" (pose redefinition on the controller's nominal
-            model, iterated).
+        method: "dls" (default), "lqr", "newton", "redefine" (pose redefinition on the controller's nominal
+            model, iterated) or "map" (workspace mapping: the targets corrected by `error_map`'s interpolated
+            measured errors, then the nominal controller's inverse kinematics; no model of the errors).
         options: weights, damping and tolerances of the gradient methods.
         form: the pose redefinition's form ("exact" or "first-order").
         redefine_iterations: at most this many redefinition steps.
+        error_map: the measured error map for method "map".
         progress: called with (targets done, total) after each chunk.
         chunk: targets per batch.
 
@@ -369,7 +386,7 @@ def compensate(setup: CompensationSetup, targets: Targets, *, method: str = DEFA
         Per-target joints, redefined targets, predicted errors and statuses.
 
     Raises:
-        CalibrationError: an unknown method, or targets with another number of joints.
+        CalibrationError: an unknown method, targets with another number of joints, or "map" without a map.
     """
     if method not in METHODS:
         raise CalibrationError(f"unknown compensation method {method!r}; choose one of {', '.join(METHODS)}")
@@ -378,6 +395,9 @@ def compensate(setup: CompensationSetup, targets: Targets, *, method: str = DEFA
     if targets.seeds is not None and targets.seeds.shape[1] != n:
         raise CalibrationError(f"the targets' seed joints have {targets.seeds.shape[1]} columns but the robot has {n} "
                                "joints")
+    if method == "map" and error_map is None:
+        raise CalibrationError("method map needs a measured error map (a grid of measured errors, --map); use a "
+                               "model-based method (dls, lqr, newton, redefine) or give the map")
     cfg = None if targets.seeds is not None else seed_configurations(model, setup.configurations)
     N = len(targets)
     q = np.zeros((N, n))
@@ -392,11 +412,15 @@ def compensate(setup: CompensationSetup, targets: Targets, *, method: str = DEFA
             seeds = part.seeds[:, None, :]
         else:
             assert cfg is not None
-            seeds = nearest_seeds(model if method != "redefine" else setup.controller.world_model(), cfg,
+            seeds = nearest_seeds(model if method not in ("redefine", "map") else setup.controller.world_model(), cfg,
                                   part.Ts_world_tool, SEEDS_PER_TARGET)
         if method == "redefine":
             sol, steps = _redefine(setup, part, seeds, options, form, redefine_iterations)
             iterations[sl] = steps
+        elif method == "map":
+            assert error_map is not None
+            sol = _map_compensate(setup, part, seeds, error_map, options)
+            iterations[sl] = sol.iterations
         else:
             sol = inverse_kinematics(model, part.Ts_world_tool, seeds, method=method,
                                      position_only=part.position_only, options=options)
@@ -404,7 +428,12 @@ def compensate(setup: CompensationSetup, targets: Targets, *, method: str = DEFA
         q[sl], residual[sl], status[sl] = sol.q, sol.error, sol.status
         if progress is not None:
             progress(sl.stop, N)
-    err_m, err_rad = predicted_errors(setup, q, residual)
+    if method == "map":  # no model: the map's floor, the repeatability, and the controller's own residual
+        assert error_map is not None
+        err_m = np.sqrt(np.sum(residual[:, :3] ** 2, axis=1) + error_map.repeatability_m**2)
+        err_rad = np.linalg.norm(residual[:, 3:], axis=1)
+    else:
+        err_m, err_rad = predicted_errors(setup, q, residual)
     err_rad = np.where(targets.position_only, np.linalg.norm(residual[:, 3:], axis=1), err_rad)
     ctrl = setup.controller
     return Compensation(method, targets.ids, q, ctrl.T_base_tool(q), residual, err_m, err_rad,

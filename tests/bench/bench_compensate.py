@@ -35,7 +35,7 @@ def run() -> bool:
     print(f"{N_TARGETS} targets, PUMA 560 (CPC), start joints 0.01 rad off; baseline: forward kinematics "
           f"{fk_us:.2f} us per target")
     ok = True
-    for method in METHODS:
+    for method in (m for m in METHODS if m != "map"):  # a map needs measured errors: not a timing subject
         t0 = time.perf_counter()
         comp = compensate(setup, taught, method=method)
         us = (time.perf_counter() - t0) / N_TARGETS * 1e6
