@@ -273,3 +273,21 @@ def test_workspace_map_from_the_twin(puma_cell: Cell, tmp_path: Path) -> None:
     q0 = inverse_kinematics(C, Tt[:6], nearest_seeds(C, cfg, Tt[:6], 4)).q
     iv = inverse_verification(puma_cell.truth, Tt[:6], q0, q)
     assert iv["before"]["position_rms_m"] >= 5 * iv["after"]["position_rms_m"], iv["after"]
+
+
+def test_controller_forms_state_what_they_lose(puma_cell: Cell, tmp_path: Path) -> None:
+    """`--forms`: the URDF is exact; the corrected D-H table and the offsets-and-lengths form leave residuals
+    (the PUMA's parallel axes 2 and 3 cannot tilt in D-H), the reduced form at least as much as the full
+    table, and both far less than the uncalibrated robot's error; the table keeps the D-H names."""
+    out = tmp_path / "corrected.csv"
+    targets, _ = _true_targets(puma_cell, 2, 4)
+    _write_targets(tmp_path / "t.csv", list(targets.ids), targets.Ts_world_tool, None, puma_cell.joint_names)
+    assert main(["compensate", str(puma_cell.path), "--targets", str(tmp_path / "t.csv"), "--out", str(out),
+                 "--forms", str(tmp_path / "forms.json")]) == 0
+    forms = {f["name"]: f for f in json.loads((tmp_path / "forms.json").read_text())["forms"]}
+    assert forms["urdf"]["position_max_m"] == 0.0
+    dh, ol = forms["dh"], forms["offsets-lengths"]
+    assert 0.0 < dh["position_rms_m"] <= ol["position_rms_m"] * (1 + 1e-6)
+    before = json.loads((puma_cell.path / "result.json").read_text())["verification"]["before"]  # type: ignore[operator]
+    assert ol["position_rms_m"] < before["position_rms_m"]
+    assert {p["name"] for p in dh["parameters"]} >= {"link2.a", "link3.d", "tool.d"}

@@ -29,6 +29,9 @@ def _compensate_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--map", type=Path,
                    help="measured error map for --method map: x,y[,z],ex,ey[,ez] on a grid (measured minus commanded "
                         "position, the cell's world frame and units)")
+    p.add_argument("--forms", type=Path,
+                   help="also write the calibrated robot in the forms controllers accept (URDF, corrected D-H table, "
+                        "joint offsets and link lengths only) with the error each leaves over the cell's poses, JSON")
     p.add_argument("--repeatability-mm", type=float, default=0.0,
                    help="the robot's repeatability, the floor of the map's predicted error, mm")
 
@@ -53,6 +56,7 @@ def compensate_cmd(args: argparse.Namespace) -> int:
     from calib.io import save_json_atomic
 
     check_output(args.out, "--out")
+    check_output(args.forms, "--forms")
     cell = load_cell(args.cell)
     result_path = result_path_of(cell, args.result)
     setup = setup_from_result(cell, load_result(result_path))
@@ -84,6 +88,20 @@ def compensate_cmd(args: argparse.Namespace) -> int:
         orient = "" if pr["max"] is None else f", {pr['rms'] * 1e3:.4f} mrad RMS (max {pr['max'] * 1e3:.4f})"
         print(f"predicted error of the reached targets: {pm['rms'] * 1e3:.4f} mm RMS (max {pm['max'] * 1e3:.4f})"
               f"{orient}")
+    if args.forms is not None:
+        from calib.compensate import controller_forms
+
+        forms = controller_forms(cell, setup)
+        save_json_atomic(args.forms, {"format": "robocal-controller-forms/1", "identification": str(result_path),
+                                      "configurations": len(cell), "forms": forms})
+        for f in forms:
+            if "error" in f:
+                print(f"form {f['name']}: not available ({f['error']})")
+            else:
+                print(f"form {f['name']}: leaves {f['position_rms_m'] * 1e3:.4f} mm RMS (max "
+                      f"{f['position_max_m'] * 1e3:.4f}), {f['orientation_rms_rad'] * 1e3:.4f} mrad RMS over the "
+                      f"cell's {len(cell)} configurations")
+        print(f"wrote {args.forms}")
     for status in ("unreachable", "joint-limit", "singular"):
         ids = [comp.ids[i] for i in np.flatnonzero(comp.status == status)]
         if ids:

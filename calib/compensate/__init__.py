@@ -7,6 +7,8 @@
 - `redefined_pose`: model-based pose redefinition (section 11.III); `ErrorMap`: workspace mapping (11.II).
 - `compensate`: targets to joint commands and redefined targets (DESIGN.md 4a); `setup_from_result`
   builds its setup from a cell and its identification, `read_targets` / `write_compensation_csv` the files.
+- `controller_forms`: the calibrated robot as a URDF, a corrected D-H table and offsets/lengths only, with
+  the error each leaves.
 - `inverse_verification`: on a simulated cell's twin, where the true robot lands before and after (ch. 13 Q7).
 """
 
@@ -26,6 +28,7 @@ from calib.compensate._files import read_targets as read_targets
 from calib.compensate._files import result_path_of as result_path_of
 from calib.compensate._files import setup_from_result as setup_from_result
 from calib.compensate._files import write_compensation_csv as write_compensation_csv
+from calib.compensate._forms import controller_forms as controller_forms
 from calib.compensate._gradient import dls_step as dls_step
 from calib.compensate._gradient import flop_counts as flop_counts
 from calib.compensate._gradient import joint_damping as joint_damping
