@@ -136,11 +136,11 @@ def _write_targets(path: Path, ids: list[str], Ts: np.ndarray, seeds: np.ndarray
 
 
 def test_cli_writes_design_4a_and_reports_bad_targets(puma_cell: Cell, tmp_path: Path) -> None:
-    """`robocal compensate` with taught start joints: the output columns exactly as DESIGN.md 4a, a JSON
-    beside it; a target out of reach, one at the wrist singularity (theta5 = 0) and one whose corrected
-    joint 1 would pass its limit are reported with their status, the others reached; the redefined target
-    is the nominal controller's FK at the corrected joints times T_flange_tool; the corrected joints put
-    the twin's true robot on the target."""
+    """`robocal compensate --twin` with taught start joints: the output columns exactly as DESIGN.md 4a, a
+    JSON beside it (with the twin's inverse verification of the reached targets); a target out of reach,
+    one at the wrist singularity (theta5 = 0) and one whose corrected joint 1 would pass its limit are
+    reported with their status, the others reached; the redefined target is the nominal controller's FK at
+    the corrected joints times T_flange_tool; the corrected joints put the twin's true robot on the target."""
     result = json.loads((puma_cell.path / "result.json").read_text())  # type: ignore[operator]
     setup = setup_from_result(puma_cell, result)
     good, q_good = _true_targets(puma_cell, 8, 1)
@@ -153,7 +153,8 @@ def test_cli_writes_design_4a_and_reports_bad_targets(puma_cell: Cell, tmp_path:
     ids = [*good.ids, "singular", "limit", "far"]
     _write_targets(tmp_path / "targets.csv", ids, Ts, seeds, puma_cell.joint_names)
     out = tmp_path / "corrected.csv"
-    assert main(["compensate", str(puma_cell.path), "--targets", str(tmp_path / "targets.csv"), "--out", str(out)]) == 0
+    assert main(["compensate", str(puma_cell.path), "--targets", str(tmp_path / "targets.csv"), "--out", str(out),
+                 "--twin"]) == 0
     rows = list(csv.DictReader(out.open()))
     assert list(rows[0]) == ["id", *puma_cell.joint_names, "cx", "cy", "cz", "cqw", "cqx", "cqy", "cqz",
                              "predicted_error_m", "predicted_error_rad", "status"]
@@ -163,6 +164,8 @@ def test_cli_writes_design_4a_and_reports_bad_targets(puma_cell: Cell, tmp_path:
     info = json.loads(out.with_suffix(".json").read_text())
     assert info["method"] == "dls" and info["summary"]["status"] == {"ok": 8, "unreachable": 1, "joint-limit": 1,
                                                                       "singular": 1}
+    twin = info["inverse_verification"]
+    assert twin["n"] == 8 and twin["before"]["position_rms_m"] > 5 * twin["after"]["position_rms_m"]
     T_flange_tool = np.array(info["T_flange_tool"])
     q = np.array([[float(r[j]) for j in puma_cell.joint_names] for r in rows])
     cx = np.array([[float(r[c]) for c in ("cx", "cy", "cz", "cqw", "cqx", "cqy", "cqz")] for r in rows])

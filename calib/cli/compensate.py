@@ -32,6 +32,9 @@ def _compensate_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--forms", type=Path,
                    help="also write the calibrated robot in the forms controllers accept (URDF, corrected D-H table, "
                         "joint offsets and link lengths only) with the error each leaves over the cell's poses, JSON")
+    p.add_argument("--twin", action="store_true",
+                   help="inverse verification (book ch. 13 Q7) on a simulated cell's digital twin: where its true "
+                        "robot lands with the uncompensated and the compensated joints (in the JSON and printed)")
     p.add_argument("--repeatability-mm", type=float, default=0.0,
                    help="the robot's repeatability, the floor of the map's predicted error, mm")
 
@@ -79,7 +82,29 @@ def compensate_cmd(args: argparse.Namespace) -> int:
                           error_map=error_map)
     write_compensation_csv(args.out, comp, cell)
     json_path = args.out.with_suffix(".json")
-    save_json_atomic(json_path, compensation_json(comp, cell, result_path=str(result_path)))
+    extra: dict = {}
+    if error_map is not None:
+        from calib.compensate._map import map_rows
+
+        extra["map"] = {"file": str(args.map), **map_rows(error_map)}
+    if args.twin:
+        from calib.compensate import inverse_verification, uncompensated_joints
+        from calib.errors import CalibrationError
+
+        if cell.truth is None:
+            raise CalibrationError("--twin needs a simulated cell (truth.json); measure the real robot instead")
+        reached = comp.status == "ok"
+        before = uncompensated_joints(setup, targets, options)
+        iv = inverse_verification(cell.truth, targets.Ts_world_tool[reached], before.q[reached], comp.q[reached],
+                                  position_only=targets.position_only[reached])
+        extra["inverse_verification"] = {"n": iv["n"], "before": iv["before"], "after": iv["after"],
+                                         "targets": "the reached targets; the twin's exact landing poses"}
+        for label in ("before", "after"):
+            v = iv[label]
+            o = "" if v["orientation_rms_rad"] is None else f", {v['orientation_rms_rad'] * 1e3:.4f} mrad RMS"
+            print(f"twin inverse verification {label:6s} ({iv['n']} targets): {v['position_rms_m'] * 1e3:.4f} mm RMS "
+                  f"(max {v['position_max_m'] * 1e3:.4f}){o}")
+    save_json_atomic(json_path, compensation_json(comp, cell, result_path=str(result_path), extra=extra or None))
     s = comp.summary()
     counts = ", ".join(f"{n} {k}" for k, n in s["status"].items() if n)
     print(f"compensated {s['n']} targets with {args.method} ({counts}); wrote {args.out} and {json_path}")

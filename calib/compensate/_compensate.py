@@ -15,7 +15,7 @@ import dataclasses
 import logging
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -29,7 +29,6 @@ from calib.models import KinematicModel, URDFModel, urdf_model_from_model
 
 log = logging.getLogger(__name__)
 Array = npt.NDArray[np.float64]
-Method = Literal["redefine", "newton", "dls", "lqr", "map"]
 METHODS: tuple[str, ...] = ("dls", "lqr", "newton", "redefine", "map")
 #: The default: it reaches every target Newton-Raphson reaches, to the same round-off, and stays bounded
 #: near singular configurations and inside the joint limits where Newton-Raphson does not.

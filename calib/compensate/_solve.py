@@ -246,6 +246,6 @@ def _status(q: Array, y: Array, sigma: Array, refused: npt.NDArray[np.bool_], po
     status = np.full(q.shape[0], "unreachable", dtype=object)
     status[~reached & ~far & singular] = "singular"
     status[reached] = np.where(singular[reached], "singular", "ok")
-    status[outside] = "joint-limit"  # Newton-Raphson, which ignores the limits
-    status[refused & ~outside] = "singular"
+    status[reached & outside] = "joint-limit"  # Newton-Raphson, or the solve without limits: beyond them
+    status[refused & ~(reached & outside)] = "singular"
     return status.astype(str), ~reached & at_limit & ~outside
