@@ -36,12 +36,14 @@ def _compensate_args(p: argparse.ArgumentParser) -> None:
                    help="inverse verification (book ch. 13 Q7) on a simulated cell's digital twin: where its true "
                         "robot lands with the uncompensated and the compensated joints (in the JSON and printed)")
     p.add_argument("--repeatability-mm", type=float, default=0.0,
-                   help="the robot's repeatability, the floor of the map's predicted error, mm")
+                   help="the robot's position repeatability (an ISO 9283 RP_l), the floor of every predicted error, mm")
 
 
 @command("compensate", "compensate target poses with the identified robot: corrected joints and redefined targets "
          "for a nominal controller")(_compensate_args)
 def compensate_cmd(args: argparse.Namespace) -> int:
+    import dataclasses
+
     import numpy as np
 
     from calib.cell import load_cell
@@ -62,7 +64,8 @@ def compensate_cmd(args: argparse.Namespace) -> int:
     check_output(args.forms, "--forms")
     cell = load_cell(args.cell)
     result_path = result_path_of(cell, args.result)
-    setup = setup_from_result(cell, load_result(result_path))
+    setup = dataclasses.replace(setup_from_result(cell, load_result(result_path)),
+                                repeatability_m=args.repeatability_mm * 1e-3)
     targets = read_targets(args.targets, cell)
     options = SolverOptions(k_p=args.k_p, k_o=args.k_o, gamma=args.gamma)
     error_map = None
@@ -72,8 +75,7 @@ def compensate_cmd(args: argparse.Namespace) -> int:
 
         if args.method != "map" or args.map is None:
             raise CalibrationError("--map goes with --method map (workspace mapping), and --method map needs --map")
-        error_map = read_error_map(args.map, length_unit=cell.length_unit,
-                                   repeatability_m=args.repeatability_mm * 1e-3)
+        error_map = read_error_map(args.map, length_unit=cell.length_unit)
     with progress_bar("compensate", total=len(targets), unit="target") as bar:
         def advance(done: int, total: int) -> None:
             bar.update(done - bar.n)

@@ -83,7 +83,8 @@ class CompensationSetup:
         covariance: (t, t) covariance of the identified parameters, or None.
         covariance_model: the model and (n_params,) parameters the covariance belongs to, and the (t,)
             indices of its parameters: the predicted error adds the pose uncertainty they give.
-        repeatability_m: the robot's position repeatability, the floor of any compensation (0: unknown).
+        repeatability_m: the robot's position repeatability, the floor of any compensation and of its predicted
+            error (0: unknown).
     """
 
     identified: KinematicModel
@@ -93,10 +94,6 @@ class CompensationSetup:
     covariance: Array | None = None
     covariance_model: tuple[KinematicModel, Array, npt.NDArray[np.intp]] | None = None
     repeatability_m: float = 0.0
-
-    @property
-    def joint_names(self) -> tuple[str, ...]:
-        return self.identified.joint_names
 
 
 @dataclass(frozen=True, eq=False)
@@ -158,14 +155,13 @@ class Compensation:
     def summary(self) -> dict[str, Any]:
         """Counts per status and the predicted errors of the reached targets (max and RMS), SI."""
         ok = self.status == "ok"
-        out: dict[str, Any] = {"n": len(self), "method": self.method,
-                               "status": {s: int(np.sum(self.status == s)) for s in STATUSES}}
-        for key, values in (("predicted_error_m", self.predicted_error_m),
-                            ("predicted_error_rad", self.predicted_error_rad[ok & ~self.position_only])):
-            v = values[ok] if key == "predicted_error_m" else values
-            out[key] = {"max": float(v.max()) if v.size else None,
-                        "rms": float(np.sqrt(np.mean(v**2))) if v.size else None}
-        return out
+
+        def max_rms(v: Array) -> dict[str, float | None]:
+            return {"max": float(v.max()) if v.size else None, "rms": float(np.sqrt(np.mean(v**2))) if v.size else None}
+
+        return {"n": len(self), "method": self.method, "status": {s: int(np.sum(self.status == s)) for s in STATUSES},
+                "predicted_error_m": max_rms(self.predicted_error_m[ok]),
+                "predicted_error_rad": max_rms(self.predicted_error_rad[ok & ~self.position_only])}
 
     def rows(self, joint_names: tuple[str, ...]) -> list[dict[str, Any]]:
         """One dict per target with DESIGN.md 4a's output columns (SI), for the CLI and the workbench."""
@@ -429,7 +425,7 @@ def compensate(setup: CompensationSetup, targets: Targets, *, method: str = DEFA
             progress(sl.stop, N)
     if method == "map":  # no model: the map's floor, the repeatability, and the controller's own residual
         assert error_map is not None
-        err_m = np.sqrt(np.sum(residual[:, :3] ** 2, axis=1) + error_map.repeatability_m**2)
+        err_m = np.sqrt(np.sum(residual[:, :3] ** 2, axis=1) + setup.repeatability_m**2)
         err_rad = np.linalg.norm(residual[:, 3:], axis=1)
     else:
         err_m, err_rad = predicted_errors(setup, q, residual)

@@ -10,7 +10,7 @@ and trilinearly the same over eight corners. The command for a target t solves c
 fixed-point iteration c <- t - e(c) (the book's single step is its first iterate). A map never
 extrapolates: a target outside the grid is refused per target. The map is valid only for the tool,
 approach, payload and temperature it was measured with, and it cannot beat the robot's repeatability,
-which is the floor of its predicted error.
+which is the floor of its predicted error (`CompensationSetup.repeatability_m`).
 """
 
 from __future__ import annotations
@@ -42,14 +42,12 @@ class ErrorMap:
             (e_x, e_y: in-plane, as the book's hand-camera map) or 3.
         plane_z_m: the plane's height for a 2-D map (targets must lie on it within `plane_tol_m`).
         plane_tol_m: how far from the plane a target of a 2-D map may be.
-        repeatability_m: the robot's position repeatability: the floor of the compensated error.
     """
 
     axes: tuple[Array, ...]
     errors: Array
     plane_z_m: float = 0.0
     plane_tol_m: float = 1e-3
-    repeatability_m: float = 0.0
 
     def __post_init__(self) -> None:
         axes = tuple(np.asarray(a, dtype=np.float64) for a in self.axes)
@@ -118,7 +116,7 @@ class ErrorMap:
         return c, ok
 
 
-def read_error_map(path: str | Path, *, length_unit: str = "m", repeatability_m: float = 0.0) -> ErrorMap:
+def read_error_map(path: str | Path, *, length_unit: str = "m") -> ErrorMap:
     """An error map from CSV: columns x,y[,z] (the commanded grid node, world frame) and ex,ey[,ez] (measured
     minus commanded), in `length_unit`, one row per node of a complete grid. A map with x,y only is a plane
     at the height given by a constant z column, or z = 0.
@@ -162,8 +160,7 @@ def read_error_map(path: str | Path, *, length_unit: str = "m", repeatability_m:
         shape = " x ".join(str(len(a)) for a in axes)
         raise CellError(f"its {len(values)} nodes do not form a complete grid of {shape} distinct coordinates; "
                         "measure every node once", file=label)
-    return ErrorMap(axes, errors, plane_z_m=float(z[0]) if z is not None and not volume else 0.0,
-                    repeatability_m=repeatability_m)
+    return ErrorMap(axes, errors, plane_z_m=float(z[0]) if z is not None and not volume else 0.0)
 
 
 def map_rows(emap: ErrorMap) -> dict[str, Any]:
@@ -171,5 +168,4 @@ def map_rows(emap: ErrorMap) -> dict[str, Any]:
     e = np.linalg.norm(emap.errors, axis=-1)
     return {"dims": emap.dims, "nodes": int(e.size),
             "extent_m": [[float(a[0]), float(a[-1])] for a in emap.axes],
-            "error_rms_m": float(np.sqrt(np.mean(e**2))), "error_max_m": float(e.max()),
-            "repeatability_m": emap.repeatability_m}
+            "error_rms_m": float(np.sqrt(np.mean(e**2))), "error_max_m": float(e.max())}
