@@ -1,0 +1,136 @@
+"""robocal compensate: joint commands and redefined targets that put the calibrated robot on target poses
+(book chapter 11; DESIGN.md 4a), with a per-target status and predicted error (calib.compensate)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from calib.cli import command
+from calib.cli._common import check_output, progress_bar
+
+
+def _compensate_args(p: argparse.ArgumentParser) -> None:
+    from calib.compensate import DEFAULT_METHOD, METHODS
+
+    p.add_argument("cell", type=Path, help="cell directory (or its cell.json)")
+    p.add_argument("--targets", required=True, type=Path,
+                   help="targets.csv: id and the desired tool pose x,y,z,qw,qx,qy,qz (or x,y,z) in the cell's world "
+                        "frame and units; optional joint columns give each target's start configuration")
+    p.add_argument("--out", required=True, type=Path, help="corrected CSV to write (a JSON beside it, same name)")
+    p.add_argument("--method", default=DEFAULT_METHOD, choices=METHODS,
+                   help=f"compensation method (default {DEFAULT_METHOD}: damped least squares iterated on the "
+                        "identified robot, which reaches what Newton-Raphson reaches and stays bounded near "
+                        "singularities and inside the joint limits)")
+    p.add_argument("--result", type=Path, help="identification result JSON (default: the cell's latest)")
+    p.add_argument("--k-p", type=float, default=1.0, help="position weight k_p of eq. 11.4.26")
+    p.add_argument("--k-o", type=float, default=1.0, help="orientation weight k_o of eq. 11.4.26")
+    p.add_argument("--gamma", type=float, default=1e-4, help="joint damping gamma of eq. 11.4.27 (dls, lqr)")
+    p.add_argument("--map", type=Path,
+                   help="measured error map for --method map: x,y[,z],ex,ey[,ez] on a grid (measured minus commanded "
+                        "position, the cell's world frame and units)")
+    p.add_argument("--forms", type=Path,
+                   help="also write the calibrated robot in the forms controllers accept (URDF, corrected D-H table, "
+                        "joint offsets and link lengths only) with the error each leaves over the cell's poses, JSON")
+    p.add_argument("--twin", action="store_true",
+                   help="inverse verification (book ch. 13 Q7) on a simulated cell's digital twin: where its true "
+                        "robot lands with the uncompensated and the compensated joints (in the JSON and printed)")
+    p.add_argument("--repeatability-mm", type=float, default=0.0,
+                   help="the robot's position repeatability (an ISO 9283 RP_l), the floor of every predicted error, mm")
+
+
+@command("compensate", "compensate target poses with the identified robot: corrected joints and redefined targets "
+         "for a nominal controller")(_compensate_args)
+def compensate_cmd(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    import numpy as np
+
+    from calib.cell import load_cell
+    from calib.compensate import (
+        STATUS_TEXT,
+        SolverOptions,
+        compensate,
+        compensation_json,
+        load_result,
+        read_targets,
+        result_path_of,
+        setup_from_result,
+        write_compensation_csv,
+    )
+    from calib.io import save_json_atomic
+
+    check_output(args.out, "--out")
+    check_output(args.forms, "--forms")
+    cell = load_cell(args.cell)
+    result_path = result_path_of(cell, args.result)
+    setup = dataclasses.replace(setup_from_result(cell, load_result(result_path)),
+                                repeatability_m=args.repeatability_mm * 1e-3)
+    targets = read_targets(args.targets, cell)
+    options = SolverOptions(k_p=args.k_p, k_o=args.k_o, gamma=args.gamma)
+    error_map = None
+    if args.method == "map" or args.map is not None:
+        from calib.compensate import read_error_map
+        from calib.errors import CalibrationError
+
+        if args.method != "map" or args.map is None:
+            raise CalibrationError("--map goes with --method map (workspace mapping), and --method map needs --map")
+        error_map = read_error_map(args.map, length_unit=cell.length_unit)
+    with progress_bar("compensate", total=len(targets), unit="target") as bar:
+        def advance(done: int, total: int) -> None:
+            bar.update(done - bar.n)
+
+        comp = compensate(setup, targets, method=args.method, options=options, progress=advance,
+                          error_map=error_map)
+    write_compensation_csv(args.out, comp, cell)
+    json_path = args.out.with_suffix(".json")
+    extra: dict = {}
+    if error_map is not None:
+        from calib.compensate._map import map_rows
+
+        extra["map"] = {"file": str(args.map), **map_rows(error_map)}
+    if args.twin:
+        from calib.compensate import inverse_verification, uncompensated_joints
+        from calib.errors import CalibrationError
+
+        if cell.truth is None:
+            raise CalibrationError("--twin needs a simulated cell (truth.json); measure the real robot instead")
+        reached = comp.status == "ok"
+        before = uncompensated_joints(setup, targets, options)
+        iv = inverse_verification(cell.truth, targets.Ts_world_tool[reached], before.q[reached], comp.q[reached],
+                                  position_only=targets.position_only[reached])
+        extra["inverse_verification"] = {"n": iv["n"], "before": iv["before"], "after": iv["after"],
+                                         "targets": "the reached targets; the twin's exact landing poses"}
+        for label in ("before", "after"):
+            v = iv[label]
+            o = "" if v["orientation_rms_rad"] is None else f", {v['orientation_rms_rad'] * 1e3:.4f} mrad RMS"
+            print(f"twin inverse verification {label:6s} ({iv['n']} targets): {v['position_rms_m'] * 1e3:.4f} mm RMS "
+                  f"(max {v['position_max_m'] * 1e3:.4f}){o}")
+    save_json_atomic(json_path, compensation_json(comp, cell, result_path=str(result_path), extra=extra or None))
+    s = comp.summary()
+    counts = ", ".join(f"{n} {k}" for k, n in s["status"].items() if n)
+    print(f"compensated {s['n']} targets with {args.method} ({counts}); wrote {args.out} and {json_path}")
+    pm, pr = s["predicted_error_m"], s["predicted_error_rad"]
+    if pm["max"] is not None:
+        orient = "" if pr["max"] is None else f", {pr['rms'] * 1e3:.4f} mrad RMS (max {pr['max'] * 1e3:.4f})"
+        print(f"predicted error of the reached targets: {pm['rms'] * 1e3:.4f} mm RMS (max {pm['max'] * 1e3:.4f})"
+              f"{orient}")
+    if args.forms is not None:
+        from calib.compensate import controller_forms
+
+        forms = controller_forms(cell, setup)
+        save_json_atomic(args.forms, {"format": "robocal-controller-forms/1", "identification": str(result_path),
+                                      "configurations": len(cell), "forms": forms})
+        for f in forms:
+            if "error" in f:
+                print(f"form {f['name']}: not available ({f['error']})")
+            else:
+                print(f"form {f['name']}: leaves {f['position_rms_m'] * 1e3:.4f} mm RMS (max "
+                      f"{f['position_max_m'] * 1e3:.4f}), {f['orientation_rms_rad'] * 1e3:.4f} mrad RMS over the "
+                      f"cell's {len(cell)} configurations")
+        print(f"wrote {args.forms}")
+    for status in ("unreachable", "joint-limit", "singular"):
+        ids = [comp.ids[i] for i in np.flatnonzero(comp.status == status)]
+        if ids:
+            print(f"{status}: {', '.join(ids[:10])}{' ...' if len(ids) > 10 else ''}: {STATUS_TEXT[status]}")
+    return 0
