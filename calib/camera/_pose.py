@@ -76,6 +76,13 @@ class PoseEstimate:
         return PoseEstimate(se3.inverse(self.T), J @ self.covariance @ J.T, self.sigma_px, self.rms_px,
                             self.residuals_px)
 
+    def seen_from(self, T_c_a: npt.ArrayLike) -> PoseEstimate:
+        """The same estimate as T_c_b = T_c_a T_a_b for a known, exact T_c_a (such as a stereo rig's
+        T_camera_camera2), its covariance rotated into frame c."""
+        T_c_a = np.asarray(T_c_a, dtype=np.float64)
+        J = np.kron(np.eye(2), T_c_a[:3, :3])  # dp and dtheta both rotate with the frame
+        return PoseEstimate(T_c_a @ self.T, J @ self.covariance @ J.T, self.sigma_px, self.rms_px, self.residuals_px)
+
 
 def board_pose(object_points: npt.ArrayLike, image_points: npt.ArrayLike, camera: Camera, *,
                sigma_px: float | None = None) -> PoseEstimate:

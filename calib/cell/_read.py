@@ -122,8 +122,8 @@ def read_measurements_csv(path: str | os.PathLike[str], *, joints: Sequence[Join
     for name in header:
         if name in ("id", "split", "weight", *joint_names, *meas_cols, *cov_cols):
             continue
-        if name.startswith("note") or name in other_columns:
-            extra.append(name)
+        if name.startswith("note") or name in other_columns or (kind == "image" and name == "image2"):
+            extra.append(name)  # image2: a stereo rig's second images, kept verbatim for calib.camera to read
         elif name in other_meas:
             raise CellError(f"is a measurement column of another kind, but this cell's measurement kind is "
                             f"{kind!r}; remove the column or change measurement.kind in cell.json",

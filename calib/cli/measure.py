@@ -37,13 +37,20 @@ def measure_cmd(args: argparse.Namespace) -> int:
         measured = measure_image_cell(cell, progress=advance)
     print(f"{cell.name}: mount {measured.mount} (world: the {'board' if measured.mount == 'hand' else 'camera'}, "
           f"measured frame: the {'camera' if measured.mount == 'hand' else 'board'})")
-    print(f"{'id':<12} {'split':<12} {'status':<12} {'points':>6} {'rms px':>8} {'std mm':>8} {'std deg':>8}")
+    stereo = any(r.cameras != "1" for r in measured.rows)
+    cams = f" {'camera':>6}" if stereo else ""
+    print(f"{'id':<12} {'split':<12} {'status':<12}{cams} {'points':>6} {'rms px':>8} {'std mm':>8} {'std deg':>8}")
     for r in measured.rows:
+        cams = f" {r.cameras or '-':>6}" if stereo else ""
         if r.measured:
-            print(f"{r.id:<12} {r.split:<12} {r.status:<12} {r.n_points:>6d} {r.rms_px:>8.3f} "
+            print(f"{r.id:<12} {r.split:<12} {r.status:<12}{cams} {r.n_points:>6d} {r.rms_px:>8.3f} "
                   f"{r.position_std_m * 1e3:>8.4f} {np.degrees(r.orientation_std_rad):>8.4f}")
         else:
-            print(f"{r.id:<12} {r.split:<12} {r.status:<12} {r.n_points:>6d} {'-':>8} {'-':>8} {'-':>8}")
+            print(f"{r.id:<12} {r.split:<12} {r.status:<12}{cams} {r.n_points:>6d} {'-':>8} {'-':>8} {'-':>8}")
+    if stereo:
+        for r in measured.rows:
+            if r.cameras in ("1", "2"):
+                print(f"  {r.id}: {r.message}")
     ok = [r for r in measured.rows if r.measured]
     print(f"measured {len(ok)} of {len(measured.rows)} images; RMS {np.sqrt(np.mean([r.rms_px**2 for r in ok])):.3f} "
           f"px; pose std (RMS per axis) {np.sqrt(np.mean([r.position_std_m**2 for r in ok])) * 1e3:.4f} mm, "

@@ -37,6 +37,10 @@ def _simulate_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--measure", default="pose", choices=["pose", "images"],
                    help="what the cell holds: measurements (--kind), or the camera's images of the board (an image "
                         "cell: camera.json, board.json, images/; measure it with robocal measure)")
+    p.add_argument("--stereo", action="store_true",
+                   help="with --measure images: a stereo rig instead of one camera (camera.json's camera2 and "
+                        "T_camera_camera2, a second image per row in measurements.csv's image2 column); the mount's "
+                        "camera is the rig's first")
     p.add_argument("--image-px", type=int, nargs=2, metavar=("W", "H"), default=[1280, 1024],
                    help="image size with --measure images, px")
     p.add_argument("--blur-px", type=float, default=1.0, help="image defocus blur (Gaussian sigma), px")
@@ -64,6 +68,8 @@ def simulate_cmd(args: argparse.Namespace) -> int:
         raise CalibrationError(f"{args.out} exists and is not a cell; choose an empty or new directory")
     if args.measure == "images":
         return _simulate_images(args)
+    if args.stereo:
+        raise CalibrationError("--stereo simulates a stereo rig's images: add --measure images")
     if args.camera == "hand":
         raise CalibrationError("a hand camera is simulated with its images: add --measure images (or use --camera "
                                "fixed or none for a pose cell)")
@@ -90,15 +96,17 @@ def _simulate_images(args: argparse.Namespace) -> int:
     sim = simulate_image_cell(args.robot, mount=args.camera, n_calibration=args.poses, n_verification=args.verify,
                               n_candidates=args.candidates, rng=np.random.default_rng(args.seed), options=options,
                               camera_error=args.camera_error, errors=args.errors, length_m=args.error_mm * 1e-3,
-                              angle_rad=args.error_mrad * 1e-3, seed=args.seed)
+                              angle_rad=args.error_mrad * 1e-3, stereo=args.stereo, seed=args.seed)
     with progress_bar("rendering", total=args.poses + args.verify, unit="image") as bar:
         def advance(*_: object) -> None:
             bar.update(1)
 
         cell = write_image_cell(sim, args.out, length_unit=args.units, angle_unit=args.angle_units, progress=advance)
-    where = "a camera on the flange watching a fixed board" if args.camera == "hand" else \
-        "a fixed camera watching a board on the flange"
-    print(f"wrote {args.out}: {cell.name}; {where}; {args.poses} calibration and {args.verify} verification images "
+    what = "stereo pair" if args.stereo else "camera"
+    where = f"a {what} on the flange watching a fixed board" if args.camera == "hand" else \
+        f"a fixed {what} watching a board on the flange"
+    print(f"wrote {args.out}: {cell.name}; {where}; {args.poses} calibration and {args.verify} verification "
+          f"{'image pairs' if args.stereo else 'images'} "
           f"({args.image_px[0]} x {args.image_px[1]} px) in images/, {args.candidates} candidate rows; "
           f"camera.json ({'slightly wrong' if args.camera_error else 'the true camera'}), board.json; truth in "
           f"truth.json; measure it with: robocal measure {args.out} --out POSE_CELL")

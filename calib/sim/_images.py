@@ -29,6 +29,7 @@ import numpy.typing as npt
 
 from calib import se3
 from calib.camera import Board, Camera, CameraFile, camera_json, render, write_board
+from calib.camera._measure import IMAGE2_COLUMN
 from calib.errors import CalibrationError
 from calib.models import KinematicModel, random_configurations
 from calib.models.robots import robot
@@ -81,6 +82,8 @@ MARGIN_FRACTION = 0.03
 #: How far the true mount is from its design (uniform half-widths).
 MOUNT_ERROR_M = 0.002
 MOUNT_ERROR_RAD = 0.01
+#: A stereo rig's baseline, m, by mount: a compact pair on the flange, a wider one on a stand.
+STEREO_BASELINE_M = {"hand": 0.08, "fixed": 0.25}
 #: Lens distortion of the simulated cameras (OpenCV k1, k2, p1, p2, k3): a mild barrel.
 DISTORTION = (-0.12, 0.09, 4e-4, -3e-4, 0.0)
 
@@ -122,6 +125,9 @@ class SimulatedImageCell:
         stated_camera: the camera camera.json states (the true one, or a slightly wrong one).
         options: the rendering options.
         render_seed: the seed of the image noise (the images are reproducible).
+        camera2, stated_camera2: a stereo rig's second camera, true and as camera.json states it (None for one
+            camera).
+        T_camera_camera2: (4, 4) the second camera's pose in the first camera's frame, or None.
     """
 
     sim: SimulatedCell
@@ -131,11 +137,19 @@ class SimulatedImageCell:
     stated_camera: Camera
     options: RenderOptions
     render_seed: int
+    camera2: Camera | None = None
+    stated_camera2: Camera | None = None
+    T_camera_camera2: Array | None = None
 
     def T_camera_board(self, row: int) -> Array:
         """(4, 4) the board's true pose in the camera of measured row `row`."""
         T = self.sim.Ts_world_measured[row]
         return se3.inverse(T) if self.mount == "hand" else T
+
+    def T_camera2_board(self, row: int) -> Array:
+        """(4, 4) the board's true pose in the second camera of measured row `row` (a stereo rig)."""
+        assert self.T_camera_camera2 is not None
+        return se3.inverse(self.T_camera_camera2) @ self.T_camera_board(row)
 
 
 def simulated_camera(options: RenderOptions, fov_deg: tuple[float, float]) -> Camera:
@@ -145,6 +159,24 @@ def simulated_camera(options: RenderOptions, fov_deg: tuple[float, float]) -> Ca
     f = w / 2 / np.tan(np.radians(fov_deg[0]) / 2)
     K = np.array([[f, 0.0, (w - 1) / 2 + 0.004 * w], [0.0, 1.0005 * f, (h - 1) / 2 - 0.003 * h], [0.0, 0.0, 1.0]])
     return Camera(K, np.array(DISTORTION), (w, h))
+
+
+def second_camera(camera: Camera) -> Camera:
+    """A stereo rig's second camera: the same lens and sensor type as `camera`, its own focal lengths, principal
+    point and distortion a little different (as two units of one model are)."""
+    w, h = camera.image_size_px
+    K = np.array(camera.K)
+    K[:2, :2] *= 1.004
+    K[0, 2] -= 0.007 * w
+    K[1, 2] += 0.005 * h
+    dist = np.array(camera.dist) * [0.9, 0.8, -1.0, 1.0, 1.0]
+    return Camera(K, dist, camera.image_size_px, camera.model)
+
+
+def stereo_rig(baseline_m: float, convergence_m: float) -> Array:
+    """T_camera_camera2 of a stereo pair: the second camera `baseline_m` to the right (camera x) of the first,
+    turned about its y axis so that the two optical axes meet `convergence_m` in front of the first."""
+    return se3.translation([baseline_m, 0.0, 0.0]) @ se3.rot_y(-np.arctan2(baseline_m, convergence_m))
 
 
 def perturbed_camera(camera: Camera, error: float) -> Camera:
@@ -218,7 +250,7 @@ def _draw_visible(model: KinematicModel, n: int, rng: np.random.Generator,
 def simulate_image_cell(robot_key: str, *, mount: Mount, n_calibration: int, n_verification: int,
                         n_candidates: int, rng: np.random.Generator, options: RenderOptions = RenderOptions(),
                         camera_error: float = 0.0, errors: Literal["random", "book"] = "random",
-                        length_m: float = 0.002, angle_rad: float = 0.005,
+                        length_m: float = 0.002, angle_rad: float = 0.005, stereo: bool = False,
                         seed: int | None = None) -> SimulatedImageCell:
     """Simulate an image cell for a library robot (module docstring).
 
@@ -230,6 +262,9 @@ def simulate_image_cell(robot_key: str, *, mount: Mount, n_calibration: int, n_v
         options: image size, blur and noise.
         camera_error: 0 states the true camera in camera.json; otherwise `perturbed_camera` by this much.
         errors, length_m, angle_rad: the kinematic errors, as for `calib.sim.simulate`.
+        stereo: a stereo rig (`stereo_rig`, `STEREO_BASELINE_M`, its axes converging at the middle of the
+            measured distances, the second camera `second_camera`) instead of one camera; every measured row
+            shows the whole board to both cameras. The mount's camera is the first.
         seed: the seed the cell was made with, for the manifest.
 
     Raises:
@@ -244,6 +279,8 @@ def simulate_image_cell(robot_key: str, *, mount: Mount, n_calibration: int, n_v
     model, true_params, perturbation = true_robot(robot_key, errors, rng, length_m=length_m, angle_rad=angle_rad)
 
     camera = simulated_camera(options, HAND_FOV_DEG if mount == "hand" else FIXED_FOV_DEG)
+    camera2 = second_camera(camera) if stereo else None
+    T_c_c2: Array | None = None
     n_measured = n_calibration + n_verification
     if mount == "hand":
         board = HAND_BOARD
@@ -253,9 +290,13 @@ def simulate_image_cell(robot_key: str, *, mount: Mount, n_calibration: int, n_v
         limits = _limits(camera, board, HAND_DISTANCE_M)
         Ts_camera = model.fk(true_params, random_configurations(model, 3000, rng)) @ T_tool_marker
         T_model_board = _hand_board_placement(Ts_camera, board, _pinhole(camera), limits, rng)
-        check = HandCamera(T_tool_marker, _pinhole(camera), T_model_board @ rect, size, limits)
-        q = _draw_visible(model, n_measured, rng,
-                          lambda q: hand_camera_visibility(check, model.fk(true_params, q))["visible"])
+        checks = [HandCamera(T_tool_marker, _pinhole(camera), T_model_board @ rect, size, limits)]
+        if camera2 is not None:
+            assert limits.distance_m is not None
+            T_c_c2 = stereo_rig(STEREO_BASELINE_M[mount], float(np.mean(limits.distance_m)))
+            checks.append(HandCamera(T_tool_marker @ T_c_c2, _pinhole(camera2), T_model_board @ rect, size, limits))
+        q = _draw_visible(model, n_measured, rng, lambda q: np.logical_and.reduce(
+            [hand_camera_visibility(check, model.fk(true_params, q))["visible"] for check in checks]))
         T_world_cell = se3.inverse(T_model_board)
         planning_view = {"hand_camera": {"T_tool_camera": np.eye(4).tolist(), **_planning_camera(camera, limits)},
                          "board": {"T_world_board": rect.tolist(), "size_m": list(size)}}
@@ -267,9 +308,15 @@ def simulate_image_cell(robot_key: str, *, mount: Mount, n_calibration: int, n_v
         T_tool_marker = design @ _surveyed(np.eye(4), rng, position_m=MOUNT_ERROR_M, angle_rad=MOUNT_ERROR_RAD)
         T_model_camera = fixed_camera_placement(model, np.eye(4), rng, fov_deg=FIXED_FOV_DEG, in_view=FIXED_IN_VIEW)
         limits = _limits(camera, board, (0.3, np.inf))
-        fixed = FixedCamera(T_model_camera, _pinhole(camera), T_tool_marker @ rect, size, limits)
-        q = _draw_visible(model, n_measured, rng,
-                          lambda q: fixed_camera_visibility(fixed, model.fk(true_params, q))["visible"])
+        fixed = [FixedCamera(T_model_camera, _pinhole(camera), T_tool_marker @ rect, size, limits)]
+        if camera2 is not None:
+            # converging at the median depth of the flange over the workspace
+            flange = se3.inverse(T_model_camera) @ model.fk(true_params, random_configurations(model, 500, rng))
+            depth = flange[:, 2, 3]
+            T_c_c2 = stereo_rig(STEREO_BASELINE_M[mount], float(np.median(depth[depth > 0])))
+            fixed.append(FixedCamera(T_model_camera @ T_c_c2, _pinhole(camera2), T_tool_marker @ rect, size, limits))
+        q = _draw_visible(model, n_measured, rng, lambda q: np.logical_and.reduce(
+            [fixed_camera_visibility(check, model.fk(true_params, q))["visible"] for check in fixed]))
         T_world_cell = se3.inverse(T_model_camera)
         planning_view = {"fixed_camera": {"T_world_camera": np.eye(4).tolist(), "fov_deg": list(FIXED_FOV_DEG),
                                           **_planning_camera(camera, limits)},
@@ -284,14 +331,17 @@ def simulate_image_cell(robot_key: str, *, mount: Mount, n_calibration: int, n_v
         # the mount as designed, not as built.
         "T_world_base": _surveyed(T_world_cell @ model.shapes(model.nominal)[0], rng).tolist(),
         "T_tool_measured": design.tolist(), **planning_view}
-    what = "hand camera" if mount == "hand" else "fixed camera"
+    what = f"{mount} {'stereo pair' if stereo else 'camera'}"
     sim = SimulatedCell(name=f"{robot(robot_key).title}, simulated ({what} images)", robot_key=robot_key, model=model,
                         true_params=true_params, T_world_cell=T_world_cell, T_tool_marker=T_tool_marker, kind="pose",
                         ids=ids, splits=splits, q=q, Ts_world_measured=Ts,
                         noise=NoiseModel(0.0, 0.0, "gaussian", name="images"), seed=seed,
                         perturbation=perturbation, planning=planning)
-    stated = camera if camera_error == 0 else perturbed_camera(camera, camera_error)
-    return SimulatedImageCell(sim, mount, board, camera, stated, options, int(rng.integers(2**62)))
+    def stated(camera: Camera) -> Camera:
+        return camera if camera_error == 0 else perturbed_camera(camera, camera_error)
+
+    return SimulatedImageCell(sim, mount, board, camera, stated(camera), options, int(rng.integers(2**62)),
+                              camera2, None if camera2 is None else stated(camera2), T_c_c2)
 
 
 def _planning_camera(camera: Camera, limits: ViewLimits) -> dict[str, Any]:
@@ -305,7 +355,8 @@ def _planning_camera(camera: Camera, limits: ViewLimits) -> dict[str, Any]:
 def write_image_cell(sim: SimulatedImageCell, out_dir: str | Path, *, length_unit: str = "m",
                      angle_unit: str = "rad", progress: Callable[[int, int], None] | None = None) -> Cell:
     """Render every measured row and write the image cell: images/<id>.png, measurements.csv with the `image`
-    column, camera.json (the stated camera), board.json, robot.urdf, truth.json (the twin in the mount's frames,
+    column (and for a stereo rig images/<id>_2.png and the `image2` column), camera.json (the stated camera or
+    rig), board.json, robot.urdf, truth.json (the twin in the mount's frames,
     the true camera and the rendering under "images") and cell.json with the planning block.
 
     Args:
@@ -324,15 +375,22 @@ def write_image_cell(sim: SimulatedImageCell, out_dir: str | Path, *, length_uni
     rng = np.random.default_rng(sim.render_seed)
     measured = [r for r, s in enumerate(sim.sim.splits) if s != "candidate"]
     images = [""] * len(sim.sim.ids)
+    images2 = [""] * len(sim.sim.ids)
     o = sim.options
-    for done, r in enumerate(measured, start=1):
-        image = render(sim.board, sim.camera.K, sim.camera.dist, sim.T_camera_board(r), o.image_size_px,
-                       supersample=o.supersample, blur_px=o.blur_px, noise_std=o.noise_std, rng=rng)
+
+    def write(camera: Camera, T_camera_board: Array, name: str) -> str:
+        image = render(sim.board, camera.K, camera.dist, T_camera_board, o.image_size_px, supersample=o.supersample,
+                       blur_px=o.blur_px, noise_std=o.noise_std, rng=rng)
         ok, png = cv2.imencode(".png", image)
         if not ok:
-            raise CalibrationError(f"OpenCV could not encode the image of row {sim.sim.ids[r]} as PNG")
-        images[r] = f"images/{sim.sim.ids[r]}.png"
-        write_bytes_atomic(out / images[r], png.tobytes())
+            raise CalibrationError(f"OpenCV could not encode the image {name} as PNG")
+        write_bytes_atomic(out / name, png.tobytes())
+        return name
+
+    for done, r in enumerate(measured, start=1):
+        images[r] = write(sim.camera, sim.T_camera_board(r), f"images/{sim.sim.ids[r]}.png")
+        if sim.camera2 is not None:
+            images2[r] = write(sim.camera2, sim.T_camera2_board(r), f"images/{sim.sim.ids[r]}_2.png")
         if progress is not None:
             progress(done, len(measured))
     write_board(sim.board, out / "board.json")
@@ -340,13 +398,18 @@ def write_image_cell(sim: SimulatedImageCell, out_dir: str | Path, *, length_uni
     truth["images"] = {
         "mount": sim.mount, "world": "board" if sim.mount == "hand" else "camera",
         "measured_frame": "camera" if sim.mount == "hand" else "board",
-        "camera": camera_json(CameraFile(sim.camera, method="simulated (true camera)")),
+        "camera": camera_json(CameraFile(sim.camera, method="simulated (true camera)", camera2=sim.camera2,
+                                         T_camera_camera2=sim.T_camera_camera2)),
         "render": {"image_size_px": list(o.image_size_px), "blur_px": o.blur_px, "noise_std": o.noise_std,
                    "supersample": o.supersample, "seed": sim.render_seed}}
     stated_how = "simulated (true camera)" if sim.stated_camera is sim.camera else "simulated (slightly wrong camera)"
     cell = new_cell(name=sim.sim.name, kind="image", q=sim.sim.q, ids=sim.sim.ids, splits=sim.sim.splits,
                     urdf=urdf_text, length_unit=length_unit, angle_unit=angle_unit,  # type: ignore[arg-type]
-                    truth=truth, images=images, camera=camera_json(CameraFile(sim.stated_camera, method=stated_how)),
+                    truth=truth, images=images,
+                    camera=camera_json(CameraFile(sim.stated_camera, method=stated_how, camera2=sim.stated_camera2,
+                                                  T_camera_camera2=sim.T_camera_camera2)),
                     config={"measurement": {"camera": "camera.json", "board": "board.json", "mount": sim.mount},
                             "planning": sim.sim.planning})
+    if sim.camera2 is not None:
+        cell = cell.replace(extra_columns={IMAGE2_COLUMN: tuple(images2)})
     return save_cell(cell, out)
