@@ -93,11 +93,12 @@ class RowMeasurement:
 
 @dataclass(frozen=True, eq=False)
 class MeasuredCell:
-    """The pose cell an image cell measures to, and how each row went."""
+    """The pose cell an image cell measures to, how each row went, and whether a stereo rig measured it."""
 
     cell: Cell
     rows: tuple[RowMeasurement, ...]
     mount: str
+    stereo: bool = False
 
     @property
     def failed(self) -> tuple[RowMeasurement, ...]:
@@ -167,7 +168,7 @@ def measure_image_cell(cell: Cell, *, progress: Callable[[int, int, RowMeasureme
         worst = "; ".join(f"{o.id}: {o.message}" for o in outcomes[:3])
         raise MeasurementError(f"the board was measured in none of the {len(todo)} images ({worst}); check board.json "
                                "against the printed board and camera.json against the camera")
-    return MeasuredCell(_pose_cell(cell, poses, mount), tuple(outcomes), mount)
+    return MeasuredCell(_pose_cell(cell, poses, mount), tuple(outcomes), mount, images2 is not None)
 
 
 def _second_images(cell: Cell, camera_file: CameraFile) -> tuple[str, ...] | None:

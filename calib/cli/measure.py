@@ -37,7 +37,7 @@ def measure_cmd(args: argparse.Namespace) -> int:
         measured = measure_image_cell(cell, progress=advance)
     print(f"{cell.name}: mount {measured.mount} (world: the {'board' if measured.mount == 'hand' else 'camera'}, "
           f"measured frame: the {'camera' if measured.mount == 'hand' else 'board'})")
-    stereo = any(r.cameras != "1" for r in measured.rows)
+    stereo = measured.stereo
     cams = f" {'camera':>6}" if stereo else ""
     print(f"{'id':<12} {'split':<12} {'status':<12}{cams} {'points':>6} {'rms px':>8} {'std mm':>8} {'std deg':>8}")
     for r in measured.rows:
