@@ -161,18 +161,42 @@ def test_noisy_views_match_opencv(noise_px: float) -> None:
 
 def test_predicted_projection_uncertainty_matches_monte_carlo() -> None:
     """Small Monte Carlo (the bench runs the large one): the observed RMS projection error over 12 trials lies
-    within 30 % of the predicted 1-sigma map, pooled over the image region the boards cover."""
+    within 30 % of the predicted 1-sigma map, pooled over the image region the boards cover, both with the
+    camera frame held fixed and after the compensating rotation fitted over that region; the rotation removes
+    most of the fixed frame's error (the arbitrary turn of the frame against the boards)."""
     rng = np.random.default_rng(7)
     P, q, _ = simulated_views(TRUTH, 8, rng)
     seen = covered(q, pixel_grid(SIZE, cols=16))
     assert 0.3 < seen.mean() < 1.0
-    errors, predicted = [], []
+    errors: dict[bool, list[np.ndarray]] = {True: [], False: []}
+    predicted: dict[bool, list[np.ndarray]] = {True: [], False: []}
     for _ in range(12):
         cal = calibrate(P, _noisy(q, 0.3, rng), SIZE)
-        errors.append(projection_difference(cal.camera, TRUTH, grid_cols=16).values_px[seen])
-        predicted.append(projection_uncertainty(cal, grid_cols=16).values_px[seen])
-    ratio = np.sqrt(np.mean(np.square(errors)) / np.mean(np.square(predicted)))
-    assert 0.7 < ratio < 1.3, ratio
+        for align in (True, False):
+            errors[align].append(projection_difference(cal.camera, TRUTH, grid_cols=16, align=align,
+                                                       region=seen).values_px[seen])
+            predicted[align].append(projection_uncertainty(cal, grid_cols=16, align=align,
+                                                           region=seen).values_px[seen])
+    rms = {align: float(np.sqrt(np.mean(np.square(errors[align])))) for align in (True, False)}
+    for align in (True, False):
+        ratio = rms[align] / np.sqrt(np.mean(np.square(predicted[align])))
+        assert 0.7 < ratio < 1.3, (align, ratio)
+    assert rms[True] < 0.5 * rms[False], rms
+
+
+def test_the_compensating_rotation_removes_a_turn_of_the_camera_frame() -> None:
+    """A camera whose principal point is off by (3, -2) px images the rays of the truth turned by about
+    (2, 3) mrad: held fixed, the frames differ by those pixels; aligned, by the little a rotation cannot absorb
+    (the distortion's centre moves with the principal point). The same camera aligns to zero."""
+    K = np.array(TRUTH.K)
+    K[0, 2] += 3.0
+    K[1, 2] -= 2.0
+    shifted = Camera(K, TRUTH.dist, TRUTH.image_size_px)
+    fixed = projection_difference(shifted, TRUTH, align=False)
+    aligned = projection_difference(shifted, TRUTH)
+    assert fixed.rms_px == pytest.approx(np.hypot(3.0, 2.0), rel=0.2)
+    assert aligned.rms_px < 0.1 * fixed.rms_px
+    assert projection_difference(TRUTH, TRUTH).max_px < 1e-9
 
 
 def test_cross_validation_and_outliers() -> None:
@@ -182,9 +206,11 @@ def test_cross_validation_and_outliers() -> None:
     cv = cross_validate(P, qn, SIZE, fix=("skew", "k3"))
     assert cv.views_a == (0, 2, 4, 6, 8, 10) and cv.views_b == (1, 3, 5, 7, 9, 11)
     assert 0.5 < cv.ratio < 1.5, cv.ratio  # the same camera: the difference is what the covariances predict
-    # A wrong model (distortion ignored) shows as a difference far beyond the prediction.
+    # A wrong model (distortion ignored) shows as a difference far beyond the prediction (2.2 here, 3.6 and 9.9
+    # for seeds 9 and 10, against 0.6-1.3 for the right model: the compensating rotation takes the part of the
+    # wrong model's difference that a turn of the frame explains; held fixed, the frames gave 4.9).
     wrong = cross_validate(P, qn, SIZE, fix=("skew", "distortion"))
-    assert wrong.ratio > 3, wrong.ratio
+    assert wrong.ratio > 2, wrong.ratio
     bad = [x.copy() for x in qn]
     bad[3][5] += [3.0, -2.0]
     bad[7][20] += [0.0, 2.5]

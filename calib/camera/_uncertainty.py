@@ -8,9 +8,19 @@ Projection uncertainty (mrcal's idea, https://mrcal.secretsauce.net/uncertainty.
 grid, take the ray the calibrated camera sees there, and ask how far the camera's noisy intrinsics move that
 ray's image: Sigma_q = J_theta(p) Sigma_theta J_theta(p)^T with p on the ray and J_theta = d pixel / d
 intrinsics. The map is the 1-sigma shift sqrt(trace Sigma_q) in px (the RMS length of the shift), which is
-what the "true projection error" |pi_true(ray_estimated(q)) - q| measures on simulated data. With the camera
-frame held fixed (the frame the intrinsics define), a pinhole ray's image does not depend on the depth along
-it, so no working distance enters; mrcal's re-alignment of the camera frame to the boards is not applied.
+what the "true projection error" |pi_true(ray_estimated(q)) - q| measures on simulated data.
+
+The camera frame itself is not observable apart from the boards' poses: a calibration whose principal point is
+off by a pixel, with every board turned by the matching angle, fits the corners as well. Comparing two cameras
+in a frame held fixed counts that arbitrary turn as projection error (several times the corner noise). So, as
+mrcal's "compensating rotation" does, both the observed difference and the predicted uncertainty first remove
+the rotation R of the camera frame that best aligns the two (least squares of |pi_b(R ray_a(q)) - q| over the
+grid, or the part of it given as `region`): the observed difference is taken after fitting R, and the predicted
+one is the intrinsics' shift J_theta dtheta less its least-squares part along the rotation's own shift J_omega
+omega over the same pixels, dq = (I - J_omega (J_omega^T J_omega)^-1 J_omega^T) J_theta dtheta, so the two stay
+comparable. A rotation moves a ray's image whatever the depth along it: no working distance enters (mrcal
+also fits a translation at a chosen distance; at the boards' distances of a calibration it adds little).
+`align=False` gives the fixed-frame figures.
 """
 
 from __future__ import annotations
@@ -22,6 +32,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 import numpy.typing as npt
+from scipy.spatial.transform import Rotation
 
 from calib.camera._bundle import Block, CameraCalibration, calibrate, check_observations, parameterize, solve_bundle
 from calib.camera._model import Camera, DegenerateViewsError, pixel_grid
@@ -29,6 +40,8 @@ from calib.camera._zhang import plane_frame
 
 Array = npt.NDArray[np.float64]
 log = logging.getLogger(__name__)
+#: Gauss-Newton steps of the compensating rotation (it converges in 2-3: the rotation is small).
+_ALIGN_ITERATIONS = 10
 
 
 @dataclass(frozen=True, eq=False)
@@ -65,41 +78,98 @@ def _rays(camera: Camera, q: Array) -> tuple[Array, npt.NDArray[np.bool_]]:
     return rays, ok
 
 
-def projection_std_map(camera: Camera, covariance: Array, *, grid_cols: int = 32) -> ProjectionMap:
+def _fitted(ok: npt.NDArray[np.bool_], region: npt.ArrayLike | None) -> npt.NDArray[np.bool_]:
+    """Of the valid grid pixels `ok` (N,), those the compensating rotation is fitted on (the region's)."""
+    if region is None:
+        return ok
+    fit = ok & np.asarray(region, dtype=bool).reshape(-1)
+    if fit.sum() < 3:
+        raise DegenerateViewsError("the region to align the camera frames on holds fewer than 3 valid pixels; give "
+                                   "a larger region (such as the covered hull) or align=False")
+    return fit
+
+
+def _rotation_jacobian(camera: Camera, rays: Array) -> tuple[Array, Array, Array]:
+    """Pixels (N, 2) of `rays` (N, 3), d pixels / d intrinsics (N, 2, n), and d pixels / d omega (N, 2, 3) for
+    the rays turned by exp([omega]x)."""
+    uv, J_theta, J_point = camera.jacobians(rays)
+    return uv, J_theta, -J_point @ _skew(rays)
+
+
+def _skew(v: Array) -> Array:
+    S = np.zeros((len(v), 3, 3))
+    S[:, 0, 1], S[:, 0, 2], S[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
+    return S - np.swapaxes(S, 1, 2)
+
+
+def projection_std_map(camera: Camera, covariance: Array, *, grid_cols: int = 32, align: bool = True,
+                       region: npt.ArrayLike | None = None) -> ProjectionMap:
     """1-sigma re-projection shift (px) over the image from the covariance of the intrinsics.
 
     Args:
         camera: the calibrated camera.
         covariance: (n, n) covariance of camera.intrinsics() (CameraCalibration.covariance).
         grid_cols: columns of the pixel grid (rows follow the aspect ratio).
+        align: remove the shift the compensating rotation of the camera frame absorbs (module docstring).
+        region: (rows, cols) mask of the grid pixels the rotation is fitted on; None fits all valid pixels.
+
+    Raises:
+        DegenerateViewsError: a region of fewer than 3 valid pixels.
     """
     grid = pixel_grid(camera.image_size_px, cols=grid_cols)
     q = grid.reshape(-1, 2)
     rays, ok = _rays(camera, q)
     values = np.full(len(q), np.nan)
     if ok.any():
-        J = camera.jacobians(rays[ok])[1]
+        _, J, J_omega = _rotation_jacobian(camera, rays[ok])
+        if align:
+            fit = _fitted(ok, region)[ok]
+            # omega = -pinv(A) B dtheta, the rotation that best cancels the intrinsics' shift over the fitted pixels
+            A, B = J_omega[fit].reshape(-1, 3), J[fit].reshape(-1, J.shape[2])
+            J = J - J_omega @ np.linalg.lstsq(A, B, rcond=None)[0]
         cov_q = J @ covariance @ np.swapaxes(J, 1, 2)
         values[ok] = np.sqrt(np.maximum(np.trace(cov_q, axis1=1, axis2=2), 0.0))
     return ProjectionMap(grid, values.reshape(grid.shape[:2]))
 
 
-def projection_uncertainty(calibration: CameraCalibration, *, grid_cols: int = 32) -> ProjectionMap:
-    """The calibration's own projection uncertainty map (see the module docstring)."""
-    return projection_std_map(calibration.camera, calibration.covariance, grid_cols=grid_cols)
+def projection_uncertainty(calibration: CameraCalibration, *, grid_cols: int = 32, align: bool = True,
+                           region: npt.ArrayLike | None = None) -> ProjectionMap:
+    """The calibration's own projection uncertainty map (see the module docstring and projection_std_map)."""
+    return projection_std_map(calibration.camera, calibration.covariance, grid_cols=grid_cols, align=align,
+                              region=region)
 
 
-def projection_difference(camera_a: Camera, camera_b: Camera, *, grid_cols: int = 32) -> ProjectionMap:
-    """|pi_b(ray_a(q)) - q| over a grid of pixels q: how differently two cameras image the same rays.
+def projection_difference(camera_a: Camera, camera_b: Camera, *, grid_cols: int = 32, align: bool = True,
+                          region: npt.ArrayLike | None = None) -> ProjectionMap:
+    """|pi_b(R ray_a(q)) - q| over a grid of pixels q: how differently two cameras image the same rays, after
+    the rotation R of the camera frame that best aligns them (the identity with align=False).
 
     With `camera_a` an estimate and `camera_b` the truth this is the true projection error of the estimate.
+
+    Args:
+        camera_a, camera_b: the two cameras.
+        grid_cols: columns of the pixel grid.
+        align: fit R (module docstring); region: (rows, cols) mask of the grid pixels it is fitted on (None: all
+            valid pixels).
+
+    Raises:
+        DegenerateViewsError: a region of fewer than 3 valid pixels.
     """
     grid = pixel_grid(camera_a.image_size_px, cols=grid_cols)
     q = grid.reshape(-1, 2)
     rays, ok = _rays(camera_a, q)
     values = np.full(len(q), np.nan)
     if ok.any():
-        values[ok] = np.linalg.norm(camera_b.project(rays[ok]) - q[ok], axis=1)
+        v = rays[ok]
+        if align:
+            fit = _fitted(ok, region)[ok]
+            for _ in range(_ALIGN_ITERATIONS):
+                uv, _, J_omega = _rotation_jacobian(camera_b, v[fit])
+                omega = np.linalg.lstsq(J_omega.reshape(-1, 3), -(uv - q[ok][fit]).ravel(), rcond=None)[0]
+                v = v @ Rotation.from_rotvec(omega).as_matrix().T
+                if np.linalg.norm(omega) < 1e-14:
+                    break
+        values[ok] = np.linalg.norm(camera_b.project(v) - q[ok], axis=1)
     return ProjectionMap(grid, values.reshape(grid.shape[:2]))
 
 
@@ -169,9 +239,13 @@ def cross_validate(object_points: Sequence[npt.ArrayLike], image_points: Sequenc
                          names=[view_names[i] for i in idx], **calibrate_kwargs)  # type: ignore[arg-type]
 
     cal_a, cal_b = sub(a), sub(b)
-    diff = projection_difference(cal_a.camera, cal_b.camera, grid_cols=grid_cols)
-    predicted = projection_std_map(cal_a.camera, cal_a.covariance + cal_b.covariance, grid_cols=grid_cols)
-    seen = (covered([image_points[i] for i in a], diff.pixels) & covered([image_points[i] for i in b], diff.pixels))
+    grid = pixel_grid(cal_a.camera.image_size_px, cols=grid_cols)
+    seen = covered([image_points[i] for i in a], grid) & covered([image_points[i] for i in b], grid)
+    # the two frames aligned where both sets saw the board (outside, the distortion extrapolates)
+    region = seen if seen.sum() >= 3 else None
+    diff = projection_difference(cal_a.camera, cal_b.camera, grid_cols=grid_cols, region=region)
+    predicted = projection_std_map(cal_a.camera, cal_a.covariance + cal_b.covariance, grid_cols=grid_cols,
+                                   region=region)
     return CrossValidation(cal_a, cal_b, a, b, diff, predicted, seen)
 
 

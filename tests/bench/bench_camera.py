@@ -10,7 +10,9 @@ views (tests/test_camera_calibrate.py), both methods calibrate the same detectio
 - predicted vs observed: the RMS of the predicted 1-sigma projection-uncertainty map (the calibration's own
   covariance) beside the observed RMS projection error over the trials (must agree within 30 %);
 - time per calibration, ours / OpenCV's, measured in the same run.
-Run: python -m tests.bench.bench_camera [trials]
+The projection errors and the prediction are taken after the compensating rotation of the camera frame fitted
+over the covered part of the grid (calib.camera._uncertainty); --fixed-frame holds the frame fixed instead.
+Run: python -m tests.bench.bench_camera [trials] [--fixed-frame]
 """
 
 from __future__ import annotations
@@ -28,13 +30,14 @@ VIEWS = 15
 GRID_COLS = 24
 
 
-def run(trials: int = 30) -> bool:
+def run(trials: int = 30, align: bool = True) -> bool:
     rng = np.random.default_rng(2024)
     P, q, _ = simulated_views(TRUTH, VIEWS, rng)
     seen = covered(q, pixel_grid(SIZE, cols=GRID_COLS))
     ok = True
     print(f"{VIEWS} views of a 9x6 board, 640x480, opencv5 model; {trials} trials per noise level; projection errors "
-          f"over the {seen.mean():.0%} of a {GRID_COLS}-column pixel grid inside the hull of the observed points")
+          f"over the {seen.mean():.0%} of a {GRID_COLS}-column pixel grid inside the hull of the observed points, "
+          + ("after the compensating rotation fitted there" if align else "in the camera frame held fixed"))
     print("| noise px | RMS ours | RMS OpenCV | max RMS ratio | true proj. err ours | true proj. err OpenCV "
           "| predicted 1-sigma | observed / predicted | time ours / OpenCV |")
     print("|---|---|---|---|---|---|---|---|---|")
@@ -53,9 +56,9 @@ def run(trials: int = 30) -> bool:
             rms.append(ours.rms_px)
             rms_cv.append(ocv.rms_px)
             ratio.append(ours.rms_px / ocv.rms_px)
-            e = projection_difference(ours.camera, TRUTH, grid_cols=GRID_COLS).values_px
-            e_cv = projection_difference(ocv.camera, TRUTH, grid_cols=GRID_COLS).values_px
-            p = projection_uncertainty(ours, grid_cols=GRID_COLS).values_px
+            e = projection_difference(ours.camera, TRUTH, grid_cols=GRID_COLS, align=align, region=seen).values_px
+            e_cv = projection_difference(ocv.camera, TRUTH, grid_cols=GRID_COLS, align=align, region=seen).values_px
+            p = projection_uncertainty(ours, grid_cols=GRID_COLS, align=align, region=seen).values_px
             inside = seen & np.isfinite(e) & np.isfinite(e_cv) & np.isfinite(p)
             err.append(np.mean(e[inside] ** 2))
             err_cv.append(np.mean(e_cv[inside] ** 2))
@@ -73,4 +76,5 @@ def run(trials: int = 30) -> bool:
 
 
 if __name__ == "__main__":
-    sys.exit(0 if run(int(sys.argv[1]) if len(sys.argv) > 1 else 30) else 1)
+    numbers = [a for a in sys.argv[1:] if a != "--fixed-frame"]
+    sys.exit(0 if run(int(numbers[0]) if numbers else 30, align="--fixed-frame" not in sys.argv) else 1)

@@ -4,7 +4,9 @@ against their measured poses as the result JSON gives it) as a ratio to the same
 noise drawn from each measured pose's own covariance (the twin, measured in the same run: the mean over its
 draws); NEES per row; time per image. Floor: the mean ratio against the truth over seeds at most 1.2 per mount.
 
-    python -m tests.bench.bench_image_cells [SEEDS] [WIDTH HEIGHT]
+    python -m tests.bench.bench_image_cells [SEEDS] [WIDTH HEIGHT] [--stereo]
+
+--stereo simulates each mount with a stereo rig (two images per row, measured together).
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ import numpy as np
 TWIN_DRAWS = 16
 
 
-def run(seeds: int = 5, image_px: tuple[int, int] = (640, 480)) -> bool:
+def run(seeds: int = 5, image_px: tuple[int, int] = (640, 480), stereo: bool = False) -> bool:
     from calib.camera import measure_image_cell
     from calib.cell import load_cell
     from calib.sim import RenderOptions, simulate_image_cell, write_image_cell
@@ -32,7 +34,7 @@ def run(seeds: int = 5, image_px: tuple[int, int] = (640, 480)) -> bool:
             with tempfile.TemporaryDirectory() as tmp:
                 sim = simulate_image_cell("puma560", mount=mount, n_calibration=N_CAL, n_verification=N_VER,
                                           n_candidates=0, rng=np.random.default_rng(seed),
-                                          options=RenderOptions(image_size_px=image_px))
+                                          options=RenderOptions(image_size_px=image_px), stereo=stereo)
                 t = time.perf_counter()
                 write_image_cell(sim, Path(tmp) / "cell")
                 render_s.append((time.perf_counter() - t) / (N_CAL + N_VER))
@@ -54,7 +56,8 @@ def run(seeds: int = 5, image_px: tuple[int, int] = (640, 480)) -> bool:
         pooled = np.concatenate(nees_all)
         mean_ratio = float(np.mean(ratios))
         ok &= mean_ratio <= 1.2
-        print(f"{mount}: mean ratio to the twin {mean_ratio:.3f} against the truth, {np.mean(measured_ratios):.3f} "
+        name = f"{mount} stereo" if stereo else mount
+        print(f"{name}: mean ratio to the twin {mean_ratio:.3f} against the truth, {np.mean(measured_ratios):.3f} "
               f"against the measured poses, over {seeds} seeds (floor 1.2 on the first: "
               f"{'met' if mean_ratio <= 1.2 else 'NOT met'}); NEES per row {pooled.mean():.2f} over {len(pooled)} "
               f"rows (6 expected); {image_px[0]} x {image_px[1]} px: render {np.mean(render_s):.2f} s, measure "
@@ -63,5 +66,6 @@ def run(seeds: int = 5, image_px: tuple[int, int] = (640, 480)) -> bool:
 
 
 if __name__ == "__main__":
-    args = [int(a) for a in sys.argv[1:]]
-    sys.exit(0 if run(args[0] if args else 5, (args[1], args[2]) if len(args) == 3 else (640, 480)) else 1)
+    args = [int(a) for a in sys.argv[1:] if a != "--stereo"]
+    sys.exit(0 if run(args[0] if args else 5, (args[1], args[2]) if len(args) == 3 else (640, 480),
+                      "--stereo" in sys.argv) else 1)
