@@ -14,9 +14,11 @@ import datetime
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
+from calib.camera._model import pixel_grid
 from calib.camera._pipeline import CameraRun
-from calib.camera._uncertainty import covered, projection_uncertainty
+from calib.camera._uncertainty import ProjectionMap, covered, projection_uncertainty
 from calib.io import jsonable
 
 TEMPLATE = "camera.html.j2"
@@ -68,7 +70,7 @@ def report_context(run: CameraRun, *, camera_file: str = "camera.json") -> dict[
                     "images": len(run.detections), "usable": usable, "points": sum(len(r) for r in cal.residuals_px),
                     "rms_px": cal.rms_px, "sigma_px": cal.sigma_px, "heldout_rms_px": run.heldout_rms_px,
                     "cv_ratio": None if cv is None else cv.ratio,
-                    "uncertainty_rms_px": projection_uncertainty(cal).rms_px},
+                    "uncertainty_rms_px": uncertainty_map(run)[0].rms_px},
         "detections": [{"name": d.name, "status": d.status, "message": d.message} for d in run.detections],
         "parameters": parameters,
         "correlations": [{"a": a, "b": b, "r": r} for r, a, b in pairs[:N_CORRELATIONS]],
@@ -153,6 +155,14 @@ def residual_figure(run: CameraRun) -> dict[str, Any]:
     return _figure(fig)
 
 
+def uncertainty_map(run: CameraRun) -> tuple[ProjectionMap, npt.NDArray[np.bool_]]:
+    """The calibration's projection uncertainty, its camera frame aligned over the area the boards covered, and
+    the grid's mask of that area."""
+    inside = covered([d.image_points for d in run.detections if d.usable],
+                     pixel_grid(run.calibration.camera.image_size_px))
+    return projection_uncertainty(run.calibration, region=inside if inside.sum() >= 3 else None), inside
+
+
 def uncertainty_figure(run: CameraRun) -> dict[str, Any]:
     """The projection-uncertainty map (1-sigma, px) with the convex hull of the observed corners outlined."""
     import cv2
@@ -161,11 +171,10 @@ def uncertainty_figure(run: CameraRun) -> dict[str, Any]:
     from calib.report._plots import WIDTH, _figure, _layout
 
     cal = run.calibration
-    m = projection_uncertainty(cal)
+    m, inside = uncertainty_map(run)
     obs = [d.image_points for d in run.detections if d.usable]
     hull = cv2.convexHull(np.concatenate(obs).astype(np.float32)).reshape(-1, 2).astype(np.float64)
     hull = np.vstack([hull, hull[:1]])
-    inside = covered(obs, m.pixels)
     vals = m.values_px[inside & np.isfinite(m.values_px)]
     top = float(np.max(vals)) * 2.0 if vals.size else None  # colour scale for the covered area; beyond it saturates
     w, h = cal.camera.image_size_px
