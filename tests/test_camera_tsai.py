@@ -187,6 +187,21 @@ def test_tsai_under_noise_scales_with_the_noise_and_refinement_fits_to_the_noise
     assert 4 < errors[0.1] / errors[0.01] < 25  # linear in the noise, as the notes expect
 
 
+def test_tsai_parameter_std_matches_monte_carlo() -> None:
+    """The std of a view's refined fx, fy and k (BookCalibration.std, from the reprojection Jacobian) against
+    their spread over 150 noisy copies of the view (Gaussian 0.1 px), within 30 %; the noise it assumes is the
+    residuals' own."""
+    rng = np.random.default_rng(12)
+    P, uv = in_image(book_camera(), TSAI_POSES[2], board_points())
+    runs = [calibrate_tsai(P, uv + rng.normal(0.0, 0.1, uv.shape), IMAGE_SIZE, mu=MU, centre_px=CENTRE)
+            for _ in range(150)]
+    for name, value in (("fx", lambda c: c.fx_px), ("fy", lambda c: c.fy_px), ("k", lambda c: c.k_per_px2)):
+        observed = np.std([value(r.camera) for r in runs], ddof=1)
+        predicted = np.sqrt(np.mean([r.std[name] ** 2 for r in runs]))
+        assert 0.7 < observed / predicted < 1.3, (name, observed, predicted)
+    assert np.median([r.sigma_px for r in runs]) == pytest.approx(0.1, rel=0.1)
+
+
 def test_tsai_board_origin_at_the_image_centre_is_not_singular() -> None:
     # Book L720: tx = ty = 0 is singular for the RAC; moving the world origin to a far point avoids it.
     camera = book_camera()
@@ -630,3 +645,28 @@ def test_tsai_and_the_centre_search_on_opencvs_chessboard_photographs(caplog: py
     assert np.median([r.rms_px for r in results]) < 0.3
     centre = estimate_image_centre([board] * len(views), views, size, mu=1.0)
     assert centre.reliable and np.hypot(centre.centre_px[0] - 328.32, centre.centre_px[1] - 246.95) < 4.0
+
+
+@pytest.mark.parametrize("tilt_deg", [2.0, 3.0, 3.5])
+def test_rac_refuses_a_near_face_on_view_whatever_its_tilt_reads(tilt_deg: float) -> None:
+    """A 9x6 chessboard 2-3.5 deg from face-on, 0.4 m from a 620 px camera whose centre is (4.5, -3.5) px off the
+    nominal one the methods assume (tests/test_camera_cli.py's rendered views), 0.05 px noise: the radial
+    alignment reads the tilt as 6.6-7.4 deg, past MIN_TILT_DEG, and without the depth stage's conditioning check
+    Tsai returned fx 1951, 1268 and 1106, fast RAC 2457, 2090 and 1690 (true 620; their own std 7-12 %, so the
+    std alone does not refuse them). Both RAC methods refuse, pointing at the perpendicular method. The same
+    centre error on a board tilted 30 deg is no refusal."""
+    rng = np.random.default_rng(int(tilt_deg * 10))
+    camera = BookCamera(620.0, 616.0, 324.0, 236.0, 3e-7)
+    size = (640, 480)
+    j, i = np.mgrid[0:6, 0:9]
+    P = np.stack([i.ravel() * 0.025, j.ravel() * 0.025, np.zeros(54)], axis=1)
+    centre = [0.1, 0.0625, 0.0]
+    for tilt, fine in ((np.radians(tilt_deg), False), (np.radians(30.0), True)):
+        T = look_pose(tilt, [1, 0.6, 0], 0.4, centre, offset_m=(0.01, -0.008), spin_rad=0.3)
+        uv = camera.project(T, P) + rng.normal(0.0, 0.05, (54, 2))
+        for method in (calibrate_tsai, calibrate_fast_rac):
+            if fine:
+                assert abs(method(P, uv, size).camera.fx_px / 620.0 - 1) < 0.05
+            else:
+                with pytest.raises(DegenerateViewError, match="does not separate the focal length.*perpendicular"):
+                    method(P, uv, size)

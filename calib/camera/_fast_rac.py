@@ -26,9 +26,11 @@ from calib.camera._tsai import (
     BookCalibration,
     BookCamera,
     DegenerateViewError,
+    check_depth_conditioning,
     check_tilt,
     check_view,
     default_centre,
+    depth_stage,
     finish,
     make_pose,
     point_layout,
@@ -133,6 +135,8 @@ def calibrate_fast_rac(object_points: npt.ArrayLike, image_points: npt.ArrayLike
     if not (fx > 0 and tz > 0):
         raise DegenerateViewError("fast RAC: stage 2 gave a negative focal length or depth; check the "
                                   "correspondences and the image centre, or use --method tsai")
+    # fast RAC's own depth stage uses a few dots; Tsai's over every dot measures how well the view fixes depth
+    check_depth_conditioning(depth_stage(R, np.array([tx, ty]), Q, X, Y, mu)[3], tilt_of(R), "fast RAC")
     camera = BookCamera(fx, mu * fx, cx, cy, k)
     t = np.array([tx, ty, tz]) - R @ P[i0]
     return finish(camera, make_pose(R, t), P, uv, image_size_px, method="fast-rac", free=("fx", "k"),

@@ -81,7 +81,8 @@ def report_context(run: CameraRun, *, camera_file: str = "camera.json") -> dict[
                   **({} if v.result is None else {"fx": v.result.camera.fx_px, "fy": v.result.camera.fy_px,
                                                   "cx": v.result.camera.cx_px, "cy": v.result.camera.cy_px,
                                                   "k": v.result.camera.k_per_px2, "rms_px": v.result.rms_px,
-                                                  "tilt_deg": float(np.degrees(v.result.tilt_rad))})}
+                                                  "tilt_deg": float(np.degrees(v.result.tilt_rad)),
+                                                  "std": v.result.std})}
                  for v in run.book_views],
         "errors_plot": errors_figure(run),
         "residuals_plot": residual_figure(run),

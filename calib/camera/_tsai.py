@@ -25,8 +25,8 @@ all free parameters on the reprojection error follows (book §VI.B: the linear r
 from __future__ import annotations
 
 import logging
-from collections.abc import Collection, Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Collection, Sequence
+from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
@@ -42,6 +42,16 @@ logger = logging.getLogger(__name__)
 #: Above this k rho^2 the book's linearisation X / (1 - k rho^2) (eq. 2.2.21) is stretched (notes §3.3).
 MAX_K_RHO2 = 0.05
 
+#: A view's corner noise is not taken below this (px per coordinate): noise-free data would claim exact results.
+MIN_SIGMA_PX = 0.02
+#: Above this condition number of the column-scaled depth stage (RAC stage 2, free focal length) the view does not
+#: separate the focal length from the distance. Views tilted 17-40 deg give 15-105 (the OpenCV right-camera
+#: photographs, rendered and book views); 2-3.5 deg from face-on give 230-720, and there the radial alignment's
+#: tilt estimate is no guide: an image centre a few px off adds to sin^2(tilt) a term linear in the offset, so
+#: boards 2-3.5 deg from face-on read as 5.6-7 deg and pass MIN_TILT_DEG (a 620 px lens, the centre 5.7 px off).
+MAX_DEPTH_CONDITION = 200.0
+#: A view whose focal length's std exceeds this fraction of it does not fix the camera.
+MAX_FX_RELATIVE_STD = 0.1
 #: Below this tilt of the board against the image plane, plain RAC's stage 2 is (nearly) singular (book §V).
 MIN_TILT_DEG = 5.0
 
@@ -194,6 +204,9 @@ class BookCalibration:
         condition: condition number of the column-scaled linear system that fixes the depth (stage 2 of RAC);
             it grows without bound as the board turns parallel to the image plane.
         name: the view's name (image file name), if given.
+        std: 1-sigma of the estimated intrinsics ("fx", "fy", "k", and "cx", "cy" when estimated), from the
+            reprojection Jacobian over the pose and those intrinsics (`view_std`).
+        sigma_px: the corner noise per coordinate that std assumes (from the residuals, at least MIN_SIGMA_PX).
     """
 
     camera: BookCamera
@@ -205,6 +218,8 @@ class BookCalibration:
     tilt_rad: float
     condition: float
     name: str | None = None
+    std: dict[str, float] = field(default_factory=dict)
+    sigma_px: float = float("nan")
 
     @property
     def rms_px(self) -> float:
@@ -353,6 +368,17 @@ def depth_stage(R: Array, t_xy: Array, P: Array, X: Array, Y: Array, mu: float,
     return float(tz), float(fx), float(kfx / fx), condition
 
 
+def check_depth_conditioning(condition: float, tilt_rad: float, method: str) -> None:
+    """Refuse a view whose depth stage cannot tell the focal length from the distance (MAX_DEPTH_CONDITION)."""
+    if not condition <= MAX_DEPTH_CONDITION:
+        raise DegenerateViewError(
+            f"{method}: the view does not separate the focal length from the distance (the depth stage's condition "
+            f"number is {condition:.0f}, above {MAX_DEPTH_CONDITION:g}; boards tilted 20-40 deg give 15-100): the "
+            f"board is nearly parallel to the image, whatever the {np.degrees(tilt_rad):.1f} deg the radial "
+            "alignment reads (near face-on an image centre a few px off inflates that reading); tilt the board "
+            "20-45 deg, or with a known focal length use --method perpendicular")
+
+
 def tilt_of(R: Array) -> float:
     """Angle (rad) between a planar board's normal (its z axis) and the optical axis: ``acos |r9|``."""
     return float(np.arccos(min(abs(R[2, 2]), 1.0)))
@@ -381,6 +407,57 @@ def book_residuals(camera: BookCamera, T_camera_board: Array, P: Array, uv: Arra
 IntrinsicName = Literal["fx", "mu", "cx", "cy", "k"]
 
 
+@dataclass(frozen=True, eq=False)
+class _ViewProblem:
+    """One view's pose and `free` intrinsics as a vector x = [rotation vector, t, free intrinsics], with
+    kappa = k fy^2 in place of k (order 0.1, not 1e-8, so that finite differences and LM scaling behave)."""
+
+    start: dict[str, float]
+    names: tuple[str, ...]
+    P: Array
+    uv: Array
+    residual: Literal["reprojection", "book"]
+
+    @classmethod
+    def of(cls, camera: BookCamera, P: Array, uv: Array, free: Collection[IntrinsicName],
+           residual: Literal["reprojection", "book"]) -> _ViewProblem:
+        return cls({"fx": camera.fx_px, "mu": camera.mu, "cx": camera.cx_px, "cy": camera.cy_px, "k": camera.kappa},
+                   tuple(n for n in ("fx", "mu", "cx", "cy", "k") if n in free), P, uv, residual)
+
+    def pack(self, T_camera_board: Array) -> Array:
+        return np.concatenate([Rotation.from_matrix(T_camera_board[:3, :3]).as_rotvec(), T_camera_board[:3, 3],
+                               [self.start[n] for n in self.names]])
+
+    def unpack(self, x: Array) -> tuple[BookCamera, Array]:
+        values = dict(self.start)
+        values.update(zip(self.names, x[6:], strict=True))
+        fy = values["fx"] * values["mu"]
+        cam = BookCamera(float(values["fx"]), float(fy), float(values["cx"]), float(values["cy"]),
+                         float(values["k"] / fy**2))
+        return cam, make_pose(Rotation.from_rotvec(x[:3]).as_matrix(), x[3:6])
+
+    def residuals(self, x: Array) -> Array:
+        cam, T = self.unpack(x)
+        return (reprojection_residuals if self.residual == "reprojection" else book_residuals)(cam, T, self.P,
+                                                                                               self.uv).ravel()
+
+    def intrinsics(self, x: Array) -> Array:
+        """(5,) fx, fy, cx, cy, k of x."""
+        c = self.unpack(x)[0]
+        return np.array([c.fx_px, c.fy_px, c.cx_px, c.cy_px, c.k_per_px2])
+
+
+def _central_jacobian(f: Callable[[Array], Array], x: Array) -> Array:
+    """d f / d x by central differences, steps relative to each |x| (the pose's metres and radians, fx's pixels)."""
+    h = 1e-6 * np.maximum(np.abs(x), 1e-3)
+    columns = []
+    for i in range(len(x)):
+        e = np.zeros_like(x)
+        e[i] = h[i]
+        columns.append((f(x + e) - f(x - e)) / (2 * h[i]))
+    return np.stack(columns, axis=-1)
+
+
 def refine_view(camera: BookCamera, T_camera_board: Array, P: Array, uv: Array, *,
                 free: Collection[IntrinsicName], residual: Literal["reprojection", "book"] = "reprojection",
                 ) -> tuple[BookCamera, Array]:
@@ -398,35 +475,51 @@ def refine_view(camera: BookCamera, T_camera_board: Array, P: Array, uv: Array, 
     Returns:
         The refined camera and pose.
     """
-    names = [n for n in ("fx", "mu", "cx", "cy", "k") if n in free]
-    start = {"fx": camera.fx_px, "mu": camera.mu, "cx": camera.cx_px, "cy": camera.cy_px, "k": camera.kappa}
-
-    def unpack(x: Array) -> tuple[BookCamera, Array]:
-        values = dict(start)
-        values.update(zip(names, x[6:], strict=True))
-        fy = values["fx"] * values["mu"]
-        # k is carried as kappa = k fy^2 (order 0.1, not 1e-8) so that finite differences and LM scaling behave.
-        cam = BookCamera(float(values["fx"]), float(fy), float(values["cx"]), float(values["cy"]),
-                         float(values["k"] / fy**2))
-        return cam, make_pose(Rotation.from_rotvec(x[:3]).as_matrix(), x[3:6])
-
-    def residuals(x: Array) -> Array:
-        cam, T = unpack(x)
-        return (reprojection_residuals if residual == "reprojection" else book_residuals)(cam, T, P, uv).ravel()
-
-    x0 = np.concatenate([Rotation.from_matrix(T_camera_board[:3, :3]).as_rotvec(), T_camera_board[:3, 3],
-                         [start[n] for n in names]])
+    problem = _ViewProblem.of(camera, P, uv, free, residual)
+    x0 = problem.pack(T_camera_board)
     if 2 * len(P) < len(x0):
         raise CameraInputError(f"refinement of {len(x0)} parameters needs at least {(len(x0) + 1) // 2} points, "
                                f"got {len(P)}")
-    sol = least_squares(residuals, x0, method="lm", x_scale="jac", xtol=1e-15, ftol=1e-15, gtol=1e-15)
-    return unpack(sol.x)
+    sol = least_squares(problem.residuals, x0, method="lm", x_scale="jac", xtol=1e-15, ftol=1e-15, gtol=1e-15)
+    return problem.unpack(sol.x)
+
+
+def view_std(camera: BookCamera, T_camera_board: Array, P: Array, uv: Array, *, free: Collection[IntrinsicName],
+             min_sigma_px: float = MIN_SIGMA_PX) -> tuple[dict[str, float], float]:
+    """1-sigma of the free intrinsics of one view's result, and the noise it assumes, from the reprojection
+    Jacobian over the pose and the `free` intrinsics: cov = sigma^2 (J^T J)^-1 with sigma^2 = sum r^2 / (2M - n),
+    at least `min_sigma_px` (an exact view's zero residuals would claim an exact camera). The std is that of the
+    least-squares optimum at this point; for a linear result that is not refined it is the std the refinement
+    would have (the linear solution's own spread is larger).
+
+    Returns:
+        ({"fx": ..., "fy": ..., "k": ..., and "cx", "cy" when free}, sigma_px); inf where the view does not fix
+        the parameter at all (a singular Jacobian).
+    """
+    problem = _ViewProblem.of(camera, P, uv, free, "reprojection")
+    x = problem.pack(T_camera_board)
+    r = problem.residuals(x)
+    dof = r.size - len(x)
+    sigma = max(float(np.sqrt(r @ r / dof)) if dof > 0 else 0.0, min_sigma_px)
+    J = _central_jacobian(problem.residuals, x)
+    scale = np.linalg.norm(J, axis=0)
+    scale[scale == 0] = 1.0
+    Js = J / scale
+    s = np.linalg.svd(Js, compute_uv=False)
+    G = _central_jacobian(problem.intrinsics, x)  # d (fx, fy, cx, cy, k) / d x
+    estimated = {*free, "fy"} if {"fx", "mu"} & set(free) else set(free)  # fy = mu fx moves with either
+    wanted = [(i, n) for i, n in enumerate(("fx", "fy", "cx", "cy", "k")) if n in estimated]
+    if s[-1] <= 1e-12 * s[0]:
+        return {n: float("inf") for _, n in wanted}, sigma
+    cov = G @ (sigma**2 * np.linalg.inv(Js.T @ Js) / np.outer(scale, scale)) @ G.T
+    return {n: float(np.sqrt(max(cov[i, i], 0.0))) for i, n in wanted}, sigma
 
 
 def finish(camera: BookCamera, T: Array, P: Array, uv: Array, image_size_px: tuple[int, int], *, method: str,
            free: Collection[IntrinsicName], do_refine: bool, tilt_rad: float, condition: float,
            name: str | None, residual: Literal["reprojection", "book"] = "reprojection") -> BookCalibration:
-    """Optionally refine (see :func:`refine_view`), then package a one-view result with its reprojection residuals."""
+    """Optionally refine (see :func:`refine_view`), then package a one-view result with its reprojection residuals
+    and the std of its free intrinsics (:func:`view_std`)."""
     if do_refine:
         camera, T = refine_view(camera, T, P, uv, free=free, residual=residual)
     residuals = reprojection_residuals(camera, T, P, uv)
@@ -441,9 +534,15 @@ def finish(camera: BookCamera, T: Array, P: Array, uv: Array, image_size_px: tup
         logger.warning("%s: the radial distortion reaches k rho^2 = %.3f at the image points (the book's linear "
                        "model assumes it small, below %.2f); prefer --method nonlinear for this lens",
                        method, k_rho2, MAX_K_RHO2)
+    std, sigma = view_std(camera, T, P, uv, free=free)
+    if "fx" in std and not std["fx"] <= MAX_FX_RELATIVE_STD * camera.fx_px:
+        raise DegenerateViewError(f"{method}: the view does not fix the focal length (fx {camera.fx_px:.4g} +- "
+                                  f"{std['fx']:.3g} px, more than {MAX_FX_RELATIVE_STD:.0%}); tilt the board 20-45 deg "
+                                  "and fill more of the image with it, or use --method nonlinear over several views")
     return BookCalibration(camera=camera, T_camera_board=T, residuals_px=residuals,
                            image_size_px=(int(image_size_px[0]), int(image_size_px[1])), method=method,
-                           refined=do_refine, tilt_rad=tilt_rad, condition=condition, name=name)
+                           refined=do_refine, tilt_rad=tilt_rad, condition=condition, name=name, std=std,
+                           sigma_px=sigma)
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -504,7 +603,9 @@ def calibrate_tsai(object_points: npt.ArrayLike, image_points: npt.ArrayLike, im
         if fx < 0:  # the other root of R; a known fx cannot tell, so the free-fx solve picks the root first
             R = rotation_from_rac(R[0, 0], R[0, 1], R[1, 0], R[1, 1], flip=True)
             tz, fx, k, condition = depth_stage(R, t_xy, Q, X, Y, mu_c)
-        if fx_px is not None:
+        if fx_px is None:
+            check_depth_conditioning(condition, tilt_of(R), "Tsai's RAC")
+        else:
             tz, fx, k, condition = depth_stage(R, t_xy, Q, X, Y, mu_c, fx_px)
         method, tilt = "tsai", tilt_of(R)
         free: tuple[IntrinsicName, ...] = ("fx", "k") if fx_px is None else ("k",)

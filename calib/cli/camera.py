@@ -83,6 +83,11 @@ def camera_cmd(args: argparse.Namespace) -> int:
     return 0
 
 
+def _pm(std: dict[str, float], name: str, fmt: str = ".2f") -> str:
+    """" +- std" of an estimated parameter, "" for one held fixed."""
+    return f" +- {format(std[name], fmt)}" if name in std else ""
+
+
 def _print_run(run: CameraRun) -> None:
     cal = run.calibration
     cam = cal.camera
@@ -90,9 +95,10 @@ def _print_run(run: CameraRun) -> None:
         if v.result is None:
             print(f"{run.method} {v.name}: failed: {v.message}")
         else:
-            c = v.result.camera
-            print(f"{run.method} {v.name}: fx {c.fx_px:.2f} fy {c.fy_px:.2f} cx {c.cx_px:.2f} cy {c.cy_px:.2f} "
-                  f"k {c.k_per_px2:.4g}/px^2, RMS {v.result.rms_px:.4f} px")
+            c, std = v.result.camera, v.result.std
+            print(f"{run.method} {v.name}: fx {c.fx_px:.2f}{_pm(std, 'fx')} fy {c.fy_px:.2f}{_pm(std, 'fy')} cx "
+                  f"{c.cx_px:.2f}{_pm(std, 'cx')} cy {c.cy_px:.2f}{_pm(std, 'cy')} k {c.k_per_px2:.4g}"
+                  f"{_pm(std, 'k', '.2g')}/px^2, RMS {v.result.rms_px:.4f} px")
     n_used = len(cal.names)
     print(f"{run.method}, {cam.model} model: {n_used} of {len(run.detections)} images, RMS {cal.rms_px:.4f} px "
           f"(noise per coordinate {cal.sigma_px:.4f} px)")
