@@ -43,7 +43,7 @@ import numpy as np
 import numpy.typing as npt
 
 from calib.camera._board import Board, aruco_dictionary
-from calib.errors import CalibrationError
+from calib.camera._model import CameraError
 
 log = logging.getLogger(__name__)
 
@@ -65,7 +65,7 @@ MIN_CHARUCO_CORNERS = 6
 MIN_CONTRAST = 20.0
 
 
-class DetectionError(CalibrationError):
+class DetectionError(CameraError):
     """A set of images cannot be used (unreadable files, mixed sizes, an empty folder)."""
 
 

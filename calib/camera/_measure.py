@@ -37,7 +37,7 @@ from calib import se3
 from calib.camera._board import Board, read_board
 from calib.camera._detect import Detection, detect
 from calib.camera._io import CameraFile, read_camera_json
-from calib.camera._model import Camera
+from calib.camera._model import Camera, CameraError
 from calib.camera._pose import MIN_SIGMA_PX, PoseEstimate, board_pose, stereo_board_pose
 from calib.cell import Cell
 from calib.cell._files import cell_file
@@ -55,7 +55,7 @@ IMAGE2_COLUMN = "image2"
 MIN_STEREO_POINTS = 4
 
 
-class MeasurementError(CalibrationError):
+class MeasurementError(CameraError):
     """An image cell cannot be measured (its camera, board or mount is missing or wrong, or no row measures)."""
 
 

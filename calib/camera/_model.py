@@ -54,7 +54,12 @@ log = logging.getLogger(__name__)
 
 
 class CameraError(CalibrationError, ValueError):
-    """A camera model, its input points or its calibration data are unusable."""
+    """A camera model, its input points or its calibration data are unusable.
+
+    The base of calib.camera's errors: DegenerateViewsError (and the book methods' DegenerateViewError for one
+    view), CameraInputError, DetectionError, PoseEstimationError and MeasurementError. (BoardError, a bad
+    board.json, is a CellError: a file error with the file and key.)
+    """
 
 
 class DegenerateViewsError(CameraError):

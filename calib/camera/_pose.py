@@ -20,7 +20,7 @@ import numpy.typing as npt
 from scipy.spatial.transform import Rotation
 
 from calib import se3
-from calib.camera._model import Camera
+from calib.camera._model import Camera, CameraError
 from calib.errors import CalibrationError
 
 Array = npt.NDArray[np.float64]
@@ -33,7 +33,7 @@ MAX_CONDITION = 1e12
 _ITERATIONS = 20
 
 
-class PoseEstimationError(CalibrationError):
+class PoseEstimationError(CameraError):
     """The board's pose cannot be found from these image points."""
 
 

@@ -34,7 +34,7 @@ import numpy.typing as npt
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
-from calib.errors import CalibrationError
+from calib.camera._model import CameraError, DegenerateViewsError
 
 Array = npt.NDArray[np.float64]
 logger = logging.getLogger(__name__)
@@ -56,11 +56,11 @@ MAX_FX_RELATIVE_STD = 0.1
 MIN_TILT_DEG = 5.0
 
 
-class CameraInputError(CalibrationError, ValueError):
+class CameraInputError(CameraError):
     """Observations handed to a camera calibration are malformed: wrong shapes, too few or non-finite points."""
 
 
-class DegenerateViewError(CalibrationError, ValueError):
+class DegenerateViewError(DegenerateViewsError):
     """A view cannot determine the camera: collinear points, a board parallel to the image, and so on."""
 
 
