@@ -15,6 +15,11 @@ oblique than `MAX_OBLIQUITY_DEG` and at a distance where a square spans at least
 row is rendered by calib.camera.render with mild blur and noise (`RenderOptions`) and written as a PNG; the
 poses themselves carry no noise (the images do), so truth.json's noise is zero and its twin gives the exact
 poses in the mount's frames.
+
+A stereo rig (`stereo=True`, `robocal simulate --measure images --stereo`) adds a second camera (`second_camera`,
+`stereo_rig`: beside the first and turned to converge on the working distance) whose image of every measured
+row is written beside the first (the `image2` column); both cameras see the whole board in every measured row.
+The mount's camera (world or measured frame) is the first.
 """
 
 from __future__ import annotations
@@ -308,15 +313,15 @@ def simulate_image_cell(robot_key: str, *, mount: Mount, n_calibration: int, n_v
         T_tool_marker = design @ _surveyed(np.eye(4), rng, position_m=MOUNT_ERROR_M, angle_rad=MOUNT_ERROR_RAD)
         T_model_camera = fixed_camera_placement(model, np.eye(4), rng, fov_deg=FIXED_FOV_DEG, in_view=FIXED_IN_VIEW)
         limits = _limits(camera, board, (0.3, np.inf))
-        fixed = [FixedCamera(T_model_camera, _pinhole(camera), T_tool_marker @ rect, size, limits)]
+        checks = [FixedCamera(T_model_camera, _pinhole(camera), T_tool_marker @ rect, size, limits)]
         if camera2 is not None:
             # converging at the median depth of the flange over the workspace
             flange = se3.inverse(T_model_camera) @ model.fk(true_params, random_configurations(model, 500, rng))
             depth = flange[:, 2, 3]
             T_c_c2 = stereo_rig(STEREO_BASELINE_M[mount], float(np.median(depth[depth > 0])))
-            fixed.append(FixedCamera(T_model_camera @ T_c_c2, _pinhole(camera2), T_tool_marker @ rect, size, limits))
+            checks.append(FixedCamera(T_model_camera @ T_c_c2, _pinhole(camera2), T_tool_marker @ rect, size, limits))
         q = _draw_visible(model, n_measured, rng, lambda q: np.logical_and.reduce(
-            [fixed_camera_visibility(check, model.fk(true_params, q))["visible"] for check in fixed]))
+            [fixed_camera_visibility(check, model.fk(true_params, q))["visible"] for check in checks]))
         T_world_cell = se3.inverse(T_model_camera)
         planning_view = {"fixed_camera": {"T_world_camera": np.eye(4).tolist(), "fov_deg": list(FIXED_FOV_DEG),
                                           **_planning_camera(camera, limits)},
