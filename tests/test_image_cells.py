@@ -262,3 +262,37 @@ def test_simulate_images_options(tmp_path: Path, capsys: pytest.CaptureFixture[s
     true_K = np.array(cell.truth["images"]["camera"]["K"])
     assert stated.K[0, 0] == pytest.approx(1.005 * true_K[0, 0]) and stated.K[0, 2] == pytest.approx(
         true_K[0, 2] + 0.005 * 160)
+
+
+def test_the_fixed_cells_corner_bias_is_small_against_its_noise() -> None:
+    """The fixed camera's small, foreshortened squares (11-27 px at 640x480): a noise-free render's corners against
+    their exact projections are off by about 0.011 px RMS (the hand camera's 0.009), and the pose they give is off
+    the truth by a NEES of about 0.5 in the noisy image's own pose covariance (6 for the noise itself): the
+    detection bias is a small part of each row's error. (Over the identification, the cell measured from
+    noise-free images reaches 0.27 of the exact-pose twin's held-out RMS, seed 0: the bias adds about 4 % in
+    quadrature, not the fixed cell's 1.28.)"""
+    from calib.camera import board_pose, detect, render
+    from calib.sim import RenderOptions, simulate_image_cell
+
+    sim = simulate_image_cell("puma560", mount="fixed", n_calibration=4, n_verification=0, n_candidates=0,
+                              rng=np.random.default_rng(0), options=RenderOptions(image_size_px=(640, 480)))
+    o = sim.options
+    rng = np.random.default_rng(5)
+
+    def detected(T: Array, noise_std: float) -> tuple[Array, Array]:
+        image = render(sim.board, sim.camera.K, sim.camera.dist, T, o.image_size_px, supersample=o.supersample,
+                       blur_px=o.blur_px, noise_std=noise_std, rng=rng)
+        det = detect(image, sim.board)
+        assert det.status == "found"
+        return det.object_points, det.image_points
+
+    bias, nees = [], []
+    for r in range(4):
+        T = sim.T_camera_board(r)
+        P, clean = detected(T, 0.0)
+        bias.append(clean - sim.camera.project_board(T, P))
+        noisy = board_pose(*detected(T, o.noise_std), sim.camera)
+        e = se3.pose_error(board_pose(P, clean, sim.camera).T, T)
+        nees.append(float(e @ np.linalg.solve(noisy.covariance, e)))
+    assert np.sqrt(np.mean(np.square(bias))) < 0.02
+    assert np.mean(nees) < 1.5, nees
