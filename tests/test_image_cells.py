@@ -161,9 +161,11 @@ def test_identification_from_images_reaches_the_exact_pose_twin(cells: tuple[str
     range.
 
     The fixed camera does not reach 20 % yet: over seeds (tests/bench/bench_image_cells.py) its ratio is 1.28 (the
-    hand camera's 0.95). Its corners, 15 to 27 px apart and foreshortened, carry a systematic detection bias (a
-    noise-free render's corners are off by 0.015 px RMS against a noise of 0.037 px) that no row's covariance
-    shows and the fit does not average away; it is held to twice the twin's mean, a guard, not the goal."""
+    hand camera's 0.95). It is not the corners' detection bias on its small squares: the same cells measured from
+    noise-free renders reach 0.21-0.51 of the twin (seeds 0-4; that bias adds at most 12 % in quadrature, see
+    test_the_fixed_cells_corner_bias_is_small_against_its_noise), while single seeds' ratios spread 0.86-1.98.
+    A fixed stereo rig reaches 1.00 (tests/test_image_cell_stereo.py). Held to twice the twin's mean here, a
+    guard, not the goal."""
     mount, _, poses = cells
     cell = load_cell(poses)
     after, before, after_true = heldout_rms_m(cell)
