@@ -20,7 +20,7 @@ import numpy.typing as npt
 from scipy.spatial.transform import Rotation
 
 from calib import se3
-from calib.camera._model import Camera
+from calib.camera._model import Camera, CameraError
 from calib.errors import CalibrationError
 
 Array = npt.NDArray[np.float64]
@@ -33,7 +33,7 @@ MAX_CONDITION = 1e12
 _ITERATIONS = 20
 
 
-class PoseEstimationError(CalibrationError):
+class PoseEstimationError(CameraError):
     """The board's pose cannot be found from these image points."""
 
 
@@ -75,6 +75,13 @@ class PoseEstimate:
         J[3:, 3:] = -R.T
         return PoseEstimate(se3.inverse(self.T), J @ self.covariance @ J.T, self.sigma_px, self.rms_px,
                             self.residuals_px)
+
+    def seen_from(self, T_c_a: npt.ArrayLike) -> PoseEstimate:
+        """The same estimate as T_c_b = T_c_a T_a_b for a known, exact T_c_a (such as a stereo rig's
+        T_camera_camera2), its covariance rotated into frame c."""
+        T_c_a = np.asarray(T_c_a, dtype=np.float64)
+        J = np.kron(np.eye(2), T_c_a[:3, :3])  # dp and dtheta both rotate with the frame
+        return PoseEstimate(T_c_a @ self.T, J @ self.covariance @ J.T, self.sigma_px, self.rms_px, self.residuals_px)
 
 
 def board_pose(object_points: npt.ArrayLike, image_points: npt.ArrayLike, camera: Camera, *,
