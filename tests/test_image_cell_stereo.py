@@ -138,3 +138,16 @@ def test_stereo_is_for_image_cells(tmp_path: Path, capsys: pytest.CaptureFixture
     assert main(["simulate", "--stereo", "--out", str(tmp_path / "a")]) == 2
     err = capsys.readouterr().err
     assert "--measure images" in err and "Traceback" not in err
+
+
+def test_saving_a_stereo_cell_elsewhere_takes_both_cameras_images(rig: tuple[Path, Path], tmp_path: Path) -> None:
+    from calib.cell import save_cell
+
+    images, _ = rig
+    saved = save_cell(load_cell(images), tmp_path / "copy")
+    copy = load_cell(saved.path)
+    for first, second in zip(copy.images or (), copy.extra_columns["image2"], strict=True):
+        for name in (first, second):
+            if name:
+                assert (tmp_path / "copy" / name).read_bytes() == (images / name).read_bytes()
+    assert measure_image_cell(copy).stereo

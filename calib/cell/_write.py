@@ -81,8 +81,8 @@ def save_cell(cell: Cell, path: str | os.PathLike[str]) -> Cell:
     """Save `cell` as a cell directory at `path` (created if needed); returns the cell as saved.
 
     Writes measurements.csv in the cell's declared units, the robot file (robot.urdf or model.json),
-    camera.json and truth.json when the cell has them, the images an image cell references (when
-    saving elsewhere), and cell.json last, each atomically. Keys of cell.json this module does not know
+    camera.json and truth.json when the cell has them, the images and the board file an image cell
+    references (when saving elsewhere), and cell.json last, each atomically. Keys of cell.json this module does not know
     are kept. A robot file referenced from outside the cell directory is copied into it under its base
     name, so the saved cell is self-contained.
 
@@ -127,7 +127,13 @@ def save_cell(cell: Cell, path: str | os.PathLike[str]) -> Cell:
     robot_path.parent.mkdir(parents=True, exist_ok=True)
     write_text_atomic(robot_path, robot_text)
     if cell.images is not None and cell.path is not None and cell.path.resolve() != directory.resolve():
-        for image in sorted({s for s in cell.images if s}):
+        # a stereo rig's second images (the image2 column) travel with the cell as well
+        referenced = {*cell.images, *cell.extra_columns.get("image2", ())}
+        # the board the images show, and a camera file cell.json names other than camera.json
+        referenced |= {str(measurement[k]) for k in ("board", "camera")
+                       if isinstance(measurement.get(k), str) and is_inside(str(measurement[k]))
+                       and str(measurement[k]) != CAMERA_JSON}
+        for image in sorted(s for s in referenced if s):
             source = cell_file(cell.path, image, image)
             if source.is_file():
                 (directory / image).parent.mkdir(parents=True, exist_ok=True)
