@@ -14,6 +14,7 @@ import numpy as np
 import numpy.typing as npt
 
 from app.planning import chosen_ids
+from app.steps import step_ref
 from calib import se3
 from calib.cell import Cell, joints_outside_limits, tool_points_from_config
 from calib.errors import CalibrationError
@@ -72,7 +73,7 @@ def identifiability_check(cell: Cell, convention: str, subset: str, *, seed: int
     qs = np.asarray(cell.q, dtype=np.float64)
     if len(qs) < needed:
         qs = np.vstack([qs, random_configurations(model, needed - len(qs), np.random.default_rng(seed))])
-    # an image of the board gives the full pose of the measured frame once measured (step 4)
+    # an image of the board gives the full pose of the measured frame once measured (the Measure step)
     kind = "pose" if cell.kind == "image" else cell.kind
     tool_points = tool_points_from_config(cell.config) if kind == "points" else None
     J3 = whitened_jacobian(model, model.nominal, qs, kind, noise_from_cell(cell), points_tool=tool_points)
@@ -97,7 +98,7 @@ def identifiability_check(cell: Cell, convention: str, subset: str, *, seed: int
     elif obs_measures.cond > COND_AMBER:
         level = "amber"
         summary = (f"identifiable but poorly conditioned (cond {obs_measures.cond:.3g}); select well-spread "
-                   "configurations in step 3")
+                   f"configurations in {step_ref('Plan poses')}")
     else:
         level = "green"
         summary = (f"all {sel.n_free} parameters are identifiable (rank {obs_measures.rank}, "
@@ -247,10 +248,10 @@ def identification_cell(cell: Cell, selection: dict[str, Any] | None, data: str)
         data = "selection" if measured_selection else "all"
     if data == "selection":
         if not rows:
-            raise CalibrationError("there is no selection to identify from; run step 3 or choose 'all calibration "
-                                   "rows'")
+            raise CalibrationError(f"there is no selection to identify from; run {step_ref('Plan poses')} or choose "
+                                   "'all calibration rows'")
         if not measured_selection:
-            raise CalibrationError("the selected poses are not all measured yet; run step 4 (Measure) first")
+            raise CalibrationError(f"the selected poses are not all measured yet; run {step_ref('Measure')} first")
         keep = sorted(set(rows) | set(cell.indices("verification").tolist()))
         excluded = int(np.sum(cell.weights[rows] == 0))
         return cell.with_rows(keep), f"the {len(rows) - excluded} selected poses" + _excluded(excluded)

@@ -73,8 +73,8 @@ from app import cellio
 from app.charts import PER_POSE_PAGE, PerPoseFeed, strict_json
 from app.exports import DOWNLOADS, make_download
 from app.jobs import JobBusy
-from app.state import STEPS
 from app.status import step_statuses
+from app.steps import STEPS
 from calib.errors import CalibrationError
 
 if TYPE_CHECKING:

@@ -184,7 +184,7 @@ function say(text) { message.textContent = text; message.hidden = false; chart.h
 
 function draw(data) {
   note.textContent = data.stale ? "The measurements or the excluded rows changed since this identification: "
-                                  + "identify again (step 5)." : "";
+                                  + "identify again (the Identify step)." : "";
   shown = {id: data.selected, weight: data.selected_weight};
   toggle.hidden = shown.weight === null || shown.weight === undefined;
   toggle.textContent = shown.weight === 0 ? "Include " + shown.id + " again" : "Exclude " + shown.id;

@@ -1,4 +1,4 @@
-"""The files the workbench hands out (step 7 and GET /api/download/...), built on demand.
+"""The files the workbench hands out (the Report and export step and GET /api/download/...), built on demand.
 
 - report.html: `calib.report.build_report(cell_dir, scene_html=...)` with the workbench's 3-D scene
   exported by viser (`server.scene.as_html()`), so the report embeds an offline 3-D view.
@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING
 
 from app.analysis import calibrated_urdf
 from app.cellio import note_report, safe_name, zip_cell
+from app.steps import step_ref
 from calib.errors import CalibrationError
 
 if TYPE_CHECKING:
@@ -44,7 +45,7 @@ class Download:
 def _need_result(session: Session) -> dict:
     result = session.result
     if result is None:
-        raise CalibrationError("there is no identification result yet; run step 5 (Identify) first")
+        raise CalibrationError(f"there is no identification result yet; run {step_ref('Identify')} first")
     return result
 
 

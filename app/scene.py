@@ -36,6 +36,7 @@ milliseconds: every array goes to viser in one message per node).
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import threading
@@ -74,9 +75,13 @@ FIXTURE_OPACITY = 0.12  # the URDF's links that are not the robot (a support, a 
 #: Residual colour scale: green at 0, amber at half, red at and beyond this |d| (m).
 RESIDUAL_RED_M = 1e-3
 #: What the View panel switches on and off.
-LAYERS = ("nominal", "calibrated", "calibration", "verification", "predicted", "residuals", "candidates", "camera")
+LAYERS = ("nominal", "calibrated", "calibration", "verification", "predicted", "residuals", "candidates", "camera",
+          "camera_views")
 #: The fixed-camera, hand-camera, board and target nodes of the "camera" layer.
 CAMERA_NODES = ("/world/camera", "/world/flange/camera", "/world/board", "/world/flange/target")
+#: The Camera step's calibration (layer "camera_views"): the camera and every board pose it saw.
+CAMERA_VIEWS = "/world/camera_views"
+VIEW_BOARD_COLOR = (70, 140, 230)
 
 
 def node_layers(name: str) -> tuple[str, ...]:
@@ -85,8 +90,8 @@ def node_layers(name: str) -> tuple[str, ...]:
         return ("nominal",)
     if name == "/world/robot_calibrated":
         return ("calibrated",)
-    if name in CAMERA_NODES:
-        return ("camera",)
+    if name in CAMERA_NODES or name == CAMERA_VIEWS:
+        return ("camera",) if name in CAMERA_NODES else ("camera_views",)
     kind, _, split = name.removeprefix("/world/poses/").partition("_")
     if name == "/world/poses/selected" or split == "candidate":
         return ("candidates",)
@@ -169,7 +174,11 @@ class SceneView:
         """Session observer: rebuild on a new cell, redraw the poses and robots when data change."""
         if "cell" in topics:
             self.rebuild()
-        elif topics & {"cell-data", "result", "selection"}:
+            return
+        if "camera" in topics:
+            with self._lock, self._server.atomic():
+                self._draw_camera_views()
+        if topics & {"cell-data", "result", "selection"}:
             with self._lock:
                 sp = scene_poses(self._session.cell, self._session.result)
                 if topics & {"cell-data", "result"}:
@@ -193,6 +202,7 @@ class SceneView:
             self._place_robots(sp)
             self._update_poses(sp)
             self._draw_camera_and_board(cell)
+            self._draw_camera_views()
             self._frame_home()
             if len(cell):
                 self.show_pose(0)
@@ -474,6 +484,52 @@ class SceneView:
             return
         self._server.scene.add_label("/world/camera/label" if fixed is not None else "/world/flange/camera/label",
                                      "camera", font_screen_scale=0.7)
+
+    def _draw_camera_views(self) -> None:
+        """The Camera step's latest calibration (the session's camera summary) under CAMERA_VIEWS: for a hand
+        camera watching a fixed board, the board where cell.json's planning puts it and the camera at every
+        pose it saw the board from; otherwise the camera (at the fixed camera's place when cell.json gives one)
+        and every board pose in front of it."""
+        self._remove(CAMERA_VIEWS)
+        summary = self._session.camera
+        if summary is None or not summary.get("Ts_camera_board"):
+            return
+        cell = self._session.cell
+        K = np.asarray(summary["camera"]["K"], dtype=float)
+        w, h = summary["image_size_px"]
+        (lo_x, lo_y), (hi_x, hi_y) = summary["board_extent_m"]
+        Ts = np.array(list(summary["Ts_camera_board"].values()), dtype=float)
+        fixed = hand = None
+        with contextlib.suppress(CalibrationError):  # the scene goes without the placement; the panel says why
+            feasibility = planning_inputs(cell, cell.robot_model(), filters=["hand-camera", "fixed-camera"]).feasibility
+            fixed, hand = feasibility.fixed_camera, feasibility.hand_camera
+        board_centric = (cell.config.get("measurement") or {}).get("mount") == "hand" and hand is not None
+        if board_centric:
+            assert hand is not None
+            T_world_root = hand.T_world_board
+        else:
+            T_world_root = fixed.T_world_camera if fixed is not None else np.eye(4)
+        scene = self._server.scene
+        self._put(scene.add_frame(CAMERA_VIEWS, wxyz=se3.quat_from_matrix(T_world_root), position=T_world_root[:3, 3],
+                                  show_axes=False, visible=self._shown(CAMERA_VIEWS)))
+        fov = 2 * math.atan(0.5 * h / K[1, 1])
+        depth = 0.3 * float(np.median(Ts[:, 2, 3]))  # frustums a third of the viewing distance deep
+        outline = np.array([[lo_x, lo_y, 0], [hi_x, lo_y, 0], [hi_x, hi_y, 0], [lo_x, hi_y, 0]])
+        segments = np.stack([outline, np.roll(outline, -1, axis=0)], axis=1)  # (4, 2, 3) the board's edges
+        if board_centric:  # the board, and the camera at every pose it saw it from
+            scene.add_line_segments(f"{CAMERA_VIEWS}/board", segments, VIEW_BOARD_COLOR, thickness=3.0,
+                                    thickness_units="screen")
+            for k, T in enumerate(Ts):
+                T_board_camera = se3.inverse(T)
+                scene.add_camera_frustum(f"{CAMERA_VIEWS}/camera_{k:02d}", fov=fov, aspect=w / h, scale=depth,
+                                         thickness=1.5, thickness_units="screen", color=VIEW_BOARD_COLOR,
+                                         wxyz=se3.quat_from_matrix(T_board_camera), position=T_board_camera[:3, 3])
+        else:  # the camera, and every board pose in front of it
+            scene.add_camera_frustum(f"{CAMERA_VIEWS}/camera", fov=fov, aspect=w / h, scale=depth, thickness=1.5,
+                                     thickness_units="screen", color=(40, 40, 40))
+            boards = np.einsum("vij,skj->vski", Ts[:, :3, :3], segments) + Ts[:, None, None, :3, 3]
+            scene.add_line_segments(f"{CAMERA_VIEWS}/boards", boards.reshape(-1, 2, 3), VIEW_BOARD_COLOR,
+                                    thickness=2.0, thickness_units="screen")
 
     def _add_camera(self, path: str, T: npt.NDArray[np.float64], camera: PinholeCamera, *, scale: float) -> None:
         """A camera frame and frustum, `scale` times the robot's size deep."""

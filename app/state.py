@@ -6,7 +6,8 @@ goes through its methods, which hold one re-entrant lock; observers (the panels,
 called after each change, outside the lock, with the names of what changed.
 
 Persistence: every change is written at once, atomically (:func:`calib.io.save_json_atomic`), into the
-cell directory: `session.json` (step, settings, identifiability check, measure log, job log),
+cell directory: `session.json` (step by title, settings, identifiability check, measure log, the Camera
+step's latest calibration summary, job log),
 `selection.json` (the configuration selection, in the form `robocal select` writes and `robocal report`
 reads; cell.json `latest_selection` points at it), `identification.json` (written by
 :func:`calib.identify.record_in_cell`), `exclusions.json` (the undo history of excluded and reweighted
@@ -32,6 +33,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from app.analysis import LIMIT_MARGIN
+from app.steps import STEPS, STEPS_V1, step_number, step_ref
 from calib.cell import CELL_JSON, SELECTION_FILE, Cell, load_cell, save_cell
 from calib.errors import CalibrationError, CellError
 from calib.io import save_json_atomic
@@ -45,9 +47,16 @@ log = logging.getLogger(__name__)
 SESSION_FILE = "session.json"
 SESSION_FORMAT = "robocal-session/1"
 
-STEPS: tuple[str, ...] = ("Cell", "Model", "Plan poses", "Measure", "Identify", "Verify", "Report and export")
-
 Observer = Callable[[frozenset[str]], None]
+
+
+def _saved_step(value: Any) -> int | None:
+    """A saved step (a title, or a number of the pre-Camera list STEPS_V1) as today's number, None if unknown."""
+    if isinstance(value, str) and value.isdigit():
+        value = int(value)
+    if isinstance(value, int) and not isinstance(value, bool) and 1 <= value <= len(STEPS_V1):
+        value = STEPS_V1[value - 1]
+    return step_number(value) if isinstance(value, str) and value in STEPS else None
 
 
 def now_iso() -> str:
@@ -57,6 +66,7 @@ def now_iso() -> str:
 def default_settings() -> dict[str, Any]:
     """What a new session starts with (every key a panel reads)."""
     return {
+        "camera": {"method": "nonlinear", "model": "opencv5", "views": 12, "folder": "images"},
         "model": {"convention": "auto", "subset": "complete"},
         "plan": {"pool": "candidate", "margin_deg": LIMIT_MARGIN, "method": "sa", "m": 12, "measure": "cond",
                  "iterations": 3000, "seed": 1},
@@ -112,6 +122,7 @@ class _Data:
     identifiability: dict[str, Any] | None = None
     selection: dict[str, Any] | None = None
     measure: dict[str, Any] = field(default_factory=dict)
+    camera: dict[str, Any] | None = None  # the Camera step's latest calibration (app.camera summary)
     result: dict[str, Any] | None = None
     result_stale: bool = False
     job: JobStatus = field(default_factory=JobStatus)
@@ -211,6 +222,12 @@ class Session:
             return copy.deepcopy(self._d.measure)
 
     @property
+    def camera(self) -> dict[str, Any] | None:
+        """The Camera step's latest calibration summary (app.camera.summarize), shared read-only."""
+        with self._lock:
+            return self._d.camera
+
+    @property
     def result(self) -> dict[str, Any] | None:
         """The latest identification result (robocal-result/1), shared read-only: do not modify it."""
         with self._lock:
@@ -260,6 +277,8 @@ class Session:
                 "identifiability": copy.deepcopy(d.identifiability),
                 "selection": _selection_summary(d.selection),
                 "measure": copy.deepcopy(d.measure),
+                "camera": None if d.camera is None else {k: copy.deepcopy(v) for k, v in d.camera.items()
+                                                         if k != "Ts_camera_board"},
                 "result": result,
                 "job": d.job.as_dict(),
                 "messages": {str(k): {"level": m.level, "text": m.text} for k, m in d.messages.items()},
@@ -279,7 +298,7 @@ class Session:
             d.step = step
 
     def update_settings(self, group: str, **values: Any) -> None:
-        """Change settings of a group ("model", "plan", "identify", "view"); unknown keys are refused."""
+        """Change settings of a group ("camera", "model", "plan", "identify", "view"); unknown keys are refused."""
         with self._lock:
             current = self._d.settings[group]
             unknown = set(values) - set(current)
@@ -329,6 +348,26 @@ class Session:
             d.measure = copy.deepcopy(measure)
             d.result_stale = d.result is not None
 
+    def set_camera(self, summary: dict[str, Any]) -> None:
+        """Keep a new camera calibration (app.camera summary; saved in session.json, not yet in the cell)."""
+        with self._changing("camera") as d:
+            d.camera = copy.deepcopy(summary)
+
+    def save_camera(self) -> dict[str, Any]:
+        """Write the latest camera calibration into the cell (app.camera.save_camera: camera.json, the previous
+        one kept as a backup, and for an image cell measurement.camera pointing at it); returns the summary.
+
+        Raises:
+            CalibrationError: there is no calibration, or it cannot be written (what was saved is kept).
+        """
+        from app.camera import save_camera
+
+        with self._changing("camera", "cell-data") as d:
+            if d.camera is None:
+                raise CalibrationError("there is no camera calibration to save; calibrate first")
+            d.cell, d.camera = save_camera(d.cell, d.camera)
+            return copy.deepcopy(d.camera)
+
     def set_accuracy_target(self, position_m: float | None) -> None:
         """Set the cell's accuracy target (cell.json accuracy_target.position_m), or remove it with None,
         saving cell.json atomically; its other keys (an orientation target, the result pointers) are kept.
@@ -369,7 +408,7 @@ class Session:
         """
         cell = load_cell(cell_dir)
         with self._changing("cell", "cell-data", "step", "settings", "identifiability", "selection", "measure",
-                            "result", "job", "message", persist=False) as d:
+                            "camera", "result", "job", "message", persist=False) as d:
             job = d.job
             if job.running:  # the job ends in the new cell: the old cell's session must not keep it as running
                 d.job = JobStatus(job.name, "done", 1.0, f"opened another cell: {cell.path}", job.started, now_iso())
@@ -475,13 +514,14 @@ class Session:
             "format": SESSION_FORMAT,
             "saved": now_iso(),
             "cell": d.cell.name,
-            "step": d.step,
+            "step": STEPS[d.step - 1],
             "settings": d.settings,
             "identifiability": d.identifiability,
             "measure": d.measure,
+            "camera": d.camera,
             "result_stale": d.result_stale,
             "job": d.job.as_dict(),
-            "messages": {str(k): {"level": m.level, "text": m.text} for k, m in d.messages.items()},
+            "messages": {STEPS[k - 1]: {"level": m.level, "text": m.text} for k, m in d.messages.items()},
         }
         save_json_atomic(self._path(SESSION_FILE), data)
 
@@ -496,8 +536,7 @@ class Session:
         saved = _read_json(path)
         if saved is not None and saved.get("format") == SESSION_FORMAT:
             d.restored = True
-            step = saved.get("step")
-            d.step = step if isinstance(step, int) and 1 <= step <= len(STEPS) else 1
+            d.step = _saved_step(saved.get("step")) or 1
             stored = saved.get("settings")
             if isinstance(stored, dict):
                 for group, values in stored.items():
@@ -507,6 +546,8 @@ class Session:
             d.identifiability = ident if isinstance(ident, dict) else None
             measure = saved.get("measure")
             d.measure = measure if isinstance(measure, dict) else {}
+            camera = saved.get("camera")
+            d.camera = camera if isinstance(camera, dict) else None
             d.result_stale = bool(saved.get("result_stale", False))
             job = saved.get("job")
             if isinstance(job, dict):
@@ -519,10 +560,15 @@ class Session:
             messages = saved.get("messages")
             if isinstance(messages, dict):
                 for k, m in messages.items():
-                    if isinstance(m, dict) and str(k).isdigit():
-                        d.messages[int(k)] = Message(str(m.get("level", "info")), str(m.get("text", "")))
+                    step = _saved_step(k)
+                    if isinstance(m, dict) and step is not None:
+                        d.messages[step] = Message(str(m.get("level", "info")), str(m.get("text", "")))
         elif saved is not None:
             log.warning("%s is not a robocal session; ignoring it", path)
+        if d.camera is None:  # a session saved elsewhere (or none): the cell's saved camera calibration
+            from calib.report._camera import read_camera_summary
+
+            d.camera = read_camera_summary(self.cell_dir)
         selection_name = d.cell.config.get("latest_selection", SELECTION_FILE)
         if isinstance(selection_name, str) and "/" not in selection_name and ".." not in selection_name:
             d.selection = _read_json(self._path(selection_name))
@@ -564,4 +610,4 @@ def _selection_summary(selection: dict[str, Any] | None) -> dict[str, Any] | Non
     return out
 
 
-__all__ = ["STEPS", "CellError", "JobStatus", "Message", "Session"]
+__all__ = ["STEPS", "CellError", "JobStatus", "Message", "Session", "step_number", "step_ref"]

@@ -16,6 +16,7 @@ import numpy as np
 
 from app.analysis import identification_cell, pool_rows
 from app.planning import METHOD_LABELS, chosen_ids
+from app.steps import STEPS, step_ref
 from calib.cell import joints_outside_limits
 from calib.errors import CalibrationError
 from calib.identify import cell_verdict
@@ -42,18 +43,43 @@ def _cell_status(session: Session) -> StepStatus:
     where = (f"{counts['calibration']} calibration, {counts['verification']} verification and "
              f"{counts['candidate']} candidate rows")
     if cell.kind == "image":
-        return StepStatus("amber", f"{where} of board images: step 4 measures them into a pose cell (a new "
-                          "workspace cell), which steps 5 to 7 identify and verify", True)
+        return StepStatus("amber", f"{where} of board images: {step_ref('Measure')} measures them into a pose cell (a "
+                          f"new workspace cell), which {step_ref('Identify')} identifies and {step_ref('Verify')} "
+                          "verifies", True)
     outside = joints_outside_limits(cell)
     if outside:
         rid, joint, _ = outside[0]
         return StepStatus("amber", f"{where}; {len(outside)} joint reading(s) are outside the robot's limits "
                           f"(first: row {rid}, {joint}): check the joint units and order", True)
     if measured == 0 and cell.truth is None:
-        return StepStatus("amber", f"{where}, none measured: plan poses, then import their measurements in step 4",
+        return StepStatus("amber", f"{where}, none measured: plan poses, then import their measurements in "
+                          f"{step_ref('Measure')}",
                           True)
-    twin = " It is simulated: step 4 measures with its digital twin." if cell.truth is not None else ""
+    twin = f" It is simulated: {step_ref('Measure')} measures with its digital twin." if cell.truth is not None else ""
     return StepStatus("green", f"Cell ready: {where}.{twin}", True)
+
+
+def _camera_status(session: Session) -> StepStatus:
+    """The camera calibration's verdict (app.camera.camera_verdict); grey for a cell measured without a camera."""
+    summary = session.camera
+    cell = session.cell
+    if summary is None:
+        if cell.kind != "image":
+            return StepStatus("grey", f"This cell's measurements are {cell.kind}s (from a tracker, not board images) "
+                              "and it has no camera to calibrate; a camera can still be calibrated here from a zip of "
+                              "images and a board.json.", True)
+        stated = (cell.config.get("measurement") or {}).get("camera", "camera.json")
+        return StepStatus("amber", f"Not calibrated here yet: {step_ref('Measure')} measures the images with the "
+                          f"cell's {stated}. Calibrate from the digital twin or the cell's images to check it, and "
+                          "save the result to use it.", True)
+    verdict = summary.get("verdict") or {}
+    level, text = str(verdict.get("level", "amber")), str(verdict.get("text", ""))
+    saved = summary.get("saved")
+    if saved:
+        text += f" Saved as the cell's {saved.get('file')}."
+    elif cell.kind == "image":
+        text += f" Not saved yet: {step_ref('Measure')} still uses the cell's previous camera."
+    return StepStatus(level, text, True)
 
 
 def _model_status(session: Session) -> StepStatus:
@@ -74,13 +100,14 @@ def _already_measured(session: Session) -> StepStatus | None:
     if not measured:
         return None
     return StepStatus("grey", f"The cell's {measured} calibration rows are already measured and it has no candidate "
-                      "configurations to plan from: go on to step 5.", False)
+                      f"configurations to plan from: go on to {step_ref('Identify')}.", False)
 
 
 def _plan_status(session: Session) -> StepStatus:
     check = session.identifiability
     if check is None or check.get("level") == "red":
-        return StepStatus("red", "Check the model in step 2 first (the selection optimises its parameters).", False)
+        return StepStatus("red", f"Check the model in {step_ref('Model')} first (the selection optimises its "
+                          "parameters).", False)
     plan = session.settings("plan")
     pool = len(pool_rows(session.cell, plan["pool"], float(plan["margin_deg"])))
     m, t, e = int(plan["m"]), int(check["n_free"]), int(check["equations_per_row"])
@@ -114,7 +141,7 @@ def _measure_status(session: Session) -> StepStatus:
         return StepStatus("amber", f"The cell holds {n} board images: measure them here to get the poses that "
                           "identification uses (a new pose cell).", True)
     if sel is None:
-        return StepStatus("red", "Select the poses to measure in step 3 first.", False)
+        return StepStatus("red", f"Select the poses to measure in {step_ref('Plan poses')} first.", False)
     ids = chosen_ids(sel)
     rows = cell.rows_of(ids).tolist()
     missing = [r for r in rows if not cell.measured[r]]
@@ -146,7 +173,8 @@ def _identify_status(session: Session) -> StepStatus:
         need = f" ({e}m > {t} needs m >= {int(check['min_poses'])})" if e * n <= t else ""
     if n == 0 or need:
         more = f"; {excluded} are excluded: include some again (Undo in the View panel)" if excluded else ""
-        return StepStatus("red", f"Too few measured calibration poses: {n}{need}{more}; measure more in step 4.",
+        return StepStatus("red", f"Too few measured calibration poses: {n}{need}{more}; measure more in "
+                          f"{step_ref('Measure')}.",
                           False)
     result = session.result
     if result is None:
@@ -171,23 +199,26 @@ def _verify_status(session: Session) -> StepStatus:
     """The one verdict (calib.identify.verdict, as the CLI and the report give it), as the step's light."""
     result = session.result
     if result is None:
-        return StepStatus("red", "Identify in step 5 first.", False)
+        return StepStatus("red", f"Identify in {step_ref('Identify')} first.", False)
     v = cell_verdict(result, session.cell.config, workbench=True)
     return StepStatus(v.light, f"{v.level.capitalize()} ({v.rule}). {v.text()}", True)
 
 
 def _report_status(session: Session) -> StepStatus:
     if session.result is None:
-        return StepStatus("red", "Identify in step 5 first: the report and the calibrated URDF need a result.", False)
+        return StepStatus("red", f"Identify in {step_ref('Identify')} first: the report and the calibrated URDF "
+                          "need a result.", False)
     return StepStatus("green", "Everything can be downloaded.", True)
 
 
-_RULES = (_cell_status, _model_status, _plan_status, _measure_status, _identify_status, _verify_status,
-          _report_status)
+_RULES = {"Cell": _cell_status, "Camera": _camera_status, "Model": _model_status, "Plan poses": _plan_status,
+          "Measure": _measure_status, "Identify": _identify_status, "Verify": _verify_status,
+          "Report and export": _report_status}
+assert tuple(_RULES) == STEPS
 
 
 def step_statuses(session: Session) -> dict[int, StepStatus]:
-    """Status of every step, 1..7."""
+    """Status of every step, by its number (app.steps.STEPS)."""
     not_needed = _already_measured(session)
-    return {k + 1: not_needed if not_needed is not None and rule in (_plan_status, _measure_status) else rule(session)
-            for k, rule in enumerate(_RULES)}
+    return {k: not_needed if not_needed is not None and title in ("Plan poses", "Measure") else _RULES[title](session)
+            for k, title in enumerate(STEPS, start=1)}

@@ -43,6 +43,7 @@ def test_cli_light_and_report_agree_on_the_target(identified: tuple[Path, dict[s
                                                   rule: str, word: str) -> None:
     from app.state import Session
     from app.status import step_statuses
+    from app.steps import step_number
 
     cell, result = identified
     after = result["verification"]["after"]["position_rms_m"]
@@ -57,7 +58,7 @@ def test_cli_light_and_report_agree_on_the_target(identified: tuple[Path, dict[s
     assert v.headline.startswith(f"{word}: ") and f"{target * 1e3:.3f} mm accuracy target" in v.headline
     assert f"verdict: {level} ({rule}): {v.text()}" in printed
 
-    light = step_statuses(Session(cell, workspace=tmp_path / "ws"))[6]
+    light = step_statuses(Session(cell, workspace=tmp_path / "ws"))[step_number("Verify")]
     assert light.level == v.light and light.text.startswith(f"{level.capitalize()} ({rule}). {word}: ")
 
     html = build_report(cell)
@@ -122,6 +123,7 @@ def test_the_workbench_sets_the_target_in_cell_json(identified: tuple[Path, dict
     Verify light follows; a bad value changes nothing."""
     from app.state import Session
     from app.status import step_statuses
+    from app.steps import step_number
 
     cell, result = identified
     session = Session(cell, workspace=tmp_path / "ws")
@@ -132,10 +134,10 @@ def test_the_workbench_sets_the_target_in_cell_json(identified: tuple[Path, dict
     saved = json.loads((cell / "cell.json").read_text())
     assert saved == {**before, "accuracy_target": {"position_m": after / 2}}
     assert session.cell.config == saved
-    assert step_statuses(session)[6].text.startswith("Poor (the accuracy target is missed). Fail: ")
+    assert step_statuses(session)[step_number("Verify")].text.startswith("Poor (the accuracy target is missed). Fail: ")
     with pytest.raises(CellError, match="accuracy_target.position_m"):
         session.set_accuracy_target(-1.0)
     assert json.loads((cell / "cell.json").read_text()) == saved and session.cell.config == saved
     session.set_accuracy_target(None)
     assert json.loads((cell / "cell.json").read_text()) == before
-    assert "accuracy target" not in step_statuses(session)[6].text
+    assert "accuracy target" not in step_statuses(session)[step_number("Verify")].text

@@ -23,6 +23,7 @@ from app.api import create_app
 from app.jobs import JobBusy, JobRunner
 from app.state import SESSION_FILE, Session
 from app.status import step_statuses
+from app.steps import STEPS, step_number, step_ref
 from calib import se3
 from calib.cell import load_cell, save_cell
 from calib.errors import CalibrationError, CellError
@@ -69,16 +70,16 @@ def _cell_files(cell_dir: Path, prefix: str = "") -> dict[str, bytes | str]:
 
 def test_session_is_saved_and_restored(session: Session, cell_dir: Path, tmp_path: Path) -> None:
     assert not session.restored
-    session.set_step(3)
+    session.set_step(step_number("Plan poses"))
     session.update_settings("plan", m=9, method="random")
     session.set_identifiability(identifiability_check(session.cell, "auto", "complete"))
     _identify(session)
     saved = json.loads((cell_dir / SESSION_FILE).read_text())
-    assert saved["step"] == 3 and saved["settings"]["plan"]["m"] == 9
+    assert saved["step"] == "Plan poses" and saved["settings"]["plan"]["m"] == 9  # by title: survives renumbering
     assert json.loads((cell_dir / "cell.json").read_text())["latest_identification"] == "identification.json"
 
     again = Session(cell_dir, workspace=tmp_path / "ws")
-    assert again.restored and again.step == 3
+    assert again.restored and again.step == step_number("Plan poses")
     assert again.settings("plan")["m"] == 9 and again.settings("plan")["method"] == "random"
     assert again.identifiability is not None and again.identifiability["rank"] == 30
     assert again.result is not None and again.result["converged"]
@@ -87,9 +88,9 @@ def test_session_is_saved_and_restored(session: Session, cell_dir: Path, tmp_pat
 
 def test_interrupted_job_and_malformed_session_file(cell_dir: Path, tmp_path: Path) -> None:
     (cell_dir / SESSION_FILE).write_text(json.dumps({
-        "format": "robocal-session/1", "step": 5, "job": {"name": "identify", "state": "running"}}))
+        "format": "robocal-session/1", "step": "Identify", "job": {"name": "identify", "state": "running"}}))
     s = Session(cell_dir, workspace=tmp_path / "ws")
-    assert s.step == 5 and s.job.state == "interrupted" and "run it again" in s.job.message
+    assert s.step == step_number("Identify") and s.job.state == "interrupted" and "run it again" in s.job.message
     (cell_dir / SESSION_FILE).write_text("{not json")
     s = Session(cell_dir, workspace=tmp_path / "ws")
     assert not s.restored and s.step == 1
@@ -223,30 +224,33 @@ def test_digital_twin_measures_position_and_points_cells(kind: str, tmp_path: Pa
 
 
 def test_steps_without_inputs_cannot_run(session: Session) -> None:
-    st = step_statuses(session)
-    assert st[1].level == "green" and st[2].level == "amber"
-    for k in (3, 4, 6, 7):
-        assert st[k].level == "red" and not st[k].can_run, (k, st[k])
-    assert st[5].can_run  # the cell already has 30 measured calibration rows
+    st = {STEPS[k - 1]: s for k, s in step_statuses(session).items()}
+    assert st["Cell"].level == "green" and st["Model"].level == "amber"
+    assert st["Camera"].level == "grey"  # a pose cell, no camera
+    for title in ("Plan poses", "Measure", "Verify", "Report and export"):
+        assert st[title].level == "red" and not st[title].can_run, (title, st[title])
+    assert st["Identify"].can_run  # the cell already has 30 measured calibration rows
     session.set_identifiability(identifiability_check(session.cell, "auto", "complete"))
     session.update_settings("plan", m=4)
-    st = step_statuses(session)
-    assert st[3].level == "red" and "m of at least 6" in st[3].text
+    plan = step_statuses(session)[step_number("Plan poses")]
+    assert plan.level == "red" and "m of at least 6" in plan.text
     session.update_settings("plan", m=12)
-    assert step_statuses(session)[3].can_run
+    assert step_statuses(session)[step_number("Plan poses")].can_run
 
 
 def test_plan_and_measure_are_not_needed_on_a_measured_cell_without_candidates(session: Session,
                                                                             tmp_path: Path) -> None:
     """A FIGAROH import or an uploaded measured cell: nothing to plan from, nothing to measure (grey, not red)."""
-    assert step_statuses(session)[3].level == "red"  # the default cell has 200 candidates: planning applies
+    # the default cell has 200 candidates: planning applies
+    assert step_statuses(session)[step_number("Plan poses")].level == "red"
     measured = session.cell.with_rows(np.flatnonzero(session.cell.splits_array != "candidate"))
     out = tmp_path / "measured"
     save_cell(measured, out)
     st = step_statuses(Session(out, workspace=tmp_path / "ws"))
-    for k in (3, 4):
+    for k in (step_number("Plan poses"), step_number("Measure")):
         assert st[k].level == "grey" and not st[k].can_run and "already measured" in st[k].text, (k, st[k])
-    assert st[5].can_run and st[5].level == "amber"
+    identify = st[step_number("Identify")]
+    assert identify.can_run and identify.level == "amber"
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -384,14 +388,16 @@ def test_api_state(client: TestClient, session: Session) -> None:
     assert r.status_code == 200
     state = r.json()
     assert state["cell"]["rows"] == {"calibration": 30, "verification": 10, "candidate": 200}
-    assert state["steps"]["1"]["level"] == "green" and state["steps"]["3"]["can_run"] is False
-    assert state["steps"]["6"]["title"] == "Verify"
+    steps = state["steps"]
+    assert steps[str(step_number("Cell"))]["level"] == "green"
+    assert steps[str(step_number("Plan poses"))]["can_run"] is False
+    assert [steps[str(k)]["title"] for k in range(1, len(STEPS) + 1)] == list(STEPS)
     assert state["job"]["busy"] is False and state["result"] is None
 
 
 def test_api_downloads(client: TestClient, session: Session, monkeypatch: pytest.MonkeyPatch) -> None:
     r = client.get("/api/download/result.json")
-    assert r.status_code == 409 and "run step 5" in r.json()["detail"]
+    assert r.status_code == 409 and f"run {step_ref('Identify')}" in r.json()["detail"]
     assert client.get("/api/download/secrets.txt").status_code == 404
     result = _identify(session)
     r = client.get("/api/download/result.json")
@@ -596,7 +602,7 @@ def test_identify_step_counts_a_points_cells_equations(tmp_path: Path) -> None:
     check = identifiability_check(session.cell, "auto", "complete")
     assert check["n_free"] == 30 and check["equations_per_row"] == 9 and check["min_poses"] == 4
     session.set_identifiability(check)
-    status = step_statuses(session)[5]
+    status = step_statuses(session)[step_number("Identify")]
     assert status.can_run, status.text
 
 

@@ -20,6 +20,7 @@ from app.exclusions import EXCLUSIONS_FILE, annotate
 from app.jobs import JobRunner
 from app.state import Session
 from app.status import step_statuses
+from app.steps import step_number
 from calib.cell import Cell, load_cell, save_cell
 from calib.errors import CellError
 from calib.identify import TooFewMeasurementsError, calibrate_cell, run_to_json
@@ -131,7 +132,7 @@ def test_excluding_too_many_rows_says_how_many_remain_and_are_needed(session: Se
                                                       r"and the fit needs at least 6; include 2 of the excluded"):
         calibrate_cell(session.cell, cross_validation="never")
     session.set_identifiability(identifiability_check(session.cell, "auto", "complete"))  # the rows it needs
-    status = step_statuses(session)[5]
+    status = step_statuses(session)[step_number("Identify")]
     assert status.level == "red" and not status.can_run and f"{len(cal) - 4} are excluded" in status.text
 
 
@@ -140,7 +141,7 @@ def test_stale_flag_and_undo_survive_a_restart(session: Session, cell_dir: Path,
     worst = max(session.result["verification"]["per_pose"]["after"], key=lambda r: r["position_m"])  # type: ignore[index]
     assert not session.result_stale
     session.set_weights([worst["id"]], 0.0)
-    assert session.result_stale and "excluded rows changed" in step_statuses(session)[5].text
+    assert session.result_stale and "excluded rows changed" in step_statuses(session)[step_number("Identify")].text
     history = json.loads((cell_dir / EXCLUSIONS_FILE).read_text())
     assert history["residual_when_excluded_m"][worst["id"]] == pytest.approx(worst["position_m"], rel=1e-9)
 

@@ -37,7 +37,7 @@ def _until(what: str, check: Callable[[], Any], timeout_s: float = 60.0) -> Any:
 
 
 def _identify(page: Any, served: Any, n_verification: int) -> dict[str, Any]:
-    goto_step(page, 5)
+    goto_step(page, "Identify")
     page.get_by_role("button", name="Identify", exact=True).click()
 
     def done() -> dict[str, Any] | None:
@@ -58,7 +58,7 @@ def test_exclude_the_worst_pose_rerun_and_undo(tmp_path: Path, chromium: Any) ->
             page.get_by_text("Cell ready").wait_for(timeout=20000)
             first = _identify(page, served, 10)["result"]["verification"]
 
-            goto_step(page, 6)
+            goto_step(page, "Verify")
             page.get_by_text("Forward verification on").wait_for(timeout=20000)
             page.get_by_role("button", name="Show worst pose").click()
             per_pose = json.loads((cell / "identification.json").read_text())["verification"]["per_pose"]["after"]
@@ -92,7 +92,7 @@ def test_exclude_the_worst_pose_rerun_and_undo(tmp_path: Path, chromium: Any) ->
             assert second["after"]["position_max_m"] < first["after"]["position_max_m"], \
                 "the worst pose still sets the maximum error"
             assert second["after"]["position_rms_m"] != first["after"]["position_rms_m"]
-            goto_step(page, 6)
+            goto_step(page, "Verify")
             page.get_by_text("Forward verification on 9 held-out poses").wait_for(timeout=20000)
             chart = served.per_pose()
             assert chart["ids"][-1] == worst and len(chart["ids"]) == 10

@@ -17,6 +17,7 @@ from app import framing
 from app.analysis import scene_poses
 from app.robot import drawn_points, link_poses, robot_drawing
 from app.scene import LAYERS, node_layers
+from app.steps import STEPS, step_number
 from app.wizard.view import STEP_LAYERS
 from calib import se3
 from calib.cell import Cell, load_cell
@@ -181,11 +182,14 @@ def test_an_outlier_pose_or_a_far_camera_does_not_shrink_the_robot(cells: dict[s
 
 
 def test_layer_defaults_follow_the_step() -> None:
-    assert set(STEP_LAYERS) == set(range(1, 8))
+    assert set(STEP_LAYERS) == set(STEPS)
     assert all(set(on) <= set(LAYERS) for on in STEP_LAYERS.values())
-    assert "candidates" in STEP_LAYERS[3] and "candidates" not in STEP_LAYERS[6]
-    assert {"residuals", "verification", "calibrated"} <= STEP_LAYERS[6] and "calibration" not in STEP_LAYERS[6]
-    assert "residuals" in STEP_LAYERS[5] and "residuals" not in STEP_LAYERS[3]
+    assert "candidates" in STEP_LAYERS["Plan poses"] and "candidates" not in STEP_LAYERS["Verify"]
+    assert {"residuals", "verification", "calibrated"} <= STEP_LAYERS["Verify"]
+    assert "calibration" not in STEP_LAYERS["Verify"]
+    assert "residuals" in STEP_LAYERS["Identify"] and "residuals" not in STEP_LAYERS["Plan poses"]
+    assert "camera_views" in STEP_LAYERS["Camera"] and "camera_views" not in STEP_LAYERS["Identify"]
+    assert node_layers("/world/camera_views") == ("camera_views",)
     assert node_layers("/world/poses/residuals_verification") == ("residuals", "verification")
     assert node_layers("/world/poses/measured_calibration") == ("calibration",)
     assert node_layers("/world/poses/selected") == node_layers("/world/poses/points_candidate") == ("candidates",)
@@ -204,18 +208,18 @@ def test_view_panel_layers_reset_on_a_step_change_only(tmp_path: Path) -> None:
     shutil.copytree(REPO / "datasets" / "puma560-sim", cell_dir)
     with start_workbench(cell_dir, port=free_port(), workspace=tmp_path / "ws") as wb:
         scene, session = wb.scene, wb.session
-        assert {k for k, v in scene.layers.items() if v} == STEP_LAYERS[1]
-        session.set_step(3)
-        assert {k for k, v in scene.layers.items() if v} == STEP_LAYERS[3]
+        assert {k for k, v in scene.layers.items() if v} == STEP_LAYERS["Cell"]
+        session.set_step(step_number("Plan poses"))
+        assert {k for k, v in scene.layers.items() if v} == STEP_LAYERS["Plan poses"]
         handles = scene._handles  # noqa: SLF001 (what the scene sent to viser)
         assert handles["/world/poses/points_candidate"].visible
         assert not handles["/world/poses/measured_calibration"].visible
         wb.wizard._view._boxes["calibration"].value = True  # noqa: SLF001 (the technician ticks the box)
         assert scene.layers["calibration"] and handles["/world/poses/measured_calibration"].visible
-        assert not handles["/world/poses/residuals_calibration"].visible  # residuals stay off at step 3
+        assert not handles["/world/poses/residuals_calibration"].visible  # residuals stay off while planning
         wb.wizard.refresh(frozenset({"cell-data"}))
         assert scene.layers["calibration"]
-        session.set_step(6)
-        assert {k for k, v in scene.layers.items() if v} == STEP_LAYERS[6]
+        session.set_step(step_number("Verify"))
+        assert {k for k, v in scene.layers.items() if v} == STEP_LAYERS["Verify"]
         assert handles["/world/poses/residuals_verification"].visible
         assert not handles["/world/poses/residuals_calibration"].visible

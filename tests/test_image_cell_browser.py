@@ -14,10 +14,9 @@ import pytest
 
 from calib.cell import load_cell
 from calib.cli import main
-from tests.workbench import ARTIFACTS, drawn, goto_step, open_view, screenshot_when, serve, wait_for_state
+from tests.workbench import ARTIFACTS, drawn, goto_step, open_view, screenshot_when, serve, step_state, wait_for_state
 
 pytestmark = pytest.mark.browser
-
 
 
 def test_an_image_cell_is_measured_and_identified_in_the_workbench(tmp_path: Path, chromium: Any) -> None:
@@ -32,13 +31,13 @@ def test_an_image_cell_is_measured_and_identified_in_the_workbench(tmp_path: Pat
         try:
             page.get_by_text("board images").first.wait_for(timeout=20000)
             screenshot_when(page, ARTIFACTS / "image_cell_step1.png", drawn)
-            assert served.state()["steps"]["4"]["level"] == "amber"
+            assert step_state(served.state(), "Measure")["level"] == "amber"
 
-            goto_step(page, 2)
+            goto_step(page, "Model")
             page.get_by_role("button", name="Check identifiability").click()
             page.get_by_text("SVD rank test on").wait_for(timeout=30000)
 
-            goto_step(page, 4)
+            goto_step(page, "Measure")
             page.get_by_role("button", name="Measure the board images").click()
             state = wait_for_state(served, lambda s: s["job"]["state"] != "running" and "measured" in s["cell"]["name"])
             pose_dir = Path(state["cell"]["path"])
@@ -47,10 +46,10 @@ def test_an_image_cell_is_measured_and_identified_in_the_workbench(tmp_path: Pat
             assert pose_cell.kind == "pose" and pose_cell.covariances is not None
             assert int(pose_cell.measured.sum()) >= 25  # the board is found in (nearly) every image
             assert load_cell(cell).kind == "image"  # the image cell is kept
-            goto_step(page, 4)
+            goto_step(page, "Measure")
             screenshot_when(page, ARTIFACTS / "image_cell_step4.png", drawn)
 
-            goto_step(page, 5)
+            goto_step(page, "Identify")
             page.get_by_role("button", name="Identify", exact=True).click()
             state = wait_for_state(served, lambda s: s.get("result") is not None and s["job"]["state"] != "running")
             result = state["result"]
@@ -58,9 +57,9 @@ def test_an_image_cell_is_measured_and_identified_in_the_workbench(tmp_path: Pat
             after = result["verification"]["after"]["position_rms_m"]
             before = result["verification"]["before"]["position_rms_m"]
             assert after < 0.5 * before, (before, after)
-            goto_step(page, 6)
+            goto_step(page, "Verify")
             page.get_by_text("Forward verification on").wait_for(timeout=20000)
             screenshot_when(page, ARTIFACTS / "image_cell_step6.png", drawn)
-            assert state["steps"]["6"]["level"] in ("green", "amber")
+            assert step_state(state, "Verify")["level"] in ("green", "amber")
         finally:
             page.close()

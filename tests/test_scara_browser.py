@@ -14,13 +14,21 @@ from typing import Any
 
 import pytest
 
-from tests.workbench import ARTIFACTS, REPO, drawn, goto_step, open_view, orange_mask, screenshot_when, serve
+from tests.workbench import (
+    ARTIFACTS,
+    REPO,
+    drawn,
+    goto_step,
+    open_view,
+    orange_mask,
+    screenshot_when,
+    serve,
+    step_state,
+)
 
 pytestmark = pytest.mark.browser
 
-SCARA = REPO / "datasets" / "scara-sim"
-
-
+SCARA = REPO / "datasets" / "scara-sim", step_state, ARTIFACTS, REPO
 def _shot(page: Any, step: int, min_orange: int = 0) -> bytes:
     """The step's screenshot; from step 5 on the calibrated robot is drawn in orange, `min_orange` pixels."""
     def ready(png: bytes) -> bool:
@@ -42,13 +50,13 @@ def test_every_step_on_the_scara_cell(tmp_path: Path, chromium: Any) -> None:
             assert "SCARA" in page.get_by_text("SCARA").first.inner_text()
             _shot(page, 1)
 
-            goto_step(page, 2)
+            goto_step(page, "Model")
             page.get_by_role("button", name="Check identifiability").click()
             page.get_by_text("SVD rank test on").wait_for(timeout=20000)
             _shot(page, 2)
-            assert served.state()["steps"]["2"]["level"] in ("green", "amber")
+            assert step_state(served.state(), "Model")["level"] in ("green", "amber")
 
-            goto_step(page, 3)
+            goto_step(page, "Plan poses")
             assert page.get_by_label("Limit margin (deg, mm)", exact=True).input_value() == "2"
             box = page.get_by_label("Poses to select (m)", exact=True)
             box.fill("8")
@@ -60,7 +68,7 @@ def test_every_step_on_the_scara_cell(tmp_path: Path, chromium: Any) -> None:
             page.get_by_text("Chose 8 of").wait_for(timeout=30000)
             _shot(page, 3)
 
-            goto_step(page, 4)
+            goto_step(page, "Measure")
             page.get_by_role("button", name="Acquire from digital twin").click()
             page.get_by_text("8 of 8").wait_for(timeout=20000)
             _shot(page, 4)
@@ -68,21 +76,21 @@ def test_every_step_on_the_scara_cell(tmp_path: Path, chromium: Any) -> None:
             near = [rid for rid, f in flags.items() if any("near its limit" in x for x in f)]
             assert not near, f"the planner picked poses the measure step flags near a limit: {near}"
 
-            goto_step(page, 5)
+            goto_step(page, "Identify")
             page.get_by_role("button", name="Identify", exact=True).click()
             page.get_by_text("Converged in").first.wait_for(timeout=60000)
             _shot(page, 5, min_orange=800)
             state = served.state()
             assert state["result"]["converged"], state["result"]
-            assert state["steps"]["5"]["level"] in ("green", "amber"), state["steps"]["5"]
+            assert step_state(state, "Identify")["level"] in ("green", "amber"), step_state(state, "Identify")
 
-            goto_step(page, 6)
+            goto_step(page, "Verify")
             page.get_by_text("Forward verification on").wait_for(timeout=20000)
             _shot(page, 6, min_orange=800)
-            verify = served.state()["steps"]["6"]
+            verify = step_state(served.state(), "Verify")
             assert verify["level"] in ("green", "amber") and verify["text"], verify
 
-            goto_step(page, 7)
+            goto_step(page, "Report and export")
             page.get_by_text("Everything can be downloaded").wait_for()
             _shot(page, 7)
         finally:

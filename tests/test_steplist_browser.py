@@ -9,6 +9,7 @@ from typing import Any
 
 import pytest
 
+from app.steps import step_number, step_ref
 from tests.workbench import ARTIFACTS, copy_default_cell, drawn, goto_step, open_view, screenshot_when, serve
 
 pytestmark = pytest.mark.browser
@@ -20,13 +21,13 @@ def test_a_click_on_a_step_in_the_list_opens_it(tmp_path: Path, chromium: Any) -
         page = open_view(chromium, served)
         try:
             page.get_by_text("Cell ready").wait_for(timeout=20000)
-            assert served.state()["step"] == 1
+            assert served.state()["step"] == step_number("Cell")
             screenshot_when(page, ARTIFACTS / "steplist_step1.png", drawn)
-            page.get_by_role("button", name="6. Verify", exact=True).click()
+            page.get_by_role("button", name=f"{step_number('Verify')}. Verify", exact=True).click()
             target = page.get_by_label("Accuracy target (mm)", exact=True)
-            target.wait_for(timeout=10000)  # step 6's panel is open
-            assert served.state()["step"] == 6
-            page.get_by_text("Identify in step 5 first").first.wait_for()
+            target.wait_for(timeout=10000)  # the Verify panel is open
+            assert served.state()["step"] == step_number("Verify")
+            page.get_by_text(f"Identify in {step_ref('Identify')} first").first.wait_for()
             target.fill("0.2")
             target.press("Enter")
             for _ in range(40):
@@ -37,8 +38,8 @@ def test_a_click_on_a_step_in_the_list_opens_it(tmp_path: Path, chromium: Any) -
             assert config["accuracy_target"] == {"position_m": pytest.approx(2e-4, rel=1e-12)}
             assert config["format"] == "robocal-cell/1" and config["measurement"]["noise"]  # the rest kept
             screenshot_when(page, ARTIFACTS / "steplist_step6.png", drawn)
-            goto_step(page, 2)  # the helper the other browser tests walk the wizard with
+            goto_step(page, "Model")  # the helper the other browser tests walk the wizard with
             page.get_by_role("button", name="Check identifiability").wait_for(timeout=10000)
-            assert served.state()["step"] == 2
+            assert served.state()["step"] == step_number("Model")
         finally:
             page.close()

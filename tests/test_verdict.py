@@ -149,6 +149,7 @@ def test_the_real_ur10_complete_fit_is_amber_with_the_recommendation(tmp_path: P
 def test_cli_light_and_report_give_the_same_verdict(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from app.state import Session
     from app.status import step_statuses
+    from app.steps import step_number
 
     cell = tmp_path / "cell"
     assert main(["simulate", "--robot", "puma560", "--poses", "14", "--verify", "6", "--candidates", "0",
@@ -160,7 +161,7 @@ def test_cli_light_and_report_give_the_same_verdict(tmp_path: Path, capsys: pyte
     assert f"verdict: {v.level} ({v.rule}): {v.text()}" in printed
 
     session = Session(cell, workspace=tmp_path / "ws")
-    status = step_statuses(session)[6]
+    status = step_statuses(session)[step_number("Verify")]
     assert status.level == v.light and status.text.startswith(f"{v.level.capitalize()} ({v.rule}).")
 
     html = build_report(cell)

@@ -14,6 +14,7 @@ from typing import Any
 
 import pytest
 
+from app.steps import step_number
 from tests.workbench import (
     ARTIFACTS,
     assert_shaded,
@@ -26,6 +27,7 @@ from tests.workbench import (
     screenshot_when,
     serve,
     start,
+    step_state,
     stop,
 )
 
@@ -55,10 +57,10 @@ def _set_number(page: Any, label: str, value: int) -> None:
 
 
 def _check_and_select(page: Any, *, method_iterations: int) -> None:
-    goto_step(page, 2)
+    goto_step(page, "Model")
     page.get_by_role("button", name="Check identifiability").click()
     page.get_by_text("SVD rank test on").wait_for(timeout=20000)
-    goto_step(page, 3)
+    goto_step(page, "Plan poses")
     _set_number(page, "Iterations", method_iterations)
     page.get_by_role("button", name="Run selection").click()
     page.get_by_text("Chose 12 of").wait_for(timeout=30000)
@@ -120,14 +122,14 @@ def test_wizard_walk_on_the_default_cell(tmp_path: Path, chromium: Any) -> None:
             page.get_by_text("Cell ready").wait_for(timeout=20000)
             _shot(page, "wizard_step1.png")
 
-            goto_step(page, 2)
+            goto_step(page, "Model")
             page.get_by_role("button", name="Check identifiability").click()
             page.get_by_text("SVD rank test on").wait_for(timeout=20000)
             page.locator(".js-plotly-plot:visible").first.scroll_into_view_if_needed()
             _shot(page, "wizard_step2.png")
             assert served.state()["identifiability"]["rank"] == 30
 
-            goto_step(page, 3)
+            goto_step(page, "Plan poses")
             assert page.get_by_role("combobox", name="Method").input_value() == "Simulated annealing"
             _set_number(page, "Iterations", 2000)
             page.get_by_role("button", name="Run selection").click()
@@ -139,23 +141,23 @@ def test_wizard_walk_on_the_default_cell(tmp_path: Path, chromium: Any) -> None:
             selection = json.loads((cell / "selection.json").read_text())
             assert selection["format"] == "robocal-selection/1" and len(selection["trace"]) > 3
 
-            goto_step(page, 4)
+            goto_step(page, "Measure")
             page.get_by_role("button", name="Acquire from digital twin").click()
             page.get_by_text("12 of 12").wait_for(timeout=20000)
             _shot(page, "wizard_step4.png")
 
-            goto_step(page, 5)
+            goto_step(page, "Identify")
             page.get_by_role("button", name="Identify", exact=True).click()
             page.get_by_text("Converged in").first.wait_for(timeout=60000)
             page.get_by_text("parameter").first.wait_for()
             _shot(page, "wizard_step5.png", lambda png: drawn(png) and orange_mask(png).sum() > 1000)
             state = served.state()
-            assert state["result"]["converged"] and state["steps"]["5"]["level"] in ("green", "amber")
+            assert state["result"]["converged"] and step_state(state, "Identify")["level"] in ("green", "amber")
             after = state["result"]["verification"]["after"]["position_rms_m"]
             before = state["result"]["verification"]["before"]["position_rms_m"]
             assert after < 0.2 * before, "calibration did not improve the held-out poses"
 
-            goto_step(page, 6)
+            goto_step(page, "Verify")
             page.get_by_text("Forward verification on").wait_for(timeout=20000)
             page.get_by_role("button", name="Show worst pose").click()
             page.get_by_text("Error vs calibrated robot").first.wait_for(timeout=10000)
@@ -163,7 +165,7 @@ def test_wizard_walk_on_the_default_cell(tmp_path: Path, chromium: Any) -> None:
             assert orange_mask(png).sum() > 1000, "the calibrated (orange) robot is not drawn"
             _click_the_per_pose_chart(page, served, png)
 
-            goto_step(page, 7)
+            goto_step(page, "Report and export")
             page.get_by_text("Everything can be downloaded").wait_for()
             out = tmp_path / "downloads"
             out.mkdir()
@@ -196,7 +198,7 @@ def test_two_browsers_share_the_session_and_bad_input_is_a_message(tmp_path: Pat
                 p.wait_for_selector("canvas")
                 p.get_by_text("Cell ready").wait_for(timeout=20000)
             # A checks the model; B sees step 2 and its result without touching anything.
-            goto_step(pa, 2)
+            goto_step(pa, "Model")
             pa.get_by_role("button", name="Check identifiability").click()
             pb.get_by_text("SVD rank test on").wait_for(timeout=20000)
             assert "rank 30" in pb.inner_text("body")
@@ -205,7 +207,7 @@ def test_two_browsers_share_the_session_and_bad_input_is_a_message(tmp_path: Pat
             pb.get_by_role("option", name="ver0030 (verification)").click()
             pa.get_by_text("ver0030 (verification):").wait_for(timeout=10000)
             # A uploads a malformed zip: both see the problem in words, nobody sees a traceback.
-            goto_step(pa, 1)
+            goto_step(pa, "Cell")
             pa.get_by_text("Upload a cell (.zip)").click()
             upload = pa.get_by_role("button", name="Upload cell zip")
             upload.wait_for(state="visible", timeout=20000)
@@ -223,9 +225,9 @@ def test_two_browsers_share_the_session_and_bad_input_is_a_message(tmp_path: Pat
             screenshot_when(pa, ARTIFACTS / "bad_upload.png", drawn)
             screenshot_when(pb, ARTIFACTS / "bad_upload_other_browser.png", drawn)
             state = served.state()
-            assert state["cell"]["path"] == str(cell) and state["steps"]["1"]["level"] == "green"
+            assert state["cell"]["path"] == str(cell) and step_state(state, "Cell")["level"] == "green"
             # The session keeps working.
-            goto_step(pb, 3)
+            goto_step(pb, "Plan poses")
             pb.get_by_text("configurations in the pool").wait_for()
         finally:
             a.close()
@@ -249,9 +251,9 @@ def test_kill_and_restart_finds_the_saved_session(tmp_path: Path, chromium: Any)
     try:
         assert any("restored the saved session" in line for line in again.output)
         state = again.state()
-        assert state["restored"] and state["step"] == 3
+        assert state["restored"] and state["step"] == step_number("Plan poses")
         assert state["identifiability"]["rank"] == 30
         assert state["selection"]["chosen_ids"] == chosen
-        assert state["steps"]["3"]["level"] == "green" and state["steps"]["4"]["can_run"]
+        assert step_state(state, "Plan poses")["level"] == "green" and step_state(state, "Measure")["can_run"]
     finally:
         assert stop(again.proc) == 0

@@ -21,6 +21,7 @@ from app import cellio
 from app.api import Origins, create_app
 from app.jobs import JobRunner
 from app.state import SESSION_FILE, Session
+from app.steps import step_ref
 from app.wizard.cell import measurement_words
 from calib.cell import CELL_JSON, RESULT_FILE, load_cell
 from calib.identify import calibrate_cell, run_to_json
@@ -362,11 +363,12 @@ def test_step1_says_what_is_measured(tmp_path: Path) -> None:
     assert words.startswith(f"{measured} of {rows} rows are measured; the other {rows - measured} are candidate")
     assert "digital twin" in words
     all_measured = cell.with_rows(np.flatnonzero(cell.measured)).replace(truth=None)
-    assert measurement_words(all_measured, None) == f"All {measured} rows are measured: go on to step 5."
+    assert measurement_words(all_measured, None) == (
+        f"All {measured} rows are measured: go on to {step_ref('Identify')}.")
     candidates = [cell.ids[i] for i in np.flatnonzero(~cell.measured)[:2]]
     selection = {"chosen_ids": [*candidates, cell.ids[int(np.flatnonzero(cell.measured)[0])]]}
     assert measurement_words(cell.replace(truth=None), selection) == (
-        "2 of the 3 selected poses still need measurements: import them in step 4.")
+        f"2 of the 3 selected poses still need measurements: import them in {step_ref('Measure')}.")
     none = cell.with_rows(np.flatnonzero(~cell.measured)).replace(truth=None)
     assert measurement_words(none, None).startswith(f"None of the {rows - measured} rows is measured yet")
 

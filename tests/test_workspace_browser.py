@@ -12,10 +12,10 @@ from typing import Any
 import pytest
 
 from app import cellio
-from tests.workbench import ARTIFACTS, drawn, goto_step, open_view, screenshot_when, serve, wait_for_state
+from app.steps import step_number
+from tests.workbench import ARTIFACTS, drawn, goto_step, open_view, screenshot_when, serve, step_state, wait_for_state
 
 pytestmark = pytest.mark.browser
-
 
 
 def _lights(state: dict[str, Any]) -> dict[str, tuple[str, str]]:
@@ -30,7 +30,7 @@ def test_reopen_a_workspace_cell_after_a_restart(tmp_path: Path, chromium: Any) 
     with serve(cell, ws) as served:
         page = open_view(chromium, served)
         try:
-            goto_step(page, 5)
+            goto_step(page, "Identify")
             page.get_by_role("button", name="Identify", exact=True).click()
             before = wait_for_state(served, lambda s: s["result"] is not None and s["job"]["state"] == "done")
         finally:
@@ -48,14 +48,14 @@ def test_reopen_a_workspace_cell_after_a_restart(tmp_path: Path, chromium: Any) 
 
             page.get_by_role("button", name="Open", exact=True).click()
             after = wait_for_state(served, lambda s: s["cell"]["path"] == str(cell) and s["job"]["state"] == "done")
-            assert after["restored"] and after["step"] == 5 == before["step"]
+            assert after["restored"] and after["step"] == step_number("Identify") == before["step"]
             assert after["result"] == before["result"] and after["result"]["stale"] is False
             assert _lights(after) == _lights(before), "the step lights differ from the first server's"
             page.get_by_text(f"robocal · {title}").first.wait_for(timeout=10000)
-            page.get_by_text(before["steps"]["5"]["text"][:40], exact=False).first.wait_for(timeout=10000)
+            page.get_by_text(step_state(before, "Identify")["text"][:40], exact=False).first.wait_for(timeout=10000)
             screenshot_when(page, ARTIFACTS / "workspace_reopened_step5.png", drawn)
 
-            goto_step(page, 1)
+            goto_step(page, "Cell")
             page.get_by_text(f"{title} (open)", exact=False).first.wait_for(timeout=10000)
 
             # Rename the open cell; delete the other one (the default cell's copy) after ticking the confirmation.

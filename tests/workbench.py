@@ -209,9 +209,19 @@ def wait_for_state(served: Served, ready: Callable[[dict[str, Any]], bool], time
         time.sleep(0.25)
 
 
-def goto_step(page: Any, step: int) -> None:
-    """Click the step's button in the step list and wait for its panel (a folder of the same title) to open."""
-    title = re.compile(rf"^{step}\. ")
+def step_state(state: dict[str, Any], title: str) -> dict[str, Any]:
+    """The status of the step titled `title` in a GET /api/state answer (its `steps` map is keyed by number)."""
+    from app.steps import step_number
+
+    return state["steps"][str(step_number(title))]
+
+
+def goto_step(page: Any, title: str) -> None:
+    """Click the step's button in the step list (the step named by its title, app.steps.STEPS) and wait for its
+    panel (a folder of the same title) to open."""
+    from app.steps import step_number
+
+    title = re.compile(rf"^{step_number(title)}\. {re.escape(title)}$")
     page.get_by_role("button", name=title).click()
     page.get_by_text(title).nth(1).wait_for()
 

@@ -1,10 +1,12 @@
 """The guided calibration wizard: one panel per step, in the order of the notes' section 5.
 
-    1 Cell  ->  2 Model  ->  3 Plan poses  ->  4 Measure  ->  5 Identify  ->  6 Verify  ->  7 Report and export
+    Cell -> Camera -> Model -> Plan poses -> Measure -> Identify -> Verify -> Report and export
+
+(app.steps.STEPS; code names a step by its title, app.steps.step_number gives its number).
 
 :class:`Wizard` builds the header (the step list: one button per step, coloured by its status light, that
 opens the step; the job line),
-the seven step panels (only the current one is shown) and the View panel, and forwards every session
+the step panels (only the current one is shown) and the View panel, and forwards every session
 change to them. Everything is built on `server.gui`, so every connected browser sees the same wizard.
 """
 
@@ -15,9 +17,10 @@ from typing import TYPE_CHECKING
 
 from viser import Icon
 
-from app.state import STEPS
 from app.status import step_statuses
+from app.steps import STEPS
 from app.wizard._base import LEVEL_WORDS, LIGHT, Context, StepPanel, notify
+from app.wizard.camera import CameraPanel
 from app.wizard.cell import CellPanel
 from app.wizard.identify import IdentifyPanel
 from app.wizard.measure import MeasurePanel
@@ -32,11 +35,12 @@ if TYPE_CHECKING:
 
     from app.jobs import Outcome
 
-PANELS: tuple[type[StepPanel], ...] = (CellPanel, ModelPanel, PlanPanel, MeasurePanel, IdentifyPanel, VerifyPanel,
-                                       ReportPanel)
+PANELS: tuple[type[StepPanel], ...] = (CellPanel, CameraPanel, ModelPanel, PlanPanel, MeasurePanel, IdentifyPanel,
+                                       VerifyPanel, ReportPanel)
+assert tuple(p.title for p in PANELS) == STEPS
 ALL_TOPICS = frozenset({"init", "cell", "cell-data", "step", "settings", "settings.model", "settings.plan",
-                        "settings.identify", "identifiability", "selection", "measure", "result", "accuracy-target",
-                        "job", "message", "cell-title", "workspace"})
+                        "settings.identify", "settings.camera", "identifiability", "selection", "measure", "camera",
+                        "result", "accuracy-target", "job", "message", "cell-title", "workspace"})
 
 #: The step list's icons: each light's meaning in a shape too; the current step has a chevron.
 STEP_ICONS = {"green": Icon.CIRCLE_CHECK, "amber": Icon.ALERT_TRIANGLE, "red": Icon.CIRCLE_X,

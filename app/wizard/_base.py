@@ -20,6 +20,7 @@ from viser import Icon
 
 from app.jobs import JobBusy, JobContext, JobRunner
 from app.status import StepStatus
+from app.steps import step_number
 from calib.errors import CalibrationError
 
 if TYPE_CHECKING:
@@ -78,8 +79,12 @@ class Context:
 class StepPanel:
     """Base class of the wizard's step panels (one per step, in the notes' order)."""
 
-    step: ClassVar[int]
-    title: ClassVar[str]
+    title: ClassVar[str]  # one of app.steps.STEPS
+    step: ClassVar[int]  # its number, from the title (the numbering changes when a step is added)
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        cls.step = step_number(cls.title)
 
     def __init__(self, server: viser.ViserServer, ctx: Context) -> None:
         self._server = server

@@ -1,4 +1,4 @@
-"""Step 1, Cell: reopen, rename, duplicate or delete a cell of the workspace, open a shipped cell, upload a zipped
+"""The Cell step: reopen, rename, duplicate or delete a cell of the workspace, open a shipped cell, upload a zipped
 cell, import FIGAROH data, or simulate a cell."""
 
 from __future__ import annotations
@@ -12,6 +12,7 @@ from viser._messages import FileTransferStartUpload, RemoveNotificationMessage
 from app import cellio
 from app.planning import chosen_ids
 from app.status import StepStatus
+from app.steps import step_ref
 from app.wizard._base import StepPanel, notify
 from calib.cell import Cell
 from calib.errors import CalibrationError
@@ -25,29 +26,31 @@ RECENT_SHOWN = 8
 
 
 def measurement_words(cell: Cell, selection: dict[str, Any] | None) -> str:
-    """What step 1 says about the cell's measurements: what is measured and what, if anything, still needs it."""
+    """What the Cell step says about the cell's measurements: what is measured and what, if anything, still needs it."""
     if cell.kind == "image":
         n = int(np.sum(cell.splits_array != "candidate"))
-        return f"{n} rows hold a board image: step 4 measures the board's pose in each (a new pose cell)."
+        return f"{n} rows hold a board image: {step_ref('Measure')} measures the board's pose in each (a new pose " \
+            "cell)."
     how = "measure them with the digital twin (truth.json)" if cell.truth is not None else "import them"
     chosen = cell.rows_of(chosen_ids(selection))
     if len(chosen):
         missing = int(np.sum(~cell.measured[chosen]))
         if missing:
-            return f"{missing} of the {len(chosen)} selected poses still need measurements: {how} in step 4."
-        return f"All {len(chosen)} selected poses are measured: go on to step 5."
+            return (f"{missing} of the {len(chosen)} selected poses still need measurements: {how} in "
+                    f"{step_ref('Measure')}.")
+        return f"All {len(chosen)} selected poses are measured: go on to {step_ref('Identify')}."
     rows, measured = len(cell), int(np.sum(cell.measured))
     if measured == rows:
-        return f"All {rows} rows are measured: go on to step 5."
+        return f"All {rows} rows are measured: go on to {step_ref('Identify')}."
     if measured == 0:
-        return f"None of the {rows} rows is measured yet: plan poses in step 3, then {how} in step 4."
+        return (f"None of the {rows} rows is measured yet: plan poses in {step_ref('Plan poses')}, then {how} in "
+                f"{step_ref('Measure')}.")
     return (f"{measured} of {rows} rows are measured; the other {rows - measured} are candidate configurations: "
-            f"identify from the measured rows in step 5, or plan poses among the candidates in step 3 and {how} "
-            "in step 4.")
+            f"identify from the measured rows in {step_ref('Identify')}, or plan poses among the candidates in "
+            f"{step_ref('Plan poses')} and {how} in {step_ref('Measure')}.")
 
 
 class CellPanel(StepPanel):
-    step = 1
     title = "Cell"
 
     def build(self) -> None:

@@ -1,4 +1,4 @@
-"""Step 5, Identify: run calib.identify.calibrate_cell in a job (progress, cancel), then the convergence
+"""The Identify step: run calib.identify.calibrate_cell in a job (progress, cancel), then the convergence
 report, the parameter tables (nominal, start, identified, change from nominal, std; held parameters by
 reason) and the correlation warnings."""
 
@@ -37,7 +37,6 @@ STAGES = {"before": (0.0, 0.15), "after": (0.15, 0.6)}
 
 
 class IdentifyPanel(StepPanel):
-    step = 5
     title = "Identify"
 
     def build(self) -> None:

@@ -1,4 +1,4 @@
-"""Step 4, Measure: acquire the selected poses from the digital twin (simulated cells) or import the
+"""The Measure step: acquire the selected poses from the digital twin (simulated cells) or import the
 measurements (a measurements.csv for the cell); per-pose quality flags."""
 
 from __future__ import annotations
@@ -13,12 +13,12 @@ from app.analysis import acquire_from_twin, quality_flags
 from app.planning import chosen_ids
 from app.state import now_iso
 from app.status import StepStatus
+from app.steps import step_ref
 from app.wizard._base import StepPanel
 from calib.errors import CalibrationError
 
 
 class MeasurePanel(StepPanel):
-    step = 4
     title = "Measure"
 
     def build(self) -> None:
@@ -49,7 +49,7 @@ class MeasurePanel(StepPanel):
     def _selected_ids(self) -> list[str]:
         sel = self._session.selection
         if sel is None:
-            raise CalibrationError("select the poses to measure in step 3 first")
+            raise CalibrationError(f"select the poses to measure in {step_ref('Plan poses')} first")
         return chosen_ids(sel)
 
     def _acquire_twin(self, _: Any) -> None:
@@ -116,7 +116,7 @@ class MeasurePanel(StepPanel):
                 f"| {r.get('id')} | {r.get('status')}: {r.get('message')} |" for r in left_out))
         sel = self._session.selection
         if sel is None:
-            self._plan.content = "Nothing to measure yet: select poses in step 3."
+            self._plan.content = f"Nothing to measure yet: select poses in {step_ref('Plan poses')}."
             self._flags.content = ""
             return
         rows = cell.rows_of(chosen_ids(sel))

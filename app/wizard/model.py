@@ -1,4 +1,4 @@
-"""Step 2, Model: convention and parameter subset, and the identifiability check before measuring."""
+"""The Model step: convention and parameter subset, and the identifiability check before measuring."""
 
 from __future__ import annotations
 
@@ -39,7 +39,6 @@ def choice_lines(choice: dict[str, Any]) -> list[str]:
 
 
 class ModelPanel(StepPanel):
-    step = 2
     title = "Model"
 
     def build(self) -> None:

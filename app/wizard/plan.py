@@ -1,4 +1,4 @@
-"""Step 3, Plan poses: the candidate pool and its filters, then the configuration selection (book ch. 12)
+"""The Plan poses step: the candidate pool and its filters, then the configuration selection (book ch. 12)
 with a live plot of the cost and the temperature, a progress bar and cancel; the measure before and after."""
 
 from __future__ import annotations
@@ -124,7 +124,6 @@ def budget_advice(selection: dict[str, Any]) -> str:
 
 
 class PlanPanel(StepPanel):
-    step = 3
     title = "Plan poses"
 
     def build(self) -> None:
@@ -136,7 +135,8 @@ class PlanPanel(StepPanel):
             self._margin = gui.add_number("Limit margin (deg, mm)", float(plan["margin_deg"]), min=0.0,
                                           max=90.0, step=0.5,
                                           hint="leave out configurations this close to a joint limit: degrees for "
-                                               "a revolute joint, mm for a prismatic one; step 4 flags the same")
+                                               "a revolute joint, mm for a prismatic one; the Measure step flags "
+                                                    "the same")
             self._pool_info = gui.add_markdown("")
         with gui.add_folder("Selection"):
             methods = capitalized({m: planning.METHOD_LABELS[m] for m in planning.methods()})

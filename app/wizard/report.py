@@ -1,4 +1,4 @@
-"""Step 7, Report and export: the HTML report, its PDF, the calibrated URDF, the result JSON, the cell.
+"""The Report and export step: the HTML report, its PDF, the calibrated URDF, the result JSON, the cell.
 
 Each button builds the file in a job (a PDF takes a few seconds of headless chromium) and sends it to
 the browser that asked (viser's `send_file_download`); the same files are served by the HTTP API at
@@ -21,7 +21,6 @@ LABELS = {"report.html": ("HTML report", Icon.REPORT), "report.pdf": ("PDF repor
 
 
 class ReportPanel(StepPanel):
-    step = 7
     title = "Report and export"
 
     def build(self) -> None:

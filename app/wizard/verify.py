@@ -1,4 +1,4 @@
-"""Step 6, Verify: the cell's accuracy target (a number input saved in cell.json), per-pose error bar chart
+"""The Verify step: the cell's accuracy target (a number input saved in cell.json), per-pose error bar chart
 and histogram of the held-out poses, per-axis before/after table, cross-validation for small data sets;
 picking a pose (the View panel's list, the worst-pose button, or a click on a bar of the per-pose chart)
 drives the robot there.
@@ -17,6 +17,7 @@ from viser import Icon
 
 from app.charts import PER_POSE_HEIGHT, PER_POSE_TITLE, figure, per_pose_chart
 from app.status import StepStatus
+from app.steps import step_ref
 from app.wizard._base import LazyPlotly, StepPanel
 from app.wizard.identify import PRIOR_LABELS, start_identification
 from calib.identify import SUBSETS, accuracy_target, fit_label
@@ -28,7 +29,6 @@ CHART_FRAME_HEIGHT = PER_POSE_HEIGHT + 30  # px: the figure and a line for the p
 
 
 class VerifyPanel(StepPanel):
-    step = 6
     title = "Verify"
 
     def build(self) -> None:
@@ -141,7 +141,7 @@ class VerifyPanel(StepPanel):
         else:
             b, a = ver["before"], ver["after"]
             stale = ("**The measurements or the excluded rows changed since this identification: identify again "
-                     "(step 5).**\n\n") if self._session.result_stale else ""
+                     f"({step_ref('Identify')}).**\n\n") if self._session.result_stale else ""
             self._summary.content = stale + (
                 f"Forward verification on **{ver['n']}** held-out poses, nominal (base and tool fitted) vs "
                 f"calibrated:\n\n| | before | after |\n|---|---:|---:|\n"

@@ -24,6 +24,7 @@ from viser import Icon
 
 from app.framing import ZOOM_STEP
 from app.scene import LAYERS
+from app.steps import STEPS
 from app.wizard._base import Context, notify
 from calib.cell import MAX_WEIGHT
 from calib.errors import CalibrationError
@@ -36,19 +37,22 @@ NONE = "(none)"
 LAYER_LABELS = {"nominal": "Nominal robot (ghost)", "calibrated": "Calibrated robot",
                 "calibration": "Calibration poses", "verification": "Verification poses",
                 "predicted": "Predicted frames", "residuals": "Residual lines",
-                "candidates": "Candidates, selection", "camera": "Camera, board"}
+                "candidates": "Candidates, selection", "camera": "Camera, board",
+                "camera_views": "Camera calibration views"}
 assert set(LAYER_LABELS) == set(LAYERS)
 _ROBOTS = frozenset({"nominal", "calibrated"})
-#: The layers on by default at each wizard step (app.state.STEPS): what that step is about.
-STEP_LAYERS: dict[int, frozenset[str]] = {
-    1: _ROBOTS | {"calibration", "verification", "camera"},  # Cell: what it holds
-    2: _ROBOTS | {"calibration", "verification", "camera"},  # Model: the robot and the rows its check uses
-    3: _ROBOTS | {"candidates", "camera"},  # Plan poses: the pool and the selection, the camera's view
-    4: _ROBOTS | {"candidates", "calibration", "verification", "camera"},  # Measure: selected -> measured
-    5: _ROBOTS | {"calibration", "residuals"},  # Identify: the fit's residuals
-    6: _ROBOTS | {"verification", "residuals", "predicted"},  # Verify: held-out errors
-    7: _ROBOTS | {"calibration", "verification", "residuals"},  # Report
+#: The layers on by default at each wizard step (app.steps.STEPS, by title): what that step is about.
+STEP_LAYERS: dict[str, frozenset[str]] = {
+    "Cell": _ROBOTS | {"calibration", "verification", "camera"},  # what it holds
+    "Camera": _ROBOTS | {"camera", "camera_views"},  # the calibrated camera and every board pose it saw
+    "Model": _ROBOTS | {"calibration", "verification", "camera"},  # the robot and the rows its check uses
+    "Plan poses": _ROBOTS | {"candidates", "camera"},  # the pool and the selection, the camera's view
+    "Measure": _ROBOTS | {"candidates", "calibration", "verification", "camera"},  # selected -> measured
+    "Identify": _ROBOTS | {"calibration", "residuals"},  # the fit's residuals
+    "Verify": _ROBOTS | {"verification", "residuals", "predicted"},  # held-out errors
+    "Report and export": _ROBOTS | {"calibration", "verification", "residuals"},
 }
+assert set(STEP_LAYERS) == set(STEPS)
 
 
 class ViewPanel:
@@ -100,7 +104,7 @@ class ViewPanel:
         session = self._ctx.session
         if (session.step, session.cell.path) != self._layers_for:  # a new step or another cell directory
             self._layers_for = (session.step, session.cell.path)
-            self.set_layers(STEP_LAYERS[session.step])
+            self.set_layers(STEP_LAYERS[STEPS[session.step - 1]])
         if not topics & {"cell", "cell-data", "result", "selection", "init"}:
             return
         labels = self._labels()
