@@ -513,7 +513,7 @@ class SceneView:
         self._put(scene.add_frame(CAMERA_VIEWS, wxyz=se3.quat_from_matrix(T_world_root), position=T_world_root[:3, 3],
                                   show_axes=False, visible=self._shown(CAMERA_VIEWS)))
         fov = 2 * math.atan(0.5 * h / K[1, 1])
-        depth = 0.3 * float(np.median(Ts[:, 2, 3]))  # frustums a third of the viewing distance deep
+        depth = 0.15 * float(np.median(Ts[:, 2, 3]))  # small beside the viewing distance: the views do not hide it
         outline = np.array([[lo_x, lo_y, 0], [hi_x, lo_y, 0], [hi_x, hi_y, 0], [lo_x, hi_y, 0]])
         segments = np.stack([outline, np.roll(outline, -1, axis=0)], axis=1)  # (4, 2, 3) the board's edges
         if board_centric:  # the board, and the camera at every pose it saw it from
