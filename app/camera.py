@@ -456,23 +456,26 @@ def save_camera(cell: Cell, summary: dict[str, Any]) -> tuple[Cell, dict[str, An
     Raises:
         CalibrationError: the camera cannot be written (nothing already saved is changed).
     """
-    from calib.camera import camera_file_from_json, write_camera_json
+    from calib.camera import camera_file_from_json, camera_json
 
     assert cell.path is not None
     cell_dir = cell.path
-    camera = camera_file_from_json(summary["camera"], "the calibrated camera")
+    camera = camera_json(camera_file_from_json(summary["camera"], "the calibrated camera"))  # validated
     target = cell_dir / CAMERA_FILE
     backup = None
     if target.exists():
         backup = backup_name(cell_dir)
         shutil.copy2(target, cell_dir / backup)
-    write_camera_json(target, camera)
+    save_json_atomic(target, camera)
     saved = {**summary, "saved": {"file": CAMERA_FILE, "backup": backup,
                                   "time": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")}}
     save_json_atomic(cell_dir / SUMMARY_FILE, saved)
-    if cell.kind == "image" and (cell.config.get("measurement") or {}).get("camera") != CAMERA_FILE:
-        config = {**cell.config, "measurement": {**cell.config["measurement"], "camera": CAMERA_FILE}}
-        cell = cell.replace(config=config)  # validates before anything is written
+    # the cell carries camera.json's contents (calib.cell.save_cell writes them back): it must hold the new camera
+    repoint = cell.kind == "image" and cell.config["measurement"].get("camera") != CAMERA_FILE
+    config = {**cell.config, "measurement": {**cell.config["measurement"], "camera": CAMERA_FILE}} if repoint \
+        else cell.config
+    cell = cell.replace(camera=camera, config=config)  # validates before cell.json is written
+    if repoint:
         save_json_atomic(cell_dir / CELL_JSON, config)
     log.info("saved the calibrated camera in %s (previous one: %s)", target, backup)
     return cell, saved

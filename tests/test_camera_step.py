@@ -203,6 +203,9 @@ def test_saving_keeps_every_previous_camera_and_points_the_cell_at_the_new_one(i
     assert np.array_equal(saved.camera.K, np.array(run.summary["camera"]["K"]))
     assert saved.rms_px == pytest.approx(run.summary["rms_px"], rel=1e-12)
     assert load_cell(cell_dir).config["measurement"]["camera"] == "camera.json"
+    # the session's cell carries the new camera: a later save of the cell (calib.cell.save_cell writes camera.json
+    # from it) must not bring the old one back
+    assert session.cell.camera == load_cell(cell_dir).camera == json.loads((cell_dir / "camera.json").read_text())
     calibrated = (cell_dir / "camera.json").read_bytes()
     session.set_camera(run.summary)
     assert session.save_camera()["saved"]["backup"] == "camera.previous-2.json"
@@ -213,3 +216,35 @@ def test_saving_keeps_every_previous_camera_and_points_the_cell_at_the_new_one(i
     assert "Saved as the cell's camera.json" in step_statuses(again)[step_number("Camera")].text
     (cell_dir / SESSION_FILE).unlink()  # the summary saved beside camera.json comes back without a session
     assert Session(cell_dir, workspace=tmp_path / "ws").camera is not None
+
+
+def test_the_cell_report_shows_the_camera_that_measured_the_images(image_cell: Path, tmp_path: Path) -> None:
+    """Saved camera -> Measure (the pose cell keeps the calibration's summary and the new camera.json) -> identify ->
+    the report's Measurement system section has the camera's figures and charts."""
+    import threading
+
+    from app import cellio
+    from calib.report import build_report
+
+    cell_dir = _copy(image_cell, tmp_path)
+    session = Session(cell_dir, workspace=tmp_path / "ws")
+    board = cam.cell_board(session.cell)
+    assert board is not None
+    run = cam.calibrate(board, source=cell_dir / "images", label="the cell's images",
+                        truth=cam.true_camera(session.cell))
+    session.set_camera(run.summary)
+    session.save_camera()
+
+    class Job:
+        cancel = threading.Event()
+
+        def progress(self, *_: object) -> None:
+            pass
+
+    pose_dir = cellio.measure_images_cell(session.cell, session.workspace, Job())
+    assert json.loads((pose_dir / "camera.json").read_text()) == json.loads((cell_dir / "camera.json").read_text())
+    assert main(["identify", str(pose_dir), "--params", "base-tool", "--out", str(tmp_path / "result.json")]) == 0
+    html = build_report(pose_dir)
+    section = html[html.index("<h3>Camera calibration</h3>"):html.index('<section id="identifiability">')]
+    assert f"{run.summary['rms_px']:.4f} px" in section and f"{run.summary['true_error']['rms_px']:.4f}" in section
+    assert section.count('class="plot-area"') == 2  # the per-image bars and the uncertainty map

@@ -21,6 +21,7 @@ from typing import Any
 from calib.errors import CalibrationError
 from calib.io import jsonable
 from calib.report import _context
+from calib.report._camera import camera_section
 from calib.report._format import FILTERS
 from calib.report._inputs import RESULT_FILE, ReportInputs, load_inputs
 from calib.report._manifest import data_files, find_seeds, software_versions
@@ -122,6 +123,7 @@ def report_context(inputs: ReportInputs, *, scene_html: str | None = None,
         "selection": _context.selection_section(inputs), "data": _context.data_section(inputs),
         "identification": ident, "verification": _context.verification_section(result), "cross_validation": cv,
         "manifest": _manifest(inputs), "scene_html": scene_html, "scene_image": _png_data_uri(scene_image),
+        "camera_calibration": camera_section(inputs.cell_dir),
     }
     ctx = plots.wrap(ctx)
     ctx["n_plots"] = plots.count

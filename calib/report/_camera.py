@@ -34,6 +34,23 @@ def read_camera_summary(cell_dir: str | Path) -> dict[str, Any] | None:
     return data if isinstance(data, dict) and data.get("format") == SUMMARY_FORMAT else None
 
 
+def camera_section(cell_dir: str | Path) -> dict[str, Any] | None:
+    """The report's camera calibration figures for a cell with a saved summary (None without one)."""
+    summary = read_camera_summary(cell_dir)
+    if summary is None:
+        return None
+    true = summary.get("true_error") or {}
+    saved = summary.get("saved") or {}
+    return {"source": summary.get("source"), "method": summary.get("method"), "model": summary.get("model"),
+            "board": summary.get("board"), "images": summary.get("images"), "usable": summary.get("usable"),
+            "rms_px": summary.get("rms_px"), "heldout_rms_px": summary.get("heldout_rms_px"),
+            "cv_ratio": summary.get("cv_ratio"), "uncertainty_rms_px": summary.get("uncertainty_rms_px"),
+            "uncertainty_max_px": summary.get("uncertainty_max_px"), "coverage": summary.get("coverage"),
+            "true_rms_px": true.get("rms_px"), "true_max_px": true.get("max_px"),
+            "verdict": (summary.get("verdict") or {}).get("text"), "saved": saved.get("time"),
+            "errors_plot": camera_errors_figure(summary), "uncertainty_plot": camera_uncertainty_figure(summary)}
+
+
 def camera_errors_figure(summary: dict[str, Any]) -> dict[str, Any] | None:
     """Per-image RMS reprojection error (bars), with each image's held-out RMS when cross-validated; None when no
     image was used."""
