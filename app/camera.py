@@ -71,7 +71,7 @@ class CameraStepRun:
     Attributes:
         run: the library's result.
         summary: the JSON summary (module docstring).
-        thumbnails: (image name, PNG bytes) of the first THUMBNAILS images, corners and residuals drawn.
+        thumbnails: (image name, JPEG bytes) of the first THUMBNAILS images, corners and residuals drawn.
         residual_scale: how many times the residual vectors are lengthened in the thumbnails.
     """
 
@@ -318,7 +318,7 @@ def residual_scale(run: CameraRun) -> float:
 
 def thumbnails(run: CameraRun, images: dict[str, npt.NDArray[np.uint8]], scale: float
                ) -> tuple[tuple[str, bytes], ...]:
-    """PNG thumbnails (THUMB_WIDTH_PX wide) of the first THUMBNAILS images: detected points green, residual
+    """JPEG thumbnails (THUMB_WIDTH_PX wide) of the first THUMBNAILS images: detected points green, residual
     vectors (observed minus reprojected, times `scale`) red, outlier corners circled magenta."""
     import cv2
 
@@ -346,9 +346,9 @@ def thumbnails(run: CameraRun, images: dict[str, npt.NDArray[np.uint8]], scale: 
             if r is not None and 0 <= k < len(d.image_points):
                 p = d.image_points[k]
                 cv2.circle(small, (round(f * p[0]), round(f * p[1])), 5, (200, 0, 200), 1, cv2.LINE_AA)
-        ok, png = cv2.imencode(".png", small)
+        ok, jpeg = cv2.imencode(".jpg", small, [cv2.IMWRITE_JPEG_QUALITY, 90])  # a tenth of a PNG's size
         if ok:
-            out.append((d.name, png.tobytes()))
+            out.append((d.name, jpeg.tobytes()))
     return tuple(out)
 
 

@@ -4,12 +4,14 @@ the thumbnails, charts and 3-D views are drawn, and saving writes camera.json in
 kept, for the Measure step to use.
 
 Screenshots: tests/artifacts/camera_step_calibrated.png (the panel and the camera calibration views in 3-D),
-camera_step_images.png (the per-image results further down the panel).
+camera_step_images.png (the per-image results further down the panel); with ../shared/datasets present,
+OpenCV's right-camera photographs uploaded as a zip: camera_step_realdata.png.
 """
 
 from __future__ import annotations
 
 import json
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -17,11 +19,22 @@ import numpy as np
 import pytest
 
 from app.steps import step_number
-from calib.camera import read_camera_json
+from calib.camera import calibrate_images, read_board, read_camera_json
 from calib.cli import main
-from tests.workbench import ARTIFACTS, drawn, goto_step, open_view, screenshot_when, serve, step_state, wait_for_state
+from tests.workbench import (
+    ARTIFACTS,
+    choose_file,
+    drawn,
+    goto_step,
+    open_view,
+    screenshot_when,
+    serve,
+    step_state,
+    wait_for_state,
+)
 
 pytestmark = pytest.mark.browser
+DATASETS = Path(__file__).resolve().parents[2] / "shared" / "datasets"
 
 
 def test_the_camera_step_calibrates_an_image_cells_camera_and_saves_it(tmp_path: Path, chromium: Any) -> None:
@@ -58,7 +71,7 @@ def test_the_camera_step_calibrates_an_image_cells_camera_and_saves_it(tmp_path:
 
             page.get_by_text("From the folder images").first.wait_for(timeout=10000)
             thumbnail = page.locator("img[alt='cal0000.png']")  # a thumbnail with its corners and residuals
-            thumbnail.wait_for(timeout=10000)
+            thumbnail.wait_for(timeout=30000)
             page.get_by_text(f"{step_number('Camera')}. Camera", exact=True).nth(1).scroll_into_view_if_needed()
             screenshot_when(page, ARTIFACTS / "camera_step_calibrated.png", drawn)
 
@@ -73,5 +86,25 @@ def test_the_camera_step_calibrates_an_image_cells_camera_and_saves_it(tmp_path:
 
             thumbnail.scroll_into_view_if_needed()
             screenshot_when(page, ARTIFACTS / "camera_step_images.png", drawn)
+
+            right = DATASETS / "opencv-chessboard-right"
+            if right.is_dir():  # real photographs (the same 9 x 6 board), uploaded as a zip
+                upload = tmp_path / "right.zip"
+                with zipfile.ZipFile(upload, "w") as z:
+                    for image in sorted(right.glob("*.jpg")):
+                        z.write(image, image.name)
+                choose_file(page, page.get_by_role("button", name="Calibrate from a zip of images"), upload)
+                state = wait_for_state(served, lambda s: "right.zip" in s["camera"]["source"]
+                                       and s["job"]["state"] != "running")
+                real = state["camera"]
+                # the step shows what the library computes from the same zip
+                ours = calibrate_images(upload, read_board(cell / "board.json"))
+                assert real["usable"] == len(ours.calibration.names) == 13
+                assert real["rms_px"] == pytest.approx(ours.calibration.rms_px, rel=1e-9)
+                assert real["heldout_rms_px"] == pytest.approx(ours.heldout_rms_px, rel=1e-9)
+                assert real["true_error"] is None and real["saved"] is None  # unknown truth; not saved yet
+                page.locator("img[alt='right01.jpg']").wait_for(timeout=30000)
+                page.get_by_text(f"{step_number('Camera')}. Camera", exact=True).nth(1).scroll_into_view_if_needed()
+                screenshot_when(page, ARTIFACTS / "camera_step_realdata.png", drawn)
         finally:
             page.close()

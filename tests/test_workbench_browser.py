@@ -19,6 +19,7 @@ from tests.workbench import (
     ARTIFACTS,
     assert_shaded,
     bar_of,
+    choose_file,
     click_bar,
     copy_default_cell,
     drawn,
@@ -64,22 +65,6 @@ def _check_and_select(page: Any, *, method_iterations: int) -> None:
     _set_number(page, "Iterations", method_iterations)
     page.get_by_role("button", name="Run selection").click()
     page.get_by_text("Chose 12 of").wait_for(timeout=30000)
-
-
-def _choose_file(page: Any, button: Any, path: Path, attempts: int = 3) -> None:
-    """Click an upload button and give its file chooser `path`; a click that lands while the panel still
-    moves (a folder opening, on a loaded machine) opens no chooser, so it is tried again."""
-    from playwright.sync_api import TimeoutError as PlaywrightTimeout
-
-    for attempt in range(attempts):
-        try:
-            with page.expect_file_chooser(timeout=10000) as chooser:
-                button.click()
-            chooser.value.set_files(str(path))
-            return
-        except PlaywrightTimeout:
-            if attempt == attempts - 1:
-                raise
 
 
 def _download(page: Any, button: str, out: Path) -> Path:
@@ -211,7 +196,7 @@ def test_two_browsers_share_the_session_and_bad_input_is_a_message(tmp_path: Pat
             pa.get_by_text("Upload a cell (.zip)").click()
             upload = pa.get_by_role("button", name="Upload cell zip")
             upload.wait_for(state="visible", timeout=20000)
-            _choose_file(pa, upload, bad)
+            choose_file(pa, upload, bad)
             for p in (pa, pb):
                 p.get_by_text("the upload is not a zip file").first.wait_for(timeout=20000)
                 assert "Traceback" not in p.inner_text("body")

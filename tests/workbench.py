@@ -198,6 +198,22 @@ def open_view(browser: Any, served: Served) -> Any:
     return page
 
 
+def choose_file(page: Any, button: Any, path: Path, attempts: int = 3) -> None:
+    """Click an upload button and give its file chooser `path`; a click that lands while the panel still
+    moves (a folder opening, on a loaded machine) opens no chooser, so it is tried again."""
+    from playwright.sync_api import TimeoutError as PlaywrightTimeout
+
+    for attempt in range(attempts):
+        try:
+            with page.expect_file_chooser(timeout=10000) as chooser:
+                button.click()
+            chooser.value.set_files(str(path))
+            return
+        except PlaywrightTimeout:
+            if attempt == attempts - 1:
+                raise
+
+
 def wait_for_state(served: Served, ready: Callable[[dict[str, Any]], bool], timeout_s: float = 120.0) -> dict[str, Any]:
     """Poll GET /api/state until `ready(state)` holds; the last state's job in the failure message."""
     deadline = time.monotonic() + timeout_s

@@ -252,8 +252,8 @@ class CameraPanel(StepPanel):
                     "this session (the images are not kept).</p>")
         figures = "".join(
             f'<figure style="margin:0;width:49%"><img alt="{html.escape(name)}" style="width:100%;display:block" '
-            f'src="data:image/png;base64,{base64.b64encode(png).decode()}"><figcaption style="font-size:0.7rem;'
-            f'overflow-wrap:anywhere">{html.escape(name)}</figcaption></figure>' for name, png in run.thumbnails)
+            f'src="data:image/jpeg;base64,{base64.b64encode(jpeg).decode()}"><figcaption style="font-size:0.7rem;'
+            f'overflow-wrap:anywhere">{html.escape(name)}</figcaption></figure>' for name, jpeg in run.thumbnails)
         return (f'<p style="font-size:0.8rem;margin:2px 0">Detected corners (green), residual vectors (red, drawn '
                 f"{run.residual_scale:.3g} times their length), outlier corners circled (magenta).</p>"
                 f'<div style="display:flex;flex-wrap:wrap;gap:2%;row-gap:4px">{figures}</div>')
