@@ -346,6 +346,9 @@ class SceneView:
                 f"predicted → measured × scale, green 0 → amber 0.5 → red ≥ {1e3 * RESIDUAL_RED_M:.0f} mm.")
         if sp is not None:
             text += f"\n\nPredictions: {sp.source}."
+        if self._session.camera is not None:
+            text += (" Blue: the Camera step's calibration, the camera at every pose it saw the board from (a hand "
+                     "camera) or every board pose in front of the camera.")
         if self._calibrated is None:
             text += " Grey ghost: the nominal robot (solid once identified)."
         else:

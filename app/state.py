@@ -48,6 +48,8 @@ SESSION_FILE = "session.json"
 SESSION_FORMAT = "robocal-session/1"
 
 Observer = Callable[[frozenset[str]], None]
+#: The camera summary's bulky parts, left out of the snapshot (GET /api/state): the poses and the map's grid.
+_CAMERA_BULK = frozenset({"Ts_camera_board", "uncertainty_map", "hull_px"})
 
 
 def _saved_step(value: Any) -> int | None:
@@ -278,7 +280,7 @@ class Session:
                 "selection": _selection_summary(d.selection),
                 "measure": copy.deepcopy(d.measure),
                 "camera": None if d.camera is None else {k: copy.deepcopy(v) for k, v in d.camera.items()
-                                                         if k != "Ts_camera_board"},
+                                                         if k not in _CAMERA_BULK},
                 "result": result,
                 "job": d.job.as_dict(),
                 "messages": {str(k): {"level": m.level, "text": m.text} for k, m in d.messages.items()},

@@ -20,6 +20,7 @@ from calib.camera import Board, Camera, read_camera_json
 from calib.cell import load_cell
 from calib.cli import main
 from calib.errors import CalibrationError
+from calib.identify import Cancelled
 
 REPO = Path(__file__).resolve().parents[1]
 DATASETS = Path(__file__).resolve().parents[2] / "shared" / "datasets"
@@ -110,6 +111,8 @@ def test_the_twin_calibration_states_its_true_error_within_its_predicted_uncerta
     level, text = cam.camera_verdict(s)
     assert s["verdict"] == {"level": level, "text": text}
     json.dumps(s, allow_nan=False)  # the summary is strict JSON (session.json, the API)
+    with pytest.raises(Cancelled):
+        cam.calibrate(BOARD, twin=(CAMERA, 6, 3), label="the twin", cancelled=lambda: True)
 
 
 # --- sources and bad input -------------------------------------------------------------------------------------

@@ -105,7 +105,7 @@ class ViewPanel:
         if (session.step, session.cell.path) != self._layers_for:  # a new step or another cell directory
             self._layers_for = (session.step, session.cell.path)
             self.set_layers(STEP_LAYERS[STEPS[session.step - 1]])
-        if not topics & {"cell", "cell-data", "result", "selection", "init"}:
+        if not topics & {"cell", "cell-data", "result", "selection", "camera", "init"}:
             return
         labels = self._labels()
         self._syncing = True
