@@ -6,6 +6,9 @@ Scene paths (README "Conventions"; `/world` is the measurement frame):
   displayed configuration; the tool frame is the measured frame); the cameras, board and target of
   cell.json "planning" when it declares them: `/world/camera/frustum_00` (fixed camera),
   `/world/flange/camera/frustum_00` (hand camera), `/world/board`, `/world/flange/target`.
+- `/world/camera_views`: the Camera step's latest calibration (the session's camera summary): for a hand
+  camera the board (at cell.json's planning board) and the camera at every pose it saw it from, otherwise the
+  camera and every board pose in front of it (blue).
 - `/world/robot_nominal`: the cell's own URDF (meshes if it has them) drawn as a grey ghost, placed in the
   measurement frame by a closed-form base/tool fit of the measured rows (the nominal robot as the cell
   registers it, without calibration); `/world/robot_nominal/fixtures`: the URDF's links that are not the
@@ -23,7 +26,8 @@ Scene paths (README "Conventions"; `/world` is the measurement frame):
 
 Layers (:data:`LAYERS`, switched by :meth:`SceneView.set_layers`): the nominal ghost, the calibrated robot,
 the calibration and verification poses, their predicted frames and residual lines (shown for the splits
-that are shown), the candidates with the selection, and the cameras with board and target.
+that are shown), the candidates with the selection, the cameras with board and target, and the camera
+calibration's views.
 
 The camera: opening a cell frames it (:mod:`app.framing`: the robot's drawn extent over the measured
 configurations and the poses in its reach; outliers, cameras and board only widen the view) in every
@@ -82,16 +86,14 @@ CAMERA_NODES = ("/world/camera", "/world/flange/camera", "/world/board", "/world
 #: The Camera step's calibration (layer "camera_views"): the camera and every board pose it saw.
 CAMERA_VIEWS = "/world/camera_views"
 VIEW_BOARD_COLOR = (70, 140, 230)
+_NODE_LAYERS = {"/world/robot_nominal": ("nominal",), "/world/robot_calibrated": ("calibrated",),
+                CAMERA_VIEWS: ("camera_views",), **dict.fromkeys(CAMERA_NODES, ("camera",))}
 
 
 def node_layers(name: str) -> tuple[str, ...]:
     """The layers that must all be on for scene node `name` to show (none: always shown)."""
-    if name == "/world/robot_nominal":
-        return ("nominal",)
-    if name == "/world/robot_calibrated":
-        return ("calibrated",)
-    if name in CAMERA_NODES or name == CAMERA_VIEWS:
-        return ("camera",) if name in CAMERA_NODES else ("camera_views",)
+    if name in _NODE_LAYERS:
+        return _NODE_LAYERS[name]
     kind, _, split = name.removeprefix("/world/poses/").partition("_")
     if name == "/world/poses/selected" or split == "candidate":
         return ("candidates",)

@@ -33,7 +33,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from app.analysis import LIMIT_MARGIN
-from app.steps import STEPS, STEPS_V1, step_number, step_ref
+from app.steps import STEPS, STEPS_V1, step_number
 from calib.cell import CELL_JSON, SELECTION_FILE, Cell, load_cell, save_cell
 from calib.errors import CalibrationError, CellError
 from calib.io import save_json_atomic
@@ -612,4 +612,4 @@ def _selection_summary(selection: dict[str, Any] | None) -> dict[str, Any] | Non
     return out
 
 
-__all__ = ["STEPS", "CellError", "JobStatus", "Message", "Session", "step_number", "step_ref"]
+__all__ = ["STEPS", "CellError", "JobStatus", "Message", "Session"]

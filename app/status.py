@@ -53,8 +53,7 @@ def _cell_status(session: Session) -> StepStatus:
                           f"(first: row {rid}, {joint}): check the joint units and order", True)
     if measured == 0 and cell.truth is None:
         return StepStatus("amber", f"{where}, none measured: plan poses, then import their measurements in "
-                          f"{step_ref('Measure')}",
-                          True)
+                          f"{step_ref('Measure')}", True)
     twin = f" It is simulated: {step_ref('Measure')} measures with its digital twin." if cell.truth is not None else ""
     return StepStatus("green", f"Cell ready: {where}.{twin}", True)
 
@@ -174,8 +173,7 @@ def _identify_status(session: Session) -> StepStatus:
     if n == 0 or need:
         more = f"; {excluded} are excluded: include some again (Undo in the View panel)" if excluded else ""
         return StepStatus("red", f"Too few measured calibration poses: {n}{need}{more}; measure more in "
-                          f"{step_ref('Measure')}.",
-                          False)
+                          f"{step_ref('Measure')}.", False)
     result = session.result
     if result is None:
         return StepStatus("amber", f"Ready: identify from {label}.", True)
