@@ -28,7 +28,9 @@ from tests.workbench import (
 
 pytestmark = pytest.mark.browser
 
-SCARA = REPO / "datasets" / "scara-sim", step_state, ARTIFACTS, REPO
+SCARA = REPO / "datasets" / "scara-sim"
+
+
 def _shot(page: Any, step: int, min_orange: int = 0) -> bytes:
     """The step's screenshot; from step 5 on the calibrated robot is drawn in orange, `min_orange` pixels."""
     def ready(png: bytes) -> bool:

@@ -22,6 +22,7 @@ from app.api import UPSTREAM_HEADER, BackgroundServer, Origins, cookie_name, cre
 from app.jobs import JobRunner
 from app.server import ServeError, guarded_viser, start_workbench
 from app.state import STEPS, Session
+from app.steps import step_number
 from tests.workbench import copy_default_cell, free_port
 
 TOKEN = "s3cret-token"
@@ -144,8 +145,9 @@ def test_state_changing_routes_accept_only_their_content_type(api: TestClient, s
 
 def test_state_gives_each_steps_title(api: TestClient) -> None:
     steps = api.get("/api/state").json()["steps"]
-    assert [steps[str(k)]["title"] for k in range(1, 8)] == list(STEPS)
-    assert steps["6"]["title"] == "Verify" and {"level", "text", "can_run"} <= set(steps["6"])
+    assert [steps[str(k)]["title"] for k in range(1, len(STEPS) + 1)] == list(STEPS)
+    verify = steps[str(step_number("Verify"))]
+    assert verify["title"] == "Verify" and {"level", "text", "can_run"} <= set(verify)
 
 
 # ---------------------------------------------------------------------------------------------------
