@@ -32,9 +32,10 @@ def test_ur10_verdict_follows_cross_validation(tmp_path: Path, chromium: Any) ->
             page.get_by_role("button", name="Check identifiability").click()
             page.get_by_text("SVD rank test on").wait_for(timeout=30000)
             screenshot_when(page, ARTIFACTS / "ur10_step2.png", drawn)
-            steps = served.state()["steps"]
-            for k in ("3", "4"):  # a measured import needs no planning or measuring
-                assert steps[k]["level"] == "grey" and "already measured" in steps[k]["text"], steps[k]
+            state = served.state()
+            for title in ("Plan poses", "Measure"):  # a measured import needs no planning or measuring
+                step = step_state(state, title)
+                assert step["level"] == "grey" and "already measured" in step["text"], step
             goto_step(page, "Plan poses")
             screenshot_when(page, ARTIFACTS / "ur10_step3.png", drawn)
             goto_step(page, "Measure")
