@@ -6,6 +6,9 @@ Scene paths (README "Conventions"; `/world` is the measurement frame):
   displayed configuration; the tool frame is the measured frame); the cameras, board and target of
   cell.json "planning" when it declares them: `/world/camera/frustum_00` (fixed camera),
   `/world/flange/camera/frustum_00` (hand camera), `/world/board`, `/world/flange/target`.
+- `/world/camera_views`: the Camera step's latest calibration (the session's camera summary): for a hand
+  camera the board (at cell.json's planning board) and the camera at every pose it saw it from, otherwise the
+  camera and every board pose in front of it (blue).
 - `/world/robot_nominal`: the cell's own URDF (meshes if it has them) drawn as a grey ghost, placed in the
   measurement frame by a closed-form base/tool fit of the measured rows (the nominal robot as the cell
   registers it, without calibration); `/world/robot_nominal/fixtures`: the URDF's links that are not the
@@ -23,7 +26,8 @@ Scene paths (README "Conventions"; `/world` is the measurement frame):
 
 Layers (:data:`LAYERS`, switched by :meth:`SceneView.set_layers`): the nominal ghost, the calibrated robot,
 the calibration and verification poses, their predicted frames and residual lines (shown for the splits
-that are shown), the candidates with the selection, and the cameras with board and target.
+that are shown), the candidates with the selection, the cameras with board and target, and the camera
+calibration's views.
 
 The camera: opening a cell frames it (:mod:`app.framing`: the robot's drawn extent over the measured
 configurations and the poses in its reach; outliers, cameras and board only widen the view) in every
@@ -36,6 +40,7 @@ milliseconds: every array goes to viser in one message per node).
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import threading
@@ -74,19 +79,21 @@ FIXTURE_OPACITY = 0.12  # the URDF's links that are not the robot (a support, a 
 #: Residual colour scale: green at 0, amber at half, red at and beyond this |d| (m).
 RESIDUAL_RED_M = 1e-3
 #: What the View panel switches on and off.
-LAYERS = ("nominal", "calibrated", "calibration", "verification", "predicted", "residuals", "candidates", "camera")
+LAYERS = ("nominal", "calibrated", "calibration", "verification", "predicted", "residuals", "candidates", "camera",
+          "camera_views")
 #: The fixed-camera, hand-camera, board and target nodes of the "camera" layer.
 CAMERA_NODES = ("/world/camera", "/world/flange/camera", "/world/board", "/world/flange/target")
+#: The Camera step's calibration (layer "camera_views"): the camera and every board pose it saw.
+CAMERA_VIEWS = "/world/camera_views"
+VIEW_BOARD_COLOR = (70, 140, 230)
+_NODE_LAYERS = {"/world/robot_nominal": ("nominal",), "/world/robot_calibrated": ("calibrated",),
+                CAMERA_VIEWS: ("camera_views",), **dict.fromkeys(CAMERA_NODES, ("camera",))}
 
 
 def node_layers(name: str) -> tuple[str, ...]:
     """The layers that must all be on for scene node `name` to show (none: always shown)."""
-    if name == "/world/robot_nominal":
-        return ("nominal",)
-    if name == "/world/robot_calibrated":
-        return ("calibrated",)
-    if name in CAMERA_NODES:
-        return ("camera",)
+    if name in _NODE_LAYERS:
+        return _NODE_LAYERS[name]
     kind, _, split = name.removeprefix("/world/poses/").partition("_")
     if name == "/world/poses/selected" or split == "candidate":
         return ("candidates",)
@@ -169,7 +176,11 @@ class SceneView:
         """Session observer: rebuild on a new cell, redraw the poses and robots when data change."""
         if "cell" in topics:
             self.rebuild()
-        elif topics & {"cell-data", "result", "selection"}:
+            return
+        if "camera" in topics:
+            with self._lock, self._server.atomic():
+                self._draw_camera_views()
+        if topics & {"cell-data", "result", "selection"}:
             with self._lock:
                 sp = scene_poses(self._session.cell, self._session.result)
                 if topics & {"cell-data", "result"}:
@@ -193,6 +204,7 @@ class SceneView:
             self._place_robots(sp)
             self._update_poses(sp)
             self._draw_camera_and_board(cell)
+            self._draw_camera_views()
             self._frame_home()
             if len(cell):
                 self.show_pose(0)
@@ -336,6 +348,9 @@ class SceneView:
                 f"predicted → measured × scale, green 0 → amber 0.5 → red ≥ {1e3 * RESIDUAL_RED_M:.0f} mm.")
         if sp is not None:
             text += f"\n\nPredictions: {sp.source}."
+        if self._session.camera is not None:
+            text += (" Blue: the Camera step's calibration, the camera at every pose it saw the board from (a hand "
+                     "camera) or every board pose in front of the camera.")
         if self._calibrated is None:
             text += " Grey ghost: the nominal robot (solid once identified)."
         else:
@@ -474,6 +489,52 @@ class SceneView:
             return
         self._server.scene.add_label("/world/camera/label" if fixed is not None else "/world/flange/camera/label",
                                      "camera", font_screen_scale=0.7)
+
+    def _draw_camera_views(self) -> None:
+        """The Camera step's latest calibration (the session's camera summary) under CAMERA_VIEWS: for a hand
+        camera watching a fixed board, the board where cell.json's planning puts it and the camera at every
+        pose it saw the board from; otherwise the camera (at the fixed camera's place when cell.json gives one)
+        and every board pose in front of it."""
+        self._remove(CAMERA_VIEWS)
+        summary = self._session.camera
+        if summary is None or not summary.get("Ts_camera_board"):
+            return
+        cell = self._session.cell
+        K = np.asarray(summary["camera"]["K"], dtype=float)
+        w, h = summary["image_size_px"]
+        (lo_x, lo_y), (hi_x, hi_y) = summary["board_extent_m"]
+        Ts = np.array(list(summary["Ts_camera_board"].values()), dtype=float)
+        fixed = hand = None
+        with contextlib.suppress(CalibrationError):  # the scene goes without the placement; the panel says why
+            feasibility = planning_inputs(cell, cell.robot_model(), filters=["hand-camera", "fixed-camera"]).feasibility
+            fixed, hand = feasibility.fixed_camera, feasibility.hand_camera
+        board_centric = (cell.config.get("measurement") or {}).get("mount") == "hand" and hand is not None
+        if board_centric:
+            assert hand is not None
+            T_world_root = hand.T_world_board
+        else:
+            T_world_root = fixed.T_world_camera if fixed is not None else np.eye(4)
+        scene = self._server.scene
+        self._put(scene.add_frame(CAMERA_VIEWS, wxyz=se3.quat_from_matrix(T_world_root), position=T_world_root[:3, 3],
+                                  show_axes=False, visible=self._shown(CAMERA_VIEWS)))
+        fov = 2 * math.atan(0.5 * h / K[1, 1])
+        depth = 0.15 * float(np.median(Ts[:, 2, 3]))  # small beside the viewing distance: the views do not hide it
+        outline = np.array([[lo_x, lo_y, 0], [hi_x, lo_y, 0], [hi_x, hi_y, 0], [lo_x, hi_y, 0]])
+        segments = np.stack([outline, np.roll(outline, -1, axis=0)], axis=1)  # (4, 2, 3) the board's edges
+        if board_centric:  # the board, and the camera at every pose it saw it from
+            scene.add_line_segments(f"{CAMERA_VIEWS}/board", segments, VIEW_BOARD_COLOR, thickness=3.0,
+                                    thickness_units="screen")
+            for k, T in enumerate(Ts):
+                T_board_camera = se3.inverse(T)
+                scene.add_camera_frustum(f"{CAMERA_VIEWS}/camera_{k:02d}", fov=fov, aspect=w / h, scale=depth,
+                                         thickness=1.5, thickness_units="screen", color=VIEW_BOARD_COLOR,
+                                         wxyz=se3.quat_from_matrix(T_board_camera), position=T_board_camera[:3, 3])
+        else:  # the camera, and every board pose in front of it
+            scene.add_camera_frustum(f"{CAMERA_VIEWS}/camera", fov=fov, aspect=w / h, scale=depth, thickness=1.5,
+                                     thickness_units="screen", color=(40, 40, 40))
+            boards = np.einsum("vij,skj->vski", Ts[:, :3, :3], segments) + Ts[:, None, None, :3, 3]
+            scene.add_line_segments(f"{CAMERA_VIEWS}/boards", boards.reshape(-1, 2, 3), VIEW_BOARD_COLOR,
+                                    thickness=2.0, thickness_units="screen")
 
     def _add_camera(self, path: str, T: npt.NDArray[np.float64], camera: PinholeCamera, *, scale: float) -> None:
         """A camera frame and frustum, `scale` times the robot's size deep."""

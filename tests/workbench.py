@@ -198,6 +198,22 @@ def open_view(browser: Any, served: Served) -> Any:
     return page
 
 
+def choose_file(page: Any, button: Any, path: Path, attempts: int = 3) -> None:
+    """Click an upload button and give its file chooser `path`; a click that lands while the panel still
+    moves (a folder opening, on a loaded machine) opens no chooser, so it is tried again."""
+    from playwright.sync_api import TimeoutError as PlaywrightTimeout
+
+    for attempt in range(attempts):
+        try:
+            with page.expect_file_chooser(timeout=10000) as chooser:
+                button.click()
+            chooser.value.set_files(str(path))
+            return
+        except PlaywrightTimeout:
+            if attempt == attempts - 1:
+                raise
+
+
 def wait_for_state(served: Served, ready: Callable[[dict[str, Any]], bool], timeout_s: float = 120.0) -> dict[str, Any]:
     """Poll GET /api/state until `ready(state)` holds; the last state's job in the failure message."""
     deadline = time.monotonic() + timeout_s
@@ -209,9 +225,19 @@ def wait_for_state(served: Served, ready: Callable[[dict[str, Any]], bool], time
         time.sleep(0.25)
 
 
-def goto_step(page: Any, step: int) -> None:
-    """Click the step's button in the step list and wait for its panel (a folder of the same title) to open."""
-    title = re.compile(rf"^{step}\. ")
+def step_state(state: dict[str, Any], title: str) -> dict[str, Any]:
+    """The status of the step titled `title` in a GET /api/state answer (its `steps` map is keyed by number)."""
+    from app.steps import step_number
+
+    return state["steps"][str(step_number(title))]
+
+
+def goto_step(page: Any, title: str) -> None:
+    """Click the step's button in the step list (the step named by its title, app.steps.STEPS) and wait for its
+    panel (a folder of the same title) to open."""
+    from app.steps import step_number
+
+    title = re.compile(rf"^{step_number(title)}\. {re.escape(title)}$")
     page.get_by_role("button", name=title).click()
     page.get_by_text(title).nth(1).wait_for()
 
