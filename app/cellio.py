@@ -37,6 +37,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from app.handeye_step import HANDEYE_FILE
 from app.state import SESSION_FILE
 from calib.cell import CELL_JSON, RESULT_FILE, SELECTION_FILE, Cell, load_cell, save_cell
 from calib.errors import CalibrationError, CellError
@@ -286,7 +287,8 @@ def import_figaroh_cell(workspace: Path, *, csv_name: str, csv_data: bytes, urdf
 def measure_images_cell(cell: Cell, workspace: Path, ctx: Any) -> Path:
     """The pose cell of an image cell (calib.camera.measure_image_cell: the board's pose in every row's
     image, each with its covariance) as a new workspace cell beside it; the rows left out (board not found,
-    ...) are listed in its cell.json measurement.measured_from.left_out.
+    ...) are listed in its cell.json measurement.measured_from.left_out. The image cell's handeye.json (the Hand/eye
+    step's saved solution, in the same robot base and flange frames) comes along, for the Identify step's start.
 
     Raises:
         CalibrationError: not an image cell, its camera or board missing, no row measured, cancelled.
@@ -307,6 +309,8 @@ def measure_images_cell(cell: Cell, workspace: Path, ctx: Any) -> Path:
     target = new_directory(workspace, f"{cell.path.name}-measured")
     try:
         save_cell(pose_cell.replace(config=config), target)
+        if (cell.path / HANDEYE_FILE).is_file():
+            shutil.copy2(cell.path / HANDEYE_FILE, target / HANDEYE_FILE)
         claim_title(target, workspace)
     except BaseException:
         shutil.rmtree(target, ignore_errors=True)

@@ -20,6 +20,9 @@ Scene paths (README "Conventions"; `/world` is the measurement frame):
   calibration, green verification, grey candidates at their predicted positions; rows excluded from
   identification, weight 0, light grey, their residual lines too); `/world/poses/selected`:
   the configuration selection (magenta rings); `/world/poses/current_*`: the selected pose.
+- `/world/handeye` and `/world/flange/handeye` (layer "handeye"): the Hand/eye step's solution, the robot's base
+  in the world and the camera (or target) on the flange, each a frame with its 3-sigma position ellipsoid
+  (magnified by a stated power of ten when it would be too small to see), beside the nominal ones.
 
 Layers (:data:`LAYERS`, switched by :meth:`SceneView.set_layers`): the nominal ghost, the calibrated robot,
 the calibration and verification poses, their predicted frames and residual lines (shown for the splits
@@ -37,6 +40,7 @@ milliseconds: every array goes to viser in one message per node).
 from __future__ import annotations
 
 import contextlib
+import functools
 import logging
 import math
 import threading
@@ -76,12 +80,26 @@ FIXTURE_OPACITY = 0.12  # the URDF's links that are not the robot (a support, a 
 RESIDUAL_RED_M = 1e-3
 #: What the View panel switches on and off.
 LAYERS = ("nominal", "calibrated", "calibration", "verification", "predicted", "residuals", "candidates", "camera",
-          "camera_views")
+          "camera_views", "handeye")
 #: The fixed-camera, hand-camera, board and target nodes of the "camera" layer.
 CAMERA_NODES = ("/world/camera", "/world/flange/camera", "/world/board", "/world/flange/target")
 #: The Camera step's calibration (layer "camera_views"): the camera and every board pose it saw.
 CAMERA_VIEWS = "/world/camera_views"
 VIEW_BOARD_COLOR = (70, 140, 230)
+#: The Hand/eye step's solution (layer "handeye"): the base in the world, the camera or target on the flange.
+HANDEYE_NODES = ("/world/handeye", "/world/flange/handeye")
+HANDEYE_COLOR = (190, 30, 200)
+#: The 3-sigma ellipsoids are magnified (by a power of ten) until their largest axis is about this fraction of
+#: the robot's size.
+HANDEYE_ELLIPSOID_FRACTION = 0.03
+
+
+@functools.cache
+def _unit_sphere() -> Any:
+    """A unit icosphere (trimesh), the ellipsoids' template."""
+    import trimesh
+
+    return trimesh.creation.icosphere(subdivisions=2)
 
 
 def node_layers(name: str) -> tuple[str, ...]:
@@ -90,8 +108,8 @@ def node_layers(name: str) -> tuple[str, ...]:
         return ("nominal",)
     if name == "/world/robot_calibrated":
         return ("calibrated",)
-    if name in CAMERA_NODES or name == CAMERA_VIEWS:
-        return ("camera",) if name in CAMERA_NODES else ("camera_views",)
+    if name in (*CAMERA_NODES, CAMERA_VIEWS, *HANDEYE_NODES):
+        return ("camera",) if name in CAMERA_NODES else ("handeye",) if name in HANDEYE_NODES else ("camera_views",)
     kind, _, split = name.removeprefix("/world/poses/").partition("_")
     if name == "/world/poses/selected" or split == "candidate":
         return ("candidates",)
@@ -178,6 +196,9 @@ class SceneView:
         if "camera" in topics:
             with self._lock, self._server.atomic():
                 self._draw_camera_views()
+        if "handeye" in topics:
+            with self._lock, self._server.atomic():
+                self._draw_handeye()
         if topics & {"cell-data", "result", "selection"}:
             with self._lock:
                 sp = scene_poses(self._session.cell, self._session.result)
@@ -203,6 +224,7 @@ class SceneView:
             self._update_poses(sp)
             self._draw_camera_and_board(cell)
             self._draw_camera_views()
+            self._draw_handeye()
             self._frame_home()
             if len(cell):
                 self.show_pose(0)
@@ -530,6 +552,47 @@ class SceneView:
             boards = np.einsum("vij,skj->vski", Ts[:, :3, :3], segments) + Ts[:, None, None, :3, 3]
             scene.add_line_segments(f"{CAMERA_VIEWS}/boards", boards.reshape(-1, 2, 3), VIEW_BOARD_COLOR,
                                     thickness=2.0, thickness_units="screen")
+
+    def _draw_handeye(self) -> None:
+        """The session's hand/eye solution under HANDEYE_NODES (app.handeye_step.solved_frames): the solved frame
+        (magenta origin) with its 3-sigma position ellipsoid, labelled with the magnification; the nominal frame
+        on the flange that cell.json planning states, grey, beside it."""
+        from app.handeye_step import nominal_hand_frame, solved_frames
+
+        for name in HANDEYE_NODES:
+            self._remove(name)
+        doc = self._session.handeye
+        if doc is None:
+            return
+        try:
+            frames = solved_frames(doc)
+        except (KeyError, TypeError, ValueError) as exc:  # a summary of another version: the panel still shows it
+            log.warning("hand/eye solution not drawn: %s", exc)
+            return
+        scene, s = self._server.scene, self._size
+        largest = max(3.0 * np.sqrt(max(float(np.linalg.eigvalsh(f.position_cov).max()), 0.0)) for f in frames)
+        wanted = HANDEYE_ELLIPSOID_FRACTION * s
+        magnification = 10.0 ** max(0, math.ceil(math.log10(wanted / largest))) if largest > 0 else 1.0
+        times = f" ×{magnification:g}" if magnification > 1 else ""
+        for frame, root in zip(frames, HANDEYE_NODES, strict=True):
+            self._put(scene.add_frame(root, show_axes=False, visible=self._shown(root)))
+            T = frame.T
+            scene.add_frame(f"{root}/{frame.label}", wxyz=se3.quat_from_matrix(T), position=T[:3, 3],
+                            axes_length=0.08 * s, axes_radius=0.005 * s, origin_radius=0.008 * s,
+                            origin_color=HANDEYE_COLOR)
+            lam, V = np.linalg.eigh(frame.position_cov)
+            axes = V * (3.0 * magnification * np.sqrt(np.clip(lam, 0.0, None)))  # columns: the semi-axes
+            sphere = _unit_sphere()
+            scene.add_mesh_simple(f"{root}/{frame.label}_3sigma", sphere.vertices @ axes.T + T[:3, 3], sphere.faces,
+                                  color=HANDEYE_COLOR, opacity=0.35)
+            scene.add_label(f"{root}/{frame.label}/label", f"{frame.label} (hand/eye, 3σ{times})",
+                            font_screen_scale=0.7)
+        nominal = nominal_hand_frame(self._session.cell)
+        if nominal is not None:
+            scene.add_frame(f"{HANDEYE_NODES[1]}/nominal", wxyz=se3.quat_from_matrix(nominal), position=nominal[:3, 3],
+                            axes_length=0.05 * s, axes_radius=0.003 * s, origin_radius=0.005 * s,
+                            origin_color=(120, 120, 120))
+            scene.add_label(f"{HANDEYE_NODES[1]}/nominal/label", f"{frames[0].label} (nominal)", font_screen_scale=0.6)
 
     def _add_camera(self, path: str, T: npt.NDArray[np.float64], camera: PinholeCamera, *, scale: float) -> None:
         """A camera frame and frustum, `scale` times the robot's size deep."""

@@ -7,7 +7,8 @@ called after each change, outside the lock, with the names of what changed.
 
 Persistence: every change is written at once, atomically (:func:`calib.io.save_json_atomic`), into the
 cell directory: `session.json` (step by title, settings, identifiability check, measure log, the Camera
-step's latest calibration summary, job log),
+step's latest calibration summary, the Hand/eye step's latest solution,
+job log),
 `selection.json` (the configuration selection, in the form `robocal select` writes and `robocal report`
 reads; cell.json `latest_selection` points at it), `identification.json` (written by
 :func:`calib.identify.record_in_cell`), `exclusions.json` (the undo history of excluded and reweighted
@@ -67,6 +68,7 @@ def default_settings() -> dict[str, Any]:
     """What a new session starts with (every key a panel reads)."""
     return {
         "camera": {"method": "nonlinear", "model": "opencv5", "views": 12, "folder": "images"},
+        "handeye": {"flange": "nominal", "method": "refined"},
         "model": {"convention": "auto", "subset": "complete"},
         "plan": {"pool": "candidate", "margin_deg": LIMIT_MARGIN, "method": "sa", "m": 12, "measure": "cond",
                  "iterations": 3000, "seed": 1},
@@ -123,6 +125,7 @@ class _Data:
     selection: dict[str, Any] | None = None
     measure: dict[str, Any] = field(default_factory=dict)
     camera: dict[str, Any] | None = None  # the Camera step's latest calibration (app.camera summary)
+    handeye: dict[str, Any] | None = None  # the Hand/eye step's latest solution (app.handeye_step summary)
     result: dict[str, Any] | None = None
     result_stale: bool = False
     job: JobStatus = field(default_factory=JobStatus)
@@ -228,6 +231,12 @@ class Session:
             return self._d.camera
 
     @property
+    def handeye(self) -> dict[str, Any] | None:
+        """The Hand/eye step's latest solution (handeye.json's object, app.handeye_step), shared read-only."""
+        with self._lock:
+            return self._d.handeye
+
+    @property
     def result(self) -> dict[str, Any] | None:
         """The latest identification result (robocal-result/1), shared read-only: do not modify it."""
         with self._lock:
@@ -279,6 +288,7 @@ class Session:
                 "measure": copy.deepcopy(d.measure),
                 "camera": None if d.camera is None else {k: copy.deepcopy(v) for k, v in d.camera.items()
                                                          if k != "Ts_camera_board"},
+                "handeye": copy.deepcopy(d.handeye),
                 "result": result,
                 "job": d.job.as_dict(),
                 "messages": {str(k): {"level": m.level, "text": m.text} for k, m in d.messages.items()},
@@ -368,6 +378,26 @@ class Session:
             d.cell, d.camera = save_camera(d.cell, d.camera)
             return copy.deepcopy(d.camera)
 
+    def set_handeye(self, summary: dict[str, Any]) -> None:
+        """Keep a new hand/eye solution (saved in session.json, not yet in the cell)."""
+        with self._changing("handeye") as d:
+            d.handeye = copy.deepcopy(summary)
+
+    def save_handeye(self) -> dict[str, Any]:
+        """Write the latest hand/eye solution into the cell as handeye.json (app.handeye_step.save_handeye, the
+        previous one kept), where the Identify step starts BASE and TOOL from it; returns the summary.
+
+        Raises:
+            CalibrationError: there is no solution to save.
+        """
+        from app.handeye_step import save_handeye
+
+        with self._changing("handeye") as d:
+            if d.handeye is None:
+                raise CalibrationError("there is no hand/eye solution to save; solve first")
+            d.handeye = save_handeye(self.cell_dir, d.handeye)
+            return copy.deepcopy(d.handeye)
+
     def set_accuracy_target(self, position_m: float | None) -> None:
         """Set the cell's accuracy target (cell.json accuracy_target.position_m), or remove it with None,
         saving cell.json atomically; its other keys (an orientation target, the result pointers) are kept.
@@ -408,7 +438,7 @@ class Session:
         """
         cell = load_cell(cell_dir)
         with self._changing("cell", "cell-data", "step", "settings", "identifiability", "selection", "measure",
-                            "camera", "result", "job", "message", persist=False) as d:
+                            "camera", "handeye", "result", "job", "message", persist=False) as d:
             job = d.job
             if job.running:  # the job ends in the new cell: the old cell's session must not keep it as running
                 d.job = JobStatus(job.name, "done", 1.0, f"opened another cell: {cell.path}", job.started, now_iso())
@@ -519,6 +549,7 @@ class Session:
             "identifiability": d.identifiability,
             "measure": d.measure,
             "camera": d.camera,
+            "handeye": d.handeye,
             "result_stale": d.result_stale,
             "job": d.job.as_dict(),
             "messages": {STEPS[k - 1]: {"level": m.level, "text": m.text} for k, m in d.messages.items()},
@@ -548,6 +579,8 @@ class Session:
             d.measure = measure if isinstance(measure, dict) else {}
             camera = saved.get("camera")
             d.camera = camera if isinstance(camera, dict) else None
+            handeye = saved.get("handeye")
+            d.handeye = handeye if isinstance(handeye, dict) else None
             d.result_stale = bool(saved.get("result_stale", False))
             job = saved.get("job")
             if isinstance(job, dict):
@@ -569,6 +602,10 @@ class Session:
             from calib.report._camera import read_camera_summary
 
             d.camera = read_camera_summary(self.cell_dir)
+        if d.handeye is None:  # likewise the cell's saved hand/eye solution
+            from app.handeye_step import saved_handeye
+
+            d.handeye = saved_handeye(self.cell_dir)
         selection_name = d.cell.config.get("latest_selection", SELECTION_FILE)
         if isinstance(selection_name, str) and "/" not in selection_name and ".." not in selection_name:
             d.selection = _read_json(self._path(selection_name))

@@ -82,6 +82,28 @@ def _camera_status(session: Session) -> StepStatus:
     return StepStatus(level, text, True)
 
 
+def _handeye_status(session: Session) -> StepStatus:
+    """The hand/eye solution's verdict (app.handeye_step.verdict); grey for a cell without a camera mount. A refusal
+    (degenerate or inverted poses) is the step's failure message, which shows red over this light."""
+    from app.handeye_step import has_mount, verdict
+
+    cell = session.cell
+    if not has_mount(cell):
+        return StepStatus("grey", f"This cell's {cell.kind} measurements were not taken by a camera on the hand or "
+                          "fixed in the cell (cell.json names no camera mount): there is no camera mount to solve.",
+                          False)
+    doc = session.handeye
+    if doc is None:
+        where = "the board's pose in each image (PnP with the cell's camera.json)" if cell.kind == "image" else \
+            "the cell's measured camera poses"
+        return StepStatus("amber", f"Not solved yet: solve the camera mount from {where} and the flange poses.", True)
+    v = verdict(doc, cell.config)
+    saved = doc.get("saved")
+    text = v.text + (f" Saved as the cell's {saved['file']}: {step_ref('Identify')} starts BASE and TOOL from it."
+                     if saved else f" Not saved yet: {step_ref('Identify')} starts BASE and TOOL from the data.")
+    return StepStatus(v.level, text, True)
+
+
 def _model_status(session: Session) -> StepStatus:
     check = session.identifiability
     if check is None:
@@ -211,9 +233,9 @@ def _report_status(session: Session) -> StepStatus:
     return StepStatus("green", "Everything can be downloaded.", True)
 
 
-_RULES = {"Cell": _cell_status, "Camera": _camera_status, "Model": _model_status, "Plan poses": _plan_status,
-          "Measure": _measure_status, "Identify": _identify_status, "Verify": _verify_status,
-          "Report and export": _report_status}
+_RULES = {"Cell": _cell_status, "Camera": _camera_status, "Hand/eye": _handeye_status, "Model": _model_status,
+          "Plan poses": _plan_status, "Measure": _measure_status, "Identify": _identify_status,
+          "Verify": _verify_status, "Report and export": _report_status}
 assert tuple(_RULES) == STEPS
 
 

@@ -13,6 +13,7 @@ from viser import Icon
 from app.analysis import identification_cell
 from app.charts import figure
 from app.exclusions import annotate
+from app.handeye_step import saved_handeye, start_words
 from app.status import StepStatus
 from app.wizard._base import LazyPlotly, StepPanel
 from app.wizard._choices import WordDropdown, capitalized
@@ -51,6 +52,7 @@ class IdentifyPanel(StepPanel):
         self._data.on_update(self.guarded(self._changed))
         self._loss.on_update(self.guarded(self._changed))
         self._prior.on_update(self.guarded(self._changed))
+        self._start = gui.add_markdown("")
         run = self.run_button("Identify", icon=Icon.PLAYER_PLAY)
         run.on_click(self.guarded(self._run))
         self.job_controls("identify", "Cancel identification")
@@ -72,6 +74,10 @@ class IdentifyPanel(StepPanel):
             settings = self._session.settings("identify")
             for dropdown, key in ((self._data, "data"), (self._loss, "loss"), (self._prior, "prior")):
                 dropdown.show(settings[key])
+        if topics & {"handeye", "cell", "init"}:
+            handeye = saved_handeye(self._session.cell_dir) if self._session.cell.kind == "pose" else None
+            self._start.content = ("BASE and TOOL start from a closed-form fit of the data." if handeye is None else
+                                   f"BASE and TOOL start from {start_words(handeye)}, the cell's handeye.json.")
         if not topics & {"result", "cell", "init"}:
             return
         self._show_result()
@@ -89,10 +95,13 @@ class IdentifyPanel(StepPanel):
         before = cal.get("before") or {}
         obs = result.get("observability") or {}
         data = (result.get("data") or {}).get("label", f"{cal.get('n')} calibration poses")
+        initial = result.get("initial_base_tool") or {}
+        started = (f" BASE and TOOL started from the {initial.get('method')}." if initial.get("source") == "handeye"
+                   else "")
         self._convergence.content = (
             f"**{str(result.get('model', '')).upper()}**, subset *{result.get('subset')}*, "
             f"{LOSS_WORDS.get(str(result.get('loss')), result.get('loss'))}, "
-            f"from {data}.\n\n"
+            f"from {data}.{started}\n\n"
             f"{'Converged' if result.get('converged') else 'Did not converge'} in **{result.get('iterations')}** "
             f"iterations: {str(conv.get('reason')).removeprefix('converged: ')}.\n\n"
             f"Calibration RMS: position {mm(before.get('position_rms_m'))} → **{mm(cal.get('position_rms_m'))} mm**, "
@@ -159,6 +168,7 @@ def start_identification(panel: StepPanel) -> None:
     settings = session.settings("identify")
     data_cell, label = identification_cell(session.cell, session.selection, settings["data"])
     cell_path = str(session.cell_dir)
+    handeye = saved_handeye(session.cell_dir) if data_cell.kind == "pose" else None
 
     def work(ctx: Any) -> dict[str, Any]:
         def progress(stage: str, p: Any) -> None:
@@ -173,7 +183,7 @@ def start_identification(panel: StepPanel) -> None:
         ctx.progress(0.0, f"identifying from {label}", force=True)
         run = calibrate_cell(data_cell, convention=model["convention"], subset=model["subset"],
                              loss=settings["loss"], prior=prior_strength(settings["prior"]), progress=progress,
-                             cancel=ctx.cancel)
+                             cancel=ctx.cancel, handeye=handeye)
         result = annotate(run_to_json(run, cell_path=cell_path), Path(cell_path))
         result["data"]["label"] = label
         return result

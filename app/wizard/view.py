@@ -38,13 +38,14 @@ LAYER_LABELS = {"nominal": "Nominal robot (ghost)", "calibrated": "Calibrated ro
                 "calibration": "Calibration poses", "verification": "Verification poses",
                 "predicted": "Predicted frames", "residuals": "Residual lines",
                 "candidates": "Candidates, selection", "camera": "Camera, board",
-                "camera_views": "Camera calibration views"}
+                "camera_views": "Camera calibration views", "handeye": "Hand/eye solution"}
 assert set(LAYER_LABELS) == set(LAYERS)
 _ROBOTS = frozenset({"nominal", "calibrated"})
 #: The layers on by default at each wizard step (app.steps.STEPS, by title): what that step is about.
 STEP_LAYERS: dict[str, frozenset[str]] = {
     "Cell": _ROBOTS | {"calibration", "verification", "camera"},  # what it holds
     "Camera": _ROBOTS | {"camera", "camera_views"},  # the calibrated camera and every board pose it saw
+    "Hand/eye": _ROBOTS | {"camera", "handeye"},  # the solved mount beside the nominal one
     "Model": _ROBOTS | {"calibration", "verification", "camera"},  # the robot and the rows its check uses
     "Plan poses": _ROBOTS | {"candidates", "camera"},  # the pool and the selection, the camera's view
     "Measure": _ROBOTS | {"candidates", "calibration", "verification", "camera"},  # selected -> measured
