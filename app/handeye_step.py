@@ -104,8 +104,8 @@ class Verdict:
 
 
 def unknown_names(doc: dict[str, Any]) -> tuple[str, str]:
-    """(X, Y) frame names of a handeye.json: eye-in-hand T_flange_camera, T_base_target; eye-to-hand
-    T_base_camera, T_flange_target."""
+    """(X, Y) frame names of a handeye.json: X rides on the flange, Y stands in the base (eye-in-hand
+    T_flange_camera, T_base_target; eye-to-hand T_flange_target, T_base_camera)."""
     from calib.handeye import SETUPS
 
     return SETUPS[doc["setup"]]
@@ -135,7 +135,8 @@ def verdict(doc: dict[str, Any], config: dict[str, Any]) -> Verdict:
     large = [n_ for n_, s in sizes.items() if s > GOOD_FRACTION * target_m]
     if large:
         problems.append(f"the uncertainty of {' and '.join(large)} is more than {GOOD_FRACTION:g} times the target: "
-                        "add poses with larger rotations about different axes (see 'More poses')")
+                        "add poses with larger rotations about different axes (see 'More poses'), or take the flange "
+                        "poses from an identification (the nominal robot's kinematic errors count as noise here)")
     if problems:
         return Verdict("amber", f"Solved ({head}). Check: " + "; ".join(problems) + ".")
     return Verdict("green", f"Solved ({head}).")
@@ -222,12 +223,10 @@ def solved_frames(doc: dict[str, Any]) -> tuple[SolvedFrame, SolvedFrame]:
     x_name, y_name = unknown_names(doc)
     X, Y = np.asarray(doc[x_name], dtype=float), np.asarray(doc[y_name], dtype=float)
     C = np.asarray(doc["uncertainty"]["covariance"], dtype=float)
-    if doc["setup"] == "eye-in-hand":  # X = T_flange_camera, Y = T_base_target; world = target
-        hand, T_base_world, C_base = SolvedFrame("camera", "flange", X, C[:3, :3]), Y, C[6:, 6:]
-    else:  # X = T_base_camera, Y = T_flange_target; world = camera
-        hand, T_base_world, C_base = SolvedFrame("target", "flange", Y, C[6:9, 6:9]), X, C[:6, :6]
-    J = inverse_position_jacobian(T_base_world)
-    return hand, SolvedFrame("base", "world", se3.inverse(T_base_world), J @ C_base @ J.T)
+    # Y is T_base_world (the world is the target's frame eye-in-hand, the camera's eye-to-hand)
+    J = inverse_position_jacobian(Y)
+    return (SolvedFrame("camera" if doc["setup"] == "eye-in-hand" else "target", "flange", X, C[:3, :3]),
+            SolvedFrame("base", "world", se3.inverse(Y), J @ C[6:, 6:] @ J.T))
 
 
 def nominal_hand_frame(cell: Cell) -> Array | None:

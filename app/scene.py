@@ -87,7 +87,7 @@ CAMERA_NODES = ("/world/camera", "/world/flange/camera", "/world/board", "/world
 CAMERA_VIEWS = "/world/camera_views"
 VIEW_BOARD_COLOR = (70, 140, 230)
 #: The Hand/eye step's solution (layer "handeye"): the base in the world, the camera or target on the flange.
-HANDEYE_NODES = ("/world/handeye", "/world/flange/handeye")
+HANDEYE_NODES = ("/world/flange/handeye", "/world/handeye")  # (on the flange, in the world)
 HANDEYE_COLOR = (190, 30, 200)
 #: The 3-sigma ellipsoids are magnified (by a power of ten) until their largest axis is about this fraction of
 #: the robot's size.
@@ -574,7 +574,8 @@ class SceneView:
         wanted = HANDEYE_ELLIPSOID_FRACTION * s
         magnification = 10.0 ** max(0, math.ceil(math.log10(wanted / largest))) if largest > 0 else 1.0
         times = f" ×{magnification:g}" if magnification > 1 else ""
-        for frame, root in zip(frames, HANDEYE_NODES, strict=True):
+        for frame in frames:
+            root = HANDEYE_NODES[0] if frame.parent == "flange" else HANDEYE_NODES[1]
             self._put(scene.add_frame(root, show_axes=False, visible=self._shown(root)))
             T = frame.T
             scene.add_frame(f"{root}/{frame.label}", wxyz=se3.quat_from_matrix(T), position=T[:3, 3],
@@ -589,10 +590,10 @@ class SceneView:
                             font_screen_scale=0.7)
         nominal = nominal_hand_frame(self._session.cell)
         if nominal is not None:
-            scene.add_frame(f"{HANDEYE_NODES[1]}/nominal", wxyz=se3.quat_from_matrix(nominal), position=nominal[:3, 3],
+            scene.add_frame(f"{HANDEYE_NODES[0]}/nominal", wxyz=se3.quat_from_matrix(nominal), position=nominal[:3, 3],
                             axes_length=0.05 * s, axes_radius=0.003 * s, origin_radius=0.005 * s,
                             origin_color=(120, 120, 120))
-            scene.add_label(f"{HANDEYE_NODES[1]}/nominal/label", f"{frames[0].label} (nominal)", font_screen_scale=0.6)
+            scene.add_label(f"{HANDEYE_NODES[0]}/nominal/label", f"{frames[0].label} (nominal)", font_screen_scale=0.6)
 
     def _add_camera(self, path: str, T: npt.NDArray[np.float64], camera: PinholeCamera, *, scale: float) -> None:
         """A camera frame and frustum, `scale` times the robot's size deep."""

@@ -221,7 +221,8 @@ def goto_step(page: Any, title: str) -> None:
     panel (a folder of the same title) to open."""
     from app.steps import step_number
 
-    title = re.compile(rf"^{step_number(title)}\. {re.escape(title)}$")
+    # playwright writes the pattern between slashes: a title's own slash ("Hand/eye") is escaped
+    title = re.compile(rf"^{step_number(title)}\. {re.escape(title)}$".replace("/", r"\/"))
     page.get_by_role("button", name=title).click()
     page.get_by_text(title).nth(1).wait_for()
 

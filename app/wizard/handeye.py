@@ -24,6 +24,7 @@ from app.wizard._base import LazyPlotly, StepPanel, notify
 from app.wizard._choices import WordDropdown
 from calib import se3
 from calib.handeye import METHODS, transform_distance
+from calib.handeye._solve import DISAGREE_SIGMA
 
 METHOD_WORDS = {"refined": "Refined A X = Y B, weighted (default)", "all": "All methods side by side",
                 "book-linear": "Book: quaternion linear (ch. 8)", "book-nonlinear": "Book: nonlinear one-stage (ch. 8)",
@@ -33,7 +34,7 @@ METHOD_WORDS = {"refined": "Refined A X = Y B, weighted (default)", "all": "All 
                 "shah": "OpenCV: Shah (A X = Y B)", "li": "OpenCV: Li (A X = Y B)"}
 assert set(METHOD_WORDS) == {*METHODS, "all"}, "calib.handeye's methods changed"
 
-_CELL = "padding:1px 3px;text-align:right;white-space:nowrap"
+_CELL = "padding:1px 3px;text-align:right"
 _HEAD = "padding:1px 3px;text-align:right;font-weight:600"
 _TABLE = "border-collapse:collapse;width:100%;margin:4px 0;font-variant-numeric:tabular-nums"
 _SMALL = "font-size:0.75rem;line-height:1.35;overflow-wrap:anywhere"
@@ -170,15 +171,14 @@ def _answer_html(doc: dict[str, Any], nominal: Any) -> str:
         rows.append(["&nbsp;&nbsp;std", f"({_triple(std['position_std_m'], 1e3, 3)})",
                      f"({_triple(np.rad2deg(std['orientation_std_rad']), 1.0, 4)})"])
     res, unc = doc["residuals"], doc["uncertainty"]
-    hand = x_name if doc["setup"] == "eye-in-hand" else y_name
     lines = [f"<b>Answer</b> ({html.escape(doc['method'])}, {doc['n_poses']} poses, {doc['setup']}; flange poses from "
              f"the {html.escape(str((doc.get('source') or {}).get('flange_poses', 'robot model')))}):",
              _table(["", "t (mm)", "θu (deg)"], rows),
              f"Residuals: {1e3 * res['position_rms_m']:.3f} mm, {np.rad2deg(res['orientation_rms_rad']):.4f} deg RMS; "
              f"noise {html.escape(str(unc['noise_source']))}."]
     if nominal is not None:
-        p, r = transform_distance(np.asarray(doc[hand], dtype=float), nominal)
-        lines.append(f"{hand} is {1e3 * p:.2f} mm and {np.rad2deg(r):.3f} deg from the nominal one (cell.json "
+        p, r = transform_distance(np.asarray(doc[x_name], dtype=float), nominal)
+        lines.append(f"{x_name} is {1e3 * p:.2f} mm and {np.rad2deg(r):.3f} deg from the nominal one (cell.json "
                      "planning).")
     saved = doc.get("saved")
     lines.append(f"Saved as the cell's <b>{saved['file']}</b>." if saved else "<b>Not saved</b> into the cell yet.")
@@ -198,17 +198,18 @@ def _methods_html(doc: dict[str, Any]) -> str:
             rows.append([html.escape(method), "no answer", "", html.escape(str(entry["error"]))[:80]])
             continue
         d = entry["distance"]
-        flag = "<b style='color:#e03131'>beyond the noise</b>" if d["disagrees"] else "within"
+        sigma = f"{d['max_sigma']:.1f}"
         rows.append([html.escape(method) + (" (chosen)" if method == doc["method"] else ""),
                      f"{1e3 * d[x_name]['position_m']:.3f} / {np.rad2deg(d[x_name]['orientation_rad']):.4f}",
                      f"{1e3 * d[y_name]['position_m']:.3f} / {np.rad2deg(d[y_name]['orientation_rad']):.4f}",
-                     f"{d['max_sigma']:.1f} σ, {flag}"])
+                     f"<b style='color:#e03131'>{sigma} ✗</b>" if d["disagrees"] else sigma])
     off = he.disagreeing(doc)
-    note = (f"{len(off)} of {len(methods)} methods lie beyond the noise (more than 5 predicted std) from the chosen "
+    note = (f"<b style='color:#e03131'>✗</b> {len(off)} of {len(methods)} methods lie beyond the noise (more than "
+            f"{DISAGREE_SIGMA:g} predicted std) from the chosen "
             "answer: the closed forms ignore the poses' covariances, so some distance is expected; a large one "
             "from every method points at bad poses." if off else "Every method agrees within the noise.")
-    return (f"<div style='{_SMALL}'>Distance from the chosen answer ({x_name} and {y_name}: mm / deg; in predicted "
-            f"std):{_table(['method', x_name, y_name, 'σ'], rows)}{note}</div>")
+    return (f"<div style='{_SMALL}'>Distance from the chosen answer (mm / deg; σ: the largest in predicted std):"
+            f"{_table(['method', x_name, y_name, 'σ'], rows)}{note}</div>")
 
 
 def _more_html(doc: dict[str, Any]) -> str:
@@ -222,14 +223,14 @@ def _more_html(doc: dict[str, Any]) -> str:
         x_name, y_name = he.unknown_names(doc)
         n = mp["n_poses"]
 
-        def words(s: dict[str, float]) -> str:
-            return "; ".join(f"{name} {1e3 * s[f'{name}.position_m']:.3f} mm, "
-                             f"{np.rad2deg(s[f'{name}.orientation_rad']):.4f} deg" for name in (x_name, y_name))
+        def words(label: str, s: dict[str, float]) -> list[str]:
+            return [label, *(f"{1e3 * s[f'{name}.position_m']:.3f} mm, {np.rad2deg(s[f'{name}.orientation_rad']):.4f}°"
+                             for name in (x_name, y_name))]
 
-        wide = f"{np.rad2deg(mp['wider_spread_rad']):.0f} deg"
-        parts.append(_table(["more poses (std, norm over the axes)", ""], [
-            ["now", words(mp["now"])],
-            [f"{2 * n} poses, same spread", words(mp["twice_the_poses_same_spread"])],
-            [f"{n} poses turned up to {wide}", words(mp["same_count_wider_spread"])],
-            [f"{2 * n} poses turned up to {wide}", words(mp["twice_the_poses_wider_spread"])]]))
+        wide = f"{np.rad2deg(mp['wider_spread_rad']):.0f}°"
+        parts.append("<b>More poses:</b> the predicted std (norm over the axes) of each unknown:")
+        parts.append(_table(["poses", x_name, y_name], [
+            words(f"now ({n})", mp["now"]), words(f"{2 * n}, same spread", mp["twice_the_poses_same_spread"]),
+            words(f"{n}, turned up to {wide}", mp["same_count_wider_spread"]),
+            words(f"{2 * n}, turned up to {wide}", mp["twice_the_poses_wider_spread"])]))
     return "".join(f"<div style='{_SMALL};margin:2px 0'>{p}</div>" for p in parts)
