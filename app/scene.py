@@ -556,7 +556,7 @@ class SceneView:
     def _draw_handeye(self) -> None:
         """The session's hand/eye solution under HANDEYE_NODES (app.handeye_step.solved_frames): the solved frame
         (magenta origin) with its 3-sigma position ellipsoid, labelled with the magnification; the nominal frame
-        on the flange that cell.json planning states, grey, beside it."""
+        on the flange that cell.json planning states, smaller with a grey origin, beside it."""
         from app.handeye_step import nominal_hand_frame, solved_frames
 
         for name in HANDEYE_NODES:
@@ -570,12 +570,12 @@ class SceneView:
             log.warning("hand/eye solution not drawn: %s", exc)
             return
         scene, s = self._server.scene, self._size
-        largest = max(3.0 * np.sqrt(max(float(np.linalg.eigvalsh(f.position_cov).max()), 0.0)) for f in frames)
-        wanted = HANDEYE_ELLIPSOID_FRACTION * s
-        magnification = 10.0 ** max(0, math.ceil(math.log10(wanted / largest))) if largest > 0 else 1.0
-        times = f" ×{magnification:g}" if magnification > 1 else ""
         for frame in frames:
             root = HANDEYE_NODES[0] if frame.parent == "flange" else HANDEYE_NODES[1]
+            largest = 3.0 * math.sqrt(max(float(np.linalg.eigvalsh(frame.position_cov).max()), 0.0))
+            wanted = HANDEYE_ELLIPSOID_FRACTION * s
+            magnification = 10.0 ** max(0, math.ceil(math.log10(wanted / largest))) if largest > 0 else 1.0
+            times = f" ×{magnification:g}" if magnification > 1 else ""
             self._put(scene.add_frame(root, show_axes=False, visible=self._shown(root)))
             T = frame.T
             scene.add_frame(f"{root}/{frame.label}", wxyz=se3.quat_from_matrix(T), position=T[:3, 3],
@@ -593,7 +593,6 @@ class SceneView:
             scene.add_frame(f"{HANDEYE_NODES[0]}/nominal", wxyz=se3.quat_from_matrix(nominal), position=nominal[:3, 3],
                             axes_length=0.05 * s, axes_radius=0.003 * s, origin_radius=0.005 * s,
                             origin_color=(120, 120, 120))
-            scene.add_label(f"{HANDEYE_NODES[0]}/nominal/label", f"{frames[0].label} (nominal)", font_screen_scale=0.6)
 
     def _add_camera(self, path: str, T: npt.NDArray[np.float64], camera: PinholeCamera, *, scale: float) -> None:
         """A camera frame and frustum, `scale` times the robot's size deep."""

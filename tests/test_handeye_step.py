@@ -23,10 +23,11 @@ Array = npt.NDArray[np.float64]
 
 
 def true_mount(cell: Cell) -> tuple[Array, Array]:
-    """The true (X, Y) of a simulated hand-camera cell in the nominal robot's base and flange frames: truth.json's
+    """The true (X, Y) of a simulated camera cell in the nominal robot's base and flange frames: truth.json's
     measured pose is T_world_cell F_true T_tool_marker, and the true robot's frames are the nominal robot's moved by
     constants (F_true Q^-1 = P F_nominal, exact for a robot without kinematic errors), so X = Q T_tool_marker,
-    Y = (T_world_cell P)^-1 (eye-in-hand: T_flange_camera, T_base_target)."""
+    Y = (T_world_cell P)^-1 (eye-in-hand T_flange_camera, T_base_target; eye-to-hand T_flange_target,
+    T_base_camera)."""
     assert cell.truth is not None
     F_true = model_from_dict(cell.truth["robot_model"]).fk(None, cell.q)
     F_nominal = cell.robot_model().fk(None, cell.q)
@@ -36,16 +37,16 @@ def true_mount(cell: Cell) -> tuple[Array, Array]:
         se3.inverse(np.array(cell.truth["T_world_cell"]) @ P)
 
 
-def _pose_cell(tmp_path: Path, robot: str, poses: int) -> Cell:
-    """A simulated pose cell of a camera on the hand (cell.json measured_from.mount hand, as a measured image cell
-    says), without kinematic errors, with the book's Table 8.5.1 type I noise on the camera poses."""
+def _pose_cell(tmp_path: Path, robot: str, poses: int, mount: str = "hand") -> Cell:
+    """A simulated pose cell of a camera on the hand or fixed (cell.json measured_from.mount, as a measured image
+    cell says), without kinematic errors, with the book's Table 8.5.1 type I noise on the camera poses."""
     out = tmp_path / robot
     assert main(["simulate", "--robot", robot, "--poses", str(poses), "--verify", "0", "--candidates", "0",
                  "--noise", "handeye-I", "--gaussian", "--error-mm", "0", "--error-mrad", "0", "--seed", "2",
                  "--out", str(out)]) == 0
     cell = load_cell(out)
     return cell.replace(config={**cell.config, "measurement": {**cell.config["measurement"],
-                                                               "measured_from": {"mount": "hand"}}})
+                                                               "measured_from": {"mount": mount}}})
 
 
 @pytest.fixture(scope="module")
@@ -138,3 +139,16 @@ def test_the_solved_frames_put_the_camera_on_the_flange_and_the_base_in_the_worl
     e = base.T[:3, 3] - se3.inverse(Y)[:3, 3]
     assert float(e @ np.linalg.solve(base.position_cov, e)) < chi2.ppf(0.999, 3)
     assert np.linalg.norm(camera.T[:3, 3] - X[:3, 3]) < 1e-3
+
+
+def test_eye_to_hand_puts_the_target_on_the_flange_and_the_base_in_the_cameras_frame(tmp_path: Path) -> None:
+    cell = _pose_cell(tmp_path, "puma560", 12, mount="fixed")
+    doc = he.solve(cell, flange="nominal", result=None, method="refined")
+    assert doc["setup"] == "eye-to-hand"
+    X, Y = true_mount(cell)
+    target, base = he.solved_frames(doc)
+    assert target.label == "target" and np.allclose(target.T, doc["T_flange_target"])
+    assert np.allclose(base.T, se3.inverse(np.array(doc["T_base_camera"])))
+    for frame, truth in ((target, X), (base, se3.inverse(Y))):  # chi-square, 3 degrees of freedom, 0.999
+        e = frame.T[:3, 3] - truth[:3, 3]
+        assert float(e @ np.linalg.solve(frame.position_cov, e)) < chi2.ppf(0.999, 3), frame.label

@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
+from app.steps import step_number
 from calib import se3
 from calib.cell import load_cell
 from calib.cli import main
@@ -95,5 +96,31 @@ def test_the_handeye_step_solves_saves_and_starts_identification(tmp_path: Path,
             assert result["initial_base_tool"]["source"] == "handeye", result["initial_base_tool"]
             page.get_by_text("BASE and TOOL started from the hand/eye solution").first.wait_for(timeout=10000)
             screenshot_when(page, ARTIFACTS / "handeye_step_identify.png", drawn)
+        finally:
+            page.close()
+
+
+def test_a_scara_is_refused_in_words_that_say_what_cannot_be_found(tmp_path: Path, chromium: Any) -> None:
+    workspace = tmp_path / "ws"
+    workspace.mkdir()
+    cell_dir = workspace / "scara"
+    assert main(["simulate", "--robot", "scara", "--poses", "10", "--verify", "0", "--candidates", "0",
+                 "--noise", "handeye-I", "--seed", "2", "--out", str(cell_dir)]) == 0
+    config = json.loads((cell_dir / "cell.json").read_text())
+    config["measurement"]["measured_from"] = {"mount": "hand"}  # as a measured hand-camera image cell says
+    (cell_dir / "cell.json").write_text(json.dumps(config))
+    with serve(cell_dir, workspace) as served:
+        page = open_view(chromium, served)
+        try:
+            page.get_by_text("Intelledex SCARA").first.wait_for(timeout=20000)
+            goto_step(page, "Hand/eye")
+            page.get_by_role("button", name="Solve the camera mount").click()
+            state = _solved(served)
+            assert state["job"]["state"] == "failed" and state["handeye"] is None
+            text = state["messages"][str(step_number("Hand/eye"))]["text"]
+            assert "rotation axes (nearly) parallel" in text and "cannot be found" in text, text
+            page.get_by_text("cannot be found").first.wait_for(timeout=10000)  # in the panel's red light
+            page.mouse.move(400, 700)
+            screenshot_when(page, ARTIFACTS / "handeye_step_scara.png", drawn)
         finally:
             page.close()
