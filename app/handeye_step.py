@@ -32,7 +32,6 @@ log = logging.getLogger(__name__)
 Array = npt.NDArray[np.float64]
 
 HANDEYE_FILE = "handeye.json"
-FORMAT = "robocal-handeye/1"
 #: Where the flange poses come from (the step's setting) in words.
 FLANGE_WORDS = {"nominal": "Nominal robot model", "identified": "Latest identification of this cell"}
 #: Without an accuracy target on the cell, the answer is judged against this (m): a typical camera cell's.
@@ -99,7 +98,9 @@ def solve(cell: Cell, *, flange: str, result: dict[str, Any] | None, method: str
 
 @dataclass(frozen=True)
 class Verdict:
-    level: str  # green, amber
+    """The step's light ("green" or "amber") and its words."""
+
+    level: str
     text: str
 
 
@@ -287,6 +288,8 @@ def saved_handeye(cell_dir: Path) -> dict[str, Any] | None:
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         log.warning("%s is unreadable (%s); ignored", path, exc)
         return None
+    from calib.handeye._solve import FORMAT
+
     return doc if isinstance(doc, dict) and doc.get("format") == FORMAT else None
 
 

@@ -89,8 +89,8 @@ VIEW_BOARD_COLOR = (70, 140, 230)
 #: The Hand/eye step's solution (layer "handeye"): the base in the world, the camera or target on the flange.
 HANDEYE_NODES = ("/world/flange/handeye", "/world/handeye")  # (on the flange, in the world)
 HANDEYE_COLOR = (190, 30, 200)
-#: The 3-sigma ellipsoids are magnified (by a power of ten) until their largest axis is about this fraction of
-#: the robot's size.
+#: The 3-sigma ellipsoids are magnified by the power of ten that brings their largest axis nearest this fraction
+#: of the robot's size (never shrunk).
 HANDEYE_ELLIPSOID_FRACTION = 0.03
 
 
@@ -574,7 +574,7 @@ class SceneView:
             root = HANDEYE_NODES[0] if frame.parent == "flange" else HANDEYE_NODES[1]
             largest = 3.0 * math.sqrt(max(float(np.linalg.eigvalsh(frame.position_cov).max()), 0.0))
             wanted = HANDEYE_ELLIPSOID_FRACTION * s
-            magnification = 10.0 ** max(0, math.ceil(math.log10(wanted / largest))) if largest > 0 else 1.0
+            magnification = 10.0 ** max(0, round(math.log10(wanted / largest))) if largest > 0 else 1.0
             times = f" ×{magnification:g}" if magnification > 1 else ""
             self._put(scene.add_frame(root, show_axes=False, visible=self._shown(root)))
             T = frame.T

@@ -7,8 +7,7 @@ called after each change, outside the lock, with the names of what changed.
 
 Persistence: every change is written at once, atomically (:func:`calib.io.save_json_atomic`), into the
 cell directory: `session.json` (step by title, settings, identifiability check, measure log, the Camera
-step's latest calibration summary, the Hand/eye step's latest solution,
-job log),
+step's latest calibration summary, the Hand/eye step's latest solution, job log),
 `selection.json` (the configuration selection, in the form `robocal select` writes and `robocal report`
 reads; cell.json `latest_selection` points at it), `identification.json` (written by
 :func:`calib.identify.record_in_cell`), `exclusions.json` (the undo history of excluded and reweighted

@@ -69,7 +69,7 @@ def test_the_handeye_step_solves_saves_and_starts_identification(tmp_path: Path,
 
             page.get_by_text("Distance from the chosen answer").first.wait_for(timeout=10000)
             page.get_by_text("T_flange_camera is").first.wait_for()  # the distance from the nominal camera
-            page.get_by_text("3. Hand/eye", exact=True).nth(1).scroll_into_view_if_needed()
+            page.get_by_text(f"{step_number('Hand/eye')}. Hand/eye", exact=True).nth(1).scroll_into_view_if_needed()
             screenshot_when(page, ARTIFACTS / "handeye_step_solved.png", drawn)
             page.get_by_text("Distance from the chosen answer").first.scroll_into_view_if_needed()
             screenshot_when(page, ARTIFACTS / "handeye_step_methods.png", drawn)
