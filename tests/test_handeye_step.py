@@ -152,3 +152,18 @@ def test_eye_to_hand_puts_the_target_on_the_flange_and_the_base_in_the_cameras_f
     for frame, truth in ((target, X), (base, se3.inverse(Y))):  # chi-square, 3 degrees of freedom, 0.999
         e = frame.T[:3, 3] - truth[:3, 3]
         assert float(e @ np.linalg.solve(frame.position_cov, e)) < chi2.ppf(0.999, 3), frame.label
+
+
+def test_the_flange_poses_can_come_from_the_cells_identification(hand_cell: Cell) -> None:
+    from calib.identify import calibrate_cell, run_to_json
+
+    result = run_to_json(calibrate_cell(hand_cell, cross_validation="never"))
+    doc = he.solve(hand_cell, flange="identified", result=result, method="refined")
+    assert doc["source"]["flange"] == "identified" and "identified" in doc["source"]["flange_poses"]
+    # The identified robot was fitted to the same noisy poses, so the answer's error is not independent of them and
+    # the chi-square bound does not strictly apply: each component within 5 predicted std (2.7 seen).
+    X, Y = true_mount(hand_cell)
+    e = np.concatenate([se3.pose_error(np.array(doc["T_flange_camera"]), X),
+                        se3.pose_error(np.array(doc["T_base_target"]), Y)])
+    std = np.sqrt(np.diag(np.array(doc["uncertainty"]["covariance"])))
+    assert np.abs(e / std).max() < 5, e / std
