@@ -10,6 +10,7 @@ from typing import Any
 
 import pytest
 
+from app.steps import step_number
 from calib.cli import main
 from tests.workbench import ARTIFACTS, drawn, goto_step, open_view, screenshot_when, serve, step_state, wait_for_state
 
@@ -33,7 +34,8 @@ def test_ur10_verdict_follows_cross_validation(tmp_path: Path, chromium: Any) ->
             page.get_by_text("SVD rank test on").wait_for(timeout=30000)
             screenshot_when(page, ARTIFACTS / "ur10_step2.png", drawn)
             steps = served.state()["steps"]
-            for k in ("3", "4"):  # a measured import needs no planning or measuring
+            for title in ("Plan poses", "Measure"):  # a measured import needs no planning or measuring
+                k = str(step_number(title))
                 assert steps[k]["level"] == "grey" and "already measured" in steps[k]["text"], steps[k]
             goto_step(page, "Plan poses")
             screenshot_when(page, ARTIFACTS / "ur10_step3.png", drawn)

@@ -144,8 +144,9 @@ def test_state_changing_routes_accept_only_their_content_type(api: TestClient, s
 
 def test_state_gives_each_steps_title(api: TestClient) -> None:
     steps = api.get("/api/state").json()["steps"]
-    assert [steps[str(k)]["title"] for k in range(1, 8)] == list(STEPS)
-    assert steps["6"]["title"] == "Verify" and {"level", "text", "can_run"} <= set(steps["6"])
+    assert [steps[str(k)]["title"] for k in range(1, len(STEPS) + 1)] == list(STEPS)
+    verify = steps[str(STEPS.index("Verify") + 1)]
+    assert verify["title"] == "Verify" and {"level", "text", "can_run"} <= set(verify)
 
 
 # ---------------------------------------------------------------------------------------------------
