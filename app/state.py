@@ -70,7 +70,8 @@ def default_settings() -> dict[str, Any]:
         "model": {"convention": "auto", "subset": "complete"},
         "plan": {"pool": "candidate", "margin_deg": LIMIT_MARGIN, "method": "sa", "m": 12, "measure": "cond",
                  "iterations": 3000, "seed": 1},
-        "identify": {"data": "auto", "loss": "linear", "prior": "none"},
+        "identify": {"data": "auto", "loss": "linear", "prior": "none", "method": "auto", "approach": "two-stage",
+                     "refine_camera": "auto"},
         "view": {"residual_scale": 20.0},
     }
 

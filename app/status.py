@@ -159,6 +159,8 @@ def _measure_status(session: Session) -> StepStatus:
 
 def _identify_status(session: Session) -> StepStatus:
     cell = session.cell
+    if cell.kind == "image":
+        return _image_identify_status(session)
     check = session.identifiability
     try:
         data_cell, label = identification_cell(cell, session.selection, session.settings("identify")["data"])
@@ -176,9 +178,24 @@ def _identify_status(session: Session) -> StepStatus:
         return StepStatus("red", f"Too few measured calibration poses: {n}{need}{more}; measure more in "
                           f"{step_ref('Measure')}.",
                           False)
+    return _result_status(session, f"Ready: identify from {label}.")
+
+
+def _image_identify_status(session: Session) -> StepStatus:
+    """An image cell: two-stage needs its poses measured first (a pose cell); one-stage runs on the images."""
+    if session.settings("identify")["approach"] != "one-stage":
+        return StepStatus("red", f"The cell holds board images: measure them in {step_ref('Measure')} first "
+                          "(two-stage: the pose cell it makes is identified), or choose the one-stage approach "
+                          "here to calibrate the robot and the camera from the image points.", False)
+    n = session.cell.split_counts()["calibration"]
+    return _result_status(session, f"Ready: one-stage calibration from the image points of {n} calibration views.")
+
+
+def _result_status(session: Session, ready: str) -> StepStatus:
+    """The Identify light once the inputs are there: `ready` before a result, then the result's health."""
     result = session.result
     if result is None:
-        return StepStatus("amber", f"Ready: identify from {label}.", True)
+        return StepStatus("amber", ready, True)
     if session.result_stale:
         return StepStatus("amber", "The measurements or the excluded rows changed since the last identification: "
                           "identify again.", True)

@@ -1,6 +1,8 @@
-"""The Identify step: run calib.identify.calibrate_cell in a job (progress, cancel), then the convergence
-report, the parameter tables (nominal, start, identified, change from nominal, std; held parameters by
-reason) and the correlation warnings."""
+"""The Identify step: run calib.identify.calibrate_cell in a job (progress, cancel) with the chosen method
+(or, on an image cell, one-stage robot and camera calibration from the image points: app.identify_choices),
+then the method used and why, one-stage against two-stage and the refined camera, the convergence report,
+the parameter tables (nominal, start, identified, change from nominal, std; held parameters by reason) and
+the correlation warnings."""
 
 from __future__ import annotations
 
@@ -13,6 +15,16 @@ from viser import Icon
 from app.analysis import identification_cell
 from app.charts import figure
 from app.exclusions import annotate
+from app.identify_choices import (
+    APPROACH_LABELS,
+    METHOD_LABELS,
+    REFINE_LABELS,
+    camera_rows,
+    is_one_stage,
+    method_text,
+    one_stage_comparison,
+    run_one_stage,
+)
 from app.status import StepStatus
 from app.wizard._base import LazyPlotly, StepPanel
 from app.wizard._choices import WordDropdown, capitalized
@@ -48,12 +60,22 @@ class IdentifyPanel(StepPanel):
                                       hint="the robust losses (trust-region solver) weigh large residuals down")
         self._prior = WordDropdown.add(gui, "Prior", capitalized(PRIOR_LABELS), settings["prior"],
                                        hint="a prior on deviations from the nominal robot (a MAP fit)")
-        self._data.on_update(self.guarded(self._changed))
-        self._loss.on_update(self.guarded(self._changed))
-        self._prior.on_update(self.guarded(self._changed))
+        self._approach = WordDropdown.add(gui, "Approach", capitalized(APPROACH_LABELS), settings["approach"],
+                                          hint="an image cell: measure its poses first (two-stage), or calibrate "
+                                               "the robot and the camera together from the image points")
+        self._refine = WordDropdown.add(gui, "Refine camera", capitalized(REFINE_LABELS), settings["refine_camera"],
+                                        hint="which camera parameters the one-stage fit refines with the robot's")
+        self._method = WordDropdown.add(gui, "Method", {c: c for c in METHOD_LABELS}, settings["method"],
+                                        hint="how the robot's parameters are found (book chapters 5 and 6): "
+                                             + "; ".join(METHOD_LABELS.values()))
+        self._method_help = gui.add_markdown("")
+        for dropdown in (self._data, self._loss, self._prior, self._approach, self._refine, self._method):
+            dropdown.on_update(self.guarded(self._changed))
         run = self.run_button("Identify", icon=Icon.PLAYER_PLAY)
         run.on_click(self.guarded(self._run))
         self.job_controls("identify", "Cancel identification")
+        self._method_used = gui.add_markdown("")
+        self._one_stage = gui.add_html("")
         self._convergence = gui.add_markdown("")
         self._cost = LazyPlotly(self._server, self._folder, aspect=1.8)
         self._warnings = gui.add_markdown("")
@@ -62,16 +84,28 @@ class IdentifyPanel(StepPanel):
 
     def _changed(self, _: Any) -> None:
         self._session.update_settings("identify", data=self._data.code, loss=self._loss.code,
-                                      prior=self._prior.code)
+                                      prior=self._prior.code, method=self._method.code, approach=self._approach.code,
+                                      refine_camera=self._refine.code)
 
     def _run(self, _: Any) -> None:
         start_identification(self)
 
     def update(self, topics: frozenset[str], status: StepStatus) -> None:
-        if topics & {"settings.identify", "init"}:
+        if topics & {"settings.identify", "init", "cell"}:
             settings = self._session.settings("identify")
-            for dropdown, key in ((self._data, "data"), (self._loss, "loss"), (self._prior, "prior")):
+            for dropdown, key in ((self._data, "data"), (self._loss, "loss"), (self._prior, "prior"),
+                                  (self._method, "method"), (self._approach, "approach"),
+                                  (self._refine, "refine_camera")):
                 dropdown.show(settings[key])
+            images = self._session.cell.kind == "image"
+            one_stage = is_one_stage(self._session.cell, settings)
+            self._approach.handle.visible = images
+            self._refine.handle.visible = one_stage
+            # One-stage fits the image points: the pose fit's data, loss, prior and method do not apply.
+            for dropdown in (self._data, self._loss, self._prior, self._method):
+                dropdown.handle.visible = not one_stage
+            self._method_help.visible = not one_stage
+            self._method_help.content = f"*{METHOD_LABELS[self._method.code]}.*"
         if not topics & {"result", "cell", "init"}:
             return
         self._show_result()
@@ -80,10 +114,14 @@ class IdentifyPanel(StepPanel):
         result = self._session.result
         if result is None:
             self._convergence.content = "No identification yet."
+            self._method_used.content = ""
+            self._one_stage.content = ""
             self._warnings.content = ""
             self._table.content = ""
             self._cost.show(None)
             return
+        self._method_used.content = method_text(result)
+        self._one_stage.content = one_stage_html(result) if result.get("method") == "one-stage" else ""
         conv = result.get("convergence") or {}
         cal = result.get("calibration") or {}
         before = cal.get("before") or {}
@@ -146,17 +184,51 @@ def _fixed(value: Any, unit: str, decimals: int) -> str:
     return text.removeprefix("-") if text.strip("-0.") == "" else text
 
 
+def one_stage_html(result: dict[str, Any]) -> str:
+    """One-stage against two-stage on the held-out views (pixel and pose RMS), and the refined camera with its
+    std, as HTML tables for the panel."""
+    cell = "padding:1px 4px;text-align:right;white-space:nowrap"
+    table = "border-collapse:collapse;width:100%;margin:4px 0;font-variant-numeric:tabular-nums"
+    parts = []
+    rows = one_stage_comparison(result)
+    if rows:
+        n = (result.get("verification") or {}).get("n")
+        body = "".join(f"<tr><td style='{cell};text-align:left'>{r['method']}</td><td style='{cell}'>"
+                       f"{sig(r['rms_px'])}</td><td style='{cell}'>{mm(r['position_rms_m'])}</td>"
+                       f"<td style='{cell}'>{deg(r['orientation_rms_rad'])}</td></tr>" for r in rows)
+        parts.append(f"<p style='margin:0'><b>Held-out views ({n})</b>: one-stage against two-stage</p>"
+                     f"<table class='robocal-one-stage' style='{table}'><thead><tr><th style='{cell};text-align:left'>"
+                     f"</th><th style='{cell}'>image RMS, px</th><th style='{cell}'>position RMS, mm</th>"
+                     f"<th style='{cell}'>orientation RMS, °</th></tr></thead><tbody>{body}</tbody></table>")
+    else:
+        parts.append("<p style='margin:0'>No verification views: one-stage is not compared with two-stage.</p>")
+    cam = camera_rows(result)
+    if cam:
+        body = "".join(f"<tr><td style='{cell};text-align:left'>{c['name']}</td><td style='{cell}'>{c['prior']:.3f}"
+                       f"</td><td style='{cell}'>{c['refined']:.3f}</td><td style='{cell}'>"
+                       f"{'held' if c['std'] is None else format(c['std'], '.3f')}</td></tr>" for c in cam)
+        parts.append(f"<p style='margin:4px 0 0 0'><b>Camera</b> (refined: "
+                     f"{html.escape(str((result.get('camera') or {}).get('mode')))})</p>"
+                     f"<table class='robocal-camera' style='{table}'><thead><tr><th style='{cell};text-align:left'>px"
+                     f"</th><th style='{cell}'>prior</th><th style='{cell}'>refined</th><th style='{cell}'>std</th>"
+                     f"</tr></thead><tbody>{body}</tbody></table>")
+    return f"<div style='font-size:0.75rem;line-height:1.3'>{''.join(parts)}</div>"
+
+
 def prior_strength(setting: str) -> float | None:
     """The prior strength of the Identify step's setting ("none", "3", ...)."""
     return None if setting == "none" else float(setting)
 
 
 def start_identification(panel: StepPanel) -> None:
-    """Identify with the session's settings (Model step's convention and subset, Identify step's data,
-    loss and prior) as a job of `panel`'s step."""
+    """Identify with the session's settings (Model step's convention and subset, Identify step's data, loss,
+    prior and method; on an image cell set to one-stage, the camera refinement) as a job of `panel`'s step."""
     session = panel._session
     model = session.settings("model")
     settings = session.settings("identify")
+    if is_one_stage(session.cell, settings):
+        _start_one_stage(panel, model, settings)
+        return
     data_cell, label = identification_cell(session.cell, session.selection, settings["data"])
     cell_path = str(session.cell_dir)
 
@@ -173,21 +245,44 @@ def start_identification(panel: StepPanel) -> None:
         ctx.progress(0.0, f"identifying from {label}", force=True)
         run = calibrate_cell(data_cell, convention=model["convention"], subset=model["subset"],
                              loss=settings["loss"], prior=prior_strength(settings["prior"]), progress=progress,
-                             cancel=ctx.cancel)
+                             cancel=ctx.cancel, method=settings["method"])
         result = annotate(run_to_json(run, cell_path=cell_path), Path(cell_path))
         result["data"]["label"] = label
         return result
 
-    def done(result: dict[str, Any]) -> str:
-        session.set_result(result)
-        ver = result.get("verification") or {}
-        text = f"identified from {label}: converged in {result['iterations']} iterations"
-        if ver.get("n"):
-            text += (f"; verification RMS {mm(ver['before']['position_rms_m'])} mm before, "
-                     f"{mm(ver['after']['position_rms_m'])} mm after")
-        return text
+    panel.start_job("identify", work, lambda result: _recorded(session, result, label), "identification")
 
-    panel.start_job("identify", work, done, "identification")
+
+def _start_one_stage(panel: StepPanel, model: dict[str, Any], settings: dict[str, Any]) -> None:
+    session = panel._session
+    cell = session.cell
+    n = int(sum(1 for s in cell.splits if s == "calibration"))
+    label = f"the image points of {n} calibration views"
+
+    def work(ctx: Any) -> dict[str, Any]:
+        def progress(stage: str, iteration: int, cost: float) -> None:
+            lo, width = STAGES.get(stage, (0.0, 0.6))
+            ctx.progress(lo + width * min(iteration / 12.0, 1.0),
+                         f"one-stage {stage} fit: iteration {iteration}, cost {cost:.4g}")
+
+        ctx.progress(0.0, f"detecting the board and calibrating from {label}", force=True)
+        result = run_one_stage(cell, convention=model["convention"], level=model["subset"],
+                               refine_camera=settings["refine_camera"], progress=progress, cancel=ctx.cancel)
+        result["data"]["label"] = label
+        return result
+
+    panel.start_job("identify", work, lambda result: _recorded(session, result, label), "one-stage calibration")
+
+
+def _recorded(session: Any, result: dict[str, Any], label: str) -> str:
+    """Record `result` (identification.json, what Verify and Report read) and say how it went."""
+    session.set_result(result)
+    ver = result.get("verification") or {}
+    text = f"identified from {label}: converged in {result['iterations']} iterations"
+    if ver.get("n"):
+        text += (f"; verification RMS {mm(ver['before']['position_rms_m'])} mm before, "
+                 f"{mm(ver['after']['position_rms_m'])} mm after")
+    return text
 
 
 def noise_text(result: dict[str, Any]) -> str:
