@@ -7,6 +7,8 @@
 - calibrated.urdf: the identified robot (:func:`app.analysis.calibrated_urdf`).
 - result.json: the identification result as stored (identification.json).
 - cell.zip: the whole cell directory (:func:`app.cellio.zip_cell`).
+
+The report gains the Compensate step's table as its last section when the cell has a compensation.
 """
 
 from __future__ import annotations
@@ -35,6 +37,9 @@ DOWNLOADS: dict[str, str] = {
 }
 
 
+COMPENSATION_TEMPLATE = "compensation.html.j2"
+
+
 @dataclass(frozen=True)
 class Download:
     filename: str  # what the browser saves it as
@@ -50,10 +55,26 @@ def _need_result(session: Session) -> dict:
 
 
 def report_html(session: Session, scene_html: Callable[[], str] | None) -> str:
-    _need_result(session)
+    result = _need_result(session)
     from calib.report import build_report
 
-    return build_report(session.cell_dir, scene_html=scene_html() if scene_html is not None else None)
+    page = build_report(session.cell_dir, scene_html=scene_html() if scene_html is not None else None)
+    record = session.compensation
+    return page if record is None else with_compensation(page, record, result)
+
+
+def with_compensation(page: str, record: dict, result: dict) -> str:
+    """The report `page` with the Compensate step's table (static/report/compensation.html.j2) as its last
+    section, rendered with the report's own filters."""
+    from app.compensation import STATUS_WORDS, result_key
+    from calib.report._build import _environment
+
+    rows = record.get("rows") or []
+    section = _environment().get_template(COMPENSATION_TEMPLATE).render(
+        c=record, s=record["summary"], words=STATUS_WORDS, truth=bool(rows) and "true_before_m" in rows[0],
+        stale=record.get("result_key") != result_key(result))
+    head, end, tail = page.rpartition("</main>")
+    return f"{head}{section}\n{end}{tail}" if end else page
 
 
 def make_download(session: Session, name: str, *, scene_html: Callable[[], str] | None = None) -> Download:

@@ -76,12 +76,18 @@ FIXTURE_OPACITY = 0.12  # the URDF's links that are not the robot (a support, a 
 RESIDUAL_RED_M = 1e-3
 #: What the View panel switches on and off.
 LAYERS = ("nominal", "calibrated", "calibration", "verification", "predicted", "residuals", "candidates", "camera",
-          "camera_views")
+          "camera_views", "compensation")
 #: The fixed-camera, hand-camera, board and target nodes of the "camera" layer.
 CAMERA_NODES = ("/world/camera", "/world/flange/camera", "/world/board", "/world/flange/target")
 #: The Camera step's calibration (layer "camera_views"): the camera and every board pose it saw.
 CAMERA_VIEWS = "/world/camera_views"
 VIEW_BOARD_COLOR = (70, 140, 230)
+#: The Compensate step's targets and landing points (layer "compensation").
+COMPENSATION = "/world/compensation"
+TARGET_COLOR = (40, 40, 40)
+NOMINAL_LANDING_COLOR = (255, 120, 0)  # where the uncompensated commands put the identified robot
+TRUE_BEFORE_COLOR = (200, 0, 160)  # where they put the twin's true robot
+TRUE_AFTER_COLOR = (0, 150, 220)  # where the compensated commands put it
 
 
 def node_layers(name: str) -> tuple[str, ...]:
@@ -90,8 +96,8 @@ def node_layers(name: str) -> tuple[str, ...]:
         return ("nominal",)
     if name == "/world/robot_calibrated":
         return ("calibrated",)
-    if name in CAMERA_NODES or name == CAMERA_VIEWS:
-        return ("camera",) if name in CAMERA_NODES else ("camera_views",)
+    if name in CAMERA_NODES or name in (CAMERA_VIEWS, COMPENSATION):
+        return ("camera",) if name in CAMERA_NODES else ("camera_views",) if name == CAMERA_VIEWS else ("compensation",)
     kind, _, split = name.removeprefix("/world/poses/").partition("_")
     if name == "/world/poses/selected" or split == "candidate":
         return ("candidates",)
@@ -178,6 +184,9 @@ class SceneView:
         if "camera" in topics:
             with self._lock, self._server.atomic():
                 self._draw_camera_views()
+        if "compensation" in topics:
+            with self._lock, self._server.atomic():
+                self._draw_compensation()
         if topics & {"cell-data", "result", "selection"}:
             with self._lock:
                 sp = scene_poses(self._session.cell, self._session.result)
@@ -203,6 +212,7 @@ class SceneView:
             self._update_poses(sp)
             self._draw_camera_and_board(cell)
             self._draw_camera_views()
+            self._draw_compensation()
             self._frame_home()
             if len(cell):
                 self.show_pose(0)
@@ -212,6 +222,7 @@ class SceneView:
             self._residual_scale = float(scale)
             if self._poses is not None:
                 self._update_poses(self._poses)
+            self._draw_compensation()
 
     def set_layers(self, layers: dict[str, bool]) -> None:
         """Show or hide layers (names in :data:`LAYERS`)."""
@@ -529,6 +540,39 @@ class SceneView:
                                      thickness_units="screen", color=(40, 40, 40))
             boards = np.einsum("vij,skj->vski", Ts[:, :3, :3], segments) + Ts[:, None, None, :3, 3]
             scene.add_line_segments(f"{CAMERA_VIEWS}/boards", boards.reshape(-1, 2, 3), VIEW_BOARD_COLOR,
+                                    thickness=2.0, thickness_units="screen")
+
+    def _draw_compensation(self) -> None:
+        """The Compensate step's targets (dark points) under COMPENSATION, with the identified robot's landing
+        points: under the uncompensated commands (orange, with a line from the target) and the compensated ones
+        (coloured by the predicted error, as the residuals); on a simulated cell also the true robot's landing
+        points before (magenta) and after (blue). Offsets are drawn `residual scale` times their length."""
+        self._remove(COMPENSATION)
+        record = self._session.compensation
+        rows = (record or {}).get("rows") or []
+        if not rows:
+            return
+        scene, L, k = self._server.scene, self._axes_m, self._residual_scale
+        self._put(scene.add_frame(COMPENSATION, show_axes=False, visible=self._shown(COMPENSATION)))
+        target = np.array([r["target"] for r in rows], dtype=float)
+
+        def scaled(key: str) -> Array:
+            return target + k * (np.array([r[key] for r in rows], dtype=float) - target)
+
+        scene.add_point_cloud(f"{COMPENSATION}/targets", target, TARGET_COLOR, point_size=0.12 * L,
+                              point_shape="circle", precision="float32")
+        predicted = residual_colors(np.array([r["predicted_error_m"] for r in rows], dtype=float))
+        scene.add_point_cloud(f"{COMPENSATION}/compensated", scaled("landing_compensated"), predicted,
+                              point_size=0.3 * L, point_shape="rounded", precision="float32")
+        layers = [("nominal", "landing_nominal", NOMINAL_LANDING_COLOR)]
+        if "true_landing_before" in rows[0]:
+            layers += [("true_before", "true_landing_before", TRUE_BEFORE_COLOR),
+                       ("true_after", "true_landing_after", TRUE_AFTER_COLOR)]
+        for name, key, color in layers:
+            ends = scaled(key)
+            scene.add_point_cloud(f"{COMPENSATION}/{name}", ends, color, point_size=0.2 * L, point_shape="circle",
+                                  precision="float32")
+            scene.add_line_segments(f"{COMPENSATION}/{name}_lines", np.stack([target, ends], axis=1), color,
                                     thickness=2.0, thickness_units="screen")
 
     def _add_camera(self, path: str, T: npt.NDArray[np.float64], camera: PinholeCamera, *, scale: float) -> None:

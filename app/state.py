@@ -73,6 +73,7 @@ def default_settings() -> dict[str, Any]:
         "identify": {"data": "auto", "loss": "linear", "prior": "none", "method": "auto", "approach": "two-stage",
                      "refine_camera": "auto"},
         "view": {"residual_scale": 20.0},
+        "compensate": {"source": "verification", "n": 50, "method": "dls"},
     }
 
 
@@ -126,6 +127,7 @@ class _Data:
     camera: dict[str, Any] | None = None  # the Camera step's latest calibration (app.camera summary)
     result: dict[str, Any] | None = None
     result_stale: bool = False
+    compensation: dict[str, Any] | None = None  # the Compensate step's latest record (app.compensation)
     job: JobStatus = field(default_factory=JobStatus)
     messages: dict[int, Message] = field(default_factory=dict)
     restored: bool = False
@@ -233,6 +235,17 @@ class Session:
         """The latest identification result (robocal-result/1), shared read-only: do not modify it."""
         with self._lock:
             return self._d.result
+
+    @property
+    def compensation(self) -> dict[str, Any] | None:
+        """The Compensate step's latest record (app.compensation.run_compensation), shared read-only."""
+        with self._lock:
+            return self._d.compensation
+
+    def set_compensation(self, record: dict[str, Any]) -> None:
+        """Keep a compensation record (run_compensation has saved it in the cell already)."""
+        with self._changing("compensation") as d:
+            d.compensation = record
 
     @property
     def result_stale(self) -> bool:
@@ -409,7 +422,7 @@ class Session:
         """
         cell = load_cell(cell_dir)
         with self._changing("cell", "cell-data", "step", "settings", "identifiability", "selection", "measure",
-                            "camera", "result", "job", "message", persist=False) as d:
+                            "camera", "result", "compensation", "job", "message", persist=False) as d:
             job = d.job
             if job.running:  # the job ends in the new cell: the old cell's session must not keep it as running
                 d.job = JobStatus(job.name, "done", 1.0, f"opened another cell: {cell.path}", job.started, now_iso())
@@ -578,6 +591,9 @@ class Session:
             result = _read_json(self._path(result_name))
             if result is not None and result.get("format") == "robocal-result/1":
                 d.result = result
+        from app.compensation import read_compensation
+
+        d.compensation = read_compensation(self.cell_dir)
 
 
 def _with_config(cell: Cell, cell_dir: Path) -> Cell:

@@ -19,7 +19,7 @@ from app.planning import METHOD_LABELS, chosen_ids
 from app.steps import STEPS, step_ref
 from calib.cell import joints_outside_limits
 from calib.errors import CalibrationError
-from calib.identify import cell_verdict
+from calib.identify import accuracy_target, cell_verdict
 from calib.select import cost_of
 
 if TYPE_CHECKING:
@@ -221,6 +221,27 @@ def _verify_status(session: Session) -> StepStatus:
     return StepStatus(v.light, f"{v.level.capitalize()} ({v.rule}). {v.text()}", True)
 
 
+def _compensate_status(session: Session) -> StepStatus:
+    """Grey before an identification; then the compensation's verdict (app.compensation.verdict)."""
+    from app.compensation import result_key, verdict
+
+    result = session.result
+    if result is None:
+        return StepStatus("grey", f"Identify in {step_ref('Identify')} first: compensation corrects the robot's "
+                          "commands with the identified model.", False)
+    if result.get("method") == "one-stage":
+        return StepStatus("red", "Compensation needs a pose identification; this one is one-stage from image points: "
+                          f"measure the images in {step_ref('Measure')} and identify the pose cell.", False)
+    record = session.compensation
+    if record is None:
+        return StepStatus("amber", "Ready: choose the targets and compensate them with the identified robot.", True)
+    if record.get("result_key") != result_key(result):
+        return StepStatus("amber", "The robot was identified again since the last compensation: compensate again.",
+                          True)
+    level, text = verdict(record, accuracy_target(session.cell.config)[0])
+    return StepStatus(level, text, True)
+
+
 def _report_status(session: Session) -> StepStatus:
     if session.result is None:
         return StepStatus("red", f"Identify in {step_ref('Identify')} first: the report and the calibrated URDF "
@@ -230,7 +251,7 @@ def _report_status(session: Session) -> StepStatus:
 
 _RULES = {"Cell": _cell_status, "Camera": _camera_status, "Model": _model_status, "Plan poses": _plan_status,
           "Measure": _measure_status, "Identify": _identify_status, "Verify": _verify_status,
-          "Report and export": _report_status}
+          "Compensate": _compensate_status, "Report and export": _report_status}
 assert tuple(_RULES) == STEPS
 
 

@@ -4,7 +4,7 @@ added; a session saved before the Camera step stored numbers of :data:`STEPS_V1`
 from __future__ import annotations
 
 STEPS: tuple[str, ...] = ("Cell", "Camera", "Model", "Plan poses", "Measure", "Identify", "Verify",
-                          "Report and export")
+                          "Compensate", "Report and export")
 #: The steps before the Camera step was added: sessions saved then stored the step (and the messages' keys)
 #: as a number in this list; since then they store the step's title, which survives renumbering.
 STEPS_V1: tuple[str, ...] = ("Cell", "Model", "Plan poses", "Measure", "Identify", "Verify", "Report and export")

@@ -1,6 +1,6 @@
 """The guided calibration wizard: one panel per step, in the order of the notes' section 5.
 
-    Cell -> Camera -> Model -> Plan poses -> Measure -> Identify -> Verify -> Report and export
+    Cell -> Camera -> Model -> Plan poses -> Measure -> Identify -> Verify -> Compensate -> Report and export
 
 (app.steps.STEPS; code names a step by its title, app.steps.step_number gives its number).
 
@@ -22,6 +22,7 @@ from app.steps import STEPS
 from app.wizard._base import LEVEL_WORDS, LIGHT, Context, StepPanel, notify
 from app.wizard.camera import CameraPanel
 from app.wizard.cell import CellPanel
+from app.wizard.compensate import CompensatePanel
 from app.wizard.identify import IdentifyPanel
 from app.wizard.measure import MeasurePanel
 from app.wizard.model import ModelPanel
@@ -36,11 +37,12 @@ if TYPE_CHECKING:
     from app.jobs import Outcome
 
 PANELS: tuple[type[StepPanel], ...] = (CellPanel, CameraPanel, ModelPanel, PlanPanel, MeasurePanel, IdentifyPanel,
-                                       VerifyPanel, ReportPanel)
+                                       VerifyPanel, CompensatePanel, ReportPanel)
 assert tuple(p.title for p in PANELS) == STEPS
 ALL_TOPICS = frozenset({"init", "cell", "cell-data", "step", "settings", "settings.model", "settings.plan",
                         "settings.identify", "settings.camera", "identifiability", "selection", "measure", "camera",
-                        "result", "accuracy-target", "job", "message", "cell-title", "workspace"})
+                        "result", "accuracy-target", "job", "message", "cell-title", "workspace",
+                        "settings.compensate", "compensation"})
 
 #: The step list's icons: each light's meaning in a shape too; the current step has a chevron.
 STEP_ICONS = {"green": Icon.CIRCLE_CHECK, "amber": Icon.ALERT_TRIANGLE, "red": Icon.CIRCLE_X,

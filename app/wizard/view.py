@@ -38,7 +38,7 @@ LAYER_LABELS = {"nominal": "Nominal robot (ghost)", "calibrated": "Calibrated ro
                 "calibration": "Calibration poses", "verification": "Verification poses",
                 "predicted": "Predicted frames", "residuals": "Residual lines",
                 "candidates": "Candidates, selection", "camera": "Camera, board",
-                "camera_views": "Camera calibration views"}
+                "camera_views": "Camera calibration views", "compensation": "Compensation targets"}
 assert set(LAYER_LABELS) == set(LAYERS)
 _ROBOTS = frozenset({"nominal", "calibrated"})
 #: The layers on by default at each wizard step (app.steps.STEPS, by title): what that step is about.
@@ -50,6 +50,7 @@ STEP_LAYERS: dict[str, frozenset[str]] = {
     "Measure": _ROBOTS | {"candidates", "calibration", "verification", "camera"},  # selected -> measured
     "Identify": _ROBOTS | {"calibration", "residuals"},  # the fit's residuals
     "Verify": _ROBOTS | {"verification", "residuals", "predicted"},  # held-out errors
+    "Compensate": _ROBOTS | {"compensation"},  # targets, and where the robot lands with and without compensation
     "Report and export": _ROBOTS | {"calibration", "verification", "residuals"},
 }
 assert set(STEP_LAYERS) == set(STEPS)
