@@ -108,7 +108,7 @@ def generated_targets(cell: Cell, setup: CompensationSetup, source: str, n: int)
             raise CalibrationError("the cell has no verification rows; generate random targets or upload a "
                                    "targets.csv")
         qs = np.asarray(cell.q, dtype=np.float64)[rows]
-        ids = tuple(f"target-{cell.ids[r]}" for r in rows)
+        ids = tuple(cell.ids[r] for r in rows)
     elif source == "random":
         if not 1 <= n <= MAX_TARGETS:
             raise CalibrationError(f"the number of targets must be 1 to {MAX_TARGETS}, got {n}")

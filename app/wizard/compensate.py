@@ -125,7 +125,7 @@ def summary_markdown(record: dict[str, Any] | None) -> str:
     if record is None:
         return "No compensation yet."
     s = record["summary"]
-    counts = ", ".join(f"{n} {k}" for k, n in s["status"].items() if n)
+    counts = ", ".join(f"{n} {STATUS_WORDS[k]}" for k, n in s["status"].items() if n)
     pm, pr = s["predicted_error_m"], s["predicted_error_rad"]
     lines = [f"**{s['n']} targets** ({html.escape(record['targets']['label'])}), method **{s['method']}**: {counts}."]
     if pm["rms"] is not None:
@@ -145,13 +145,13 @@ def summary_markdown(record: dict[str, Any] | None) -> str:
 
 
 def targets_table(record: dict[str, Any]) -> str:
-    """The per-target table (HTML): id, status in words, predicted error, the uncompensated error and on a
-    simulated cell the true robot's errors before and after; the first TABLE_ROWS rows."""
+    """The per-target table (HTML): id, status in words (what to do in its tooltip), predicted error, the
+    uncompensated error and on a simulated cell the true robot's errors before and after; the first TABLE_ROWS
+    rows."""
     rows = record["rows"]
     truth = bool(rows) and "true_before_m" in rows[0]
     cell = "padding:1px 3px;text-align:right;white-space:nowrap"
-    heads = ["target", "status", "predicted, mm", "uncompensated, mm"] + (["true before, mm", "true after, mm"]
-                                                                          if truth else [])
+    heads = ["target", "status", "predicted", "uncomp."] + (["true before", "true after"] if truth else [])
     head = "".join(f"<th style='{cell}'>{h}</th>" for h in heads)
     body = []
     for r in rows[:TABLE_ROWS]:
@@ -161,12 +161,15 @@ def targets_table(record: dict[str, Any]) -> str:
         if truth:
             values += [mm(r["true_before_m"]), mm(r["true_after_m"])]
         body.append(f"<tr class='robocal-target'><td style='{cell};text-align:left'>{html.escape(str(r['id']))}</td>"
-                    f"<td style='{cell};text-align:left;color:{colour}' title='{html.escape(STATUS_TEXT[status])}'>"
+                    f"<td style='padding:1px 3px;color:{colour}' title='{html.escape(STATUS_TEXT[status])}'>"
                     f"{STATUS_WORDS[status]}</td>"
                     + "".join(f"<td style='{cell}'>{v}</td>" for v in values) + "</tr>")
     more = (f"<p style='margin:2px 0'>… and {len(rows) - TABLE_ROWS} more (all in the CSV and the report).</p>"
             if len(rows) > TABLE_ROWS else "")
-    return (f"<div style='font-size:0.72rem;line-height:1.3'><table class='robocal-compensation' "
+    return ("<div style='font-size:0.72rem;line-height:1.3'><p style='margin:0 0 2px 0'>Errors in mm: predicted "
+            "(compensated), where the uncompensated commands put the identified robot"
+            + (", and where the twin's true robot lands before and after compensation" if truth else "")
+            + ".</p><table class='robocal-compensation' "
             f"style='border-collapse:collapse;width:100%;font-variant-numeric:tabular-nums'><thead><tr "
             f"style='border-bottom:1px solid #ced4da'>{head}</tr></thead><tbody>{''.join(body)}</tbody></table>"
             f"{more}</div>")

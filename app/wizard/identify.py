@@ -198,8 +198,8 @@ def one_stage_html(result: dict[str, Any]) -> str:
                        f"<td style='{cell}'>{deg(r['orientation_rms_rad'])}</td></tr>" for r in rows)
         parts.append(f"<p style='margin:0'><b>Held-out views ({n})</b>: one-stage against two-stage</p>"
                      f"<table class='robocal-one-stage' style='{table}'><thead><tr><th style='{cell};text-align:left'>"
-                     f"</th><th style='{cell}'>image RMS, px</th><th style='{cell}'>position RMS, mm</th>"
-                     f"<th style='{cell}'>orientation RMS, °</th></tr></thead><tbody>{body}</tbody></table>")
+                     f"RMS</th><th style='{cell}'>image, px</th><th style='{cell}'>position, mm</th>"
+                     f"<th style='{cell}'>orientation, °</th></tr></thead><tbody>{body}</tbody></table>")
     else:
         parts.append("<p style='margin:0'>No verification views: one-stage is not compared with two-stage.</p>")
     cam = camera_rows(result)
