@@ -29,7 +29,7 @@ from calib.identify import (
     select_parameters,
     whitened_jacobian,
 )
-from calib.models import KinematicModel, random_configurations, urdf_from_model
+from calib.models import KinematicModel, random_configurations, urdf_from_model, urdf_model_from_model
 
 Array = npt.NDArray[np.float64]
 
@@ -348,9 +348,22 @@ def identified_models(cell: Cell, result: dict[str, Any]) -> tuple[KinematicMode
     names = [p.get("name") for p in entries]
     if names != list(model.param_names):
         raise CalibrationError("the stored identification result does not match this cell's robot; identify again")
+    if result.get("method") == "one-stage":  # its world frame is in the URDF form's base (one_stage_to_json)
+        return _one_stage_world(model, result)
     params = np.array([float(p["identified_world"]) for p in entries])
     nominal = np.asarray(result.get("nominal_world_parameters") or model.nominal, dtype=np.float64)
     return model, params, nominal
+
+
+def _one_stage_world(model: KinematicModel, result: dict[str, Any]) -> tuple[KinematicModel, Array, Array]:
+    """A one-stage result's robot in the world frame (the board's for a hand camera, the camera's for a fixed
+    one) as a URDF joint-origin model: the identified parameters with the base the result's T_world_base_urdf,
+    as the one-stage URDF export builds it; the nominal is the identified robot's own (the result holds no
+    nominal placed in the world)."""
+    um = urdf_model_from_model(model, np.array([float(p["identified"]) for p in result["parameters"]]))
+    params = np.array(um.nominal)
+    params[um.block_slices()["base"]] = um.block_values("base", np.asarray(result["T_world_base_urdf"], dtype=float))
+    return um, params, params
 
 
 def scene_poses(cell: Cell, result: dict[str, Any] | None) -> ScenePoses:

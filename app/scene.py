@@ -96,8 +96,9 @@ def node_layers(name: str) -> tuple[str, ...]:
         return ("nominal",)
     if name == "/world/robot_calibrated":
         return ("calibrated",)
-    if name in CAMERA_NODES or name in (CAMERA_VIEWS, COMPENSATION):
-        return ("camera",) if name in CAMERA_NODES else ("camera_views",) if name == CAMERA_VIEWS else ("compensation",)
+    layer = "camera" if name in CAMERA_NODES else {CAMERA_VIEWS: "camera_views", COMPENSATION: "compensation"}.get(name)
+    if layer is not None:
+        return (layer,)
     kind, _, split = name.removeprefix("/world/poses/").partition("_")
     if name == "/world/poses/selected" or split == "candidate":
         return ("candidates",)

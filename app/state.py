@@ -294,6 +294,9 @@ class Session:
                 "camera": None if d.camera is None else {k: copy.deepcopy(v) for k, v in d.camera.items()
                                                          if k != "Ts_camera_board"},
                 "result": result,
+                "compensation": None if d.compensation is None else
+                {k: copy.deepcopy(d.compensation.get(k)) for k in ("method", "targets", "summary",
+                                                                   "inverse_verification", "result_key")},
                 "job": d.job.as_dict(),
                 "messages": {str(k): {"level": m.level, "text": m.text} for k, m in d.messages.items()},
                 "restored": d.restored,

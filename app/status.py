@@ -45,7 +45,8 @@ def _cell_status(session: Session) -> StepStatus:
     if cell.kind == "image":
         return StepStatus("amber", f"{where} of board images: {step_ref('Measure')} measures them into a pose cell (a "
                           f"new workspace cell), which {step_ref('Identify')} identifies and {step_ref('Verify')} "
-                          "verifies", True)
+                          f"verifies; or {step_ref('Identify')} calibrates the robot and the camera from the images "
+                          "in one stage", True)
     outside = joints_outside_limits(cell)
     if outside:
         rid, joint, _ = outside[0]

@@ -47,8 +47,9 @@ def test_compensate_step(tmp_path: Path, chromium: Any) -> None:
             screenshot_when(page, ARTIFACTS / "compensate_ready.png", drawn)
 
             page.get_by_role("button", name="Compensate", exact=True).click()
-            wait_for_state(served, lambda s: s["job"]["name"] == "compensate" and s["job"]["state"] == "done")
+            state = wait_for_state(served, lambda s: s["compensation"] is not None and s["job"]["state"] == "done")
             record = json.loads((cell / COMPENSATION_JSON).read_text())
+            assert state["compensation"]["summary"] == record["summary"]
             rows = record["rows"]
             assert len(rows) == len(load_cell(cell).indices("verification"))
             table = page.locator("table.robocal-compensation")

@@ -2,7 +2,7 @@
 why; linear on rows that cannot give it is refused in words), and on an image cell one-stage against
 two-stage (two-stage asks for the Measure step; one-stage runs on the images and shows its held-out pixel
 and pose errors beside two-stage's and the refined camera, the numbers of the recorded result, which
-Verify then reads).
+Verify then reads, and whose calibrated robot the scene draws and the Report exports).
 
 Screenshots: tests/artifacts/identify_choices_method.png, identify_choices_one_stage.png,
 identify_choices_verify.png.
@@ -14,10 +14,14 @@ import json
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
+from app.analysis import calibrated_urdf, identified_models
 from app.identify_choices import camera_rows, one_stage_comparison
+from calib.cell import load_cell
 from calib.cli import main
+from calib.identify import calibrate_image_cell
 from calib.report._format import deg, mm, sig
 from tests.workbench import (
     ARTIFACTS,
@@ -121,3 +125,9 @@ def test_one_stage_against_two_stage_on_an_image_cell(tmp_path: Path, chromium: 
             screenshot_when(page, ARTIFACTS / "identify_choices_verify.png", drawn)
         finally:
             page.close()
+    # The calibrated robot the scene draws and Report exports is the one-stage fit's world model, exactly.
+    run = calibrate_image_cell(load_cell(cell), level="complete", refine_camera="intrinsics")
+    model, params, _ = identified_models(load_cell(cell), result)
+    qs = np.asarray(load_cell(cell).q)
+    np.testing.assert_allclose(model.fk(params, qs), run.after.world_urdf_model().fk(None, qs), atol=1e-9)
+    assert "<robot" in calibrated_urdf(load_cell(cell), result)

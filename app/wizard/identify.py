@@ -124,18 +124,16 @@ class IdentifyPanel(StepPanel):
         self._one_stage.content = one_stage_html(result) if result.get("method") == "one-stage" else ""
         conv = result.get("convergence") or {}
         cal = result.get("calibration") or {}
-        before = cal.get("before") or {}
         obs = result.get("observability") or {}
+        loss = result.get("loss")  # a one-stage fit of image points has none to choose
         data = (result.get("data") or {}).get("label", f"{cal.get('n')} calibration poses")
         self._convergence.content = (
             f"**{str(result.get('model', '')).upper()}**, subset *{result.get('subset')}*, "
-            f"{LOSS_WORDS.get(str(result.get('loss')), result.get('loss'))}, "
+            f"{f'{LOSS_WORDS.get(str(loss), loss)}, ' if loss else ''}"
             f"from {data}.\n\n"
             f"{'Converged' if result.get('converged') else 'Did not converge'} in **{result.get('iterations')}** "
             f"iterations: {str(conv.get('reason')).removeprefix('converged: ')}.\n\n"
-            f"Calibration RMS: position {mm(before.get('position_rms_m'))} → **{mm(cal.get('position_rms_m'))} mm**, "
-            f"orientation {deg(before.get('orientation_rms_rad'))} → **{deg(cal.get('orientation_rms_rad'))}°** "
-            f"(nominal with base and tool fitted → identified). Rank {obs.get('rank')} of {obs.get('n_parameters')}, "
+            f"{calibration_rms_text(result)} Rank {obs.get('rank')} of {obs.get('n_parameters')}, "
             f"cond {sig(obs.get('cond'))}.\n\n{noise_text(result)}")
         spec = cost_figure(conv.get("cost_history") or [])
         self._cost.show(figure(spec, title="Convergence: cost per iteration", height=190))
@@ -182,6 +180,19 @@ def _fixed(value: Any, unit: str, decimals: int) -> str:
     """`value` in its display unit with `decimals` decimals; a value that rounds to zero shows as 0.000, not -0.000."""
     text = in_unit(value, unit, decimals)
     return text.removeprefix("-") if text.strip("-0.") == "" else text
+
+
+def calibration_rms_text(result: dict[str, Any]) -> str:
+    """The calibration rows' RMS before and after, in words: poses, and for one-stage the image points."""
+    cal = result.get("calibration") or {}
+    before = cal.get("before") or {}
+    if result.get("method") == "one-stage":
+        return (f"Calibration RMS: image points {sig(before.get('rms_px'))} → **{sig(cal.get('rms_px'))} px** "
+                f"(nominal robot with the camera's mount fitted → identified); poses by PnP through the refined "
+                f"camera **{mm(cal.get('position_rms_m'))} mm**, **{deg(cal.get('orientation_rms_rad'))}°**.")
+    return (f"Calibration RMS: position {mm(before.get('position_rms_m'))} → **{mm(cal.get('position_rms_m'))} mm**, "
+            f"orientation {deg(before.get('orientation_rms_rad'))} → **{deg(cal.get('orientation_rms_rad'))}°** "
+            "(nominal with base and tool fitted → identified).")
 
 
 def one_stage_html(result: dict[str, Any]) -> str:
@@ -256,8 +267,7 @@ def start_identification(panel: StepPanel) -> None:
 def _start_one_stage(panel: StepPanel, model: dict[str, Any], settings: dict[str, Any]) -> None:
     session = panel._session
     cell = session.cell
-    n = int(sum(1 for s in cell.splits if s == "calibration"))
-    label = f"the image points of {n} calibration views"
+    label = f"the image points of {cell.split_counts()['calibration']} calibration views"
 
     def work(ctx: Any) -> dict[str, Any]:
         def progress(stage: str, iteration: int, cost: float) -> None:
