@@ -30,6 +30,7 @@ from calib.compensate import (
     compensate,
     compensation_json,
     inverse_verification,
+    landing_errors,
     read_targets,
     setup_from_result,
     uncompensated_joints,
@@ -169,15 +170,16 @@ def run_compensation(cell: Cell, result: dict[str, Any], *, source: str, n: int,
     T = targets.Ts_world_tool
     landing_before = setup.identified.fk(None, before.q)[:, :3, 3]
     landing_after = setup.identified.fk(None, comp.q)[:, :3, 3]
-    inverse = None
     ok = comp.status == "ok"
+    true: dict[str, Array] = {}  # where the twin's true robot lands, minus the target (N, 6)
+    inverse = None  # its summary over the reached targets, as the predicted error's
     if cell.truth is not None:
         tick(0.9, "inverse verification on the digital twin")
-        inverse = inverse_verification(cell.truth, T, before.q, comp.q, position_only=targets.position_only)
-        if ok.any():  # the summary is of the reached targets, as the predicted error's
-            reached = inverse_verification(cell.truth, T[ok], before.q[ok], comp.q[ok],
-                                           position_only=targets.position_only[ok])
-            inverse = {**reached, "per_target": inverse["per_target"]}
+        true = {"before": landing_errors(cell.truth, before.q, T), "after": landing_errors(cell.truth, comp.q, T)}
+        if ok.any():
+            iv = inverse_verification(cell.truth, T[ok], before.q[ok], comp.q[ok],
+                                      position_only=targets.position_only[ok])
+            inverse = {k: iv[k] for k in ("n", "before", "after")}
     rows = comp.rows(setup.joint_names)
     quats = se3.quat_from_matrix(T)
     for i, row in enumerate(rows):
@@ -186,18 +188,15 @@ def run_compensation(cell: Cell, result: dict[str, Any], *, source: str, n: int,
         row["landing_nominal"] = landing_before[i].tolist()
         row["landing_compensated"] = landing_after[i].tolist()
         row["error_nominal_m"] = float(np.linalg.norm(landing_before[i] - T[i, :3, 3]))
-        if inverse is not None:
-            for key in ("before", "after"):
-                d = inverse["per_target"][key][i, :3]
-                row[f"true_{key}_m"] = float(np.linalg.norm(d))
-                row[f"true_landing_{key}"] = (T[i, :3, 3] + d).tolist()
+        for key, errors in true.items():
+            row[f"true_{key}_m"] = float(np.linalg.norm(errors[i, :3]))
+            row[f"true_landing_{key}"] = (T[i, :3, 3] + errors[i, :3]).tolist()
     assert cell.path is not None
     write_compensation_csv(cell.path / COMPENSATION_CSV, comp, cell)
     record = compensation_json(comp, cell, extra={
         "targets": {"source": source, "label": SOURCE_LABELS[source], "n": total},
         "rows": rows,
-        "inverse_verification": None if inverse is None or not ok.any() else
-        {k: inverse[k] for k in ("n", "before", "after")},
+        "inverse_verification": inverse,
         "accuracy_target_m": accuracy_target(cell.config)[0],
         "result_key": result_key(result),
         "csv": COMPENSATION_CSV,
