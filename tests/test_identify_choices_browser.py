@@ -55,16 +55,16 @@ def test_the_method_choice_on_a_pose_cell(tmp_path: Path, chromium: Any) -> None
         try:
             goto_step(page, "Identify")
             page.get_by_text("auto: the error model from nominal").first.wait_for(timeout=20000)
-            _choose(page, "Method", "linear")
+            _choose(page, "Identification method", "linear")
             page.get_by_text("linear: the book's closed-form solution").first.wait_for(timeout=10000)
             page.get_by_role("button", name="Identify", exact=True).click()
             # These rows release no joint alone: the linear method is refused, in words, with what to measure.
-            page.get_by_text("release_configurations").first.wait_for(timeout=60000)
-            body = page.inner_text("body")
-            assert "Traceback" not in body and "Problem" in body
+            problem = page.locator(".robocal-status.robocal-red", has_text="release_configurations").first
+            problem.wait_for(timeout=60000)
+            assert problem.inner_text().startswith("Problem.") and "Traceback" not in page.inner_text("body")
             assert served.state()["result"] is None
 
-            _choose(page, "Method", "auto")
+            _choose(page, "Identification method", "auto")
             page.get_by_role("button", name="Identify", exact=True).click()
             state = wait_for_state(served, lambda s: s["result"] is not None and s["job"]["state"] == "done")
             result = _recorded(cell)

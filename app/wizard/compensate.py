@@ -50,7 +50,7 @@ class CompensatePanel(StepPanel):
                                              hint="id, x, y, z (and qw, qx, qy, qz) per target in the cell's world "
                                                   "frame and units; optional joint columns give start joints")
         self._upload.on_upload(self.guarded(self._uploaded))
-        self._method = WordDropdown.add(gui, "Method", capitalized(METHOD_LABELS), settings["method"],
+        self._method = WordDropdown.add(gui, "Compensation method", capitalized(METHOD_LABELS), settings["method"],
                                         hint="how the joints are found (book chapter 11)")
         for handle in (self._source, self._method):
             handle.on_update(self.guarded(self._changed))

@@ -65,7 +65,7 @@ class IdentifyPanel(StepPanel):
                                                "the robot and the camera together from the image points")
         self._refine = WordDropdown.add(gui, "Refine camera", capitalized(REFINE_LABELS), settings["refine_camera"],
                                         hint="which camera parameters the one-stage fit refines with the robot's")
-        self._method = WordDropdown.add(gui, "Method", {c: c for c in METHOD_LABELS}, settings["method"],
+        self._method = WordDropdown.add(gui, "Identification method", {c: c for c in METHOD_LABELS}, settings["method"],
                                         hint="how the robot's parameters are found (book chapters 5 and 6): "
                                              + "; ".join(METHOD_LABELS.values()))
         self._method_help = gui.add_markdown("")
