@@ -84,7 +84,7 @@ FIXTURE_OPACITY = 0.12  # the URDF's links that are not the robot (a support, a 
 RESIDUAL_RED_M = 1e-3
 #: What the View panel switches on and off.
 LAYERS = ("nominal", "calibrated", "calibration", "verification", "predicted", "residuals", "candidates", "camera",
-          "camera_views", "handeye")
+          "camera_views", "handeye", "compensation")
 #: The fixed-camera, hand-camera, board and target nodes of the "camera" layer.
 CAMERA_NODES = ("/world/camera", "/world/flange/camera", "/world/board", "/world/flange/target")
 #: The Camera step's calibration (layer "camera_views"): the camera and every board pose it saw.
@@ -106,9 +106,17 @@ def _unit_sphere() -> Any:
     return trimesh.creation.icosphere(subdivisions=2)
 
 
+#: The Compensate step's targets and landing points (layer "compensation").
+COMPENSATION = "/world/compensation"
+TARGET_COLOR = (40, 40, 40)
+NOMINAL_LANDING_COLOR = (255, 120, 0)  # where the uncompensated commands put the identified robot
+TRUE_BEFORE_COLOR = (200, 0, 160)  # where they put the twin's true robot
+TRUE_AFTER_COLOR = (0, 150, 220)  # where the compensated commands put it
+
+
 _NODE_LAYERS = {"/world/robot_nominal": ("nominal",), "/world/robot_calibrated": ("calibrated",),
-                CAMERA_VIEWS: ("camera_views",), **dict.fromkeys(CAMERA_NODES, ("camera",)),
-                **dict.fromkeys(HANDEYE_NODES, ("handeye",))}
+                CAMERA_VIEWS: ("camera_views",), COMPENSATION: ("compensation",),
+                **dict.fromkeys(CAMERA_NODES, ("camera",)), **dict.fromkeys(HANDEYE_NODES, ("handeye",))}
 
 
 def node_layers(name: str) -> tuple[str, ...]:
@@ -204,6 +212,9 @@ class SceneView:
         if "handeye" in topics:
             with self._lock, self._server.atomic():
                 self._draw_handeye()
+        if "compensation" in topics:
+            with self._lock, self._server.atomic():
+                self._draw_compensation()
         if topics & {"cell-data", "result", "selection"}:
             with self._lock:
                 sp = scene_poses(self._session.cell, self._session.result)
@@ -230,6 +241,7 @@ class SceneView:
             self._draw_camera_and_board(cell)
             self._draw_camera_views()
             self._draw_handeye()
+            self._draw_compensation()
             self._frame_home()
             if len(cell):
                 self.show_pose(0)
@@ -239,6 +251,7 @@ class SceneView:
             self._residual_scale = float(scale)
             if self._poses is not None:
                 self._update_poses(self._poses)
+            self._draw_compensation()
 
     def set_layers(self, layers: dict[str, bool]) -> None:
         """Show or hide layers (names in :data:`LAYERS`)."""
@@ -601,6 +614,38 @@ class SceneView:
             scene.add_frame(f"{HANDEYE_NODES[0]}/nominal", wxyz=se3.quat_from_matrix(nominal), position=nominal[:3, 3],
                             axes_length=0.05 * s, axes_radius=0.003 * s, origin_radius=0.005 * s,
                             origin_color=(120, 120, 120))
+    def _draw_compensation(self) -> None:
+        """The Compensate step's targets (dark points) under COMPENSATION, with the identified robot's landing
+        points: under the uncompensated commands (orange, with a line from the target) and the compensated ones
+        (coloured by the predicted error, as the residuals); on a simulated cell also the true robot's landing
+        points before (magenta) and after (blue). Offsets are drawn `residual scale` times their length."""
+        self._remove(COMPENSATION)
+        record = self._session.compensation
+        rows = (record or {}).get("rows") or []
+        if not rows:
+            return
+        scene, L, k = self._server.scene, self._axes_m, self._residual_scale
+        self._put(scene.add_frame(COMPENSATION, show_axes=False, visible=self._shown(COMPENSATION)))
+        target = np.array([r["target"] for r in rows], dtype=float)
+
+        def scaled(key: str) -> Array:
+            return target + k * (np.array([r[key] for r in rows], dtype=float) - target)
+
+        scene.add_point_cloud(f"{COMPENSATION}/targets", target, TARGET_COLOR, point_size=0.12 * L,
+                              point_shape="circle", precision="float32")
+        predicted = residual_colors(np.array([r["predicted_error_m"] for r in rows], dtype=float))
+        scene.add_point_cloud(f"{COMPENSATION}/compensated", scaled("landing_compensated"), predicted,
+                              point_size=0.3 * L, point_shape="rounded", precision="float32")
+        layers = [("nominal", "landing_nominal", NOMINAL_LANDING_COLOR)]
+        if "true_landing_before" in rows[0]:
+            layers += [("true_before", "true_landing_before", TRUE_BEFORE_COLOR),
+                       ("true_after", "true_landing_after", TRUE_AFTER_COLOR)]
+        for name, key, color in layers:
+            ends = scaled(key)
+            scene.add_point_cloud(f"{COMPENSATION}/{name}", ends, color, point_size=0.2 * L, point_shape="circle",
+                                  precision="float32")
+            scene.add_line_segments(f"{COMPENSATION}/{name}_lines", np.stack([target, ends], axis=1), color,
+                                    thickness=2.0, thickness_units="screen")
 
     def _add_camera(self, path: str, T: npt.NDArray[np.float64], camera: PinholeCamera, *, scale: float) -> None:
         """A camera frame and frustum, `scale` times the robot's size deep."""

@@ -73,8 +73,10 @@ def default_settings() -> dict[str, Any]:
         "model": {"convention": "auto", "subset": "complete"},
         "plan": {"pool": "candidate", "margin_deg": LIMIT_MARGIN, "method": "sa", "m": 12, "measure": "cond",
                  "iterations": 3000, "seed": 1},
-        "identify": {"data": "auto", "loss": "linear", "prior": "none"},
+        "identify": {"data": "auto", "loss": "linear", "prior": "none", "method": "auto", "approach": "two-stage",
+                     "refine_camera": "auto"},
         "view": {"residual_scale": 20.0},
+        "compensate": {"source": "verification", "n": 50, "method": "dls"},
     }
 
 
@@ -129,6 +131,7 @@ class _Data:
     handeye: dict[str, Any] | None = None  # the Hand/eye step's latest solution (app.handeye_step summary)
     result: dict[str, Any] | None = None
     result_stale: bool = False
+    compensation: dict[str, Any] | None = None  # the Compensate step's latest record (app.compensation)
     job: JobStatus = field(default_factory=JobStatus)
     messages: dict[int, Message] = field(default_factory=dict)
     restored: bool = False
@@ -244,6 +247,17 @@ class Session:
             return self._d.result
 
     @property
+    def compensation(self) -> dict[str, Any] | None:
+        """The Compensate step's latest record (app.compensation.run_compensation), shared read-only."""
+        with self._lock:
+            return self._d.compensation
+
+    def set_compensation(self, record: dict[str, Any]) -> None:
+        """Keep a compensation record (run_compensation has saved it in the cell already)."""
+        with self._changing("compensation") as d:
+            d.compensation = record
+
+    @property
     def result_stale(self) -> bool:
         with self._lock:
             return self._d.result_stale
@@ -291,6 +305,9 @@ class Session:
                                                          if k not in _CAMERA_BULK},
                 "handeye": copy.deepcopy(d.handeye),
                 "result": result,
+                "compensation": None if d.compensation is None else
+                {k: copy.deepcopy(d.compensation.get(k)) for k in ("method", "targets", "summary",
+                                                                   "inverse_verification", "result_key")},
                 "job": d.job.as_dict(),
                 "messages": {str(k): {"level": m.level, "text": m.text} for k, m in d.messages.items()},
                 "restored": d.restored,
@@ -439,7 +456,7 @@ class Session:
         """
         cell = load_cell(cell_dir)
         with self._changing("cell", "cell-data", "step", "settings", "identifiability", "selection", "measure",
-                            "camera", "handeye", "result", "job", "message", persist=False) as d:
+                            "camera", "handeye", "result", "compensation", "job", "message", persist=False) as d:
             job = d.job
             if job.running:  # the job ends in the new cell: the old cell's session must not keep it as running
                 d.job = JobStatus(job.name, "done", 1.0, f"opened another cell: {cell.path}", job.started, now_iso())
@@ -615,6 +632,9 @@ class Session:
             result = _read_json(self._path(result_name))
             if result is not None and result.get("format") == "robocal-result/1":
                 d.result = result
+        from app.compensation import read_compensation
+
+        d.compensation = read_compensation(self.cell_dir)
 
 
 def _with_config(cell: Cell, cell_dir: Path) -> Cell:

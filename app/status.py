@@ -19,7 +19,7 @@ from app.planning import METHOD_LABELS, chosen_ids
 from app.steps import STEPS, step_ref
 from calib.cell import joints_outside_limits
 from calib.errors import CalibrationError
-from calib.identify import cell_verdict
+from calib.identify import accuracy_target, cell_verdict
 from calib.select import cost_of
 
 if TYPE_CHECKING:
@@ -45,7 +45,8 @@ def _cell_status(session: Session) -> StepStatus:
     if cell.kind == "image":
         return StepStatus("amber", f"{where} of board images: {step_ref('Measure')} measures them into a pose cell (a "
                           f"new workspace cell), which {step_ref('Identify')} identifies and {step_ref('Verify')} "
-                          "verifies", True)
+                          f"verifies; or {step_ref('Identify')} calibrates the robot and the camera from the images "
+                          "in one stage", True)
     outside = joints_outside_limits(cell)
     if outside:
         rid, joint, _ = outside[0]
@@ -180,6 +181,8 @@ def _measure_status(session: Session) -> StepStatus:
 
 def _identify_status(session: Session) -> StepStatus:
     cell = session.cell
+    if cell.kind == "image":
+        return _image_identify_status(session)
     check = session.identifiability
     try:
         data_cell, label = identification_cell(cell, session.selection, session.settings("identify")["data"])
@@ -195,10 +198,26 @@ def _identify_status(session: Session) -> StepStatus:
     if n == 0 or need:
         more = f"; {excluded} are excluded: include some again (Undo in the View panel)" if excluded else ""
         return StepStatus("red", f"Too few measured calibration poses: {n}{need}{more}; measure more in "
-                          f"{step_ref('Measure')}.", False)
+                          f"{step_ref('Measure')}.",
+                          False)
+    return _result_status(session, f"Ready: identify from {label}.")
+
+
+def _image_identify_status(session: Session) -> StepStatus:
+    """An image cell: two-stage needs its poses measured first (a pose cell); one-stage runs on the images."""
+    if session.settings("identify")["approach"] != "one-stage":
+        return StepStatus("red", f"The cell holds board images: measure them in {step_ref('Measure')} first "
+                          "(two-stage: the pose cell it makes is identified), or choose the one-stage approach "
+                          "here to calibrate the robot and the camera from the image points.", False)
+    n = session.cell.split_counts()["calibration"]
+    return _result_status(session, f"Ready: one-stage calibration from the image points of {n} calibration views.")
+
+
+def _result_status(session: Session, ready: str) -> StepStatus:
+    """The Identify light once the inputs are there: `ready` before a result, then the result's health."""
     result = session.result
     if result is None:
-        return StepStatus("amber", f"Ready: identify from {label}.", True)
+        return StepStatus("amber", ready, True)
     if session.result_stale:
         return StepStatus("amber", "The measurements or the excluded rows changed since the last identification: "
                           "identify again.", True)
@@ -224,6 +243,27 @@ def _verify_status(session: Session) -> StepStatus:
     return StepStatus(v.light, f"{v.level.capitalize()} ({v.rule}). {v.text()}", True)
 
 
+def _compensate_status(session: Session) -> StepStatus:
+    """Grey before an identification; then the compensation's verdict (app.compensation.verdict)."""
+    from app.compensation import result_key, verdict
+
+    result = session.result
+    if result is None:
+        return StepStatus("grey", f"Identify in {step_ref('Identify')} first: compensation corrects the robot's "
+                          "commands with the identified model.", False)
+    if result.get("method") == "one-stage":
+        return StepStatus("red", "Compensation needs a pose identification; this one is one-stage from image points: "
+                          f"measure the images in {step_ref('Measure')} and identify the pose cell.", False)
+    record = session.compensation
+    if record is None:
+        return StepStatus("amber", "Ready: choose the targets and compensate them with the identified robot.", True)
+    if record.get("result_key") != result_key(result):
+        return StepStatus("amber", "The robot was identified again since the last compensation: compensate again.",
+                          True)
+    level, text = verdict(record, accuracy_target(session.cell.config)[0])
+    return StepStatus(level, text, True)
+
+
 def _report_status(session: Session) -> StepStatus:
     if session.result is None:
         return StepStatus("red", f"Identify in {step_ref('Identify')} first: the report and the calibrated URDF "
@@ -233,7 +273,7 @@ def _report_status(session: Session) -> StepStatus:
 
 _RULES = {"Cell": _cell_status, "Camera": _camera_status, "Hand/eye": _handeye_status, "Model": _model_status,
           "Plan poses": _plan_status, "Measure": _measure_status, "Identify": _identify_status,
-          "Verify": _verify_status, "Report and export": _report_status}
+          "Verify": _verify_status, "Compensate": _compensate_status, "Report and export": _report_status}
 assert tuple(_RULES) == STEPS
 
 
