@@ -59,7 +59,8 @@ METHOD_LABELS = {
     "newton": "Newton-Raphson on the identified robot (undamped)",
     "redefine": "pose redefinition: the nominal controller's inverse kinematics of corrected targets, iterated",
 }
-assert set(METHOD_LABELS) == set(METHODS), "calib.compensate's methods changed"
+# "map" needs a grid of measured errors (robocal compensate --map ERRORS.csv), which the step does not take.
+assert set(METHOD_LABELS) == set(METHODS) - {"map"}, "calib.compensate's methods changed"
 #: A target's status (calib.compensate.STATUSES) in a few words; STATUS_TEXT says what to do.
 STATUS_WORDS = {"ok": "reached", "unreachable": "out of reach", "joint-limit": "beyond a joint limit",
                 "singular": "singular"}

@@ -208,9 +208,12 @@ def test_identify_words() -> None:
 
 def test_csv_text_round_trips(identified: tuple[Path, dict]) -> None:
     """The corrected CSV the step offers parses back to the record's joints (full float64 precision)."""
-    cell_dir, _ = identified
+    cell_dir, result = identified
     record = read_compensation(cell_dir)
-    assert record is not None
+    if record is None:  # this test ran first (or on another worker): compensate as the step would
+        cell = Session(cell_dir, workspace=cell_dir.parent / "ws").cell
+        record = run_compensation(cell, result, source="verification", n=0, method="dls",
+                                  progress=lambda f, _: None, cancel=threading.Event())
     table = list(csv.DictReader(io.StringIO((cell_dir / COMPENSATION_CSV).read_text())))
     assert [r["id"] for r in table] == [r["id"] for r in record["rows"]]
     joints = Session(cell_dir, workspace=cell_dir.parent / "ws").cell.joint_names
