@@ -117,7 +117,9 @@ def test_a_scara_is_refused_in_words_that_say_what_cannot_be_found(tmp_path: Pat
             page.get_by_role("button", name="Solve the camera mount").click()
             state = _solved(served)
             assert state["job"]["state"] == "failed" and state["handeye"] is None
-            text = state["messages"][str(step_number("Hand/eye"))]["text"]
+            key = str(step_number("Hand/eye"))  # the failure's message lands just after the job's state
+            state = wait_for_state(served, lambda s: key in s["messages"])
+            text = state["messages"][key]["text"]
             assert "rotation axes (nearly) parallel" in text and "cannot be found" in text, text
             page.get_by_text("cannot be found").first.wait_for(timeout=10000)  # in the panel's red light
             page.mouse.move(400, 700)
