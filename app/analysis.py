@@ -328,12 +328,25 @@ def _fit_base_tool(cell: Cell, rows: npt.ArrayLike, frames: Array | None) -> tup
     return g.T_world_base, g.T_tool_measured
 
 
-def _placement(cell: Cell, frames: Array | None) -> tuple[Array, Array, bool]:
+def _placement(cell: Cell, frames: Array | None) -> tuple[Array, Array, str]:
     """The nominal robot's base and tool from the measured calibration and verification rows that are not
-    excluded (weight 0), or identities (False)."""
+    excluded (weight 0); else where cell.json's planning block designed them (an image cell, whose rows hold
+    no poses until measured); else identities. Also the words for where they came from."""
     rows = np.flatnonzero(cell.measured & (cell.splits_array != "candidate") & (cell.weights > 0))
     fit = _fit_base_tool(cell, rows, frames)
-    return (*fit, True) if fit is not None else (np.eye(4), np.eye(4), False)
+    if fit is not None:
+        return (*fit, "nominal robot, base and tool from a closed-form fit")
+    planning = cell.config.get("planning")
+    if isinstance(planning, dict):
+        try:
+            T_world_base = np.asarray(planning["T_world_base"], dtype=np.float64)
+            T_tool_measured = np.asarray(planning["T_tool_measured"], dtype=np.float64)
+        except (KeyError, TypeError, ValueError):
+            pass
+        else:
+            if T_world_base.shape == T_tool_measured.shape == (4, 4):
+                return T_world_base, T_tool_measured, "nominal robot, base and tool as cell.json's planning has them"
+    return np.eye(4), np.eye(4), "nominal robot (too few measured rows to place it in the measurement frame)"
 
 
 def identified_models(cell: Cell, result: dict[str, Any]) -> tuple[KinematicModel, Array, Array]:
@@ -369,10 +382,8 @@ def _one_stage_world(model: KinematicModel, result: dict[str, Any]) -> tuple[Kin
 def scene_poses(cell: Cell, result: dict[str, Any] | None) -> ScenePoses:
     """Measured and predicted poses of every row (see :class:`ScenePoses`)."""
     frames = measured_frames(cell)
-    T_world_model, T_tool, placed = _placement(cell, frames)
+    T_world_model, T_tool, source = _placement(cell, frames)
     qs = np.asarray(cell.q, dtype=np.float64)
-    source = "nominal robot, base and tool from a closed-form fit" if placed else \
-        "nominal robot (too few measured rows to place it in the measurement frame)"
     T_pred = None
     if result is not None:
         try:

@@ -107,6 +107,7 @@ class IdentifyPanel(StepPanel):
             for dropdown in (self._data, self._loss, self._prior, self._method):
                 dropdown.handle.visible = not one_stage
             self._method_help.visible = not one_stage
+            self._start.visible = not one_stage  # one-stage starts from its own two-stage answer
             self._method_help.content = f"*{METHOD_LABELS[self._method.code]}.*"
         if topics & {"handeye", "cell", "init"}:
             handeye = saved_handeye(self._session.cell_dir) if self._session.cell.kind == "pose" else None
