@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from calib.errors import CalibrationError
 
@@ -49,3 +49,39 @@ def progress_bar(desc: str, *, total: int | None = None, unit: str = "it") -> tq
     from tqdm import tqdm
 
     return tqdm(total=total, desc=desc, unit=unit, leave=False, file=sys.stderr, disable=None)
+
+
+class StageBars:
+    """One progress bar per stage of a long run (`prefix stage`), the previous one closed when the next stage
+    starts; use as a context manager so that every bar closes, also on an error."""
+
+    def __init__(self, prefix: str) -> None:
+        self._prefix = prefix
+        self._bars: dict[str, tqdm] = {}
+
+    def update(self, stage: str, iteration: int, total: int, cost: float = 0.0) -> None:
+        bar = self._bars.get(stage)
+        if bar is None:
+            self.close()
+            bar = self._bars[stage] = progress_bar(f"{self._prefix} {stage}", total=total)
+        bar.update(iteration - bar.n)
+        if cost:
+            bar.set_postfix(cost=f"{cost:.4g}")
+
+    def close(self) -> None:
+        for bar in self._bars.values():
+            bar.close()
+
+    def __enter__(self) -> StageBars:
+        return self
+
+    def __exit__(self, *_: object) -> None:
+        self.close()
+
+
+def print_verdict(result: dict[str, Any], config: dict[str, Any], target_mm: float | None) -> None:
+    """The identification's verdict line (calib.identify.cell_verdict), against `target_mm` when given."""
+    from calib.identify import cell_verdict
+
+    v = cell_verdict(result, config, target_position_m=None if target_mm is None else target_mm / 1000.0)
+    print(f"verdict: {v.level} ({v.rule}): {v.text()}")

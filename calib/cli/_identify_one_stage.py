@@ -7,17 +7,15 @@ import argparse
 import sys
 from typing import TYPE_CHECKING, Any
 
-from calib.cli._common import progress_bar
+from calib.cli._common import StageBars, print_verdict
 
 if TYPE_CHECKING:
-    from tqdm import tqdm
-
     from calib.cell import Cell
 
 
 def one_stage_cmd(args: argparse.Namespace, cell: Cell) -> int:
     from calib.errors import CalibrationError
-    from calib.identify import calibrate_image_cell, cell_verdict, one_stage_to_json, record_in_cell
+    from calib.identify import calibrate_image_cell, one_stage_to_json, record_in_cell
     from calib.io import save_json_atomic, write_text_atomic
     from calib.models import urdf_from_model
 
@@ -27,23 +25,10 @@ def one_stage_cmd(args: argparse.Namespace, cell: Cell) -> int:
     if args.params == "auto":
         raise CalibrationError("--one-stage takes a level for --params: tool, base-tool, offsets-lengths or complete")
     assert cell.path is not None
-    bars: dict[str, tqdm] = {}
-
-    def progress(stage: str, iteration: int, cost: float) -> None:
-        bar = bars.get(stage)
-        if bar is None:
-            for old in bars.values():
-                old.close()
-            bar = bars[stage] = progress_bar(f"one-stage {stage}", total=100)
-        bar.update(iteration - bar.n)
-        bar.set_postfix(cost=f"{cost:.4g}")
-
-    try:
+    with StageBars("one-stage") as bars:
         run = calibrate_image_cell(cell, convention=args.model, level=args.params, refine_camera=args.refine_camera,
-                                   cross_validation=args.cross_validation, seed=args.seed, progress=progress)
-    finally:
-        for bar in bars.values():
-            bar.close()
+                                   cross_validation=args.cross_validation, seed=args.seed,
+                                   progress=lambda stage, iteration, cost: bars.update(stage, iteration, 100, cost))
     result = one_stage_to_json(run, cell_path=str(cell.path))
     save_json_atomic(args.out, result)
     if not args.no_record:
@@ -53,9 +38,7 @@ def one_stage_cmd(args: argparse.Namespace, cell: Cell) -> int:
         write_text_atomic(args.export_urdf, urdf_from_model(run.after.world_urdf_model(), tool_link=tool,
                                                             name=f"{cell.name} (calibrated, one-stage)"))
     print_one_stage(result)
-    target_m = None if args.target_mm is None else args.target_mm / 1000.0
-    v = cell_verdict(result, cell.config, target_position_m=target_m)
-    print(f"verdict: {v.level} ({v.rule}): {v.text()}")
+    print_verdict(result, cell.config, args.target_mm)
     return 0
 
 

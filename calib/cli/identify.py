@@ -5,13 +5,9 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 from calib.cli import command
-from calib.cli._common import add_noise_args, check_output, noise_from_args, progress_bar
-
-if TYPE_CHECKING:
-    from tqdm import tqdm
+from calib.cli._common import StageBars, add_noise_args, check_output, noise_from_args, print_verdict
 
 
 def _prior_strength(text: str) -> float | None:
@@ -102,28 +98,16 @@ def identify_cmd(args: argparse.Namespace) -> int:
 
         return one_stage_cmd(args, cell)
     noise = noise_from_args(cell, args)
-    bars: dict[str, tqdm] = {}
-
-    def progress(stage: str, p: object) -> None:
-        bar = bars.get(stage)
-        if bar is None:
-            for old in bars.values():
-                old.close()
-            bar = bars[stage] = progress_bar(f"identify {stage}", total=getattr(p, "max_iterations", 0))
-        bar.update(getattr(p, "iteration", 0) - bar.n)
-        if getattr(p, "cost", 0.0):
-            bar.set_postfix(cost=f"{getattr(p, 'cost', 0.0):.4g}")
-
-    try:
+    with StageBars("identify") as bars:
         run = calibrate_cell(cell, convention=args.model, subset=args.params, loss=args.loss, scaling=args.scaling,
                              noise=noise, cross_validation=args.cross_validation, folds=args.folds, seed=args.seed,
-                             progress=progress, pose_study=args.pose_study,
+                             progress=lambda stage, p: bars.update(stage, getattr(p, "iteration", 0),
+                                                                   getattr(p, "max_iterations", 0),
+                                                                   getattr(p, "cost", 0.0)),
+                             pose_study=args.pose_study,
                              allow_large_changes=args.allow_large_changes, prior=args.prior, method=args.method,
                              handeye=None if args.handeye is None else read_json_object(args.handeye,
                                                                                        args.handeye.name))
-    finally:
-        for bar in bars.values():
-            bar.close()
     result = run_to_json(run, cell_path=str(cell_dir))
     save_json_atomic(args.out, result)
     if not args.no_record:
@@ -133,11 +117,7 @@ def identify_cmd(args: argparse.Namespace) -> int:
         write_text_atomic(args.export_urdf, urdf_from_model(after.world_urdf_model(),
                                                             name=f"{cell.name} (calibrated)"))
     _print_result(result)
-    from calib.identify import cell_verdict
-
-    target_m = None if args.target_mm is None else args.target_mm / 1000.0
-    v = cell_verdict(result, cell.config, target_position_m=target_m)
-    print(f"verdict: {v.level} ({v.rule}): {v.text()}")
+    print_verdict(result, cell.config, args.target_mm)
     return 0
 
 
